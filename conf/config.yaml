@@ -1,0 +1,38 @@
+# trl_unlearn: one run = env + region + method + seed.
+#   python -m trl_unlearn                          CartPole, method=ours, seed 42
+#   python -m trl_unlearn method=paper env=lunarlander
+#   python -m trl_unlearn -m seed=42,43,44 method.beta=0.01,0.1,1.0
+defaults:
+  - _self_
+  - agent: ppo
+  - data: default
+  - eval: default
+  - method: ours
+  - env: cartpole        # also picks the env's default region (region=... overrides it)
+  - optional experiment: null
+  - override hydra/job_logging: default
+
+# The unlearning seed: batch draws, evaluation episodes, random selection.
+seed: 42
+# The pre-trained agent unlearned: by default the env's shipped agent (the authors'
+# protocol: one base agent, several unlearning seeds). base_seed='${seed}' gives one
+# base agent per seed.
+base_seed: ${env.base_seed}
+# pretrain: train and save agent seed=${seed}; collect: store its trajectories;
+# unlearn: the whole run (training or collecting first what is missing).
+stage: unlearn
+cache_dir: ${oc.env:TRL_UNLEARN_CACHE,"~/.cache/trl_unlearn"}
+progress: true
+
+hydra:
+  run:
+    dir: outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}_${method.name}_${env.name}
+  sweep:
+    dir: multirun/${now:%Y-%m-%d}/${now:%H-%M-%S}
+    subdir: ${hydra.job.num}_${hydra.job.override_dirname}
+  job:
+    config:
+      override_dirname:
+        kv_sep: "="
+        item_sep: ","
+        exclude_keys: [hydra/launcher]

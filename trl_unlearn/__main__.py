@@ -1,0 +1,41 @@
+"""``python -m trl_unlearn``: the Hydra entry point, a thin layer over :mod:`trl_unlearn.pipeline`."""
+
+from __future__ import annotations
+
+import logging
+import sys
+from pathlib import Path
+
+import hydra
+import torch
+from hydra.core.hydra_config import HydraConfig
+from omegaconf import DictConfig, OmegaConf
+
+from trl_unlearn.errors import UserError
+
+log = logging.getLogger("trl_unlearn")
+
+# Configs ship inside the wheel (trl_unlearn/conf); in a checkout they are ../conf.
+_PACKAGE_DIR = Path(__file__).resolve().parent
+CONFIG_DIR = _PACKAGE_DIR / "conf" if (_PACKAGE_DIR / "conf").is_dir() else _PACKAGE_DIR.parent / "conf"
+
+
+def _main(cfg: DictConfig) -> dict | None:
+    from trl_unlearn import cli
+
+    return cli.dispatch(cfg, Path(HydraConfig.get().runtime.output_dir))
+
+
+@hydra.main(config_path=str(CONFIG_DIR), config_name="config", version_base="1.3")
+def main(cfg: DictConfig) -> dict | None:
+    torch.set_num_threads(1)
+    try:
+        return _main(cfg)
+    except UserError as error:
+        log.error("%s", error)
+        print(f"error: {error}", file=sys.stderr)
+        sys.exit(2)
+
+
+if __name__ == "__main__":
+    main()

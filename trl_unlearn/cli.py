@@ -1,0 +1,84 @@
+"""From a composed Hydra config to pipeline calls; the only module that reads ``cfg``."""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+from omegaconf import DictConfig, OmegaConf
+from omegaconf.errors import OmegaConfBaseException
+
+from trl_unlearn import pipeline
+from trl_unlearn.errors import UserError
+from trl_unlearn.training import PPOConfig
+
+log = logging.getLogger("trl_unlearn")
+
+_PPO_FIELDS = set(PPOConfig.__dataclass_fields__)
+
+
+def ppo_config(cfg: DictConfig) -> PPOConfig:
+    return PPOConfig(**{k: v for k, v in cfg.agent.items() if k in _PPO_FIELDS})
+
+
+def dispatch(cfg: DictConfig, output_dir: Path) -> dict | None:
+    try:
+        resolved = OmegaConf.to_container(cfg, resolve=True)
+    except OmegaConfBaseException as error:
+        raise UserError(f"the config does not resolve: {error}".replace("\n", " ")) from None
+    cache_dir = Path(str(cfg.cache_dir)).expanduser()
+    ppo = ppo_config(cfg)
+    stage = cfg.stage
+    if stage == "pretrain":
+        target = cache_dir / "agents" / pipeline.agent_filename(cfg.env.id, cfg.seed, ppo)
+        agent = pipeline.pretrain(cfg.env.id, ppo, cfg.seed, target, progress=cfg.progress,
+                                  checkpoint_path=target.with_suffix(".ckpt"))
+        log.info("saved agent %s seed %d (%d frames) to %s", cfg.env.id, cfg.seed,
+                 agent.metadata["env_steps"], target)
+        print(target)
+        return None
+    if stage == "collect":
+        agent, _ = pipeline.get_agent(cfg.env.id, ppo, cfg.base_seed, cache_dir=cache_dir,
+                                      path=cfg.agent.path, progress=cfg.progress)
+        _, path = pipeline.get_trajectories(agent, episodes=cfg.data.episodes, seed=cfg.data.seed,
+                                            cache_dir=cache_dir, path=cfg.data.path,
+                                            progress=cfg.progress)
+        print(path)
+        return None
+    if stage != "unlearn":
+        raise UserError(f"unknown stage {stage!r}; use stage=pretrain, stage=collect or stage=unlearn")
+    (output_dir / "config.yaml").write_text(OmegaConf.to_yaml(resolved))
+    metrics = pipeline.run(
+        env_id=cfg.env.id,
+        region_expr=cfg.region.expr,
+        method=resolved["method"],
+        ppo=ppo,
+        base_seed=cfg.base_seed,
+        seed=cfg.seed,
+        output_dir=output_dir,
+        eval_config=pipeline.EvalConfig(**resolved["eval"]),
+        data=resolved["data"],
+        agent_path=cfg.agent.path,
+        cache_dir=cache_dir,
+        progress=cfg.progress,
+    )
+    print(summary(metrics, output_dir))
+    return metrics
+
+
+def summary(metrics: dict, output_dir: Path) -> str:
+    before, after = metrics["before"], metrics["after"]
+    lines = [
+        f"{metrics['method']} on {metrics['env']} (region {metrics['region']!r}), seed {metrics['seed']}, "
+        f"{metrics['gradient_steps']} gradient steps, {metrics['env_steps']} env steps, "
+        f"{metrics['wall_time_s']:.0f} s",
+        f"  {'':14}{'before':>18}{'after':>18}",
+    ]
+    for mode in ("sampled", "deterministic"):
+        b, a = before["modes"][mode], after["modes"][mode]
+        lines.append(f"  FRF {mode:<10}{b['frf']:>11.3f} ±{b['frf_se']:.3f}{a['frf']:>11.3f} ±{a['frf_se']:.3f}")
+        lines.append(f"  return {mode[:5]:<7}{b['return_mean']:>18.1f}{a['return_mean']:>18.1f}")
+    lines.append(f"  retain stability {metrics['retain_stability']:.3f}, "
+                 f"forget effectiveness {metrics['forget_effectiveness']:.3f}")
+    lines.append(f"  outputs: {output_dir}")
+    return "\n".join(lines)

@@ -1,0 +1,265 @@
+"""The trajectory store, and splitting it into forget and retain sets.
+
+Trajectories are flat steps in a ``TensorDictReplayBuffer`` on a
+``LazyMemmapStorage``: written once by :func:`collect_trajectories`, saved with
+``dumps`` and memory-mapped back by :func:`load_trajectories`, so a run reads
+only the steps its batches touch. Each step carries ``episode`` and ``step``
+ids, ``observation``, ``action``, ``action_log_prob`` and the ``next`` entries
+(reward, done flags, next observation). The region is not stored: a
+:class:`~trl_unlearn.transforms.RegionMask` appended to the buffer marks steps as
+they are read, so one store serves every region.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from torchrl.data import LazyMemmapStorage, TensorDictReplayBuffer
+
+from trl_unlearn import __version__
+from trl_unlearn.envs import make_env
+from trl_unlearn.errors import UserError
+from trl_unlearn.progress import progress_bar
+from trl_unlearn.regions import Region
+from trl_unlearn.rollouts import iter_episodes
+
+__all__ = [
+    "collect_trajectories",
+    "load_trajectories",
+    "ForgetRetainSplit",
+    "split_forget_retain",
+    "region_mask",
+]
+
+METADATA_FILE = "trl_unlearn.json"
+_READ_CHUNK = 65_536
+
+
+def collect_trajectories(
+    policy: TensorDictModuleBase,
+    env_id: str,
+    path: str | Path,
+    *,
+    episodes: int = 1000,
+    seed: int = 0,
+    num_envs: int = 50,
+    metadata: dict | None = None,
+    progress: bool = True,
+) -> TensorDictReplayBuffer:
+    """Run ``episodes`` seeded episodes with sampled actions and store them at ``path``.
+
+    The store is written in a temporary folder beside ``path`` and renamed into
+    place when complete, so an interrupted collection never leaves a store that
+    a later run would trust.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp"))
+    try:
+        env = make_env(env_id, min(num_envs, episodes), seed=seed)
+        episode_list = []
+        bar = progress_bar(total=episodes, desc="collect", unit="episode", enabled=progress)
+        for index, episode in enumerate(iter_episodes(env, policy, episodes)):
+            length = episode.shape[0]
+            episode.set("episode", torch.full((length,), index, dtype=torch.long))
+            episode.set("step", torch.arange(length))
+            episode_list.append(episode)
+            bar.update(1)
+        bar.close()
+        env.close()
+        steps = torch.cat(episode_list)
+        buffer = TensorDictReplayBuffer(
+            storage=LazyMemmapStorage(steps.shape[0], scratch_dir=tmp / "storage"),
+            batch_size=256,
+        )
+        for start in range(0, steps.shape[0], _READ_CHUNK):
+            buffer.extend(steps[start:start + _READ_CHUNK])
+        buffer.dumps(tmp)
+        info = {
+            "library_version": __version__,
+            "env_id": env_id,
+            "episodes": episodes,
+            "steps": int(steps.shape[0]),
+            "seed": seed,
+            "obs_dim": int(steps["observation"].shape[-1]),
+            **(metadata or {}),
+        }
+        (tmp / METADATA_FILE).write_text(json.dumps(info, indent=2))
+        if path.exists():
+            shutil.rmtree(path)
+        tmp.rename(path)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return load_trajectories(path)
+
+
+def read_metadata(path: str | Path) -> dict:
+    path = Path(path)
+    try:
+        return json.loads((path / METADATA_FILE).read_text())
+    except (OSError, ValueError):
+        raise UserError(
+            f"trajectory store {path} is missing or corrupted; delete the folder and rerun "
+            "to collect it again"
+        ) from None
+
+
+def load_trajectories(path: str | Path, *, env_id: str | None = None,
+                      expect: dict | None = None) -> TensorDictReplayBuffer:
+    """Memory-map the store at ``path``, checking it was made for ``env_id`` and ``expect``."""
+    path = Path(path)
+    info = read_metadata(path)
+    if env_id is not None and info.get("env_id") != env_id:
+        raise UserError(
+            f"trajectory store {path} holds {info.get('env_id')} data, not {env_id}; "
+            "point data.path at a store for this env or drop it to collect one"
+        )
+    for key, value in (expect or {}).items():
+        if info.get(key) != value:
+            raise UserError(
+                f"trajectory store {path} was made with {key}={info.get(key)!r}, not {value!r}; "
+                "delete it or drop data.path to collect a matching one"
+            )
+    try:
+        buffer = TensorDictReplayBuffer(
+            storage=LazyMemmapStorage(info["steps"], scratch_dir=path / "storage"),
+            batch_size=256,
+        )
+        buffer.loads(path)
+        if len(buffer) != info["steps"]:
+            raise ValueError(f"{len(buffer)} steps stored, {info['steps']} expected")
+    except Exception as error:  # noqa: BLE001 - any unreadable store gets the same advice
+        raise UserError(
+            f"trajectory store {path} is corrupted ({type(error).__name__}: {error}); "
+            "delete the folder and rerun to collect it again"
+        ) from None
+    return buffer
+
+
+def stored_steps(buffer: TensorDictReplayBuffer) -> TensorDictBase:
+    """The buffer's steps as one memory-mapped TensorDict of shape ``[n_steps]``."""
+    return buffer.storage._storage[: len(buffer)]
+
+
+def region_mask(steps: TensorDictBase, region: Region) -> torch.Tensor:
+    """The region's step mask over all stored steps, read in chunks."""
+    observation = steps.get("observation")
+    return torch.cat([
+        region(observation[start:start + _READ_CHUNK])
+        for start in range(0, observation.shape[0], _READ_CHUNK)
+    ])
+
+
+SplitRule = Literal["ours", "no_filter", "random"]
+
+
+@dataclass
+class ForgetRetainSplit:
+    """Which stored steps feed the forget batch and which feed the retain batch.
+
+    ``forget_index`` and ``retain_index`` index the store's steps.
+    ``retain_source`` says where the retain steps come from: ``"retain_trajectories"``
+    (the paper's rule) or ``"out_of_region_steps"`` (the fallback used when the
+    retain trajectories hold less than one batch).
+    """
+
+    forget_index: torch.Tensor
+    retain_index: torch.Tensor
+    forget_trajectories: int
+    retain_trajectories: int
+    total_trajectories: int
+    retain_source: str
+    rule: str
+
+    def summary(self) -> dict:
+        return {
+            "rule": self.rule,
+            "forget_trajectories": self.forget_trajectories,
+            "retain_trajectories": self.retain_trajectories,
+            "total_trajectories": self.total_trajectories,
+            "forget_steps": int(self.forget_index.numel()),
+            "retain_steps": int(self.retain_index.numel()),
+            "retain_source": self.retain_source,
+        }
+
+
+def split_forget_retain(
+    episode: torch.Tensor,
+    in_region: torch.Tensor,
+    *,
+    rule: SplitRule = "ours",
+    min_region_fraction: float = 0.0,
+    min_retain_steps: int = 1,
+    seed: int = 0,
+) -> ForgetRetainSplit:
+    """Split stored steps into the forget and retain sets.
+
+    Args:
+        episode: the trajectory id of each step, ``[n_steps]``.
+        in_region: the region mask of each step, ``[n_steps]``.
+        rule: ``"ours"`` takes the in-region steps of forget trajectories (the
+            paper's step filter); ``"no_filter"`` every step of the forget
+            trajectories; ``"random"`` every step of as many trajectories, drawn
+            at random (seeded) without looking at the region.
+        min_region_fraction: a trajectory is a forget trajectory when more than
+            this fraction of its steps lie in the region; 0 is the paper's rule
+            (at least one step), the authors' code uses 0.3 (CartPole) and 0.25
+            (LunarLander).
+        min_retain_steps: when the retain trajectories hold fewer steps than this
+            (one batch), the retain set is the out-of-region steps of all
+            trajectories instead, and ``retain_source`` says so.
+        seed: the draw of ``"random"``.
+    """
+    if rule not in ("ours", "no_filter", "random"):
+        raise UserError(f"unknown split rule {rule!r}; use ours, no_filter or random")
+    n_traj = int(episode.max()) + 1
+    length = torch.bincount(episode, minlength=n_traj)
+    in_count = torch.bincount(episode, weights=in_region.double(), minlength=n_traj)
+    fraction = in_count / length.clamp_min(1)
+    is_forget_traj = (in_count > 0) & (fraction > min_region_fraction)
+    n_forget = int(is_forget_traj.sum())
+    if n_forget == 0:
+        raise UserError(
+            f"the forget set is empty: none of the {n_traj} stored trajectories enters the "
+            "region (above the proportion threshold), so there is nothing to unlearn; check "
+            "region.expr, or use an agent that visits the region"
+        )
+    if rule == "random":
+        generator = torch.Generator().manual_seed(seed)
+        chosen = torch.randperm(n_traj, generator=generator)[:n_forget]
+        is_forget_traj = torch.zeros(n_traj, dtype=torch.bool)
+        is_forget_traj[chosen] = True
+    step_in_forget_traj = is_forget_traj[episode]
+    if rule == "ours":
+        forget_step = step_in_forget_traj & in_region
+    else:
+        forget_step = step_in_forget_traj
+    retain_step = ~step_in_forget_traj
+    retain_source = "retain_trajectories"
+    if int(retain_step.sum()) < min_retain_steps:
+        # The same fallback for every rule, so that methods differ only in their forget set.
+        retain_step = ~in_region
+        retain_source = "out_of_region_steps"
+        if int(retain_step.sum()) == 0:
+            raise UserError(
+                "there is nothing to retain: every stored step lies in the region; "
+                "check region.expr (the region should be part of the state space, not all of it)"
+            )
+    return ForgetRetainSplit(
+        forget_index=forget_step.nonzero().squeeze(-1),
+        retain_index=retain_step.nonzero().squeeze(-1),
+        forget_trajectories=int(is_forget_traj.sum()),
+        retain_trajectories=n_traj - int(is_forget_traj.sum()),
+        total_trajectories=n_traj,
+        retain_source=retain_source,
+        rule=rule,
+    )

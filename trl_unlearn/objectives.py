@@ -1,0 +1,185 @@
+"""``BehavioralUnlearningLoss``: the paper's objective as a TorchRL ``LossModule``."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import torch
+from tensordict import TensorDict, TensorDictBase, TensorDictParams
+from tensordict.nn import ProbabilisticTensorDictSequential, dispatch
+from tensordict.utils import NestedKey
+from torchrl.objectives import LossModule
+
+__all__ = ["BehavioralUnlearningLoss"]
+
+
+class BehavioralUnlearningLoss(LossModule):
+    r"""Gradient ascent on forget steps, descent on retain steps, anchored to the start.
+
+    .. math::
+
+        \mathcal{L} = -L_\text{policy}(B_f) + \alpha\, L_\text{policy}(B_r)
+                      + \beta\, \lVert\theta - \theta_0\rVert^2
+
+    from *Targeted Behavioral Unlearning for Discrete On-Policy RL* (Takács and
+    Gulyás, 2026). One batch carries both sets: the boolean entry ``forget``
+    marks the steps of :math:`B_f`, the others form :math:`B_r`. :math:`\theta_0`
+    is the actor's parameters when the loss is built.
+
+    Args:
+        actor_network (ProbabilisticTensorDictSequential): the policy, any actor
+            whose ``get_dist`` gives a distribution with ``log_prob`` (discrete or
+            continuous). Its parameters are shared with the caller's module, so
+            the loss can be summed with others (``ClipPPOLoss``) on the same actor.
+
+    Keyword Args:
+        alpha (float): weight of the retain term. Defaults to 1.0.
+        beta (float): weight of the anchor. Defaults to 0.1 (the paper's).
+        policy_loss (str): ``"nll"``, the negative log-likelihood of the stored
+            actions (the form in the authors' public code), or ``"ppo"``, the
+            clipped surrogate of ``ClipPPOLoss`` against the stored log-probs with
+            the ``advantage`` entry (computed by the caller, e.g. with ``GAE`` and
+            the frozen critic). Defaults to ``"nll"``.
+        clip_epsilon (float): the ``ppo`` form's clip. Defaults to 0.2.
+        reduction (str): ``"mean"`` (over each set's steps) or ``"sum"``.
+            Defaults to ``"mean"``.
+
+    Returns a TensorDict whose ``loss_forget``, ``loss_retain`` and ``loss_anchor``
+    are to be summed; ``forget_log_prob``, ``retain_log_prob``, ``anchor_distance``
+    and ``forget_fraction`` are detached diagnostics. Masked positions (see
+    ``loss_mask_key``) are left out of both sets.
+
+    Examples:
+        >>> loss = BehavioralUnlearningLoss(agent.policy, alpha=1.0, beta=0.1)
+        >>> batch["forget"] = in_region & in_forget_trajectory
+        >>> out = loss(batch)
+        >>> total = out["loss_forget"] + out["loss_retain"] + out["loss_anchor"]
+    """
+
+    @dataclass
+    class _AcceptedKeys:
+        """Maintains default values for all configurable tensordict keys.
+
+        Attributes:
+            action (NestedKey): the stored action. Defaults to ``"action"``.
+            sample_log_prob (NestedKey): the log-prob of the stored action under
+                the policy that took it (``ppo`` form). Defaults to ``"action_log_prob"``.
+            advantage (NestedKey): the advantage (``ppo`` form). Defaults to ``"advantage"``.
+            forget (NestedKey): the boolean entry marking forget steps. Defaults to ``"forget"``.
+        """
+
+        action: NestedKey = "action"
+        sample_log_prob: NestedKey = "action_log_prob"
+        advantage: NestedKey = "advantage"
+        forget: NestedKey = "forget"
+
+    tensor_keys: _AcceptedKeys
+    default_keys = _AcceptedKeys
+    out_keys = [
+        "loss_forget",
+        "loss_retain",
+        "loss_anchor",
+        "forget_log_prob",
+        "retain_log_prob",
+        "anchor_distance",
+        "forget_fraction",
+    ]
+
+    actor_network: ProbabilisticTensorDictSequential
+    actor_network_params: TensorDictParams
+    anchor_params: TensorDictParams
+    target_actor_network_params: TensorDictParams | None
+
+    def __init__(
+        self,
+        actor_network: ProbabilisticTensorDictSequential,
+        *,
+        alpha: float = 1.0,
+        beta: float = 0.1,
+        policy_loss: Literal["nll", "ppo"] = "nll",
+        clip_epsilon: float = 0.2,
+        reduction: Literal["mean", "sum"] = "mean",
+    ) -> None:
+        if policy_loss not in ("nll", "ppo"):
+            raise ValueError(f"policy_loss must be 'nll' or 'ppo', got {policy_loss!r}")
+        if reduction not in ("mean", "sum"):
+            raise ValueError(f"reduction must be 'mean' or 'sum', got {reduction!r}")
+        super().__init__()
+        self._in_keys = None
+        self.convert_to_functional(actor_network, "actor_network")
+        # theta_0: buffers, so they follow .to(device) and state_dict, but no gradient.
+        self.anchor_params = TensorDictParams(
+            self.actor_network_params.data.clone(), no_convert=True
+        )
+        self.register_buffer("alpha", torch.tensor(float(alpha)))
+        self.register_buffer("beta", torch.tensor(float(beta)))
+        self.register_buffer("clip_epsilon", torch.tensor(float(clip_epsilon)))
+        self.policy_loss = policy_loss
+        self.reduction = reduction
+
+    _schedulable_buffers = frozenset({"alpha", "beta", "clip_epsilon"})
+
+    def _forward_value_estimator_keys(self, **kwargs) -> None:
+        pass
+
+    @property
+    def in_keys(self) -> list[NestedKey]:
+        if self._in_keys is None:
+            keys = [self.tensor_keys.action, self.tensor_keys.forget, *self.actor_network.in_keys]
+            if self.policy_loss == "ppo":
+                keys += [self.tensor_keys.sample_log_prob, self.tensor_keys.advantage]
+            self._in_keys = list(dict.fromkeys(keys))
+        return self._in_keys
+
+    @in_keys.setter
+    def in_keys(self, values: list[NestedKey]) -> None:
+        self._in_keys = values
+
+    def set_keys(self, **kwargs) -> None:
+        super().set_keys(**kwargs)
+        self._in_keys = None
+
+    def anchor_penalty(self) -> torch.Tensor:
+        r""":math:`\lVert\theta - \theta_0\rVert^2` over the actor's parameters."""
+        current = self.actor_network_params.flatten_keys()
+        anchor = self.anchor_params.flatten_keys()
+        return sum(((current[key] - anchor[key]) ** 2).sum() for key in current.keys())
+
+    def _per_step_policy_loss(self, tensordict: TensorDictBase, log_prob: torch.Tensor) -> torch.Tensor:
+        if self.policy_loss == "nll":
+            return -log_prob
+        advantage = tensordict.get(self.tensor_keys.advantage).reshape(log_prob.shape)
+        log_ratio = log_prob - tensordict.get(self.tensor_keys.sample_log_prob).reshape(log_prob.shape)
+        ratio = log_ratio.exp()
+        clipped = ratio.clamp(1.0 - self.clip_epsilon, 1.0 + self.clip_epsilon)
+        return -torch.minimum(ratio * advantage, clipped * advantage)
+
+    @dispatch
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        tensordict = tensordict.copy()
+        with self.actor_network_params.to_module(self.actor_network):
+            dist = self.actor_network.get_dist(tensordict)
+        log_prob = dist.log_prob(tensordict.get(self.tensor_keys.action))
+        per_step = self._per_step_policy_loss(tensordict, log_prob)
+        forget = tensordict.get(self.tensor_keys.forget).reshape(log_prob.shape).bool()
+
+        loss_forget = -self._reduce_loss(per_step, tensordict, mask=forget)
+        loss_retain = self.alpha * self._reduce_loss(per_step, tensordict, mask=~forget)
+        anchor = self.anchor_penalty()
+        with torch.no_grad():
+            forget_log_prob = log_prob[forget].mean() if forget.any() else log_prob.new_zeros(())
+            retain_log_prob = log_prob[~forget].mean() if (~forget).any() else log_prob.new_zeros(())
+        td_out = TensorDict(
+            {
+                "loss_forget": loss_forget,
+                "loss_retain": loss_retain,
+                "loss_anchor": self.beta * anchor,
+                "forget_log_prob": forget_log_prob,
+                "retain_log_prob": retain_log_prob,
+                "anchor_distance": anchor.detach().sqrt(),
+                "forget_fraction": forget.float().mean(),
+            }
+        )
+        self._clear_weakrefs(tensordict, td_out, "actor_network_params")
+        return td_out

@@ -1,0 +1,289 @@
+"""The run, stage by stage: agent -> trajectories -> unlearning -> evaluation -> outputs.
+
+Each stage reads what the one before wrote (an agent file, a trajectory store, a
+run folder) and every cached artefact is keyed by a fingerprint of the settings
+that decide its content, so a cache is reused only when it matches. The Hydra
+entry point (``__main__``) is a thin layer over :func:`run`.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import logging
+import os
+import platform
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+import torch
+
+from trl_unlearn import __version__
+from trl_unlearn.agents import Agent, atomic_save, fingerprint, load_agent, make_agent, save_agent
+from trl_unlearn.data import (
+    collect_trajectories,
+    load_trajectories,
+    region_mask,
+    split_forget_retain,
+    stored_steps,
+)
+from trl_unlearn.envs import EnvSpec, env_spec, make_env
+from trl_unlearn.errors import UserError
+from trl_unlearn.evaluation import EvalResult, evaluate
+from trl_unlearn.regions import Region
+from trl_unlearn.training import PPOConfig, train_ppo
+from trl_unlearn.unlearning import UnlearningConfig, unlearn
+
+__all__ = [
+    "EvalConfig",
+    "get_agent",
+    "pretrain",
+    "get_trajectories",
+    "run",
+    "SHIPPED_AGENTS",
+    "default_cache_dir",
+]
+
+log = logging.getLogger("trl_unlearn")
+
+SHIPPED_AGENTS = Path(__file__).parent / "pretrained"
+STORED_DATA_METHODS = ("ours", "no_filter", "random")
+CURVE_LOSSES = ("loss_forget", "loss_retain", "loss_anchor")
+
+
+def default_cache_dir() -> Path:
+    return Path(os.environ.get("TRL_UNLEARN_CACHE", "~/.cache/trl_unlearn")).expanduser()
+
+
+@dataclass
+class EvalConfig:
+    """How the agent is evaluated before, during and after unlearning."""
+
+    episodes: int = 100
+    curve_episodes: int = 20
+    every: int = 25
+    mode: str = "sampled"
+    seed: int = 10_000
+
+
+# --- agents -----------------------------------------------------------------
+
+
+def agent_fingerprint(env_id: str, seed: int, ppo: PPOConfig, hidden: int = 64) -> str:
+    return fingerprint({"env_id": env_id, "seed": seed, "ppo": asdict(ppo), "hidden": hidden})
+
+
+def agent_filename(env_id: str, seed: int, ppo: PPOConfig) -> str:
+    return f"{env_id}-seed{seed}-{agent_fingerprint(env_id, seed, ppo)}.pt"
+
+
+def pretrain(env_id: str, ppo: PPOConfig, seed: int, path: Path, *, progress: bool = True,
+             checkpoint_path: Path | None = None) -> Agent:
+    """Train a PPO agent from scratch and save it, with what made it, at ``path``."""
+    spec = env_spec(env_id)
+    torch.manual_seed(seed)
+    agent = make_agent(env_id, spec.obs_dim, spec.n_actions)
+    env = make_env(env_id, ppo.num_envs)
+    result = train_ppo(agent, env, ppo, seed=seed, progress=progress,
+                       checkpoint_path=checkpoint_path, description=f"pretrain {env_id} seed {seed}")
+    env.close()
+    agent.metadata.update(
+        seed=seed,
+        ppo=asdict(ppo),
+        fingerprint=agent_fingerprint(env_id, seed, ppo),
+        env_steps=result.env_steps,
+        gradient_steps=result.gradient_steps,
+        wall_time_s=round(result.wall_time_s, 1),
+        library_version=__version__,
+        torch_version=str(torch.__version__),
+        machine=platform.machine(),
+    )
+    save_agent(agent, path)
+    if checkpoint_path is not None:
+        Path(checkpoint_path).unlink(missing_ok=True)
+    return agent
+
+
+def get_agent(env_id: str, ppo: PPOConfig, seed: int, *, cache_dir: Path, path: str | None = None,
+              progress: bool = True) -> tuple[Agent, Path]:
+    """The agent for (env, seed, PPO settings): given, shipped, cached, or trained now."""
+    spec = env_spec(env_id)
+    if path:
+        return load_agent(path, env_id=env_id, obs_dim=spec.obs_dim, n_actions=spec.n_actions), Path(path)
+    name = agent_filename(env_id, seed, ppo)
+    for candidate in (SHIPPED_AGENTS / name, cache_dir / "agents" / name):
+        if candidate.is_file():
+            return load_agent(candidate, env_id=env_id, obs_dim=spec.obs_dim, n_actions=spec.n_actions), candidate
+    target = cache_dir / "agents" / name
+    log.info("no agent for %s seed %d with these settings: training one (%d frames) into %s",
+             env_id, seed, ppo.total_frames, target)
+    agent = pretrain(env_id, ppo, seed, target, progress=progress,
+                     checkpoint_path=target.with_suffix(".ckpt"))
+    return agent, target
+
+
+# --- trajectories -------------------------------------------------------------
+
+
+def get_trajectories(agent: Agent, *, episodes: int, seed: int, cache_dir: Path,
+                     path: str | None = None, progress: bool = True):
+    """The agent's trajectory store: given, cached, or collected now."""
+    expect = {"agent_fingerprint": agent.metadata.get("fingerprint"), "episodes": episodes, "seed": seed}
+    if path:
+        return load_trajectories(path, env_id=agent.env_id, expect=expect), Path(path)
+    key = fingerprint(expect)
+    target = cache_dir / "trajectories" / f"{agent.env_id}-{key}"
+    if target.is_dir():
+        return load_trajectories(target, env_id=agent.env_id, expect=expect), target
+    log.info("collecting %d episodes of %s into %s", episodes, agent.env_id, target)
+    buffer = collect_trajectories(agent.policy, agent.env_id, target, episodes=episodes, seed=seed,
+                                  metadata={"agent_fingerprint": expect["agent_fingerprint"]},
+                                  progress=progress)
+    return buffer, target
+
+
+# --- evaluation -------------------------------------------------------------
+
+
+def evaluate_both_modes(agent: Agent, env_id: str, region: Region, config: EvalConfig,
+                        seed: int) -> dict[str, EvalResult]:
+    return {
+        mode: evaluate(agent.policy, env_id, region, episodes=config.episodes, seed=seed,
+                       deterministic=mode == "deterministic")
+        for mode in ("sampled", "deterministic")
+    }
+
+
+def _summary(results: dict[str, EvalResult], primary: str) -> dict:
+    out = results[primary].to_dict()
+    out["modes"] = {mode: result.to_dict() for mode, result in results.items()}
+    return out
+
+
+# --- the run ----------------------------------------------------------------
+
+
+def build_region(expr: str, spec: EnvSpec) -> Region:
+    region = Region(expr)
+    region.check_obs_dim(spec.obs_dim, spec.env_id)
+    return region
+
+
+def write_json(data: dict, path: Path) -> None:
+    """Write JSON atomically: a temporary file renamed into place."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(data, indent=2) + "\n")
+    os.replace(tmp, path)
+
+
+def write_curve(rows: list[dict], path: Path) -> None:
+    if not rows:
+        return
+    tmp = path.with_name(f".{path.name}.tmp")
+    with tmp.open("w", newline="") as handle:
+        writer = csv.DictWriter(handle, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    os.replace(tmp, path)
+
+
+def run(
+    *,
+    env_id: str,
+    region_expr: str,
+    method: dict[str, Any],
+    ppo: PPOConfig,
+    base_seed: int,
+    seed: int,
+    output_dir: Path,
+    eval_config: EvalConfig = EvalConfig(),
+    data: dict[str, Any] | None = None,
+    agent_path: str | None = None,
+    cache_dir: Path | None = None,
+    progress: bool = True,
+    on_curve: Callable[[dict], None] | None = None,
+) -> dict:
+    """One unlearning run; writes ``metrics.json``, ``curve.csv`` and the agent to ``output_dir``."""
+    started = time.perf_counter()
+    cache_dir = Path(cache_dir) if cache_dir is not None else default_cache_dir()
+    data = {"episodes": 1000, "seed": 0, "min_region_fraction": 0.0, "path": None, **(data or {})}
+    spec = env_spec(env_id)
+    region = build_region(region_expr, spec)
+    name = method["name"]
+    if name not in STORED_DATA_METHODS:
+        raise UserError(f"unknown method {name!r}; choose one of {', '.join(STORED_DATA_METHODS)}")
+    output_dir = Path(output_dir)
+    output_dir.mkdir(parents=True, exist_ok=True)
+
+    agent, agent_file = get_agent(env_id, ppo, base_seed, cache_dir=cache_dir, path=agent_path,
+                                  progress=progress)
+    buffer, data_dir = get_trajectories(agent, episodes=data["episodes"], seed=data["seed"],
+                                        cache_dir=cache_dir, path=data["path"], progress=progress)
+    steps = stored_steps(buffer)
+    in_region = region_mask(steps, region)
+    config = UnlearningConfig(
+        steps=method["steps"], lr=method["lr"], alpha=method["alpha"], beta=method["beta"],
+        policy_loss=method["policy_loss"], forget_batch_size=method["forget_batch_size"],
+        retain_batch_size=method["retain_batch_size"], seed=seed,
+    )
+    split = split_forget_retain(
+        steps["episode"], in_region, rule=method["split"],
+        min_region_fraction=data["min_region_fraction"],
+        min_retain_steps=config.retain_batch_size, seed=seed,
+    )
+    if split.retain_source != "retain_trajectories":
+        log.warning(
+            "only %d of %d stored trajectories stay out of the region (less than one retain "
+            "batch): the retain batch is drawn from the %d out-of-region steps of all trajectories",
+            split.retain_trajectories, split.total_trajectories, split.retain_index.numel(),
+        )
+    log.info("forget/retain split: %s", split.summary())
+
+    eval_seed = eval_config.seed + seed
+    before = evaluate_both_modes(agent, env_id, region, eval_config, eval_seed)
+    unlearned = agent.clone()
+    curve: list[dict] = []
+
+    def record(step: int, current: Agent, losses: dict) -> None:
+        result = evaluate(current.policy, env_id, region, episodes=eval_config.curve_episodes,
+                          seed=eval_seed, deterministic=eval_config.mode == "deterministic")
+        row = {"step": step, "frf": round(result.frf, 5), "return_mean": round(result.return_mean, 3)}
+        row.update({key: round(losses[key], 6) if key in losses else "" for key in CURVE_LOSSES})
+        curve.append(row)
+        if on_curve is not None:
+            on_curve(row)
+
+    result = unlearn(unlearned, steps, split, config, on_step=record, every=eval_config.every,
+                     progress=progress)
+    after = evaluate_both_modes(unlearned, env_id, region, eval_config, eval_seed)
+
+    primary = eval_config.mode
+    frf_before, frf_after = before[primary].frf, after[primary].frf
+    return_before = before[primary].return_mean
+    metrics = {
+        "env": env_id,
+        "region": region.expr,
+        "method": name,
+        "seed": seed,
+        "base_seed": base_seed,
+        "gradient_steps": result.gradient_steps,
+        "env_steps": 0,
+        "wall_time_s": round(time.perf_counter() - started, 2),
+        "before": _summary(before, primary),
+        "after": _summary(after, primary),
+        "retain_stability": after[primary].return_mean / return_before if return_before else float("nan"),
+        "forget_effectiveness": (frf_before - frf_after) / frf_before if frf_before else float("nan"),
+        "split": split.summary(),
+        "method_config": dict(method),
+        "agent": {"path": str(agent_file), "seed": base_seed,
+                  "fingerprint": agent.metadata.get("fingerprint")},
+        "data": {"path": str(data_dir), **{k: v for k, v in data.items() if k != "path"}},
+        "eval": asdict(eval_config),
+        "versions": {"trl_unlearn": __version__, "torch": str(torch.__version__)},
+    }
+    save_agent(unlearned, output_dir / "agent.pt")
+    write_curve(curve, output_dir / "curve.csv")
+    write_json(metrics, output_dir / "metrics.json")
+    return metrics

@@ -1,0 +1,111 @@
+"""TorchRL transforms that bring a region into data: a step mask and reward shaping.
+
+Both work on a ``TransformedEnv`` and, for ``RegionMask``, appended to a replay
+buffer, where it marks each sampled step as it is read: the stored trajectories
+carry no region, so one store serves any region.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.utils import NestedKey
+from torchrl.data import Composite, Unbounded
+from torchrl.envs import Transform
+
+from trl_unlearn.regions import Region
+
+__all__ = ["RegionMask", "RegionRewardShaping"]
+
+
+class RegionMask(Transform):
+    """Write ``in_region``, True where the observation lies in ``region``.
+
+    Args:
+        region: the region, or its expression.
+        in_key: the observation entry read. Defaults to ``"observation"``.
+        out_key: the boolean entry written. Defaults to ``"in_region"``.
+
+    On an env the mask follows the observation: it is written at reset and into
+    ``"next"`` at each step. On a replay buffer it is computed for the sampled
+    steps' observations.
+
+    Examples:
+        >>> from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+        >>> buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(10))
+        >>> buffer.append_transform(RegionMask("x[0] > 0"))
+    """
+
+    def __init__(self, region: Region | str, in_key: NestedKey = "observation",
+                 out_key: NestedKey = "in_region"):
+        super().__init__(in_keys=[in_key], out_keys=[out_key])
+        self.region = region if isinstance(region, Region) else Region(region)
+
+    def _apply_transform(self, observation: torch.Tensor) -> torch.Tensor:
+        return self.region(observation)
+
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        return self._call(tensordict_reset)
+
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        in_spec = observation_spec[self.in_keys[0]]
+        observation_spec[self.out_keys[0]] = Unbounded(
+            shape=in_spec.shape[:-1], dtype=torch.bool, device=in_spec.device
+        )
+        return observation_spec
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}({self.region.expr!r}, out_key={self.out_keys[0]!r})"
+
+
+class RegionRewardShaping(Transform):
+    """Change the reward of steps that land in ``region``.
+
+    Args:
+        region: the region, or its expression.
+        mode: ``"replace"`` sets the reward to ``penalty`` (what the paper's authors'
+            public code does: a CartPole step in the region then earns -1 instead of
+            +1, so ending the episode early can pay); ``"add"`` adds ``penalty`` to
+            the environment's reward.
+        penalty: the reward (``replace``) or the amount added (``add``). Defaults to -1.
+
+    A step is shaped when the observation it leads to lies in the region. The
+    environment's own reward is kept in ``("next", "env_reward")`` so that the
+    true return stays measurable.
+    """
+
+    def __init__(self, region: Region | str, mode: Literal["replace", "add"] = "replace",
+                 penalty: float = -1.0, observation_key: NestedKey = "observation",
+                 reward_key: NestedKey = "reward"):
+        if mode not in ("replace", "add"):
+            raise ValueError(f"shaping mode must be 'replace' or 'add', got {mode!r}")
+        super().__init__(in_keys=[reward_key], out_keys=[reward_key])
+        self.region = region if isinstance(region, Region) else Region(region)
+        self.mode = mode
+        self.penalty = penalty
+        self.observation_key = observation_key
+
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        reward = next_tensordict.get(self.in_keys[0])
+        next_tensordict.set("env_reward", reward.clone())
+        in_region = self.region(next_tensordict.get(self.observation_key)).reshape(reward.shape)
+        if self.mode == "replace":
+            shaped = torch.where(in_region, torch.full_like(reward, self.penalty), reward)
+        else:
+            shaped = reward + self.penalty * in_region.to(reward.dtype)
+        next_tensordict.set(self.out_keys[0], shaped)
+        return next_tensordict
+
+    def transform_reward_spec(self, reward_spec: Composite) -> Composite:
+        return reward_spec
+
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        reward_spec = self.parent.full_reward_spec[self.in_keys[0]] if self.parent is not None else None
+        if reward_spec is not None:
+            observation_spec["env_reward"] = reward_spec.clone()
+        return observation_spec
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}({self.region.expr!r}, mode={self.mode!r}, penalty={self.penalty})"
