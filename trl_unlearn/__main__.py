@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import logging
+import re
 import sys
 from pathlib import Path
 
 import hydra
 import torch
 from hydra.core.hydra_config import HydraConfig
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 
 from trl_unlearn.errors import UserError
 
@@ -37,5 +38,31 @@ def main(cfg: DictConfig) -> dict | None:
         sys.exit(2)
 
 
-if __name__ == "__main__":
+_REGION_OVERRIDE = re.compile(r"^(\+{0,2}region\.expr=)(.*)$", re.DOTALL)
+
+
+def quote_region_overrides(argv: list[str]) -> list[str]:
+    """Quote ``region.expr=x[0] > 0`` for Hydra's override grammar.
+
+    The shell strips the quotes of ``region.expr='x[0] > 0'``, and Hydra then
+    reads ``[`` and ``|`` as its own syntax. A value the user already quoted for
+    Hydra (``"region.expr='...'"``) is left alone.
+    """
+    quoted = []
+    for arg in argv:
+        match = _REGION_OVERRIDE.match(arg)
+        if match and not match.group(2).startswith(("'", '"')):
+            value = match.group(2).replace("\\", "\\\\").replace("'", "\\'")
+            arg = f"{match.group(1)}'{value}'"
+        quoted.append(arg)
+    return quoted
+
+
+def cli() -> None:
+    """The console entry point: ``python -m trl_unlearn`` and ``trl-unlearn``."""
+    sys.argv = quote_region_overrides(sys.argv)
     main()
+
+
+if __name__ == "__main__":
+    cli()

@@ -26,7 +26,7 @@ from torchrl.modules import ActorValueOperator, ProbabilisticActor, ValueOperato
 from trl_unlearn import __version__
 from trl_unlearn.errors import UserError
 
-__all__ = ["Agent", "make_agent", "save_agent", "load_agent", "fingerprint"]
+__all__ = ["Agent", "fingerprint", "load_agent", "make_agent", "save_agent"]
 
 AGENT_FORMAT = 1
 
@@ -65,9 +65,10 @@ class Agent:
     def env_id(self) -> str:
         return self.metadata["env_id"]
 
-    def clone(self) -> "Agent":
-        copy = make_agent(self.metadata["env_id"], self.obs_dim, self.metadata["n_actions"],
-                          self.metadata["hidden"])
+    def clone(self) -> Agent:
+        copy = make_agent(
+            self.metadata["env_id"], self.obs_dim, self.metadata["n_actions"], self.metadata["hidden"]
+        )
         copy.module.load_state_dict(self.module.state_dict())
         copy.metadata = json.loads(json.dumps(self.metadata))
         return copy
@@ -136,19 +137,22 @@ def save_agent(agent: Agent, path: str | Path) -> Path:
     return path
 
 
-def load_agent(path: str | Path, *, env_id: str | None = None, obs_dim: int | None = None,
-               n_actions: int | None = None) -> Agent:
+def load_agent(
+    path: str | Path, *, env_id: str | None = None, obs_dim: int | None = None, n_actions: int | None = None
+) -> Agent:
     """Load an agent, checking that it was made for the env the caller expects."""
     path = Path(path)
-    rebuild = f"delete it and run `python -m trl_unlearn stage=pretrain` to rebuild it"
+    rebuild = "delete it and run `python -m trl_unlearn stage=pretrain` to rebuild it"
     if not path.is_file():
         raise UserError(f"agent file {path} does not exist; check agent.path or {rebuild.split(' and ')[1]}")
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
         metadata = payload["metadata"]
         state_dict = payload["state_dict"]
-    except Exception as error:  # noqa: BLE001 - any unreadable file gets the same advice
-        raise UserError(f"agent file {path} is corrupted or not an agent ({type(error).__name__}); {rebuild}") from None
+    except Exception as error:
+        raise UserError(
+            f"agent file {path} is corrupted or not an agent ({type(error).__name__}); {rebuild}"
+        ) from None
     if env_id is not None and metadata.get("env_id") != env_id:
         raise UserError(
             f"agent file {path} was trained on {metadata.get('env_id')}, not {env_id}; "
@@ -164,6 +168,8 @@ def load_agent(path: str | Path, *, env_id: str | None = None, obs_dim: int | No
     try:
         agent.module.load_state_dict(state_dict)
     except (RuntimeError, KeyError) as error:
-        raise UserError(f"agent file {path} does not match the network ({error.__class__.__name__}); {rebuild}") from None
+        raise UserError(
+            f"agent file {path} does not match the network ({error.__class__.__name__}); {rebuild}"
+        ) from None
     agent.metadata = metadata
     return agent

@@ -31,18 +31,35 @@ def dispatch(cfg: DictConfig, output_dir: Path) -> dict | None:
     stage = cfg.stage
     if stage == "pretrain":
         target = cache_dir / "agents" / pipeline.agent_filename(cfg.env.id, cfg.seed, ppo)
-        agent = pipeline.pretrain(cfg.env.id, ppo, cfg.seed, target, progress=cfg.progress,
-                                  checkpoint_path=target.with_suffix(".ckpt"))
-        log.info("saved agent %s seed %d (%d frames) to %s", cfg.env.id, cfg.seed,
-                 agent.metadata["env_steps"], target)
+        agent = pipeline.pretrain(
+            cfg.env.id,
+            ppo,
+            cfg.seed,
+            target,
+            progress=cfg.progress,
+            checkpoint_path=target.with_suffix(".ckpt"),
+        )
+        log.info(
+            "saved agent %s seed %d (%d frames) to %s",
+            cfg.env.id,
+            cfg.seed,
+            agent.metadata["env_steps"],
+            target,
+        )
         print(target)
         return None
     if stage == "collect":
-        agent, _ = pipeline.get_agent(cfg.env.id, ppo, cfg.base_seed, cache_dir=cache_dir,
-                                      path=cfg.agent.path, progress=cfg.progress)
-        _, path = pipeline.get_trajectories(agent, episodes=cfg.data.episodes, seed=cfg.data.seed,
-                                            cache_dir=cache_dir, path=cfg.data.path,
-                                            progress=cfg.progress)
+        agent, _ = pipeline.get_agent(
+            cfg.env.id, ppo, cfg.base_seed, cache_dir=cache_dir, path=cfg.agent.path, progress=cfg.progress
+        )
+        _, path = pipeline.get_trajectories(
+            agent,
+            episodes=cfg.data.episodes,
+            seed=cfg.data.seed,
+            cache_dir=cache_dir,
+            path=cfg.data.path,
+            progress=cfg.progress,
+        )
         print(path)
         return None
     if stage != "unlearn":
@@ -76,9 +93,13 @@ def summary(metrics: dict, output_dir: Path) -> str:
     ]
     for mode in ("sampled", "deterministic"):
         b, a = before["modes"][mode], after["modes"][mode]
-        lines.append(f"  FRF {mode:<10}{b['frf']:>11.3f} ±{b['frf_se']:.3f}{a['frf']:>11.3f} ±{a['frf_se']:.3f}")
+        lines.append(
+            f"  FRF {mode:<10}{b['frf']:>11.3f} ±{b['frf_se']:.3f}{a['frf']:>11.3f} ±{a['frf_se']:.3f}"
+        )
         lines.append(f"  return {mode[:5]:<7}{b['return_mean']:>18.1f}{a['return_mean']:>18.1f}")
-    lines.append(f"  retain stability {metrics['retain_stability']:.3f}, "
-                 f"forget effectiveness {metrics['forget_effectiveness']:.3f}")
+    lines.append(
+        f"  retain stability {metrics['retain_stability']:.3f}, "
+        f"forget effectiveness {metrics['forget_effectiveness']:.3f}"
+    )
     lines.append(f"  outputs: {output_dir}")
     return "\n".join(lines)

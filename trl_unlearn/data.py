@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import Literal
 
 import torch
-from tensordict import TensorDict, TensorDictBase
+from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.data import LazyMemmapStorage, TensorDictReplayBuffer
 
@@ -32,11 +32,11 @@ from trl_unlearn.regions import Region
 from trl_unlearn.rollouts import iter_episodes
 
 __all__ = [
+    "ForgetRetainSplit",
     "collect_trajectories",
     "load_trajectories",
-    "ForgetRetainSplit",
-    "split_forget_retain",
     "region_mask",
+    "split_forget_retain",
 ]
 
 METADATA_FILE = "trl_unlearn.json"
@@ -67,7 +67,7 @@ def collect_trajectories(
         env = make_env(env_id, min(num_envs, episodes), seed=seed)
         episode_list = []
         bar = progress_bar(total=episodes, desc="collect", unit="episode", enabled=progress)
-        for index, episode in enumerate(iter_episodes(env, policy, episodes)):
+        for index, episode in enumerate(iter_episodes(env, policy, episodes, seed=seed)):
             length = episode.shape[0]
             episode.set("episode", torch.full((length,), index, dtype=torch.long))
             episode.set("step", torch.arange(length))
@@ -81,7 +81,7 @@ def collect_trajectories(
             batch_size=256,
         )
         for start in range(0, steps.shape[0], _READ_CHUNK):
-            buffer.extend(steps[start:start + _READ_CHUNK])
+            buffer.extend(steps[start : start + _READ_CHUNK])
         buffer.dumps(tmp)
         info = {
             "library_version": __version__,
@@ -113,8 +113,9 @@ def read_metadata(path: str | Path) -> dict:
         ) from None
 
 
-def load_trajectories(path: str | Path, *, env_id: str | None = None,
-                      expect: dict | None = None) -> TensorDictReplayBuffer:
+def load_trajectories(
+    path: str | Path, *, env_id: str | None = None, expect: dict | None = None
+) -> TensorDictReplayBuffer:
     """Memory-map the store at ``path``, checking it was made for ``env_id`` and ``expect``."""
     path = Path(path)
     info = read_metadata(path)
@@ -137,7 +138,7 @@ def load_trajectories(path: str | Path, *, env_id: str | None = None,
         buffer.loads(path)
         if len(buffer) != info["steps"]:
             raise ValueError(f"{len(buffer)} steps stored, {info['steps']} expected")
-    except Exception as error:  # noqa: BLE001 - any unreadable store gets the same advice
+    except Exception as error:
         raise UserError(
             f"trajectory store {path} is corrupted ({type(error).__name__}: {error}); "
             "delete the folder and rerun to collect it again"
@@ -146,17 +147,23 @@ def load_trajectories(path: str | Path, *, env_id: str | None = None,
 
 
 def stored_steps(buffer: TensorDictReplayBuffer) -> TensorDictBase:
-    """The buffer's steps as one memory-mapped TensorDict of shape ``[n_steps]``."""
-    return buffer.storage._storage[: len(buffer)]
+    """The buffer's steps as one memory-mapped TensorDict of shape ``[n_steps]``.
+
+    Indexing it reads only the indexed steps from disk.
+    """
+    storage = buffer.storage._storage
+    return storage if storage.shape[0] == len(buffer) else storage[: len(buffer)]
 
 
 def region_mask(steps: TensorDictBase, region: Region) -> torch.Tensor:
     """The region's step mask over all stored steps, read in chunks."""
     observation = steps.get("observation")
-    return torch.cat([
-        region(observation[start:start + _READ_CHUNK])
-        for start in range(0, observation.shape[0], _READ_CHUNK)
-    ])
+    return torch.cat(
+        [
+            region(observation[start : start + _READ_CHUNK])
+            for start in range(0, observation.shape[0], _READ_CHUNK)
+        ]
+    )
 
 
 SplitRule = Literal["ours", "no_filter", "random"]

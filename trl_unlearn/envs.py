@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cache
 
 import gymnasium as gym
 from gymnasium.vector import AutoresetMode, SyncVectorEnv
@@ -53,7 +53,7 @@ def _make_gym(env_id: str) -> gym.Env:
         ) from None
 
 
-@lru_cache(maxsize=None)
+@cache
 def env_spec(env_id: str) -> EnvSpec:
     """Check that ``env_id`` has a flat Box observation and a Discrete action."""
     env = _make_gym(env_id)
@@ -82,9 +82,7 @@ def make_env(env_id: str, num_envs: int, seed: int | None = None) -> GymWrapper:
     seeded ``seed, seed + 1, ...`` at the first reset.
     """
     env_spec(env_id)  # fail early, with a clear message, on a bad id or space
-    vector_env = SyncVectorEnv(
-        [lambda: gym.make(env_id)] * num_envs, autoreset_mode=AutoresetMode.SAME_STEP
-    )
+    vector_env = SyncVectorEnv([lambda: gym.make(env_id)] * num_envs, autoreset_mode=AutoresetMode.SAME_STEP)
     env = GymWrapper(vector_env, categorical_action_encoding=True)
     if seed is not None:
         env.set_seed(seed)

@@ -21,7 +21,7 @@ from trl_unlearn.envs import make_env
 from trl_unlearn.regions import Region
 from trl_unlearn.rollouts import collect_episodes
 
-__all__ = ["EvalResult", "evaluate", "episode_statistics"]
+__all__ = ["EvalResult", "episode_statistics", "evaluate"]
 
 
 @dataclass
@@ -95,8 +95,14 @@ def evaluate(
     """
     env = make_env(env_id, min(episodes, max_parallel), seed=seed)
     try:
-        steps = collect_episodes(env, policy, episodes, deterministic=deterministic,
-                                 keys=("observation", ("next", "reward"), ("next", "done")))
+        steps = collect_episodes(
+            env,
+            policy,
+            episodes,
+            deterministic=deterministic,
+            seed=seed,
+            keys=("observation", ("next", "reward"), ("next", "done")),
+        )
     finally:
         env.close()
     return episode_statistics(steps, region, "deterministic" if deterministic else "sampled")

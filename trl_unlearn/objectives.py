@@ -109,9 +109,7 @@ class BehavioralUnlearningLoss(LossModule):
         self._in_keys = None
         self.convert_to_functional(actor_network, "actor_network")
         # theta_0: buffers, so they follow .to(device) and state_dict, but no gradient.
-        self.anchor_params = TensorDictParams(
-            self.actor_network_params.data.clone(), no_convert=True
-        )
+        self.anchor_params = TensorDictParams(self.actor_network_params.data.clone(), no_convert=True)
         self.register_buffer("alpha", torch.tensor(float(alpha)))
         self.register_buffer("beta", torch.tensor(float(beta)))
         self.register_buffer("clip_epsilon", torch.tensor(float(clip_epsilon)))

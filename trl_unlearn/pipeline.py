@@ -14,14 +14,16 @@ import logging
 import os
 import platform
 import time
-from dataclasses import asdict, dataclass
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import torch
+from torchrl.envs import TransformedEnv
 
 from trl_unlearn import __version__
-from trl_unlearn.agents import Agent, atomic_save, fingerprint, load_agent, make_agent, save_agent
+from trl_unlearn.agents import Agent, fingerprint, load_agent, make_agent, save_agent
 from trl_unlearn.data import (
     collect_trajectories,
     load_trajectories,
@@ -34,22 +36,22 @@ from trl_unlearn.errors import UserError
 from trl_unlearn.evaluation import EvalResult, evaluate
 from trl_unlearn.regions import Region
 from trl_unlearn.training import PPOConfig, train_ppo
+from trl_unlearn.transforms import RegionRewardShaping
 from trl_unlearn.unlearning import UnlearningConfig, unlearn
 
 __all__ = [
-    "EvalConfig",
-    "get_agent",
-    "pretrain",
-    "get_trajectories",
-    "run",
     "SHIPPED_AGENTS",
+    "EvalConfig",
     "default_cache_dir",
+    "get_agent",
+    "get_trajectories",
+    "pretrain",
+    "run",
 ]
 
 log = logging.getLogger("trl_unlearn")
 
 SHIPPED_AGENTS = Path(__file__).parent / "pretrained"
-STORED_DATA_METHODS = ("ours", "no_filter", "random")
 CURVE_LOSSES = ("loss_forget", "loss_retain", "loss_anchor")
 
 
@@ -79,15 +81,29 @@ def agent_filename(env_id: str, seed: int, ppo: PPOConfig) -> str:
     return f"{env_id}-seed{seed}-{agent_fingerprint(env_id, seed, ppo)}.pt"
 
 
-def pretrain(env_id: str, ppo: PPOConfig, seed: int, path: Path, *, progress: bool = True,
-             checkpoint_path: Path | None = None) -> Agent:
+def pretrain(
+    env_id: str,
+    ppo: PPOConfig,
+    seed: int,
+    path: Path,
+    *,
+    progress: bool = True,
+    checkpoint_path: Path | None = None,
+) -> Agent:
     """Train a PPO agent from scratch and save it, with what made it, at ``path``."""
     spec = env_spec(env_id)
     torch.manual_seed(seed)
     agent = make_agent(env_id, spec.obs_dim, spec.n_actions)
     env = make_env(env_id, ppo.num_envs)
-    result = train_ppo(agent, env, ppo, seed=seed, progress=progress,
-                       checkpoint_path=checkpoint_path, description=f"pretrain {env_id} seed {seed}")
+    result = train_ppo(
+        agent,
+        env,
+        ppo,
+        seed=seed,
+        progress=progress,
+        checkpoint_path=checkpoint_path,
+        description=f"pretrain {env_id} seed {seed}",
+    )
     env.close()
     agent.metadata.update(
         seed=seed,
@@ -106,8 +122,9 @@ def pretrain(env_id: str, ppo: PPOConfig, seed: int, path: Path, *, progress: bo
     return agent
 
 
-def get_agent(env_id: str, ppo: PPOConfig, seed: int, *, cache_dir: Path, path: str | None = None,
-              progress: bool = True) -> tuple[Agent, Path]:
+def get_agent(
+    env_id: str, ppo: PPOConfig, seed: int, *, cache_dir: Path, path: str | None = None, progress: bool = True
+) -> tuple[Agent, Path]:
     """The agent for (env, seed, PPO settings): given, shipped, cached, or trained now."""
     spec = env_spec(env_id)
     if path:
@@ -115,20 +132,29 @@ def get_agent(env_id: str, ppo: PPOConfig, seed: int, *, cache_dir: Path, path: 
     name = agent_filename(env_id, seed, ppo)
     for candidate in (SHIPPED_AGENTS / name, cache_dir / "agents" / name):
         if candidate.is_file():
-            return load_agent(candidate, env_id=env_id, obs_dim=spec.obs_dim, n_actions=spec.n_actions), candidate
+            return load_agent(
+                candidate, env_id=env_id, obs_dim=spec.obs_dim, n_actions=spec.n_actions
+            ), candidate
     target = cache_dir / "agents" / name
-    log.info("no agent for %s seed %d with these settings: training one (%d frames) into %s",
-             env_id, seed, ppo.total_frames, target)
-    agent = pretrain(env_id, ppo, seed, target, progress=progress,
-                     checkpoint_path=target.with_suffix(".ckpt"))
+    log.info(
+        "no agent for %s seed %d with these settings: training one (%d frames) into %s",
+        env_id,
+        seed,
+        ppo.total_frames,
+        target,
+    )
+    agent = pretrain(
+        env_id, ppo, seed, target, progress=progress, checkpoint_path=target.with_suffix(".ckpt")
+    )
     return agent, target
 
 
 # --- trajectories -------------------------------------------------------------
 
 
-def get_trajectories(agent: Agent, *, episodes: int, seed: int, cache_dir: Path,
-                     path: str | None = None, progress: bool = True):
+def get_trajectories(
+    agent: Agent, *, episodes: int, seed: int, cache_dir: Path, path: str | None = None, progress: bool = True
+):
     """The agent's trajectory store: given, cached, or collected now."""
     expect = {"agent_fingerprint": agent.metadata.get("fingerprint"), "episodes": episodes, "seed": seed}
     if path:
@@ -138,20 +164,33 @@ def get_trajectories(agent: Agent, *, episodes: int, seed: int, cache_dir: Path,
     if target.is_dir():
         return load_trajectories(target, env_id=agent.env_id, expect=expect), target
     log.info("collecting %d episodes of %s into %s", episodes, agent.env_id, target)
-    buffer = collect_trajectories(agent.policy, agent.env_id, target, episodes=episodes, seed=seed,
-                                  metadata={"agent_fingerprint": expect["agent_fingerprint"]},
-                                  progress=progress)
+    buffer = collect_trajectories(
+        agent.policy,
+        agent.env_id,
+        target,
+        episodes=episodes,
+        seed=seed,
+        metadata={"agent_fingerprint": expect["agent_fingerprint"]},
+        progress=progress,
+    )
     return buffer, target
 
 
 # --- evaluation -------------------------------------------------------------
 
 
-def evaluate_both_modes(agent: Agent, env_id: str, region: Region, config: EvalConfig,
-                        seed: int) -> dict[str, EvalResult]:
+def evaluate_both_modes(
+    agent: Agent, env_id: str, region: Region, config: EvalConfig, seed: int
+) -> dict[str, EvalResult]:
     return {
-        mode: evaluate(agent.policy, env_id, region, episodes=config.episodes, seed=seed,
-                       deterministic=mode == "deterministic")
+        mode: evaluate(
+            agent.policy,
+            env_id,
+            region,
+            episodes=config.episodes,
+            seed=seed,
+            deterministic=mode == "deterministic",
+        )
         for mode in ("sampled", "deterministic")
     }
 
@@ -203,61 +242,56 @@ def run(
     agent_path: str | None = None,
     cache_dir: Path | None = None,
     progress: bool = True,
-    on_curve: Callable[[dict], None] | None = None,
 ) -> dict:
-    """One unlearning run; writes ``metrics.json``, ``curve.csv`` and the agent to ``output_dir``."""
+    """One run of ``method``; writes ``metrics.json``, ``curve.csv`` and the agent to ``output_dir``.
+
+    ``method`` is the method's settings (``conf/method/*.yaml``): ``name`` picks
+    one of :data:`METHODS`. ``metrics.json`` is written last, so a run folder
+    with one is a finished run.
+    """
     started = time.perf_counter()
     cache_dir = Path(cache_dir) if cache_dir is not None else default_cache_dir()
     data = {"episodes": 1000, "seed": 0, "min_region_fraction": 0.0, "path": None, **(data or {})}
     spec = env_spec(env_id)
     region = build_region(region_expr, spec)
     name = method["name"]
-    if name not in STORED_DATA_METHODS:
-        raise UserError(f"unknown method {name!r}; choose one of {', '.join(STORED_DATA_METHODS)}")
+    if name not in METHODS:
+        raise UserError(f"unknown method {name!r}; use method= one of {', '.join(METHODS)}")
     output_dir = Path(output_dir)
     output_dir.mkdir(parents=True, exist_ok=True)
 
-    agent, agent_file = get_agent(env_id, ppo, base_seed, cache_dir=cache_dir, path=agent_path,
-                                  progress=progress)
-    buffer, data_dir = get_trajectories(agent, episodes=data["episodes"], seed=data["seed"],
-                                        cache_dir=cache_dir, path=data["path"], progress=progress)
-    steps = stored_steps(buffer)
-    in_region = region_mask(steps, region)
-    config = UnlearningConfig(
-        steps=method["steps"], lr=method["lr"], alpha=method["alpha"], beta=method["beta"],
-        policy_loss=method["policy_loss"], forget_batch_size=method["forget_batch_size"],
-        retain_batch_size=method["retain_batch_size"], seed=seed,
+    agent, agent_file = get_agent(
+        env_id, ppo, base_seed, cache_dir=cache_dir, path=agent_path, progress=progress
     )
-    split = split_forget_retain(
-        steps["episode"], in_region, rule=method["split"],
-        min_region_fraction=data["min_region_fraction"],
-        min_retain_steps=config.retain_batch_size, seed=seed,
-    )
-    if split.retain_source != "retain_trajectories":
-        log.warning(
-            "only %d of %d stored trajectories stay out of the region (less than one retain "
-            "batch): the retain batch is drawn from the %d out-of-region steps of all trajectories",
-            split.retain_trajectories, split.total_trajectories, split.retain_index.numel(),
-        )
-    log.info("forget/retain split: %s", split.summary())
-
     eval_seed = eval_config.seed + seed
     before = evaluate_both_modes(agent, env_id, region, eval_config, eval_seed)
-    unlearned = agent.clone()
-    curve: list[dict] = []
 
-    def record(step: int, current: Agent, losses: dict) -> None:
-        result = evaluate(current.policy, env_id, region, episodes=eval_config.curve_episodes,
-                          seed=eval_seed, deterministic=eval_config.mode == "deterministic")
-        row = {"step": step, "frf": round(result.frf, 5), "return_mean": round(result.return_mean, 3)}
-        row.update({key: round(losses[key], 6) if key in losses else "" for key in CURVE_LOSSES})
-        curve.append(row)
-        if on_curve is not None:
-            on_curve(row)
+    def curve_point(current: Agent) -> dict:
+        result = evaluate(
+            current.policy,
+            env_id,
+            region,
+            episodes=eval_config.curve_episodes,
+            seed=eval_seed,
+            deterministic=eval_config.mode == "deterministic",
+        )
+        return {"frf": round(result.frf, 5), "return_mean": round(result.return_mean, 3)}
 
-    result = unlearn(unlearned, steps, split, config, on_step=record, every=eval_config.every,
-                     progress=progress)
-    after = evaluate_both_modes(unlearned, env_id, region, eval_config, eval_seed)
+    context = MethodContext(
+        agent=agent,
+        env_id=env_id,
+        region=region,
+        method=method,
+        ppo=ppo,
+        seed=seed,
+        data=data,
+        cache_dir=cache_dir,
+        eval_config=eval_config,
+        curve_point=curve_point,
+        progress=progress,
+    )
+    outcome = METHODS[name](context)
+    after = evaluate_both_modes(outcome.agent, env_id, region, eval_config, eval_seed)
 
     primary = eval_config.mode
     frf_before, frf_after = before[primary].frf, after[primary].frf
@@ -268,22 +302,144 @@ def run(
         "method": name,
         "seed": seed,
         "base_seed": base_seed,
-        "gradient_steps": result.gradient_steps,
-        "env_steps": 0,
+        "gradient_steps": outcome.gradient_steps,
+        "env_steps": outcome.env_steps,
         "wall_time_s": round(time.perf_counter() - started, 2),
         "before": _summary(before, primary),
         "after": _summary(after, primary),
         "retain_stability": after[primary].return_mean / return_before if return_before else float("nan"),
         "forget_effectiveness": (frf_before - frf_after) / frf_before if frf_before else float("nan"),
-        "split": split.summary(),
+        **outcome.extra,
         "method_config": dict(method),
-        "agent": {"path": str(agent_file), "seed": base_seed,
-                  "fingerprint": agent.metadata.get("fingerprint")},
-        "data": {"path": str(data_dir), **{k: v for k, v in data.items() if k != "path"}},
+        "agent": {
+            "path": str(agent_file),
+            "seed": base_seed,
+            "fingerprint": agent.metadata.get("fingerprint"),
+        },
         "eval": asdict(eval_config),
         "versions": {"trl_unlearn": __version__, "torch": str(torch.__version__)},
     }
-    save_agent(unlearned, output_dir / "agent.pt")
-    write_curve(curve, output_dir / "curve.csv")
+    save_agent(outcome.agent, output_dir / "agent.pt")
+    write_curve(outcome.curve, output_dir / "curve.csv")
     write_json(metrics, output_dir / "metrics.json")
     return metrics
+
+
+# --- the methods --------------------------------------------------------------
+
+
+@dataclass
+class MethodContext:
+    agent: Agent
+    env_id: str
+    region: Region
+    method: dict[str, Any]
+    ppo: PPOConfig
+    seed: int
+    data: dict[str, Any]
+    cache_dir: Path
+    eval_config: EvalConfig
+    curve_point: Callable[[Agent], dict]
+    progress: bool
+
+
+@dataclass
+class MethodOutcome:
+    agent: Agent
+    gradient_steps: int
+    env_steps: int
+    curve: list[dict]
+    extra: dict = field(default_factory=dict)
+
+
+def stored_data_method(ctx: MethodContext) -> MethodOutcome:
+    """ours, no_filter, random: unlearning on the stored trajectories, no env step."""
+    method, data = ctx.method, ctx.data
+    buffer, data_dir = get_trajectories(
+        ctx.agent,
+        episodes=data["episodes"],
+        seed=data["seed"],
+        cache_dir=ctx.cache_dir,
+        path=data["path"],
+        progress=ctx.progress,
+    )
+    steps = stored_steps(buffer)
+    config = UnlearningConfig(
+        steps=method["steps"],
+        lr=method["lr"],
+        alpha=method["alpha"],
+        beta=method["beta"],
+        policy_loss=method["policy_loss"],
+        forget_batch_size=method["forget_batch_size"],
+        retain_batch_size=method["retain_batch_size"],
+        seed=ctx.seed,
+    )
+    split = split_forget_retain(
+        steps["episode"],
+        region_mask(steps, ctx.region),
+        rule=method["split"],
+        min_region_fraction=data["min_region_fraction"],
+        min_retain_steps=config.retain_batch_size,
+        seed=ctx.seed,
+    )
+    if split.retain_source != "retain_trajectories":
+        log.warning(
+            "only %d of %d stored trajectories stay out of the region (less than one retain "
+            "batch): the retain batch is drawn from the %d out-of-region steps of all trajectories",
+            split.retain_trajectories,
+            split.total_trajectories,
+            split.retain_index.numel(),
+        )
+    log.info("forget/retain split: %s", split.summary())
+    unlearned = ctx.agent.clone()
+    curve: list[dict] = []
+
+    def record(step: int, current: Agent, losses: dict) -> None:
+        row = {"step": step, **ctx.curve_point(current)}
+        row.update({key: round(losses[key], 6) if key in losses else "" for key in CURVE_LOSSES})
+        curve.append(row)
+
+    result = unlearn(
+        unlearned, steps, split, config, on_step=record, every=ctx.eval_config.every, progress=ctx.progress
+    )
+    extra = {
+        "split": split.summary(),
+        "data": {"path": str(data_dir), **{k: v for k, v in data.items() if k != "path"}},
+    }
+    return MethodOutcome(unlearned, result.gradient_steps, 0, curve, extra)
+
+
+def env_method(ctx: MethodContext) -> MethodOutcome:
+    """finetune (from the agent) and retrain (from scratch): PPO on the region-shaped reward."""
+    method = ctx.method
+    if method["name"] == "finetune":
+        agent = ctx.agent.clone()
+    else:
+        spec = env_spec(ctx.env_id)
+        torch.manual_seed(ctx.seed)
+        agent = make_agent(ctx.env_id, spec.obs_dim, spec.n_actions)
+    ppo = replace(ctx.ppo, total_frames=int(method["env_steps"]))
+    shaping = RegionRewardShaping(ctx.region, mode=method["shaping"], penalty=method["penalty"])
+    env = TransformedEnv(make_env(ctx.env_id, ppo.num_envs), shaping)
+    every = int(method["eval_every_frames"])
+    curve = [{"frames": 0, **ctx.curve_point(agent)}]
+
+    def record(frames: int, current: Agent) -> None:
+        if frames // every > curve[-1]["frames"] // every or frames >= ppo.total_frames:
+            curve.append({"frames": frames, **ctx.curve_point(current)})
+
+    result = train_ppo(
+        agent, env, ppo, seed=ctx.seed, on_batch=record, progress=ctx.progress, description=method["name"]
+    )
+    env.close()
+    extra = {"shaping": {"mode": method["shaping"], "penalty": method["penalty"]}}
+    return MethodOutcome(agent, result.gradient_steps, result.env_steps, curve, extra)
+
+
+METHODS: dict[str, Callable[[MethodContext], MethodOutcome]] = {
+    "ours": stored_data_method,
+    "no_filter": stored_data_method,
+    "random": stored_data_method,
+    "finetune": env_method,
+    "retrain": env_method,
+}

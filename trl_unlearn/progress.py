@@ -15,10 +15,14 @@ __all__ = ["progress_bar"]
 
 
 def progress_bar(*, total: int, desc: str, unit: str, enabled: bool = True, initial: int = 0) -> tqdm:
-    disabled = (
-        not enabled
-        or os.environ.get("TRL_UNLEARN_PROGRESS", "1") == "0"
-        or not sys.stderr.isatty()
+    disabled = not enabled or os.environ.get("TRL_UNLEARN_PROGRESS", "1") == "0" or not sys.stderr.isatty()
+    return tqdm(
+        total=total,
+        initial=initial,
+        desc=desc,
+        unit=unit,
+        unit_scale=True,
+        disable=disabled,
+        leave=False,
+        dynamic_ncols=True,
     )
-    return tqdm(total=total, initial=initial, desc=desc, unit=unit, unit_scale=True,
-                disable=disabled, leave=False, dynamic_ncols=True)

@@ -15,8 +15,8 @@ them. The parser is a hand-written recursive descent: nothing is passed to
 from __future__ import annotations
 
 import re
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import torch
 
@@ -65,8 +65,7 @@ def _tokenize(expr: str) -> list[_Token]:
         if match is None or match.end() == position:
             column = position + len(expr[position:]) - len(expr[position:].lstrip())
             raise RegionSyntaxError(
-                f"region expression {expr!r}: unexpected {expr[column]!r} at column "
-                f"{column + 1}; {_EXAMPLE}"
+                f"region expression {expr!r}: unexpected {expr[column]!r} at column {column + 1}; {_EXAMPLE}"
             )
         kind = match.lastgroup
         text = match.group(kind).strip()

@@ -9,7 +9,7 @@ dropped.
 
 from __future__ import annotations
 
-from typing import Iterator
+from collections.abc import Iterator
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -44,14 +44,23 @@ def iter_episodes(
     deterministic: bool = False,
     keys: tuple = STEP_KEYS,
     chunk_steps: int = 256,
-    on_episode=None,
+    seed: int | None = None,
 ) -> Iterator[TensorDictBase]:
     """Yield ``n_episodes`` complete episodes, each a TensorDict of shape ``[T]``.
 
     ``env`` is batched (``[num_envs]``) and auto-resets; it should be seeded by
     the caller. Episodes come in a deterministic order for a given seed. Actions
-    are sampled from the policy, or its mode with ``deterministic=True``.
+    are sampled from the policy, or its mode with ``deterministic=True``; with
+    ``seed`` the samples come from a private generator state, so the caller's
+    random stream is left as it was.
     """
+    with torch.random.fork_rng():
+        if seed is not None:
+            torch.manual_seed(seed)
+        yield from _iter_episodes(env, policy, n_episodes, deterministic, keys, chunk_steps)
+
+
+def _iter_episodes(env, policy, n_episodes, deterministic, keys, chunk_steps):
     num_envs = env.batch_size[0]
     quota = _quotas(n_episodes, num_envs)
     finished = torch.zeros(num_envs, dtype=torch.long)
@@ -78,10 +87,7 @@ def iter_episodes(
                     pieces = pending[e] + [chunk[e, start:end]]
                     pending[e] = []
                     finished[e] += 1
-                    episode = torch.cat(pieces) if len(pieces) > 1 else pieces[0]
-                    if on_episode is not None:
-                        on_episode()
-                    yield episode
+                    yield torch.cat(pieces) if len(pieces) > 1 else pieces[0]
                     start = end
                 if finished[e] < quota[e] and start < chunk_steps:
                     pending[e].append(chunk[e, start:])

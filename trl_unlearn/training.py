@@ -10,21 +10,21 @@ update is where PPO spends its time on a CPU (see ``benchmarks/RESULTS.md``).
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Callable
 
 import torch
 from tensordict import TensorDictBase
 from torchrl.collectors import Collector
-from torchrl.envs import EnvBase, TransformedEnv
+from torchrl.envs import EnvBase
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
 from trl_unlearn.agents import Agent, atomic_save
 from trl_unlearn.progress import progress_bar
 
-__all__ = ["PPOConfig", "train_ppo", "TrainingResult"]
+__all__ = ["PPOConfig", "TrainingResult", "train_ppo"]
 
 
 @dataclass
@@ -119,8 +119,9 @@ def train_ppo(
         auto_register_policy_transforms=False,
     )
     last_checkpoint = frames_done
-    bar = progress_bar(total=config.total_frames, initial=frames_done, unit="frame",
-                       desc=description, enabled=progress)
+    bar = progress_bar(
+        total=config.total_frames, initial=frames_done, unit="frame", desc=description, enabled=progress
+    )
     try:
         for batch in collector:
             frames_done += batch.numel()
@@ -141,8 +142,13 @@ def train_ppo(
 _PPO_KEYS = ("observation", "action", "action_log_prob", "advantage", "value_target")
 
 
-def _update(batch: TensorDictBase, loss_module: ClipPPOLoss, advantage_module: GAE,
-            optimizer: torch.optim.Optimizer, config: PPOConfig) -> int:
+def _update(
+    batch: TensorDictBase,
+    loss_module: ClipPPOLoss,
+    advantage_module: GAE,
+    optimizer: torch.optim.Optimizer,
+    config: PPOConfig,
+) -> int:
     with torch.no_grad():
         advantage_module(batch)
     # Only the entries ClipPPOLoss reads: indexing fewer tensors per minibatch.
@@ -153,7 +159,7 @@ def _update(batch: TensorDictBase, loss_module: ClipPPOLoss, advantage_module: G
     for _ in range(config.epochs):
         permutation = torch.randperm(n)
         for start in range(0, n, config.minibatch_size):
-            minibatch = flat[permutation[start:start + config.minibatch_size]]
+            minibatch = flat[permutation[start : start + config.minibatch_size]]
             losses = loss_module(minibatch)
             loss = losses["loss_objective"] + losses["loss_critic"] + losses["loss_entropy"]
             optimizer.zero_grad(set_to_none=True)
@@ -164,8 +170,15 @@ def _update(batch: TensorDictBase, loss_module: ClipPPOLoss, advantage_module: G
     return steps
 
 
-def _save_checkpoint(path: Path, agent: Agent, optimizer: torch.optim.Optimizer, config: PPOConfig,
-                     seed: int, frames: int, gradient_steps: int) -> None:
+def _save_checkpoint(
+    path: Path,
+    agent: Agent,
+    optimizer: torch.optim.Optimizer,
+    config: PPOConfig,
+    seed: int,
+    frames: int,
+    gradient_steps: int,
+) -> None:
     atomic_save(
         {
             "config": asdict(config),

@@ -38,8 +38,9 @@ class RegionMask(Transform):
         >>> buffer.append_transform(RegionMask("x[0] > 0"))
     """
 
-    def __init__(self, region: Region | str, in_key: NestedKey = "observation",
-                 out_key: NestedKey = "in_region"):
+    def __init__(
+        self, region: Region | str, in_key: NestedKey = "observation", out_key: NestedKey = "in_region"
+    ):
         super().__init__(in_keys=[in_key], out_keys=[out_key])
         self.region = region if isinstance(region, Region) else Region(region)
 
@@ -76,9 +77,14 @@ class RegionRewardShaping(Transform):
     true return stays measurable.
     """
 
-    def __init__(self, region: Region | str, mode: Literal["replace", "add"] = "replace",
-                 penalty: float = -1.0, observation_key: NestedKey = "observation",
-                 reward_key: NestedKey = "reward"):
+    def __init__(
+        self,
+        region: Region | str,
+        mode: Literal["replace", "add"] = "replace",
+        penalty: float = -1.0,
+        observation_key: NestedKey = "observation",
+        reward_key: NestedKey = "reward",
+    ):
         if mode not in ("replace", "add"):
             raise ValueError(f"shaping mode must be 'replace' or 'add', got {mode!r}")
         super().__init__(in_keys=[reward_key], out_keys=[reward_key])

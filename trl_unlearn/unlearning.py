@@ -9,10 +9,10 @@ environment is stepped.
 
 from __future__ import annotations
 
-import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable, Literal
+from typing import Literal
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -24,7 +24,7 @@ from trl_unlearn.errors import UserError
 from trl_unlearn.objectives import BehavioralUnlearningLoss
 from trl_unlearn.progress import progress_bar
 
-__all__ = ["UnlearningConfig", "UnlearningResult", "unlearn", "compute_advantages"]
+__all__ = ["UnlearningConfig", "UnlearningResult", "compute_advantages", "unlearn"]
 
 _BATCH_KEYS = ("observation", "action", "action_log_prob")
 
@@ -56,8 +56,9 @@ class NonFiniteError(UserError):
 
 
 @torch.no_grad()
-def compute_advantages(agent: Agent, steps: TensorDictBase, *, gamma: float, lmbda: float,
-                       chunk: int = 65_536) -> torch.Tensor:
+def compute_advantages(
+    agent: Agent, steps: TensorDictBase, *, gamma: float, lmbda: float, chunk: int = 65_536
+) -> torch.Tensor:
     """GAE advantages of every stored step under the agent's (frozen) critic.
 
     The store is flat, episode after episode; chunks are cut at episode ends so
@@ -70,10 +71,17 @@ def compute_advantages(agent: Agent, steps: TensorDictBase, *, gamma: float, lmb
     start = 0
     while start < done.shape[0]:
         stop = next((end for end in ends if end - start >= chunk), done.shape[0])
-        piece = steps[start:stop].select(
-            "observation", ("next", "observation"), ("next", "reward"), ("next", "done"),
-            ("next", "terminated"),
-        ).to_tensordict()
+        piece = (
+            steps[start:stop]
+            .select(
+                "observation",
+                ("next", "observation"),
+                ("next", "reward"),
+                ("next", "done"),
+                ("next", "terminated"),
+            )
+            .to_tensordict()
+        )
         estimator(piece)
         advantages[start:stop] = piece["advantage"].reshape(-1)
         start = stop
@@ -113,8 +121,12 @@ def unlearn(
     start = time.perf_counter()
     bar = progress_bar(total=config.steps, desc="unlearn", unit="step", enabled=progress)
     for step in range(1, config.steps + 1):
-        forget_index = split.forget_index[torch.randint(split.forget_index.numel(), (n_forget,), generator=generator)]
-        retain_index = split.retain_index[torch.randint(split.retain_index.numel(), (n_retain,), generator=generator)]
+        forget_index = split.forget_index[
+            torch.randint(split.forget_index.numel(), (n_forget,), generator=generator)
+        ]
+        retain_index = split.retain_index[
+            torch.randint(split.retain_index.numel(), (n_retain,), generator=generator)
+        ]
         index = torch.cat([forget_index, retain_index])
         batch = TensorDict({key: steps.get(key)[index] for key in keys}, batch_size=[index.numel()])
         batch.set("forget", forget_flag)

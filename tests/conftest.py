@@ -1,0 +1,66 @@
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+ROOT = Path(__file__).resolve().parent.parent
+os.environ.setdefault("TRL_UNLEARN_PROGRESS", "0")
+torch.set_num_threads(1)
+
+# Budgets small enough for a test, large enough to exercise every stage.
+TINY = [
+    "agent.total_frames=2048",
+    "data.episodes=12",
+    "eval.episodes=4",
+    "eval.curve_episodes=2",
+    "method.steps=10",
+    "eval.every=5",
+    "progress=false",
+]
+
+
+def run_cli(
+    *overrides: str,
+    cache: Path,
+    cwd: Path,
+    check: bool = True,
+    module: str = "trl_unlearn",
+    timeout: int = 300,
+) -> subprocess.CompletedProcess:
+    """Run ``python -m trl_unlearn`` in a subprocess, as a user would."""
+    env = {**os.environ, "TRL_UNLEARN_CACHE": str(cache), "PYTHONPATH": str(ROOT), "HYDRA_FULL_ERROR": "0"}
+    result = subprocess.run(
+        [sys.executable, "-m", module, *overrides],
+        cwd=cwd,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+    if check and result.returncode != 0:
+        raise AssertionError(f"exit {result.returncode}\nstdout:\n{result.stdout}\nstderr:\n{result.stderr}")
+    return result
+
+
+@pytest.fixture(scope="session")
+def cache_dir(tmp_path_factory) -> Path:
+    """One cache shared by the session's CLI tests, so the tiny agent is trained once."""
+    return tmp_path_factory.mktemp("cache")
+
+
+@pytest.fixture(scope="session")
+def tiny_agent():
+    """A CartPole agent after one PPO batch: cheap, and not a uniform policy."""
+    from trl_unlearn.agents import make_agent
+    from trl_unlearn.envs import make_env
+    from trl_unlearn.training import PPOConfig, train_ppo
+
+    agent = make_agent("CartPole-v1", 4, 2)
+    env = make_env("CartPole-v1", 4)
+    train_ppo(agent, env, PPOConfig(total_frames=2048, epochs=2), seed=0, progress=False)
+    env.close()
+    agent.metadata.update(seed=0, fingerprint="tiny")
+    return agent

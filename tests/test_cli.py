@@ -1,0 +1,118 @@
+"""The command line end to end, in subprocesses, on small budgets."""
+
+import json
+
+import pytest
+
+from tests.conftest import TINY, run_cli
+
+pytestmark = pytest.mark.slow
+
+
+def read_metrics(root):
+    found = sorted(root.rglob("metrics.json"))
+    return [json.loads(path.read_text()) for path in found]
+
+
+def test_default_run_writes_every_output(cache_dir, tmp_path):
+    result = run_cli(*TINY, "hydra.run.dir=run", cache=cache_dir, cwd=tmp_path)
+    run = tmp_path / "run"
+    for name in ("metrics.json", "curve.csv", "agent.pt", "config.yaml"):
+        assert (run / name).is_file(), name
+    metrics = json.loads((run / "metrics.json").read_text())
+    for key in (
+        "env",
+        "method",
+        "seed",
+        "gradient_steps",
+        "env_steps",
+        "wall_time_s",
+        "before",
+        "after",
+        "retain_stability",
+        "forget_effectiveness",
+    ):
+        assert key in metrics
+    for key in ("return_mean", "return_std", "frf", "obs_mean", "episodes"):
+        assert key in metrics["before"] and key in metrics["after"]
+    assert metrics["env"] == "CartPole-v1" and metrics["method"] == "ours" and metrics["seed"] == 42
+    assert metrics["gradient_steps"] == 10 and metrics["env_steps"] == 0
+    assert metrics["before"]["episodes"] == 4
+    curve = (run / "curve.csv").read_text().splitlines()
+    assert curve[0].startswith("step,frf,return_mean")
+    assert [line.split(",")[0] for line in curve[1:]] == ["0", "5", "10"]
+    assert "FRF sampled" in result.stdout and "outputs:" in result.stdout
+
+
+def test_overrides_reach_the_run(cache_dir, tmp_path):
+    run_cli(
+        *TINY,
+        "hydra.run.dir=run",
+        "method.steps=4",
+        "method.lr=1e-3",
+        "method.alpha=0.25",
+        "method.beta=0.5",
+        "eval.episodes=3",
+        "seed=7",
+        "region.expr=x[0] < 0",
+        cache=cache_dir,
+        cwd=tmp_path,
+    )
+    metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    assert metrics["gradient_steps"] == 4 and metrics["seed"] == 7
+    assert metrics["region"] == "x[0] < 0"
+    assert metrics["method_config"]["lr"] == 1e-3 and metrics["method_config"]["alpha"] == 0.25
+    assert metrics["method_config"]["beta"] == 0.5
+    assert metrics["after"]["episodes"] == 3
+
+
+def test_any_gymnasium_env_by_id(cache_dir, tmp_path):
+    run_cli(
+        *TINY,
+        "hydra.run.dir=run",
+        "env.id=Acrobot-v1",
+        "region.expr=x[0] > 0.5",
+        cache=cache_dir,
+        cwd=tmp_path,
+    )
+    assert json.loads((tmp_path / "run" / "metrics.json").read_text())["env"] == "Acrobot-v1"
+
+
+def test_two_seed_multirun(cache_dir, tmp_path):
+    run_cli("-m", *TINY, "seed=1,2", "hydra.sweep.dir=sweep", cache=cache_dir, cwd=tmp_path)
+    metrics = read_metrics(tmp_path / "sweep")
+    assert sorted(m["seed"] for m in metrics) == [1, 2]
+
+
+def test_pretrain_stage_saves_an_agent(cache_dir, tmp_path):
+    result = run_cli(
+        "stage=pretrain",
+        "seed=5",
+        "agent.total_frames=2048",
+        "progress=false",
+        "hydra.run.dir=run",
+        cache=cache_dir,
+        cwd=tmp_path,
+    )
+    path = result.stdout.strip().splitlines()[-1]
+    assert path.endswith(".pt") and "seed5" in path
+
+
+@pytest.mark.parametrize(
+    ("overrides", "message"),
+    [
+        (["region.expr=|x[9]| > 0.2"], "reads x[9] but CartPole-v1 has 4-dimensional"),
+        (["region.expr=x[0] >> 0"], "region expression 'x[0] >> 0'"),
+        (["env.id=NoSuchEnv-v0"], "unknown Gymnasium environment id 'NoSuchEnv-v0'"),
+        (["region.expr=x[0] > 100"], "the forget set is empty"),
+        (["region.expr=x[0] > -100"], "nothing to retain"),
+        (["stage=fly"], "unknown stage 'fly'"),
+    ],
+)
+def test_bad_input_gets_one_clear_line_and_a_nonzero_exit(cache_dir, tmp_path, overrides, message):
+    result = run_cli(*TINY, "hydra.run.dir=run", *overrides, cache=cache_dir, cwd=tmp_path, check=False)
+    assert result.returncode == 2
+    errors = [line for line in result.stderr.splitlines() if line.startswith("error:")]
+    assert len(errors) == 1 and message in errors[0], result.stderr
+    assert "Traceback" not in result.stderr
+    assert not (tmp_path / "run" / "metrics.json").exists()
