@@ -29,10 +29,4 @@ hydra:
     dir: outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}_${method.name}_${env.name}
   sweep:
     dir: multirun/${now:%Y-%m-%d}/${now:%H-%M-%S}
-    subdir: ${hydra.job.num}_${hydra.job.override_dirname}
-  job:
-    config:
-      override_dirname:
-        kv_sep: "="
-        item_sep: ","
-        exclude_keys: [hydra/launcher]
+    subdir: ${hydra.job.num}_${method.name}_seed${seed}

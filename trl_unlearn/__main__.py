@@ -10,6 +10,7 @@ from pathlib import Path
 import hydra
 import torch
 from hydra.core.hydra_config import HydraConfig
+from hydra.types import RunMode
 from omegaconf import DictConfig
 
 from trl_unlearn.errors import UserError
@@ -21,20 +22,24 @@ _PACKAGE_DIR = Path(__file__).resolve().parent
 CONFIG_DIR = _PACKAGE_DIR / "conf" if (_PACKAGE_DIR / "conf").is_dir() else _PACKAGE_DIR.parent / "conf"
 
 
-def _main(cfg: DictConfig) -> dict | None:
-    from trl_unlearn import cli
-
-    return cli.dispatch(cfg, Path(HydraConfig.get().runtime.output_dir))
-
-
 @hydra.main(config_path=str(CONFIG_DIR), config_name="config", version_base="1.3")
 def main(cfg: DictConfig) -> dict | None:
+    # One thread is as fast or faster for these small networks on 2 cores, and
+    # lets parallel sweep jobs share the machine.
     torch.set_num_threads(1)
+    from trl_unlearn import cli
+
+    hydra_config = HydraConfig.get()
+    output_dir = Path(hydra_config.runtime.output_dir)
     try:
-        return _main(cfg)
+        return cli.dispatch(cfg, output_dir)
     except UserError as error:
         log.error("%s", error)
         print(f"error: {error}", file=sys.stderr)
+        if hydra_config.mode == RunMode.MULTIRUN:
+            # Raise, not exit: the launcher records this job as failed and runs the others.
+            (output_dir / "error.txt").write_text(f"{error}\n")
+            raise
         sys.exit(2)
 
 

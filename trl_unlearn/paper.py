@@ -1,0 +1,75 @@
+"""The paper's reported numbers (its CartPole and LunarLander tables), for side-by-side reports.
+
+Values are (mean, std) where the paper gives a spread, else (mean, None); None
+where the paper reports nothing ("n/a").
+"""
+
+from __future__ import annotations
+
+PAPER_TABLES: dict[str, dict[str, dict[str, tuple[float, float | None] | None]]] = {
+    "CartPole-v1": {
+        "original": {
+            "steps": None,
+            "return": (500.0, 0.0),
+            "frf": (0.365, 0.175),
+            "retain_stability": None,
+            "cart_position": (-0.046, None),
+        },
+        "ours": {
+            "steps": (500, None),
+            "return": (500.0, 0.0),
+            "frf": (0.038, 0.005),
+            "retain_stability": (1.00, None),
+            "cart_position": (-0.655, None),
+        },
+        "no_filter": {
+            "steps": (500, None),
+            "return": (500.0, 0.0),
+            "frf": (0.043, 0.008),
+            "retain_stability": (1.00, None),
+            "cart_position": (-0.407, None),
+        },
+        "random": {
+            "steps": (500, None),
+            "return": (500.0, 0.0),
+            "frf": (0.427, 0.291),
+            "retain_stability": (1.00, None),
+            "cart_position": (-0.023, None),
+        },
+        "finetune": {
+            "steps": (50_000, None),
+            "return": (500.0, 0.0),
+            "frf": (0.043, 0.009),
+            "retain_stability": (1.00, None),
+            "cart_position": None,
+        },
+        "retrain": {
+            "steps": (500_000, None),
+            "return": (79.1, 22.3),
+            "frf": (0.057, 0.022),
+            "retain_stability": (0.16, None),
+            "cart_position": None,
+        },
+    },
+    "LunarLander-v3": {
+        "original": {"steps": None, "return": (230.5, 95.8), "frf": (0.189, None), "retain_stability": None},
+        "ours": {
+            "steps": (500, None),
+            "return": (231.4, 11.5),
+            "frf": (0.154, 0.030),
+            "retain_stability": (1.00, None),
+        },
+        "random": {
+            "steps": (500, None),
+            "return": (192.8, 52.3),
+            "frf": (0.177, 0.063),
+            "retain_stability": (0.84, None),
+        },
+        "finetune": {
+            "steps": (50_000, None),
+            "return": (269.9, 1.7),
+            "frf": (0.103, 0.038),
+            "retain_stability": (1.17, None),
+        },
+    },
+}

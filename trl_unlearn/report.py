@@ -1,0 +1,321 @@
+"""Tables and figures from run folders: ``python -m trl_unlearn.report <run or sweep dir>``.
+
+Every folder below the given one that holds a Hydra job (``.hydra/``) or a
+``metrics.json`` is a run. Runs are grouped by env, method and every override
+other than the seeds, and each group is summarised as mean ± std over its seeds
+beside the paper's number. A job folder without ``metrics.json`` (a job that
+failed or is still running) is listed as missing, never silently averaged away.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import platform
+import statistics
+import subprocess
+import sys
+from collections import defaultdict
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from trl_unlearn.errors import UserError
+from trl_unlearn.paper import PAPER_TABLES
+
+__all__ = ["build_report", "load_runs", "main"]
+
+SEED_KEYS = {"seed", "base_seed"}
+METHOD_ORDER = ["original", "ours", "no_filter", "random", "finetune", "retrain"]
+
+
+@dataclass
+class Run:
+    path: Path
+    metrics: dict | None
+    overrides: list[str] = field(default_factory=list)
+    # The overrides that tell this run's group apart (not seeds, not shared by every run).
+    variant: str = ""
+
+
+def _set_variants(runs: list[Run]) -> None:
+    def relevant(override: str) -> bool:
+        key = override.split("=", 1)[0].lstrip("+~")
+        return key not in SEED_KEYS and key not in ("method", "env") and not key.startswith("hydra")
+
+    shared = set.intersection(*(set(r.overrides) for r in runs)) if runs else set()
+    for run in runs:
+        run.variant = ", ".join(o for o in run.overrides if relevant(o) and o not in shared)
+
+
+def load_runs(root: str | Path) -> list[Run]:
+    root = Path(root)
+    if not root.is_dir():
+        raise UserError(f"{root} is not a folder; pass a run or multirun folder")
+    folders = {p.parent for p in root.rglob("metrics.json")} | {p.parent for p in root.rglob(".hydra")}
+    runs = []
+    for folder in sorted(folders):
+        if (
+            (folder / ".hydra").is_dir()
+            and not (folder / "config.yaml").exists()
+            and not (folder / "metrics.json").exists()
+            and any(folder.glob("*/.hydra"))
+        ):
+            continue  # a sweep's own folder, not a job
+        overrides_file = folder / ".hydra" / "overrides.yaml"
+        overrides = []
+        if overrides_file.is_file():
+            overrides = [
+                line[2:].strip() for line in overrides_file.read_text().splitlines() if line.startswith("- ")
+            ]
+        metrics_file = folder / "metrics.json"
+        metrics = None
+        if metrics_file.is_file():
+            try:
+                metrics = json.loads(metrics_file.read_text())
+            except ValueError:
+                metrics = None
+        if metrics is None and any(o.startswith("stage=") and o != "stage=unlearn" for o in overrides):
+            continue  # pretrain and collect jobs write no metrics
+        runs.append(Run(folder, metrics, overrides))
+    if not runs:
+        raise UserError(f"no runs under {root}: expected folders with metrics.json")
+    _set_variants(runs)
+    return runs
+
+
+def _mean_std(values: list[float]) -> tuple[float, float]:
+    values = [v for v in values if v is not None and not (isinstance(v, float) and math.isnan(v))]
+    if not values:
+        return float("nan"), float("nan")
+    return statistics.fmean(values), statistics.pstdev(values) if len(values) > 1 else 0.0
+
+
+def _fmt(mean: float, std: float | None, digits: int) -> str:
+    if mean is None or (isinstance(mean, float) and math.isnan(mean)):
+        return "n/a"
+    if std is None:
+        return f"{mean:.{digits}f}"
+    return f"{mean:.{digits}f} ± {std:.{digits}f}"
+
+
+def _paper(env: str, method: str, column: str, digits: int) -> str:
+    entry = PAPER_TABLES.get(env, {}).get(method, {}).get(column)
+    if entry is None:
+        return "n/a"
+    mean, std = entry
+    return _fmt(mean, std, digits) if column != "steps" else f"{int(mean):,}"
+
+
+def _row_values(runs: list[dict], column: str, when: str = "after") -> list[float]:
+    if column == "return":
+        return [m[when]["return_mean"] for m in runs]
+    if column == "frf":
+        return [m[when]["frf"] for m in runs]
+    if column == "frf_det":
+        return [m[when]["modes"]["deterministic"]["frf"] for m in runs]
+    if column == "return_det":
+        return [m[when]["modes"]["deterministic"]["return_mean"] for m in runs]
+    if column == "retain_stability":
+        return [m["retain_stability"] for m in runs]
+    if column == "cart_position":
+        return [m[when]["obs_mean"][0] for m in runs]
+    raise KeyError(column)
+
+
+COLUMNS = [("return", 1), ("frf", 3), ("retain_stability", 2), ("cart_position", 3)]
+
+
+def group_runs(runs: list[Run]) -> dict[tuple[str, str, str], list[dict]]:
+    groups: dict[tuple[str, str, str], list[dict]] = defaultdict(list)
+    for run in runs:
+        if run.metrics is not None:
+            groups[(run.metrics["env"], run.metrics["method"], run.variant)].append(run.metrics)
+    return groups
+
+
+def _order(key: tuple[str, str, str]) -> tuple:
+    env, method, variant = key
+    rank = METHOD_ORDER.index(method) if method in METHOD_ORDER else len(METHOD_ORDER)
+    return env, rank, variant
+
+
+def table(env: str, groups: dict, *, paper: bool = True) -> list[str]:
+    header = [
+        "method",
+        "seeds",
+        "steps",
+        "return",
+        "FRF",
+        "retain stab.",
+        "cart pos.",
+        "FRF (det.)",
+        "return (det.)",
+    ]
+    if paper:
+        header += ["paper: steps", "paper: return", "paper: FRF", "ΔFRF vs paper"]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    env_groups = {k: v for k, v in groups.items() if k[0] == env}
+    originals = [m for v in env_groups.values() for m in v]
+    rows = []
+    if originals:
+        # The agent before unlearning, once per distinct (base agent, eval seed).
+        seen = {}
+        for m in originals:
+            seen[(m["agent"]["fingerprint"], m["seed"])] = m
+        rows.append(("original", "", list(seen.values()), "before"))
+    for key in sorted(env_groups, key=_order):
+        rows.append((key[1], key[2], env_groups[key], "after"))
+    for method, variant, runs, when in rows:
+        name = method + (f" ({variant})" if variant else "")
+        if when == "before":
+            steps = "n/a"
+        else:
+            steps = " / ".join(
+                sorted(
+                    {
+                        f"{m['gradient_steps']:,} grad"
+                        + (f", {m['env_steps']:,} env" if m["env_steps"] else "")
+                        for m in runs
+                    }
+                )
+            )
+        cells = [name, str(len(runs)), steps]
+        for column, digits in COLUMNS:
+            if column == "retain_stability" and when == "before":
+                cells.append("n/a")
+                continue
+            cells.append(_fmt(*_mean_std(_row_values(runs, column, when)), digits))
+        cells.append(_fmt(*_mean_std(_row_values(runs, "frf_det", when)), 3))
+        cells.append(_fmt(*_mean_std(_row_values(runs, "return_det", when)), 1))
+        if paper:
+            cells += [
+                _paper(env, method, "steps", 0),
+                _paper(env, method, "return", 1),
+                _paper(env, method, "frf", 3),
+            ]
+            entry = PAPER_TABLES.get(env, {}).get(method, {}).get("frf")
+            ours_mean = _mean_std(_row_values(runs, "frf", when))[0]
+            cells.append(f"{ours_mean - entry[0]:+.3f}" if entry and not math.isnan(ours_mean) else "n/a")
+        lines.append("| " + " | ".join(cells) + " |")
+    return lines
+
+
+def per_seed_rows(runs: list[Run]) -> list[str]:
+    lines = [
+        "| run | env | method | seed | base seed | FRF before → after | return before → after | "
+        "retain stab. | grad steps | env steps | wall s |",
+        "|" + "---|" * 11,
+    ]
+    for run in sorted(runs, key=lambda r: str(r.path)):
+        m = run.metrics
+        if m is None:
+            error_file = run.path / "error.txt"
+            why = error_file.read_text().strip() if error_file.is_file() else "failed or unfinished"
+            lines.append(
+                f"| {run.path.name} | | **missing: no metrics.json ({why})** "
+                f"| {' '.join(run.overrides)} | | | | | | | |"
+            )
+            continue
+        lines.append(
+            f"| {run.path.name} | {m['env']} | {m['method']} | {m['seed']} | {m['base_seed']} | "
+            f"{m['before']['frf']:.3f} → {m['after']['frf']:.3f} | "
+            f"{m['before']['return_mean']:.1f} → {m['after']['return_mean']:.1f} | "
+            f"{m['retain_stability']:.3f} | {m['gradient_steps']:,} | {m['env_steps']:,} | {m['wall_time_s']:.0f} |"
+        )
+    return lines
+
+
+def _git_commit() -> str:
+    try:
+        return subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"],
+            capture_output=True,
+            text=True,
+            cwd=Path(__file__).parent,
+            check=True,
+        ).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def build_report(root: str | Path, out_dir: str | Path | None = None, *, figures: bool = True) -> str:
+    """Write ``report.md`` (and figures) for the runs under ``root``; return the Markdown."""
+    root = Path(root)
+    out_dir = Path(out_dir) if out_dir is not None else root
+    out_dir.mkdir(parents=True, exist_ok=True)
+    runs = load_runs(root)
+    groups = group_runs(runs)
+    finished = [r for r in runs if r.metrics is not None]
+    missing = [r for r in runs if r.metrics is None]
+    envs = sorted({m["env"] for m in (r.metrics for r in finished)})
+    lines = [f"# trl_unlearn report: {root}", ""]
+    if missing:
+        lines += [
+            f"**{len(missing)} of {len(runs)} runs are missing** (no metrics.json: failed or "
+            "unfinished); the tables average only the finished ones, listed per seed below.",
+            "",
+        ]
+    for env in envs:
+        lines += [
+            f"## {env}",
+            "",
+            "Mean ± std over seeds (sampled actions unless marked det.); the paper's numbers beside ours.",
+            "",
+        ]
+        lines += table(env, groups)
+        bases = sorted(
+            {
+                (m["agent"]["seed"], m["agent"]["fingerprint"], round(m["before"]["frf"], 3))
+                for k, v in groups.items()
+                if k[0] == env
+                for m in v
+            }
+        )
+        lines += [
+            "",
+            "Base agents (seed, fingerprint, starting FRF per eval seed): "
+            + "; ".join(f"seed {s} ({fp}): {frf}" for s, fp, frf in bases),
+            "",
+        ]
+    lines += ["## Per run", ""] + per_seed_rows(runs)
+    wall = sum(r.metrics["wall_time_s"] for r in finished)
+    versions = finished[0].metrics.get("versions", {}) if finished else {}
+    lines += [
+        "",
+        "## Provenance",
+        "",
+        f"- machine: {platform.machine()}, {platform.processor() or 'cpu'}, "
+        f"python {platform.python_version()}",
+        f"- versions: {json.dumps(versions)}",
+        f"- git commit (report): {_git_commit()}",
+        f"- summed wall time of the runs: {wall:.0f} s",
+        "",
+    ]
+    if figures and finished:
+        from trl_unlearn import figures as figs
+
+        made = figs.report_figures([r.metrics | {"_path": str(r.path)} for r in finished], out_dir)
+        if made:
+            lines += ["## Figures", ""] + [f"![{name}]({name})" for name in made] + [""]
+    text = "\n".join(lines)
+    (out_dir / "report.md").write_text(text)
+    return text
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m trl_unlearn.report", description=__doc__.splitlines()[0])
+    parser.add_argument("root", help="a run folder or a multirun (sweep) folder")
+    parser.add_argument("--out", help="where to write report.md and the figures (default: ROOT)")
+    parser.add_argument("--no-figures", action="store_true", help="tables only")
+    args = parser.parse_args(argv)
+    try:
+        print(build_report(args.root, args.out, figures=not args.no_figures))
+    except UserError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
