@@ -278,7 +278,7 @@ def build_report(root: str | Path, out_dir: str | Path | None = None, *, figures
             + "; ".join(f"seed {s} ({fp}): {frf}" for s, fp, frf in bases),
             "",
         ]
-    lines += ["## Per run", ""] + per_seed_rows(runs)
+    lines += ["## Per run", "", *per_seed_rows(runs)]
     wall = sum(r.metrics["wall_time_s"] for r in finished)
     versions = finished[0].metrics.get("versions", {}) if finished else {}
     lines += [
