@@ -11,15 +11,15 @@ os.environ.setdefault("TRL_UNLEARN_PROGRESS", "0")
 torch.set_num_threads(1)
 
 # Budgets small enough for a test, large enough to exercise every stage.
-TINY = [
+TINY_BUDGET = [
     "agent.total_frames=2048",
     "data.episodes=12",
     "eval.episodes=4",
     "eval.curve_episodes=2",
-    "method.steps=10",
     "eval.every=5",
     "progress=false",
 ]
+TINY = [*TINY_BUDGET, "method.steps=10"]
 
 
 def run_cli(

@@ -105,13 +105,9 @@ class RegionRewardShaping(Transform):
         return next_tensordict
 
     def transform_reward_spec(self, reward_spec: Composite) -> Composite:
+        # Declared beside the reward so collectors keep it; losses read "reward" only.
+        reward_spec["env_reward"] = reward_spec[self.in_keys[0]].clone()
         return reward_spec
-
-    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
-        reward_spec = self.parent.full_reward_spec[self.in_keys[0]] if self.parent is not None else None
-        if reward_spec is not None:
-            observation_spec["env_reward"] = reward_spec.clone()
-        return observation_spec
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}({self.region.expr!r}, mode={self.mode!r}, penalty={self.penalty})"

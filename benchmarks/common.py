@@ -1,0 +1,53 @@
+"""Shared by the benchmarks: the machine line and appending results to RESULTS.md."""
+
+from __future__ import annotations
+
+import datetime
+import os
+import platform
+import subprocess
+from pathlib import Path
+
+RESULTS = Path(__file__).resolve().parent / "RESULTS.md"
+
+
+def git_commit() -> str:
+    try:
+        commit = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"],
+            capture_output=True,
+            text=True,
+            cwd=RESULTS.parent,
+            check=True,
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True,
+            text=True,
+            cwd=RESULTS.parent,
+            check=True,
+        ).stdout.strip()
+        return commit + ("+dirty" if dirty else "")
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def machine_line() -> str:
+    import torch
+
+    return (
+        f"{platform.machine()}, {os.cpu_count()} cores, python {platform.python_version()}, "
+        f"torch {torch.__version__}, {torch.get_num_threads()} torch thread(s)"
+    )
+
+
+def append_result(section: str, header: str, row: str, *, command: str) -> None:
+    """Append one measured row, with its command, machine, commit and date, under ``section``."""
+    stamp = datetime.datetime.now().strftime("%Y-%m-%d %H:%M")
+    separator = "|" + "---|" * (header.count("|") - 1)
+    block = (
+        f"\n### {section}\n\n`{command}`  \n{machine_line()}, commit {git_commit()}, {stamp}\n\n"
+        f"{header}\n{separator}\n{row}\n"
+    )
+    with RESULTS.open("a") as handle:
+        handle.write(block)

@@ -1,0 +1,61 @@
+"""Deterministic reruns, numerical guards, and the starting agent left untouched."""
+
+import json
+
+import pytest
+import torch
+
+from tests.conftest import TINY, run_cli
+from trl_unlearn.data import split_forget_retain
+from trl_unlearn.envs import make_env
+from trl_unlearn.training import PPOConfig, train_ppo
+from trl_unlearn.unlearning import NonFiniteError, UnlearningConfig, unlearn
+
+
+def comparable(metrics):
+    return {k: v for k, v in metrics.items() if k not in ("wall_time_s",)}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("method", ["ours", "no_filter", "random"])
+def test_same_config_and_seed_give_identical_metrics(cache_dir, tmp_path, method):
+    for name in ("a", "b"):
+        run_cli(
+            *TINY,
+            f"method={method}",
+            "method.lr=1e-3",
+            f"hydra.run.dir={name}",
+            cache=cache_dir,
+            cwd=tmp_path,
+        )
+    first, second = (json.loads((tmp_path / n / "metrics.json").read_text()) for n in ("a", "b"))
+    assert comparable(first) == comparable(second)
+
+
+def test_short_pretraining_is_deterministic():
+    from trl_unlearn.agents import make_agent
+
+    weights = []
+    for _ in range(2):
+        torch.manual_seed(0)
+        agent = make_agent("CartPole-v1", 4, 2)
+        env = make_env("CartPole-v1", 4)
+        train_ppo(agent, env, PPOConfig(total_frames=2048, epochs=1), seed=3, progress=False)
+        weights.append(agent.module.state_dict())
+    for key in weights[0]:
+        assert torch.equal(weights[0][key], weights[1][key]), key
+
+
+def test_a_non_finite_loss_stops_unlearning(tiny_agent):
+    from trl_unlearn.rollouts import collect_episodes
+
+    env = make_env("CartPole-v1", 2, seed=0)
+    steps = collect_episodes(env, tiny_agent.policy, 4, seed=0)
+    split = split_forget_retain(steps["episode"], steps["observation"][:, 0] > 0, min_retain_steps=1)
+    agent = tiny_agent.clone()
+    before = {k: v.clone() for k, v in tiny_agent.module.state_dict().items()}
+    with pytest.raises(NonFiniteError, match="lower method.lr"):
+        unlearn(agent, steps, split, UnlearningConfig(steps=50, lr=1e30, beta=1e30), progress=False)
+    # the caller's agent (the one on disk in a run) is not the one unlearned
+    for key, value in tiny_agent.module.state_dict().items():
+        assert torch.equal(value, before[key])
