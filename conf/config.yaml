@@ -7,7 +7,7 @@ defaults:
   - agent: ppo
   - data: default
   - eval: default
-  - method: ours
+  - method: avoid
   - env: cartpole        # also picks the env's default region (region=... overrides it)
   - optional experiment: null
   - override hydra/job_logging: default

@@ -15,9 +15,9 @@ def read_metrics(root):
 
 
 def test_default_run_writes_every_output(cache_dir, tmp_path):
-    result = run_cli(*TINY, "hydra.run.dir=run", cache=cache_dir, cwd=tmp_path)
+    result = run_cli(*TINY, "method.critic_steps=50", "hydra.run.dir=run", cache=cache_dir, cwd=tmp_path)
     run = tmp_path / "run"
-    for name in ("metrics.json", "curve.csv", "agent.pt", "config.yaml"):
+    for name in ("metrics.json", "curve.csv", "agent.pt", "config.yaml", "curve.png", "occupancy.png"):
         assert (run / name).is_file(), name
     metrics = json.loads((run / "metrics.json").read_text())
     for key in (
@@ -35,8 +35,9 @@ def test_default_run_writes_every_output(cache_dir, tmp_path):
         assert key in metrics
     for key in ("return_mean", "return_std", "frf", "obs_mean", "episodes"):
         assert key in metrics["before"] and key in metrics["after"]
-    assert metrics["env"] == "CartPole-v1" and metrics["method"] == "ours" and metrics["seed"] == 42
+    assert metrics["env"] == "CartPole-v1" and metrics["method"] == "avoid" and metrics["seed"] == 42
     assert metrics["gradient_steps"] == 10 and metrics["env_steps"] == 0
+    assert metrics["critic_gradient_steps"] == 50
     assert metrics["before"]["episodes"] == 4
     curve = (run / "curve.csv").read_text().splitlines()
     assert curve[0].startswith("step,frf,return_mean")
@@ -48,6 +49,7 @@ def test_overrides_reach_the_run(cache_dir, tmp_path):
     run_cli(
         *TINY,
         "hydra.run.dir=run",
+        "method=ours",
         "method.steps=4",
         "method.lr=1e-3",
         "method.alpha=0.25",
@@ -70,6 +72,7 @@ def test_any_gymnasium_env_by_id(cache_dir, tmp_path):
     run_cli(
         *TINY,
         "hydra.run.dir=run",
+        "method=ours",
         "env.id=Acrobot-v1",
         "region.expr=x[0] > 0.5",
         cache=cache_dir,
@@ -79,7 +82,7 @@ def test_any_gymnasium_env_by_id(cache_dir, tmp_path):
 
 
 def test_two_seed_multirun(cache_dir, tmp_path):
-    run_cli("-m", *TINY, "seed=1,2", "hydra.sweep.dir=sweep", cache=cache_dir, cwd=tmp_path)
+    run_cli("-m", *TINY, "method=ours", "seed=1,2", "hydra.sweep.dir=sweep", cache=cache_dir, cwd=tmp_path)
     metrics = read_metrics(tmp_path / "sweep")
     assert sorted(m["seed"] for m in metrics) == [1, 2]
 
@@ -110,7 +113,9 @@ def test_pretrain_stage_saves_an_agent(cache_dir, tmp_path):
     ],
 )
 def test_bad_input_gets_one_clear_line_and_a_nonzero_exit(cache_dir, tmp_path, overrides, message):
-    result = run_cli(*TINY, "hydra.run.dir=run", *overrides, cache=cache_dir, cwd=tmp_path, check=False)
+    result = run_cli(
+        *TINY, "method=ours", "hydra.run.dir=run", *overrides, cache=cache_dir, cwd=tmp_path, check=False
+    )
     assert result.returncode == 2
     errors = [line for line in result.stderr.splitlines() if line.startswith("error:")]
     assert len(errors) == 1 and message in errors[0], result.stderr

@@ -186,3 +186,56 @@ def report_figures(metrics: list[dict], out_dir: Path) -> list[str]:
             if make(metrics, env, out_dir / name):
                 made.append(name)
     return made
+
+
+def run_figures(output_dir: Path, curve: list[dict], before, after, region, env_id: str) -> list[str]:
+    """A run's own pictures: ``curve.png`` (FRF and return over the run) and
+    ``occupancy.png`` (where the agent spends its time before and after, region shaded).
+
+    ``before`` and ``after`` are :class:`~trl_unlearn.evaluation.EvalResult` with
+    their observations.
+    """
+    import torch
+
+    made = []
+    if curve:
+        x_key = "step" if "step" in curve[0] else "frames"
+        fig, (top, bottom) = plt.subplots(2, 1, figsize=(6, 4.5), sharex=True)
+        xs = [row[x_key] for row in curve]
+        top.plot(xs, [row["frf"] for row in curve], marker=".", color=COLORS["ours"])
+        top.set_ylabel("FRF")
+        bottom.plot(xs, [row["return_mean"] for row in curve], marker=".", color="tab:gray")
+        bottom.set_ylabel("return")
+        bottom.set_xlabel("unlearning step" if x_key == "step" else "environment frames")
+        top.set_title(f"{env_id}: region {region.expr}")
+        fig.tight_layout()
+        fig.savefig(output_dir / "curve.png", dpi=100)
+        plt.close(fig)
+        made.append("curve.png")
+    if before.observations is not None and after.observations is not None and region.dims_used:
+        dim = region.dims_used[0]
+        b = before.observations[:, dim].numpy()
+        a = after.observations[:, dim].numpy()
+        low, high = float(min(b.min(), a.min())), float(max(b.max(), a.max()))
+        span = high - low or 1.0
+        grid = torch.linspace(low - 0.05 * span, high + 0.05 * span, 400)
+        points = torch.zeros(400, before.observations.shape[1])
+        points[:, dim] = grid
+        inside = region(points).numpy()
+        fig, ax = plt.subplots(figsize=(6, 3.2))
+        edges = np.linspace(float(grid[0]), float(grid[-1]), 60)
+        ax.hist(b, bins=edges, alpha=0.5, density=True, label=f"before (FRF {before.frf:.3f})")
+        ax.hist(a, bins=edges, alpha=0.5, density=True, label=f"after (FRF {after.frf:.3f})")
+        ymax = ax.get_ylim()[1]
+        ax.fill_between(
+            grid.numpy(), 0, ymax, where=inside, color="tab:red", alpha=0.1, label="region (other dims at 0)"
+        )
+        ax.set_ylim(0, ymax)
+        ax.set_xlabel(f"observation x[{dim}]")
+        ax.set_ylabel("density of visited states")
+        ax.legend(fontsize=8)
+        fig.tight_layout()
+        fig.savefig(output_dir / "occupancy.png", dpi=100)
+        plt.close(fig)
+        made.append("occupancy.png")
+    return made

@@ -11,7 +11,7 @@ from tensordict.nn import ProbabilisticTensorDictSequential, dispatch
 from tensordict.utils import NestedKey
 from torchrl.objectives import LossModule
 
-__all__ = ["BehavioralUnlearningLoss"]
+__all__ = ["BehavioralUnlearningLoss", "RegionAvoidanceLoss", "edit_target"]
 
 
 class BehavioralUnlearningLoss(LossModule):
@@ -177,6 +177,142 @@ class BehavioralUnlearningLoss(LossModule):
                 "retain_log_prob": retain_log_prob,
                 "anchor_distance": anchor.detach().sqrt(),
                 "forget_fraction": forget.float().mean(),
+            }
+        )
+        self._clear_weakrefs(tensordict, td_out, "actor_network_params")
+        return td_out
+
+
+def edit_target(
+    log_prob: torch.Tensor, cost_advantage: torch.Tensor, kl_budget: float, *, iterations: int = 60
+) -> tuple[torch.Tensor, float]:
+    r"""The cost-edited target :math:`\pi^*(a|s) \propto \pi_0(a|s)\, e^{-A_c(s,a)/\tau}`.
+
+    This is the solution of :math:`\min_\pi E_{a\sim\pi}[A_c] + \tau\,\mathrm{KL}(\pi\|\pi_0)`
+    at each state. :math:`\tau` is found by bisection so that the mean
+    :math:`\mathrm{KL}(\pi^*\|\pi_0)` over the given states equals ``kl_budget``: the
+    budget, not the cost's scale, says how far the policy may move.
+
+    Args:
+        log_prob: :math:`\log\pi_0(\cdot|s)`, shape ``[N, n_actions]``.
+        cost_advantage: :math:`A_c(s, \cdot)`, same shape.
+        kl_budget: the mean KL from the target to :math:`\pi_0`, in nats.
+
+    Returns the target log-probabilities and :math:`\tau`.
+    """
+    low, high = 1e-8, 1e4
+    for _ in range(iterations):
+        tau = (low * high) ** 0.5
+        target = torch.log_softmax(log_prob - cost_advantage / tau, dim=-1)
+        kl = (target.exp() * (target - log_prob)).sum(-1).mean()
+        if kl > kl_budget:
+            low = tau
+        else:
+            high = tau
+    return torch.log_softmax(log_prob - cost_advantage / high, dim=-1), high
+
+
+class RegionAvoidanceLoss(LossModule):
+    r"""Distil the policy into a cost-edited target distribution, anchored to the start.
+
+    .. math::
+
+        \mathcal{L} = E_s\big[-\textstyle\sum_a \pi^*(a|s) \log \pi_\theta(a|s)\big]
+                      + \beta\, \lVert\theta - \theta_0\rVert^2
+
+    where the target :math:`\pi^*` (the ``target_log_prob`` entry, one log-prob per
+    action) is the starting policy tilted away from actions that lead into the
+    region (see :func:`edit_target` and :mod:`trl_unlearn.avoidance`). Unlike
+    gradient ascent, the objective has a minimum: the policy cannot run away.
+
+    Args:
+        actor_network: a policy whose distribution exposes ``logits`` over a
+            discrete action set (``Categorical``, ``OneHotCategorical``).
+
+    Keyword Args:
+        beta (float): weight of the anchor. Defaults to 0.
+        reduction (str): ``"mean"`` or ``"sum"`` over steps. Defaults to ``"mean"``.
+
+    Returns a TensorDict with ``loss_distill`` and ``loss_anchor`` (to be summed)
+    and the detached diagnostics ``kl_to_target`` and ``anchor_distance``.
+    """
+
+    @dataclass
+    class _AcceptedKeys:
+        """Maintains default values for all configurable tensordict keys.
+
+        Attributes:
+            target_log_prob (NestedKey): the target's log-probabilities, ``[..., n_actions]``.
+                Defaults to ``"target_log_prob"``.
+        """
+
+        target_log_prob: NestedKey = "target_log_prob"
+
+    tensor_keys: _AcceptedKeys
+    default_keys = _AcceptedKeys
+    out_keys = ["loss_distill", "loss_anchor", "kl_to_target", "anchor_distance"]
+
+    actor_network: ProbabilisticTensorDictSequential
+    actor_network_params: TensorDictParams
+    anchor_params: TensorDictParams
+    target_actor_network_params: TensorDictParams | None
+
+    def __init__(
+        self,
+        actor_network: ProbabilisticTensorDictSequential,
+        *,
+        beta: float = 0.0,
+        reduction: Literal["mean", "sum"] = "mean",
+    ) -> None:
+        if reduction not in ("mean", "sum"):
+            raise ValueError(f"reduction must be 'mean' or 'sum', got {reduction!r}")
+        super().__init__()
+        self._in_keys = None
+        self.convert_to_functional(actor_network, "actor_network")
+        self.anchor_params = TensorDictParams(self.actor_network_params.data.clone(), no_convert=True)
+        self.register_buffer("beta", torch.tensor(float(beta)))
+        self.reduction = reduction
+
+    _schedulable_buffers = frozenset({"beta"})
+
+    def _forward_value_estimator_keys(self, **kwargs) -> None:
+        pass
+
+    @property
+    def in_keys(self) -> list[NestedKey]:
+        if self._in_keys is None:
+            self._in_keys = list(
+                dict.fromkeys([self.tensor_keys.target_log_prob, *self.actor_network.in_keys])
+            )
+        return self._in_keys
+
+    @in_keys.setter
+    def in_keys(self, values: list[NestedKey]) -> None:
+        self._in_keys = values
+
+    def set_keys(self, **kwargs) -> None:
+        super().set_keys(**kwargs)
+        self._in_keys = None
+
+    anchor_penalty = BehavioralUnlearningLoss.anchor_penalty
+
+    @dispatch
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        tensordict = tensordict.copy()
+        with self.actor_network_params.to_module(self.actor_network):
+            dist = self.actor_network.get_dist(tensordict)
+        log_prob = torch.log_softmax(dist.logits, dim=-1)
+        target = tensordict.get(self.tensor_keys.target_log_prob)
+        cross_entropy = -(target.exp() * log_prob).sum(-1)
+        anchor = self.anchor_penalty()
+        with torch.no_grad():
+            kl = (target.exp() * (target - log_prob)).sum(-1).mean()
+        td_out = TensorDict(
+            {
+                "loss_distill": self._reduce_loss(cross_entropy, tensordict),
+                "loss_anchor": self.beta * anchor,
+                "kl_to_target": kl,
+                "anchor_distance": anchor.detach().sqrt(),
             }
         )
         self._clear_weakrefs(tensordict, td_out, "actor_network_params")

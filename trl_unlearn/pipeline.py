@@ -24,6 +24,7 @@ from torchrl.envs import TransformedEnv
 
 from trl_unlearn import __version__
 from trl_unlearn.agents import Agent, fingerprint, load_agent, make_agent, save_agent
+from trl_unlearn.avoidance import AvoidanceConfig, avoid
 from trl_unlearn.data import (
     collect_trajectories,
     load_trajectories,
@@ -242,6 +243,7 @@ def run(
     agent_path: str | None = None,
     cache_dir: Path | None = None,
     progress: bool = True,
+    plots: bool = True,
 ) -> dict:
     """One run of ``method``; writes ``metrics.json``, ``curve.csv`` and the agent to ``output_dir``.
 
@@ -321,6 +323,10 @@ def run(
     }
     save_agent(outcome.agent, output_dir / "agent.pt")
     write_curve(outcome.curve, output_dir / "curve.csv")
+    if plots:
+        from trl_unlearn.figures import run_figures
+
+        run_figures(output_dir, outcome.curve, before[primary], after[primary], region, env_id)
     write_json(metrics, output_dir / "metrics.json")
     return metrics
 
@@ -436,7 +442,68 @@ def env_method(ctx: MethodContext) -> MethodOutcome:
     return MethodOutcome(agent, result.gradient_steps, result.env_steps, curve, extra)
 
 
+def avoid_method(ctx: MethodContext) -> MethodOutcome:
+    """avoid: distil into the cost-edited target, from stored data (trl_unlearn.avoidance)."""
+    method, data = ctx.method, ctx.data
+    buffer, data_dir = get_trajectories(
+        ctx.agent,
+        episodes=data["episodes"],
+        seed=data["seed"],
+        cache_dir=ctx.cache_dir,
+        path=data["path"],
+        progress=ctx.progress,
+    )
+    steps = stored_steps(buffer)
+    in_region = region_mask(steps, ctx.region)
+    if not bool(in_region.any()):
+        raise UserError(
+            "the stored trajectories never enter the region: there is nothing to avoid; "
+            "check region.expr, or use an agent that visits the region"
+        )
+    config = AvoidanceConfig(
+        steps=method["steps"],
+        lr=method["lr"],
+        batch_size=method["batch_size"],
+        kl_budget=method["kl_budget"],
+        beta=method["beta"],
+        cost_gamma=method["cost_gamma"],
+        critic_steps=method["critic_steps"],
+        critic_lr=method["critic_lr"],
+        critic_hidden=method["critic_hidden"],
+        seed=ctx.seed,
+    )
+    unlearned = ctx.agent.clone()
+    curve: list[dict] = []
+
+    def record(step: int, current: Agent, losses: dict) -> None:
+        curve.append(
+            {
+                "step": step,
+                **ctx.curve_point(current),
+                "loss_distill": round(losses["loss_distill"], 6) if losses else "",
+                "kl_to_target": round(losses["kl_to_target"], 6) if losses else "",
+            }
+        )
+
+    result = avoid(
+        unlearned,
+        steps,
+        in_region,
+        config,
+        on_step=record,
+        every=ctx.eval_config.every,
+        progress=ctx.progress,
+    )
+    extra = {
+        "critic_gradient_steps": result.critic_gradient_steps,
+        "avoidance": {"temperature": result.temperature, "critic_mse": result.critic_mse},
+        "data": {"path": str(data_dir), **{k: v for k, v in data.items() if k != "path"}},
+    }
+    return MethodOutcome(unlearned, result.gradient_steps, 0, curve, extra)
+
+
 METHODS: dict[str, Callable[[MethodContext], MethodOutcome]] = {
+    "avoid": avoid_method,
     "ours": stored_data_method,
     "no_filter": stored_data_method,
     "random": stored_data_method,

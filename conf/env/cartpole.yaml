@@ -6,5 +6,5 @@ defaults:
 env:
   name: cartpole
   id: CartPole-v1
-  base_seed: 42
+  base_seed: 44
   pretrain_frames: 500000

@@ -1,10 +1,12 @@
-# Our default for the paper's method (chosen by measurement; see README).
+# The paper's objective with this project's defaults, chosen by measurement (README,
+# "Results"): the clipped-surrogate (`ppo`) form against the stored log-probs with
+# frozen-critic advantages, at lr 1e-4. The paper's own setting is method=paper.
 name: ours
 split: ours
 steps: 500
-lr: 1.0e-5
-alpha: 0.5
+lr: 1.0e-4
+alpha: 1.0
 beta: 0.1
-policy_loss: nll
+policy_loss: ppo
 forget_batch_size: 64
 retain_batch_size: 64

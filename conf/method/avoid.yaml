@@ -1,0 +1,13 @@
+# Our method (trl_unlearn.avoidance): fit a region-cost critic on the stored data,
+# tilt the agent's policy away from the actions that lead into the region within a
+# KL budget, and distil it back, from stored data alone. See README, "Methods".
+name: avoid
+steps: 500             # policy gradient steps (distillation)
+lr: 1.0e-3
+batch_size: 256
+kl_budget: 0.1         # mean KL(target || agent) in nats: how far the policy may move
+beta: 0.0              # anchor weight; the KL budget already bounds the change
+cost_gamma: 0.99       # discount of the region occupancy-to-go
+critic_steps: 3000     # cost-critic regression steps (counted apart in metrics.json)
+critic_lr: 1.0e-3
+critic_hidden: 128

@@ -1,0 +1,143 @@
+"""``method=avoid``: steer the agent out of the region, from stored data alone.
+
+Gradient ascent on the agent's own actions has no direction (the expected
+gradient of log π over actions drawn from π is zero) and no floor, which is why
+the paper's objective either does nothing or collapses the agent (see README).
+This method asks the stored data a question it can answer instead: *which action
+in this state leads into the region?*
+
+1. Cost-to-go: each stored step gets the discounted share of the coming steps
+   spent in the region (:func:`~trl_unlearn.costs.discounted_cost_to_go`).
+2. Cost critic: ``Q_c(s, a)`` is regressed on it (:func:`~trl_unlearn.costs.fit_cost_critic`);
+   the agent's stochastic actions give both actions in similar states.
+3. Target: at every stored state, out of the region or in it (the decisions
+   that lead in are mostly taken outside), the policy is tilted away from
+   costly actions, ``π*(a|s) ∝ π0(a|s) exp(-A_c(s, a)/τ)``, with τ set so the mean
+   KL(π* ‖ π0) equals a budget (:func:`~trl_unlearn.objectives.edit_target`).
+4. Distillation: a few hundred Adam steps of cross-entropy to π* on batches of
+   stored states (:class:`~trl_unlearn.objectives.RegionAvoidanceLoss`).
+
+The task is kept because the target stays within the KL budget of the agent's
+own policy everywhere, and no environment is stepped.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+
+from trl_unlearn.agents import Agent
+from trl_unlearn.costs import discounted_cost_to_go, fit_cost_critic
+from trl_unlearn.objectives import RegionAvoidanceLoss, edit_target
+from trl_unlearn.progress import progress_bar
+from trl_unlearn.unlearning import NonFiniteError
+
+__all__ = ["AvoidanceConfig", "AvoidanceResult", "avoid", "cost_edited_targets"]
+
+_CHUNK = 65_536
+
+
+@dataclass
+class AvoidanceConfig:
+    steps: int = 500
+    lr: float = 1e-3
+    batch_size: int = 256
+    kl_budget: float = 0.1
+    beta: float = 0.0
+    cost_gamma: float = 0.99
+    critic_steps: int = 3000
+    critic_lr: float = 1e-3
+    critic_hidden: int = 128
+    seed: int = 0
+
+
+@dataclass
+class AvoidanceResult:
+    agent: Agent
+    gradient_steps: int
+    critic_gradient_steps: int
+    temperature: float
+    critic_mse: float
+    wall_time_s: float
+
+
+@torch.no_grad()
+def _policy_log_probs(agent: Agent, observation: torch.Tensor) -> torch.Tensor:
+    out = []
+    for start in range(0, observation.shape[0], _CHUNK):
+        chunk = observation[start : start + _CHUNK]
+        dist = agent.policy.get_dist(TensorDict({"observation": chunk}, [chunk.shape[0]]))
+        out.append(torch.log_softmax(dist.logits, dim=-1))
+    return torch.cat(out)
+
+
+def cost_edited_targets(
+    agent: Agent, steps: TensorDictBase, in_region: torch.Tensor, config: AvoidanceConfig
+) -> tuple[torch.Tensor, float, float]:
+    """Steps 1-3: the target log-probabilities of every stored state, τ and the critic's MSE."""
+    observation = steps["observation"].clone()
+    action = steps["action"].clone()
+    n_actions = agent.metadata["n_actions"]
+    cost_to_go = discounted_cost_to_go(steps["episode"], steps["step"], in_region, config.cost_gamma)
+    critic, mse = fit_cost_critic(
+        observation,
+        action,
+        cost_to_go,
+        n_actions,
+        steps=config.critic_steps,
+        lr=config.critic_lr,
+        hidden=config.critic_hidden,
+        seed=config.seed,
+    )
+    log_prob = _policy_log_probs(agent, observation)
+    with torch.no_grad():
+        q = torch.cat([critic(observation[s : s + _CHUNK]) for s in range(0, observation.shape[0], _CHUNK)])
+        advantage = q - (log_prob.exp() * q).sum(-1, keepdim=True)
+    target, temperature = edit_target(log_prob, advantage, config.kl_budget)
+    return target, temperature, mse
+
+
+def avoid(
+    agent: Agent,
+    steps: TensorDictBase,
+    in_region: torch.Tensor,
+    config: AvoidanceConfig,
+    *,
+    on_step: Callable[[int, Agent, dict], None] | None = None,
+    every: int = 25,
+    progress: bool = True,
+) -> AvoidanceResult:
+    """Steer ``agent`` (in place) out of the region marked by ``in_region`` over the stored ``steps``."""
+    start = time.perf_counter()
+    target, temperature, mse = cost_edited_targets(agent, steps, in_region, config)
+    observation = steps["observation"]
+    loss_module = RegionAvoidanceLoss(agent.policy, beta=config.beta)
+    optimizer = torch.optim.Adam(agent.module.parameters(), lr=config.lr)
+    generator = torch.Generator().manual_seed(config.seed)
+    n = observation.shape[0]
+    if on_step is not None:
+        on_step(0, agent, {})
+    bar = progress_bar(total=config.steps, desc="avoid", unit="step", enabled=progress)
+    for step in range(1, config.steps + 1):
+        index = torch.randint(n, (config.batch_size,), generator=generator)
+        batch = TensorDict(
+            {"observation": observation[index], "target_log_prob": target[index]}, [config.batch_size]
+        )
+        out = loss_module(batch)
+        total = out["loss_distill"] + out["loss_anchor"]
+        if not torch.isfinite(total):
+            raise NonFiniteError(f"the avoidance loss became {total.item()} at step {step}; lower method.lr")
+        optimizer.zero_grad(set_to_none=True)
+        total.backward()
+        optimizer.step()
+        bar.update(1)
+        if on_step is not None and (step % every == 0 or step == config.steps):
+            on_step(step, agent, {key: float(value.detach()) for key, value in out.items()})
+    bar.close()
+    return AvoidanceResult(
+        agent, config.steps, config.critic_steps, temperature, mse, time.perf_counter() - start
+    )
