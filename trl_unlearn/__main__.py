@@ -32,7 +32,7 @@ def main(cfg: DictConfig) -> dict | None:
     hydra_config = HydraConfig.get()
     output_dir = Path(hydra_config.runtime.output_dir)
     try:
-        return cli.dispatch(cfg, output_dir)
+        return cli.dispatch(cfg, output_dir, preset=hydra_config.runtime.choices.get("method"))
     except UserError as error:
         log.error("%s", error)
         print(f"error: {error}", file=sys.stderr)

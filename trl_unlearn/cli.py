@@ -21,7 +21,7 @@ def ppo_config(cfg: DictConfig) -> PPOConfig:
     return PPOConfig(**{k: v for k, v in cfg.agent.items() if k in _PPO_FIELDS})
 
 
-def dispatch(cfg: DictConfig, output_dir: Path) -> dict | None:
+def dispatch(cfg: DictConfig, output_dir: Path, preset: str | None = None) -> dict | None:
     try:
         resolved = OmegaConf.to_container(cfg, resolve=True)
     except OmegaConfBaseException as error:
@@ -65,10 +65,12 @@ def dispatch(cfg: DictConfig, output_dir: Path) -> dict | None:
     if stage != "unlearn":
         raise UserError(f"unknown stage {stage!r}; use stage=pretrain, stage=collect or stage=unlearn")
     (output_dir / "config.yaml").write_text(OmegaConf.to_yaml(resolved))
+    # Which conf/method/*.yaml made the run: method=paper and method=ours share a name.
+    method = {**resolved["method"], "preset": preset or resolved["method"]["name"]}
     metrics = pipeline.run(
         env_id=cfg.env.id,
         region_expr=cfg.region.expr,
-        method=resolved["method"],
+        method=method,
         ppo=ppo,
         base_seed=cfg.base_seed,
         seed=cfg.seed,

@@ -93,9 +93,14 @@ def collect_trajectories(
             **(metadata or {}),
         }
         (tmp / METADATA_FILE).write_text(json.dumps(info, indent=2))
-        if path.exists():
-            shutil.rmtree(path)
-        tmp.rename(path)
+        try:
+            tmp.rename(path)
+        except OSError:
+            # Another job collected the same (deterministic) store meanwhile and may be
+            # reading it: keep theirs, drop ours.
+            shutil.rmtree(tmp, ignore_errors=True)
+            if not (path / METADATA_FILE).is_file():
+                raise
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise

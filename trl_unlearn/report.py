@@ -130,7 +130,11 @@ def group_runs(runs: list[Run]) -> dict[tuple[str, str, str], list[dict]]:
     groups: dict[tuple[str, str, str], list[dict]] = defaultdict(list)
     for run in runs:
         if run.metrics is not None:
-            groups[(run.metrics["env"], run.metrics["method"], run.variant)].append(run.metrics)
+            method = run.metrics["method"]
+            chosen = [o.split("=", 1)[1] for o in run.overrides if o.startswith("method=")]
+            preset = run.metrics.get("method_config", {}).get("preset", chosen[0] if chosen else method)
+            label = ", ".join(v for v in (preset if preset != method else "", run.variant) if v)
+            groups[(run.metrics["env"], method, label)].append(run.metrics)
     return groups
 
 
@@ -319,3 +323,24 @@ def main(argv: list[str] | None = None) -> int:
 
 if __name__ == "__main__":
     sys.exit(main())
+
+
+class ReportCallback:
+    """A Hydra callback that writes the report into the sweep folder when a multirun ends.
+
+    Enable it with ``hydra.callbacks.report._target_=trl_unlearn.report.ReportCallback``
+    (the ``experiment/paper_*`` configs do).
+    """
+
+    def on_multirun_end(self, config, **kwargs) -> None:
+        sweep_dir = Path(str(config.hydra.sweep.dir))
+        try:
+            build_report(sweep_dir)
+            print(f"report: {sweep_dir / 'report.md'}")
+        except UserError as error:
+            print(f"error: no report for {sweep_dir}: {error}", file=sys.stderr)
+
+    def __getattr__(self, name):
+        if name.startswith("on_"):
+            return lambda *args, **kwargs: None
+        raise AttributeError(name)

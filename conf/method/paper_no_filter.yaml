@@ -1,0 +1,7 @@
+# The paper's no_filter baseline at the paper's exact setting (method=paper), for the
+# reproduction experiments; method=no_filter uses this project's defaults instead.
+defaults:
+  - paper
+  - _self_
+name: no_filter
+split: no_filter

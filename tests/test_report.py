@@ -1,0 +1,69 @@
+"""The paper experiments run end to end on tiny budgets, and the report reads what they wrote."""
+
+import json
+
+import pytest
+
+from tests.conftest import run_cli
+from trl_unlearn.report import build_report, main
+
+pytestmark = pytest.mark.slow
+
+SMOKE = [
+    "agent.total_frames=2048",
+    "data.episodes=12",
+    "eval.episodes=4",
+    "eval.curve_episodes=2",
+    "eval.every=5",
+    "++method.steps=10",
+    "++method.env_steps=2048",
+    "++method.eval_every_frames=2048",
+    "progress=false",
+    "hydra.sweeper.params.seed=42",
+    "hydra.sweep.dir=sweep",
+]
+
+
+def test_paper_cartpole_experiment_runs_every_method_and_reports(cache_dir, tmp_path):
+    result = run_cli("-m", "experiment=paper_cartpole", *SMOKE, cache=cache_dir, cwd=tmp_path, timeout=600)
+    sweep = tmp_path / "sweep"
+    methods = sorted(json.loads(p.read_text())["method"] for p in sweep.rglob("metrics.json"))
+    assert methods == ["finetune", "no_filter", "ours", "random", "retrain"]
+    report = (sweep / "report.md").read_text()
+    assert "report:" in result.stdout
+    for row in ("| original |", "| ours |", "| no_filter |", "| random |", "| finetune |", "| retrain |"):
+        assert row in report
+    assert "0.038 ± 0.005" in report  # the paper's number, beside ours
+    for figure in (
+        "figure1_cartpole.png",
+        "figure2_cartpole.png",
+        "figure3_cartpole.png",
+        "figure4_cartpole.png",
+    ):
+        assert (sweep / figure).is_file()
+
+
+def test_report_marks_a_failed_job_instead_of_averaging_it_away(cache_dir, tmp_path):
+    run_cli(
+        "-m",
+        "method=ours",
+        "agent.total_frames=2048",
+        "data.episodes=12",
+        "eval.episodes=4",
+        "eval.curve_episodes=2",
+        "method.steps=5",
+        "progress=false",
+        "region.expr='x[9] > 0','x[0] > 0'",
+        "hydra.sweep.dir=sweep",
+        cache=cache_dir,
+        cwd=tmp_path,
+        check=False,
+    )
+    report = build_report(tmp_path / "sweep", figures=False)
+    assert "**1 of 2 runs are missing**" in report
+    assert "reads x[9]" in report
+
+
+def test_report_of_a_folder_without_runs_is_a_clear_error(tmp_path, capsys):
+    assert main([str(tmp_path)]) == 2
+    assert "no runs under" in capsys.readouterr().err
