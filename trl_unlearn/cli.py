@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import logging
 from pathlib import Path
 
@@ -38,6 +39,7 @@ def dispatch(cfg: DictConfig, output_dir: Path, preset: str | None = None) -> di
             target,
             progress=cfg.progress,
             checkpoint_path=target.with_suffix(".ckpt"),
+            checkpoint_every=cfg.agent.checkpoint_every,
         )
         log.info(
             "saved agent %s seed %d (%d frames) to %s",
@@ -64,7 +66,17 @@ def dispatch(cfg: DictConfig, output_dir: Path, preset: str | None = None) -> di
         return None
     if stage != "unlearn":
         raise UserError(f"unknown stage {stage!r}; use stage=pretrain, stage=collect or stage=unlearn")
-    (output_dir / "config.yaml").write_text(OmegaConf.to_yaml(resolved))
+    config_text = OmegaConf.to_yaml(resolved)
+    finished = output_dir / "metrics.json"
+    if (
+        finished.is_file()
+        and (output_dir / "config.yaml").is_file()
+        and ((output_dir / "config.yaml").read_text() == config_text)
+    ):
+        # A rerun of a sweep in its old folder: this job already finished with this config.
+        log.info("skipping: %s already holds a finished run of this config", output_dir)
+        return json.loads(finished.read_text())
+    (output_dir / "config.yaml").write_text(config_text)
     # Which conf/method/*.yaml made the run: method=paper and method=ours share a name.
     method = {**resolved["method"], "preset": preset or resolved["method"]["name"]}
     metrics = pipeline.run(

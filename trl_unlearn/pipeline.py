@@ -90,8 +90,13 @@ def pretrain(
     *,
     progress: bool = True,
     checkpoint_path: Path | None = None,
+    checkpoint_every: int = 50_000,
 ) -> Agent:
-    """Train a PPO agent from scratch and save it, with what made it, at ``path``."""
+    """Train a PPO agent from scratch and save it, with what made it, at ``path``.
+
+    With ``checkpoint_path``, training checkpoints every ``checkpoint_every``
+    frames and resumes from a checkpoint it finds there.
+    """
     spec = env_spec(env_id)
     torch.manual_seed(seed)
     agent = make_agent(env_id, spec.obs_dim, spec.n_actions)
@@ -103,6 +108,7 @@ def pretrain(
         seed=seed,
         progress=progress,
         checkpoint_path=checkpoint_path,
+        checkpoint_every=checkpoint_every,
         description=f"pretrain {env_id} seed {seed}",
     )
     env.close()

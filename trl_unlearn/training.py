@@ -9,6 +9,7 @@ update is where PPO spends its time on a CPU (see ``benchmarks/RESULTS.md``).
 
 from __future__ import annotations
 
+import logging
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
@@ -25,6 +26,8 @@ from trl_unlearn.agents import Agent, atomic_save
 from trl_unlearn.progress import progress_bar
 
 __all__ = ["PPOConfig", "TrainingResult", "train_ppo"]
+
+log = logging.getLogger("trl_unlearn")
 
 
 @dataclass
@@ -104,6 +107,9 @@ def train_ppo(
             optimizer.load_state_dict(state["optimizer"])
             frames_done, gradient_steps = state["frames"], state["gradient_steps"]
             torch.set_rng_state(state["torch_rng"])
+            log.info(
+                "resuming %s from its checkpoint at frame %d (%s)", description, frames_done, checkpoint_path
+            )
     remaining = config.total_frames - frames_done
     start = time.perf_counter()
     if remaining <= 0:

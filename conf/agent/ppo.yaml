@@ -1,6 +1,7 @@
 # The paper's PPO agent and training settings. Changing any of these names a
 # different agent: it is trained (and cached) instead of the shipped one.
 path: null             # an agent file to use instead of the shipped/cached one
+checkpoint_every: 50000  # frames between resumable checkpoints (not part of the agent's identity)
 total_frames: ${env.pretrain_frames}
 frames_per_batch: 2048
 num_envs: 8
