@@ -205,6 +205,39 @@ def table(env: str, groups: dict, *, paper: bool = True) -> list[str]:
     return lines
 
 
+def by_agent_table(env: str, groups: dict) -> list[str]:
+    """Each method on each base agent: CartPole agents differ so much (they settle on
+    one side of the track) that a mean over agents hides what happened to each."""
+    lines = [
+        "| method | base agent | start FRF | seeds | FRF after | return after (sampled) | "
+        "return after (det.) | collapses | FRF ≤ 0.05 at return ≥ 95% |",
+        "|" + "---|" * 9,
+    ]
+    for key in sorted((k for k in groups if k[0] == env), key=_order):
+        by_agent: dict[int, list[dict]] = defaultdict(list)
+        for m in groups[key]:
+            by_agent[m["base_seed"]].append(m)
+        for base_seed, runs in sorted(by_agent.items()):
+            start = statistics.fmean(m["before"]["frf"] for m in runs)
+            collapses = sum(collapsed(m) for m in runs)
+            success = sum(m["after"]["frf"] <= 0.05 and not collapsed(m) for m in runs)
+            name = key[1] + (f" ({key[2]})" if key[2] else "")
+            lines.append(
+                f"| {name} | {base_seed} | {start:.3f} | {len(runs)} | "
+                f"{_fmt(*_mean_std([m['after']['frf'] for m in runs]), 3)} | "
+                f"{_fmt(*_mean_std([m['after']['return_mean'] for m in runs]), 1)} | "
+                f"{_fmt(*_mean_std([m['after']['modes']['deterministic']['return_mean'] for m in runs]), 1)} | "
+                f"{collapses}/{len(runs)} | {success}/{len(runs)} |"
+            )
+    return lines
+
+
+def collapsed(metrics: dict) -> bool:
+    """Return below 95% of the starting return, in either action mode."""
+    before, after = metrics["before"]["modes"], metrics["after"]["modes"]
+    return any(after[mode]["return_mean"] < 0.95 * before[mode]["return_mean"] for mode in before)
+
+
 def per_seed_rows(runs: list[Run]) -> list[str]:
     lines = [
         "| run | env | method | seed | base seed | FRF before → after | return before → after | "
@@ -268,6 +301,13 @@ def build_report(root: str | Path, out_dir: str | Path | None = None, *, figures
             "",
         ]
         lines += table(env, groups)
+        if len({m["base_seed"] for k, v in groups.items() if k[0] == env for m in v}) > 1:
+            lines += [
+                "",
+                "By base agent (a collapse: return below 95% of the start, sampled or deterministic):",
+                "",
+                *by_agent_table(env, groups),
+            ]
         bases = sorted(
             {
                 (m["agent"]["seed"], m["agent"]["fingerprint"], round(m["before"]["frf"], 3))
