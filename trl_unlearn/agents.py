@@ -49,8 +49,13 @@ class Agent:
 
     @property
     def policy(self) -> ProbabilisticActor:
-        """The actor: ``observation -> action, action_log_prob`` (and ``logits``)."""
-        return self.module.get_policy_operator()
+        """The actor: ``observation -> action, action_log_prob`` (and ``logits``).
+
+        ``module`` may also be a user's own actor (no critic), used as it is.
+        """
+        if isinstance(self.module, ActorValueOperator):
+            return self.module.get_policy_operator()
+        return self.module
 
     @property
     def value(self) -> TensorDictModule:

@@ -79,4 +79,4 @@ def fit_cost_critic(
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         optimizer.step()
-    return critic.eval(), float(loss)
+    return critic.eval(), float(loss.detach())
