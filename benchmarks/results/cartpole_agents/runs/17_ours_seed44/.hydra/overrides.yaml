@@ -1,0 +1,4 @@
+- method=ours
+- base_seed=43
+- seed=44
+- progress=False

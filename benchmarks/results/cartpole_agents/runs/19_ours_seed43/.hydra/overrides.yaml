@@ -1,0 +1,4 @@
+- method=ours
+- base_seed=44
+- seed=43
+- progress=False

@@ -1,0 +1,4 @@
+- method=ours
+- base_seed=45
+- seed=42
+- progress=False

@@ -1,0 +1,4 @@
+- method=avoid
+- base_seed=42
+- seed=42
+- progress=False

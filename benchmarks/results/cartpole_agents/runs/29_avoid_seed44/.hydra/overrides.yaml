@@ -1,0 +1,4 @@
+- method=avoid
+- base_seed=43
+- seed=44
+- progress=False

@@ -1,0 +1,4 @@
+- method=avoid
+- base_seed=45
+- seed=43
+- progress=False

@@ -1,0 +1,4 @@
+- method=paper
+- base_seed=43
+- seed=43
+- progress=False

@@ -1,0 +1,4 @@
+- method=paper
+- base_seed=44
+- seed=42
+- progress=False

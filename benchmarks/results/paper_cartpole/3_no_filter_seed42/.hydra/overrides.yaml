@@ -1,0 +1,4 @@
+- method=paper_no_filter
+- seed=42
+- experiment=paper_cartpole
+- progress=False

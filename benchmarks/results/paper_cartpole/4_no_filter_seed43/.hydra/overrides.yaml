@@ -1,0 +1,4 @@
+- method=paper_no_filter
+- seed=43
+- experiment=paper_cartpole
+- progress=False

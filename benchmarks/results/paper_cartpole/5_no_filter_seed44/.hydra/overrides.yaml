@@ -1,0 +1,4 @@
+- method=paper_no_filter
+- seed=44
+- experiment=paper_cartpole
+- progress=False
