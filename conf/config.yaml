@@ -7,6 +7,7 @@ defaults:
   - agent: ppo
   - data: default
   - eval: default
+  - logger: csv
   - method: avoid
   - env: cartpole        # also picks the env's default region (region=... overrides it)
   - optional experiment: null

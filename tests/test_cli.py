@@ -43,6 +43,10 @@ def test_default_run_writes_every_output(cache_dir, tmp_path):
     assert curve[0].startswith("step,frf,return_mean")
     assert [line.split(",")[0] for line in curve[1:]] == ["0", "5", "10"]
     assert "FRF sampled" in result.stdout and "outputs:" in result.stdout
+    # TorchRL's CSVLogger, the default logger, has the curve and the summary.
+    scalars = run / "logs" / "avoid_seed42" / "scalars"
+    assert (scalars / "curve" / "frf.csv").is_file()
+    assert (scalars / "after" / "sampled" / "frf.csv").is_file()
 
 
 def test_overrides_reach_the_run(cache_dir, tmp_path):

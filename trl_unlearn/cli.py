@@ -92,6 +92,7 @@ def dispatch(cfg: DictConfig, output_dir: Path, preset: str | None = None) -> di
         agent_path=cfg.agent.path,
         cache_dir=cache_dir,
         progress=cfg.progress,
+        logger=resolved["logger"],
     )
     print(summary(metrics, output_dir))
     return metrics

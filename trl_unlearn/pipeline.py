@@ -211,6 +211,37 @@ def _summary(results: dict[str, EvalResult], primary: str) -> dict:
 # --- the run ----------------------------------------------------------------
 
 
+def make_logger(backend: str | None, output_dir: Path, name: str, **kwargs: Any):
+    """A TorchRL logger (``torchrl.record.loggers``) writing under ``output_dir/logs``, or None."""
+    if not backend:
+        return None
+    from torchrl.record.loggers import get_logger
+
+    try:
+        return get_logger(backend, logger_name=str(output_dir / "logs"), experiment_name=name, **kwargs)
+    except ImportError as error:
+        raise UserError(
+            f"logger={backend} needs a package that is missing ({error}); install it or use logger=csv"
+        ) from None
+
+
+def log_metrics(logger, metrics: dict, curve: list[dict]) -> None:
+    """Log the curve, point by point, and the before/after summary through a TorchRL logger."""
+    if logger is None:
+        return
+    for row in curve:
+        step = int(row.get("step", row.get("frames", 0)))
+        for key, value in row.items():
+            if key not in ("step", "frames") and value != "":
+                logger.log_scalar(f"curve/{key}", float(value), step=step)
+    final = int(metrics["gradient_steps"])
+    for when in ("before", "after"):
+        for mode, result in metrics[when]["modes"].items():
+            for key in ("frf", "frf_se", "return_mean", "return_std"):
+                logger.log_scalar(f"{when}/{mode}/{key}", float(result[key]), step=final)
+    logger.log_scalar("retain_stability", float(metrics["retain_stability"]), step=final)
+
+
 def build_region(expr: str, spec: EnvSpec) -> Region:
     region = Region(expr)
     region.check_obs_dim(spec.obs_dim, spec.env_id)
@@ -250,6 +281,7 @@ def run(
     cache_dir: Path | None = None,
     progress: bool = True,
     plots: bool = True,
+    logger: dict[str, Any] | None = None,
 ) -> dict:
     """One run of ``method``; writes ``metrics.json``, ``curve.csv`` and the agent to ``output_dir``.
 
@@ -329,6 +361,11 @@ def run(
     }
     save_agent(outcome.agent, output_dir / "agent.pt")
     write_curve(outcome.curve, output_dir / "curve.csv")
+    logger_options = dict(logger or {})
+    backend = logger_options.pop("backend", None)
+    log_metrics(
+        make_logger(backend, output_dir, f"{name}_seed{seed}", **logger_options), metrics, outcome.curve
+    )
     if plots:
         from trl_unlearn.figures import run_figures
 

@@ -1,0 +1,2 @@
+# TorchRL CSVLogger: <run dir>/logs/<name>/scalars/*.csv
+backend: csv

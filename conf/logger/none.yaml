@@ -1,0 +1,2 @@
+# No metrics logger (metrics.json and curve.csv are still written)
+backend: null
