@@ -12,6 +12,7 @@ from omegaconf.errors import OmegaConfBaseException
 from trl_unlearn import pipeline
 from trl_unlearn.errors import UserError
 from trl_unlearn.training import PPOConfig
+from trl_unlearn.validation import check_config
 
 log = logging.getLogger("trl_unlearn")
 
@@ -27,6 +28,7 @@ def dispatch(cfg: DictConfig, output_dir: Path, preset: str | None = None) -> di
         resolved = OmegaConf.to_container(cfg, resolve=True)
     except OmegaConfBaseException as error:
         raise UserError(f"the config does not resolve: {error}".replace("\n", " ")) from None
+    check_config(resolved)
     cache_dir = Path(str(cfg.cache_dir)).expanduser()
     ppo = ppo_config(cfg)
     stage = cfg.stage

@@ -1,0 +1,4 @@
+- method=paper
+- seed=43
+- experiment=paper_lunarlander
+- progress=False

@@ -1,0 +1,4 @@
+- method=paper
+- seed=44
+- experiment=paper_lunarlander
+- progress=False

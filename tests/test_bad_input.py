@@ -1,0 +1,138 @@
+"""Bad input, tried systematically: one clear line, a non-zero exit, nothing written."""
+
+import contextlib
+import string
+
+import pytest
+import torch
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from tests.conftest import TINY, run_cli
+from trl_unlearn.agents import load_agent, save_agent
+from trl_unlearn.errors import UserError
+from trl_unlearn.regions import Region, RegionSyntaxError
+
+TOKENS = [
+    "x[0]",
+    "x[3]",
+    "|x[1]|",
+    "0",
+    "-0.5",
+    "1e-3",
+    ">",
+    ">=",
+    "<",
+    "<=",
+    "and",
+    "or",
+    "not",
+    "(",
+    ")",
+    "|",
+    "x",
+    "[",
+    "]",
+    "==",
+    "+",
+    "abs",
+    "*",
+]
+
+
+@settings(max_examples=400, deadline=None)
+@given(st.lists(st.sampled_from(TOKENS), max_size=9).map(" ".join))
+def test_any_token_soup_parses_or_fails_with_one_clear_line(expr):
+    try:
+        region = Region(expr)
+    except RegionSyntaxError as error:
+        message = str(error)
+        assert "\n" not in message and "region expression" in message and "e.g." in message
+        return
+    # What parses is a total predicate on observations wide enough for it.
+    result = region(torch.randn(5, max(region.min_obs_dim, 1)))
+    assert result.dtype == torch.bool and result.shape == (5,)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.text(alphabet=string.printable, max_size=30))
+def test_arbitrary_text_never_escapes_as_another_exception(expr):
+    with contextlib.suppress(RegionSyntaxError):
+        Region(expr)
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    index=st.integers(0, 50), threshold=st.floats(-10, 10, allow_nan=False), op=st.sampled_from(["<", ">"])
+)
+def test_a_parsed_comparison_means_what_it_says(index, threshold, op):
+    region = Region(f"x[{index}] {op} {threshold!r}")
+    obs = torch.randn(64, index + 1) * 10
+    expected = obs[:, index] > threshold if op == ">" else obs[:, index] < threshold
+    assert torch.equal(region(obs), expected)
+
+
+def test_a_corrupted_agent_file_names_itself_and_the_fix(tmp_path, tiny_agent):
+    path = tmp_path / "agent.pt"
+    save_agent(tiny_agent, path)
+    path.write_bytes(path.read_bytes()[:100])
+    with pytest.raises(UserError, match=r"agent\.pt is corrupted .*stage=pretrain"):
+        load_agent(path)
+
+
+def test_an_agent_for_another_env_is_refused(tmp_path, tiny_agent):
+    path = save_agent(tiny_agent, tmp_path / "agent.pt")
+    with pytest.raises(UserError, match="trained on CartPole-v1, not LunarLander-v3"):
+        load_agent(path, env_id="LunarLander-v3")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    ("override", "message"),
+    [
+        ("agent.path={agent}", "trained on CartPole-v1, not Acrobot-v1"),
+        ("agent.path={broken}", "is corrupted or not an agent"),
+    ],
+)
+def test_the_cli_refuses_a_stale_or_broken_agent(cache_dir, tmp_path, tiny_agent, override, message):
+    agent = save_agent(tiny_agent, tmp_path / "agent.pt")
+    broken = tmp_path / "broken.pt"
+    broken.write_text("not a checkpoint")
+    before = agent.read_bytes()
+    result = run_cli(
+        *TINY,
+        "method=ours",
+        "env.id=Acrobot-v1",
+        "hydra.run.dir=run",
+        override.format(agent=agent, broken=broken),
+        cache=cache_dir,
+        cwd=tmp_path,
+        check=False,
+    )
+    assert result.returncode == 2
+    assert next(line for line in result.stderr.splitlines() if line.startswith("error:")).find(message) > 0
+    assert agent.read_bytes() == before, "the starting agent on disk is never modified"
+    assert not (tmp_path / "run" / "metrics.json").exists()
+
+
+@pytest.mark.slow
+@settings(max_examples=6, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(
+    st.sampled_from(
+        [
+            "method.steps=abc",
+            "method=nope",
+            "env=mars",
+            "eval.episodes=-3",
+            "region.expr=x[0] >",
+            "stage=",
+            "seed=1.5",
+            "method.lrr=1",
+        ]
+    )
+)
+def test_malformed_overrides_exit_nonzero_without_a_traceback(cache_dir, tmp_path, override):
+    result = run_cli(*TINY, "hydra.run.dir=run", override, cache=cache_dir, cwd=tmp_path, check=False)
+    assert result.returncode != 0
+    assert "Traceback" not in result.stderr
+    assert not (tmp_path / "run" / "metrics.json").exists()

@@ -1,0 +1,99 @@
+"""Checks of a resolved config before anything runs: a wrong value is one clear line.
+
+Hydra already refuses unknown keys and unknown group options; this catches values of
+the wrong type or range (``method.steps=abc``, ``eval.episodes=-3``) before they
+reach TorchRL, where they would surface as a traceback far from their cause.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from trl_unlearn.errors import UserError
+
+__all__ = ["check_config"]
+
+POSITIVE_INT = ("a positive integer", lambda v: isinstance(v, int) and not isinstance(v, bool) and v > 0)
+NONNEGATIVE_INT = (
+    "a non-negative integer",
+    lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= 0,
+)
+POSITIVE = ("a positive number", lambda v: isinstance(v, (int, float)) and not isinstance(v, bool) and v > 0)
+NONNEGATIVE = (
+    "a non-negative number",
+    lambda v: isinstance(v, (int, float)) and not isinstance(v, bool) and v >= 0,
+)
+NUMBER = ("a number", lambda v: isinstance(v, (int, float)) and not isinstance(v, bool))
+FRACTION = ("a number in [0, 1)", lambda v: isinstance(v, (int, float)) and 0 <= v < 1)
+DISCOUNT = ("a number in (0, 1)", lambda v: isinstance(v, (int, float)) and 0 < v < 1)
+INT = ("an integer", lambda v: isinstance(v, int) and not isinstance(v, bool))
+BOOL = ("true or false", lambda v: isinstance(v, bool))
+
+
+def one_of(*choices: str) -> tuple[str, Any]:
+    return f"one of {', '.join(choices)}", lambda v: v in choices
+
+
+SCHEMA: dict[str, tuple[str, Any]] = {
+    "seed": INT,
+    "base_seed": INT,
+    "stage": one_of("pretrain", "collect", "unlearn"),
+    "progress": BOOL,
+    "method.steps": NONNEGATIVE_INT,
+    "method.lr": POSITIVE,
+    "method.alpha": NONNEGATIVE,
+    "method.beta": NONNEGATIVE,
+    "method.policy_loss": one_of("nll", "ppo"),
+    "method.split": one_of("ours", "no_filter", "random"),
+    "method.forget_batch_size": POSITIVE_INT,
+    "method.retain_batch_size": POSITIVE_INT,
+    "method.batch_size": POSITIVE_INT,
+    "method.kl_budget": POSITIVE,
+    "method.cost_gamma": DISCOUNT,
+    "method.critic_steps": NONNEGATIVE_INT,
+    "method.critic_lr": POSITIVE,
+    "method.critic_hidden": POSITIVE_INT,
+    "method.env_steps": POSITIVE_INT,
+    "method.eval_every_frames": POSITIVE_INT,
+    "method.shaping": one_of("replace", "add"),
+    "method.penalty": NUMBER,
+    "agent.total_frames": POSITIVE_INT,
+    "agent.frames_per_batch": POSITIVE_INT,
+    "agent.num_envs": POSITIVE_INT,
+    "agent.epochs": POSITIVE_INT,
+    "agent.minibatch_size": POSITIVE_INT,
+    "agent.lr": POSITIVE,
+    "agent.gamma": DISCOUNT,
+    "agent.gae_lambda": ("a number in [0, 1]", lambda v: isinstance(v, (int, float)) and 0 <= v <= 1),
+    "agent.checkpoint_every": POSITIVE_INT,
+    "data.episodes": POSITIVE_INT,
+    "data.seed": INT,
+    "data.min_region_fraction": FRACTION,
+    "eval.episodes": ("an integer of at least 2", lambda v: isinstance(v, int) and v >= 2),
+    "eval.curve_episodes": POSITIVE_INT,
+    "eval.every": POSITIVE_INT,
+    "eval.mode": one_of("sampled", "deterministic"),
+    "eval.seed": INT,
+}
+
+
+def _get(config: dict, dotted: str) -> tuple[bool, Any]:
+    node: Any = config
+    for part in dotted.split("."):
+        if not isinstance(node, dict) or part not in node:
+            return False, None
+        node = node[part]
+    return True, node
+
+
+def check_config(config: dict) -> None:
+    """Raise :class:`UserError` for the first value of the wrong type or range."""
+    for key, (expected, accepts) in SCHEMA.items():
+        present, value = _get(config, key)
+        if present and value is not None and not accepts(value):
+            raise UserError(f"{key} must be {expected}, got {value!r}; fix the override or the config file")
+    region = config.get("region", {}).get("expr")
+    if not isinstance(region, str):
+        raise UserError(
+            f"region.expr must be a string expression, got {region!r}; e.g. region.expr='x[0] > 0'"
+        )
