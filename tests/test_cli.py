@@ -125,3 +125,22 @@ def test_bad_input_gets_one_clear_line_and_a_nonzero_exit(cache_dir, tmp_path, o
     assert len(errors) == 1 and message in errors[0], result.stderr
     assert "Traceback" not in result.stderr
     assert not (tmp_path / "run" / "metrics.json").exists()
+
+
+def test_the_same_sweep_runs_through_submitit_locally(cache_dir, tmp_path):
+    run_cli(
+        "-m",
+        *TINY,
+        "method=ours",
+        "hydra/launcher=submitit_local",
+        "seed=1,2",
+        "hydra.sweep.dir=sweep",
+        cache=cache_dir,
+        cwd=tmp_path,
+    )
+    assert sorted(m["seed"] for m in read_metrics(tmp_path / "sweep")) == [1, 2]
+
+
+def test_the_slurm_launcher_config_composes(cache_dir, tmp_path):
+    result = run_cli("hydra/launcher=slurm", "--cfg", "hydra", cache=cache_dir, cwd=tmp_path)
+    assert "SlurmLauncher" in result.stdout and "cpus_per_task: 2" in result.stdout

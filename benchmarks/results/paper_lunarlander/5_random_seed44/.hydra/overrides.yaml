@@ -1,0 +1,4 @@
+- method=paper_random
+- seed=44
+- experiment=paper_lunarlander
+- progress=False
