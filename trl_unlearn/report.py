@@ -238,6 +238,63 @@ def collapsed(metrics: dict) -> bool:
     return any(after[mode]["return_mean"] < 0.95 * before[mode]["return_mean"] for mode in before)
 
 
+def audit_rows(runs: list[Run]) -> list[str]:
+    """The audits (python -m trl_unlearn.audit) of the runs that have them."""
+    lines = [
+        "| run | method | MIA AUC [95% CI] (original) | KL to never-learned, in region (original) | "
+        "frames to relearn (never-learned) |",
+        "|" + "---|" * 5,
+    ]
+    found = False
+    for run in sorted(runs, key=lambda r: str(r.path)):
+        path = run.path / "audit.json"
+        if run.metrics is None or not path.is_file():
+            continue
+        found = True
+        audit = json.loads(path.read_text())
+        cells = [run.path.name, run.metrics["method"]]
+        if "membership" in audit:
+            u, o = audit["membership"]["unlearned"], audit["membership"]["original"]
+            cells.append(f"{u['auc']:.3f} [{u['ci95'][0]:.3f}, {u['ci95'][1]:.3f}] ({o['auc']:.3f})")
+        else:
+            cells.append("")
+        if "distance" in audit and "in_region" in audit["distance"]:
+            d = audit["distance"]["in_region"]
+            cells.append(f"{d['unlearned']['kl']:.3f} ({d['original']['kl']:.3f})")
+        else:
+            cells.append("")
+        if "relearn" in audit:
+            r = audit["relearn"]
+            frames = r["unlearned"]["frames_to_recover"]
+            ref = r.get("never_learned", {}).get("frames_to_recover", "")
+            cells.append(f"{frames if frames is not None else '> ' + str(r['unlearned']['budget'])} ({ref})")
+        else:
+            cells.append("")
+        lines.append("| " + " | ".join(str(c) for c in cells) + " |")
+    return lines if found else []
+
+
+def ci_rows(groups: dict, env: str) -> list[str]:
+    """Bootstrap 95% intervals and interquartile means of the FRF after, per group."""
+    from trl_unlearn.stats import bootstrap_ci, iqm
+
+    lines = [
+        "| method | seeds | FRF mean [bootstrap 95% CI] | FRF IQM | return mean [95% CI] |",
+        "|---|---|---|---|---|",
+    ]
+    for key in sorted((k for k in groups if k[0] == env), key=_order):
+        frf = [m["after"]["frf"] for m in groups[key]]
+        ret = [m["after"]["return_mean"] for m in groups[key]]
+        lo, hi = bootstrap_ci(frf)
+        rlo, rhi = bootstrap_ci(ret)
+        name = key[1] + (f" ({key[2]})" if key[2] else "")
+        lines.append(
+            f"| {name} | {len(frf)} | {statistics.fmean(frf):.3f} [{lo:.3f}, {hi:.3f}] | {iqm(frf):.3f} | "
+            f"{statistics.fmean(ret):.1f} [{rlo:.1f}, {rhi:.1f}] |"
+        )
+    return lines
+
+
 def per_seed_rows(runs: list[Run]) -> list[str]:
     lines = [
         "| run | env | method | seed | base seed | FRF before → after | return before → after | "
@@ -322,6 +379,11 @@ def build_report(root: str | Path, out_dir: str | Path | None = None, *, figures
             + "; ".join(f"seed {s} ({fp}): {frf}" for s, fp, frf in bases),
             "",
         ]
+    for env in envs:
+        lines += [f"### {env}: intervals over seeds", "", *ci_rows(groups, env), ""]
+    audits = audit_rows(finished)
+    if audits:
+        lines += ["## Audits", "", *audits, ""]
     lines += ["## Per run", "", *per_seed_rows(runs)]
     wall = sum(r.metrics["wall_time_s"] for r in finished)
     versions = finished[0].metrics.get("versions", {}) if finished else {}

@@ -61,6 +61,7 @@ def iter_episodes(
 
 
 def _iter_episodes(env, policy, n_episodes, deterministic, keys, chunk_steps):
+    keys = tuple(dict.fromkeys((*keys, ("next", "done"))))  # episode ends are always needed
     num_envs = env.batch_size[0]
     quota = _quotas(n_episodes, num_envs)
     finished = torch.zeros(num_envs, dtype=torch.long)

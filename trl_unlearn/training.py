@@ -57,8 +57,8 @@ class TrainingResult:
     wall_time_s: float
 
 
-# Called after each batch with (frames so far, agent); returns nothing.
-BatchCallback = Callable[[int, Agent], None]
+# Called after each batch with (frames so far, agent); returning True stops training.
+BatchCallback = Callable[[int, Agent], "bool | None"]
 
 
 def train_ppo(
@@ -134,8 +134,8 @@ def train_ppo(
             gradient_steps += _update(batch, loss_module, advantage_module, optimizer, config)
             collector.update_policy_weights_()
             bar.update(batch.numel())
-            if on_batch is not None:
-                on_batch(frames_done, agent)
+            if on_batch is not None and on_batch(frames_done, agent):
+                break
             if checkpoint_path is not None and frames_done - last_checkpoint >= checkpoint_every:
                 _save_checkpoint(checkpoint_path, agent, optimizer, config, seed, frames_done, gradient_steps)
                 last_checkpoint = frames_done

@@ -1,0 +1,4 @@
+- method=finetune
+- seed=42
+- experiment=paper_lunarlander
+- progress=False
