@@ -1,0 +1,4 @@
+- method=finetune
+- seed=44
+- experiment=paper_lunarlander
+- progress=False
