@@ -152,7 +152,7 @@ def table(env: str, groups: dict, *, paper: bool = True) -> list[str]:
         "return",
         "FRF",
         "retain stab.",
-        "cart pos.",
+        "cart pos." if env.startswith("CartPole") else "mean x[0]",
         "FRF (det.)",
         "return (det.)",
     ]

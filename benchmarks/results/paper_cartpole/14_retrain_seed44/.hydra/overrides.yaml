@@ -1,0 +1,4 @@
+- method=retrain
+- seed=44
+- experiment=paper_cartpole
+- progress=False
