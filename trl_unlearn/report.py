@@ -380,7 +380,7 @@ def build_report(root: str | Path, out_dir: str | Path | None = None, *, figures
             "",
         ]
     for env in envs:
-        lines += [f"### {env}: intervals over seeds", "", *ci_rows(groups, env), ""]
+        lines += ["", f"### {env}: intervals over seeds", "", *ci_rows(groups, env), ""]
     audits = audit_rows(finished)
     if audits:
         lines += ["## Audits", "", *audits, ""]
