@@ -144,10 +144,20 @@ def _write(run_dir: Path, key: str, result: dict) -> None:
     tmp.replace(path)
 
 
+def _stored_steps(metrics: dict, original: Agent):
+    """The store the run unlearned from; for env methods, the base agent's default store."""
+    if "data" in metrics:
+        return stored_steps(load_trajectories(metrics["data"]["path"]))
+    from trl_unlearn.pipeline import default_cache_dir, get_trajectories
+
+    buffer, _ = get_trajectories(original, episodes=1000, seed=0, cache_dir=default_cache_dir(), progress=False)
+    return stored_steps(buffer)
+
+
 def audit_membership(run_dir: Path, heldout_episodes: int = 100) -> dict:
     metrics, unlearned, original = _load_run(run_dir)
     region = Region(metrics["region"])
-    steps = stored_steps(load_trajectories(metrics["data"]["path"]))
+    steps = _stored_steps(metrics, original)
     seen = region_mask(steps, region)
     env = make_env(metrics["env"], 50, seed=987_654)
     fresh = collect_episodes(
@@ -179,7 +189,7 @@ def audit_distance(run_dir: Path, reference_dir: Path) -> dict:
     metrics, unlearned, original = _load_run(run_dir)
     reference = load_agent(reference_dir / "agent.pt", env_id=metrics["env"])
     region = Region(metrics["region"])
-    steps = stored_steps(load_trajectories(metrics["data"]["path"]))
+    steps = _stored_steps(metrics, original)
     mask = region_mask(steps, region)
     result = {}
     for name, states in (("in_region", mask), ("retain", ~mask)):
