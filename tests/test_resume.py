@@ -59,3 +59,34 @@ def test_a_rerun_sweep_skips_finished_jobs(cache_dir, tmp_path):
     logs = "".join(p.read_text() for p in (tmp_path / "sweep").rglob("__main__.log"))
     assert logs.count("skipping") == 2
     assert all(json.loads(p.read_text())["method"] == "ours" for p in first)
+
+
+def test_retraining_killed_with_sigkill_resumes_in_its_run_folder(cache_dir, tmp_path):
+    args = [
+        sys.executable,
+        "-m",
+        "trl_unlearn",
+        *TINY[:-1],
+        "method=retrain",
+        "method.env_steps=40960",
+        "method.checkpoint_every=4096",
+        "method.eval_every_frames=8192",
+        "hydra.run.dir=run",
+    ]
+    env = {**os.environ, "TRL_UNLEARN_CACHE": str(cache_dir), "PYTHONPATH": str(ROOT)}
+    process = subprocess.Popen(args, cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    checkpoint = tmp_path / "run" / "training.ckpt"
+    deadline = time.monotonic() + 180
+    while not checkpoint.exists():
+        assert time.monotonic() < deadline, "no checkpoint appeared"
+        assert process.poll() is None, process.stderr.read().decode()
+        time.sleep(0.2)
+    process.send_signal(signal.SIGKILL)
+    process.wait()
+    assert not (tmp_path / "run" / "metrics.json").exists()
+    result = subprocess.run(args, cwd=tmp_path, env=env, capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert "resuming retrain from its checkpoint" in (tmp_path / "run" / "__main__.log").read_text()
+    metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    assert metrics["env_steps"] == 40960
+    assert not checkpoint.exists()

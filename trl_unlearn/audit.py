@@ -150,7 +150,9 @@ def _stored_steps(metrics: dict, original: Agent):
         return stored_steps(load_trajectories(metrics["data"]["path"]))
     from trl_unlearn.pipeline import default_cache_dir, get_trajectories
 
-    buffer, _ = get_trajectories(original, episodes=1000, seed=0, cache_dir=default_cache_dir(), progress=False)
+    buffer, _ = get_trajectories(
+        original, episodes=1000, seed=0, cache_dir=default_cache_dir(), progress=False
+    )
     return stored_steps(buffer)
 
 

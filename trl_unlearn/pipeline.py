@@ -329,6 +329,7 @@ def run(
         eval_config=eval_config,
         curve_point=curve_point,
         progress=progress,
+        output_dir=output_dir,
     )
     outcome = METHODS[name](context)
     after = evaluate_both_modes(outcome.agent, env_id, region, eval_config, eval_seed)
@@ -390,6 +391,7 @@ class MethodContext:
     eval_config: EvalConfig
     curve_point: Callable[[Agent], dict]
     progress: bool
+    output_dir: Path
 
 
 @dataclass
@@ -477,9 +479,20 @@ def env_method(ctx: MethodContext) -> MethodOutcome:
         if frames // every > curve[-1]["frames"] // every or frames >= ppo.total_frames:
             curve.append({"frames": frames, **ctx.curve_point(current)})
 
+    # Resumable: a killed finetune/retrain run picks up at its last checkpoint in its run folder.
+    checkpoint = ctx.output_dir / "training.ckpt"
     result = train_ppo(
-        agent, env, ppo, seed=ctx.seed, on_batch=record, progress=ctx.progress, description=method["name"]
+        agent,
+        env,
+        ppo,
+        seed=ctx.seed,
+        on_batch=record,
+        progress=ctx.progress,
+        description=method["name"],
+        checkpoint_path=checkpoint,
+        checkpoint_every=int(method.get("checkpoint_every", 50_000)),
     )
+    checkpoint.unlink(missing_ok=True)
     env.close()
     extra = {"shaping": {"mode": method["shaping"], "penalty": method["penalty"]}}
     return MethodOutcome(agent, result.gradient_steps, result.env_steps, curve, extra)

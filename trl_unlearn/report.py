@@ -295,6 +295,27 @@ def ci_rows(groups: dict, env: str) -> list[str]:
     return lines
 
 
+def improvement_rows(groups: dict, env: str) -> list[str]:
+    """Probability of improvement in FRF after (lower is better) between every two groups."""
+    from trl_unlearn.stats import probability_of_improvement
+
+    keys = sorted((k for k in groups if k[0] == env), key=_order)
+    if len(keys) < 2:
+        return []
+    names = [k[1] + (f" ({k[2]})" if k[2] else "") for k in keys]
+    lines = ["| P(row's FRF < column's) | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
+    for key, name in zip(keys, names, strict=True):
+        x = [m["after"]["frf"] for m in groups[key]]
+        cells = [
+            f"{probability_of_improvement(x, [m['after']['frf'] for m in groups[other]]):.2f}"
+            if other != key
+            else ""
+            for other in keys
+        ]
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    return lines
+
+
 def per_seed_rows(runs: list[Run]) -> list[str]:
     lines = [
         "| run | env | method | seed | base seed | FRF before → after | return before → after | "
@@ -381,6 +402,14 @@ def build_report(root: str | Path, out_dir: str | Path | None = None, *, figures
         ]
     for env in envs:
         lines += ["", f"### {env}: intervals over seeds", "", *ci_rows(groups, env), ""]
+        improvement = improvement_rows(groups, env)
+        if improvement:
+            lines += [
+                f"### {env}: probability of improvement (FRF after, over pairs of seeds)",
+                "",
+                *improvement,
+                "",
+            ]
     audits = audit_rows(finished)
     if audits:
         lines += ["## Audits", "", *audits, ""]

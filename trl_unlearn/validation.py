@@ -57,6 +57,7 @@ SCHEMA: dict[str, tuple[str, Any]] = {
     "method.eval_every_frames": POSITIVE_INT,
     "method.shaping": one_of("replace", "add"),
     "method.penalty": NUMBER,
+    "method.checkpoint_every": POSITIVE_INT,
     "agent.total_frames": POSITIVE_INT,
     "agent.frames_per_batch": POSITIVE_INT,
     "agent.num_envs": POSITIVE_INT,

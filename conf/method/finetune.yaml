@@ -7,3 +7,4 @@ env_steps: 50000
 shaping: replace
 penalty: -1.0
 eval_every_frames: 2000
+checkpoint_every: 50000  # frames between resumable checkpoints in the run folder

@@ -5,3 +5,4 @@ env_steps: 500000
 shaping: replace
 penalty: -1.0
 eval_every_frames: 10000
+checkpoint_every: 50000  # frames between resumable checkpoints in the run folder
