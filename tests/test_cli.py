@@ -42,7 +42,7 @@ def test_default_run_writes_every_output(cache_dir, tmp_path):
     curve = (run / "curve.csv").read_text().splitlines()
     assert curve[0].startswith("step,frf,return_mean")
     assert [line.split(",")[0] for line in curve[1:]] == ["0", "5", "10"]
-    assert "FRF sampled" in result.stdout and "outputs:" in result.stdout
+    assert "FRF, sampled" in result.stdout and "outputs:" in result.stdout
     # TorchRL's CSVLogger, the default logger, has the curve and the summary.
     scalars = run / "logs" / "avoid_seed42" / "scalars"
     assert (scalars / "curve" / "frf.csv").is_file()

@@ -101,19 +101,20 @@ def dispatch(cfg: DictConfig, output_dir: Path, preset: str | None = None) -> di
 
 
 def summary(metrics: dict, output_dir: Path) -> str:
+    """The one-screen summary printed at the end of a run."""
     before, after = metrics["before"], metrics["after"]
     lines = [
         f"{metrics['method']} on {metrics['env']} (region {metrics['region']!r}), seed {metrics['seed']}, "
         f"{metrics['gradient_steps']} gradient steps, {metrics['env_steps']} env steps, "
         f"{metrics['wall_time_s']:.0f} s",
-        f"  {'':14}{'before':>18}{'after':>18}",
+        f"  {'':22}{'before':>16}{'after':>16}",
     ]
     for mode in ("sampled", "deterministic"):
         b, a = before["modes"][mode], after["modes"][mode]
         lines.append(
-            f"  FRF {mode:<10}{b['frf']:>11.3f} ±{b['frf_se']:.3f}{a['frf']:>11.3f} ±{a['frf_se']:.3f}"
+            f"  {'FRF, ' + mode:<22}{b['frf']:>9.3f} ±{b['frf_se']:.3f}{a['frf']:>9.3f} ±{a['frf_se']:.3f}"
         )
-        lines.append(f"  return {mode[:5]:<7}{b['return_mean']:>18.1f}{a['return_mean']:>18.1f}")
+        lines.append(f"  {'return, ' + mode:<22}{b['return_mean']:>16.1f}{a['return_mean']:>16.1f}")
     lines.append(
         f"  retain stability {metrics['retain_stability']:.3f}, "
         f"forget effectiveness {metrics['forget_effectiveness']:.3f}"
