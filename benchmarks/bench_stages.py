@@ -17,6 +17,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import torch
+
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import append_result
 
@@ -85,6 +87,11 @@ def main() -> None:
     parser.add_argument("--no-write", action="store_true")
     args = parser.parse_args()
     cache = Path(args.cache)
+    torch.set_num_threads(1)
+    # Collect (or find) the stores first, in their own processes, so that no measured
+    # process carries the collection's memory peak.
+    for episodes in args.episodes:
+        run_case("ours", str(episodes), "0", cache=cache)
     rows = []
     for episodes in args.episodes:
         for method in ("ours", "avoid"):
