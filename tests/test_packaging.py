@@ -19,7 +19,6 @@ def test_wheel_runs_from_another_folder(tmp_path):
             "pip",
             "wheel",
             "--no-deps",
-            "--no-build-isolation",
             "-q",
             "-w",
             str(tmp_path / "dist"),
