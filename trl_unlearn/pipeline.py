@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 import torch
+from tensordict import TensorDictBase
 from torchrl.envs import TransformedEnv
 
 from trl_unlearn import __version__
@@ -403,9 +404,9 @@ class MethodOutcome:
     extra: dict = field(default_factory=dict)
 
 
-def stored_data_method(ctx: MethodContext) -> MethodOutcome:
-    """ours, no_filter, random: unlearning on the stored trajectories, no env step."""
-    method, data = ctx.method, ctx.data
+def _stored_data(ctx: MethodContext) -> tuple[TensorDictBase, dict]:
+    """The agent's trajectory store (cached or collected now) and its record for metrics.json."""
+    data = ctx.data
     buffer, data_dir = get_trajectories(
         ctx.agent,
         episodes=data["episodes"],
@@ -414,7 +415,13 @@ def stored_data_method(ctx: MethodContext) -> MethodOutcome:
         path=data["path"],
         progress=ctx.progress,
     )
-    steps = stored_steps(buffer)
+    return stored_steps(buffer), {"path": str(data_dir), **{k: v for k, v in data.items() if k != "path"}}
+
+
+def stored_data_method(ctx: MethodContext) -> MethodOutcome:
+    """ours, no_filter, random: unlearning on the stored trajectories, no env step."""
+    method = ctx.method
+    steps, data_record = _stored_data(ctx)
     config = UnlearningConfig(
         steps=method["steps"],
         lr=method["lr"],
@@ -429,7 +436,7 @@ def stored_data_method(ctx: MethodContext) -> MethodOutcome:
         steps["episode"],
         region_mask(steps, ctx.region),
         rule=method["split"],
-        min_region_fraction=data["min_region_fraction"],
+        min_region_fraction=ctx.data["min_region_fraction"],
         min_retain_steps=config.retain_batch_size,
         seed=ctx.seed,
     )
@@ -455,7 +462,7 @@ def stored_data_method(ctx: MethodContext) -> MethodOutcome:
     )
     extra = {
         "split": split.summary(),
-        "data": {"path": str(data_dir), **{k: v for k, v in data.items() if k != "path"}},
+        "data": data_record,
     }
     return MethodOutcome(unlearned, result.gradient_steps, 0, curve, extra)
 
@@ -500,16 +507,8 @@ def env_method(ctx: MethodContext) -> MethodOutcome:
 
 def avoid_method(ctx: MethodContext) -> MethodOutcome:
     """avoid: distil into the cost-edited target, from stored data (trl_unlearn.avoidance)."""
-    method, data = ctx.method, ctx.data
-    buffer, data_dir = get_trajectories(
-        ctx.agent,
-        episodes=data["episodes"],
-        seed=data["seed"],
-        cache_dir=ctx.cache_dir,
-        path=data["path"],
-        progress=ctx.progress,
-    )
-    steps = stored_steps(buffer)
+    method = ctx.method
+    steps, data_record = _stored_data(ctx)
     in_region = region_mask(steps, ctx.region)
     if not bool(in_region.any()):
         raise UserError(
@@ -553,7 +552,7 @@ def avoid_method(ctx: MethodContext) -> MethodOutcome:
     extra = {
         "critic_gradient_steps": result.critic_gradient_steps,
         "avoidance": {"temperature": result.temperature, "critic_mse": result.critic_mse},
-        "data": {"path": str(data_dir), **{k: v for k, v in data.items() if k != "path"}},
+        "data": data_record,
     }
     return MethodOutcome(unlearned, result.gradient_steps, 0, curve, extra)
 
