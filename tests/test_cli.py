@@ -113,7 +113,7 @@ def test_pretrain_stage_saves_an_agent(cache_dir, tmp_path):
         (["env.id=NoSuchEnv-v0"], "unknown Gymnasium environment id 'NoSuchEnv-v0'"),
         (["region.expr=x[0] > 100"], "the forget set is empty"),
         (["region.expr=x[0] > -100"], "nothing to retain"),
-        (["stage=fly"], "unknown stage 'fly'"),
+        (["stage=fly"], "stage must be one of pretrain, collect, unlearn, got 'fly'"),
     ],
 )
 def test_bad_input_gets_one_clear_line_and_a_nonzero_exit(cache_dir, tmp_path, overrides, message):

@@ -66,8 +66,6 @@ def dispatch(cfg: DictConfig, output_dir: Path, preset: str | None = None) -> di
         )
         print(path)
         return None
-    if stage != "unlearn":
-        raise UserError(f"unknown stage {stage!r}; use stage=pretrain, stage=collect or stage=unlearn")
     config_text = OmegaConf.to_yaml(resolved)
     finished = output_dir / "metrics.json"
     if (
