@@ -32,3 +32,8 @@ def test_own_actor_and_env_leaves_the_region():
     out = run_example("own_actor_and_env.py")
     before, after = (float(v) for v in out.split("FRF ")[1].split(",")[0].split(" -> "))
     assert after < before / 2
+
+
+def test_unlearning_inside_a_torchrl_trainer():
+    out = run_example("unlearn_with_trainer.py", "--frames", "2048", "--episodes", "10")
+    assert "FRF" in out and "->" in out
