@@ -24,6 +24,8 @@ base_seed: ${env.base_seed}
 stage: unlearn
 cache_dir: ${oc.env:TRL_UNLEARN_CACHE,"~/.cache/trl_unlearn"}
 progress: true
+# Write before.gif and after.gif of one episode each (needs pygame: pip install 'trl_unlearn[render]').
+render: false
 
 hydra:
   run:

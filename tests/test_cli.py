@@ -72,6 +72,12 @@ def test_overrides_reach_the_run(cache_dir, tmp_path):
     assert metrics["after"]["episodes"] == 3
 
 
+def test_render_writes_a_gif_before_and_after(cache_dir, tmp_path):
+    run_cli(*TINY, "method=ours", "render=true", "hydra.run.dir=run", cache=cache_dir, cwd=tmp_path)
+    for name in ("before.gif", "after.gif"):
+        assert (tmp_path / "run" / name).read_bytes()[:6] in (b"GIF87a", b"GIF89a")
+
+
 def test_any_gymnasium_env_by_id(cache_dir, tmp_path):
     run_cli(
         *TINY,

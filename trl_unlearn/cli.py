@@ -93,6 +93,7 @@ def dispatch(cfg: DictConfig, output_dir: Path, preset: str | None = None) -> di
         cache_dir=cache_dir,
         progress=cfg.progress,
         logger=resolved["logger"],
+        render=cfg.render,
     )
     print(summary(metrics, output_dir))
     return metrics

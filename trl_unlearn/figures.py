@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import os
 from collections import defaultdict
 from pathlib import Path
 
@@ -239,3 +240,45 @@ def run_figures(output_dir: Path, curve: list[dict], before, after, region, env_
         plt.close(fig)
         made.append("occupancy.png")
     return made
+
+
+def render_episode(
+    policy, env_id: str, path: Path, *, seed: int = 0, max_steps: int = 500, every: int = 2, scale: int = 2
+) -> Path:
+    """Write a GIF of one episode of ``policy`` (its most likely actions) at ``path``.
+
+    Needs the env's ``rgb_array`` rendering (pygame for the classic-control and Box2D
+    envs: ``pip install 'trl_unlearn[render]'``).
+    """
+    import gymnasium as gym
+    import torch
+    from PIL import Image
+    from tensordict import TensorDict
+    from torchrl.envs import ExplorationType, set_exploration_type
+
+    from trl_unlearn.errors import UserError
+
+    # Off-screen rendering, and no pygame banner on stdout.
+    os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
+    os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
+    try:
+        env = gym.make(env_id, render_mode="rgb_array")
+        observation, _ = env.reset(seed=seed)
+        first = env.render()
+    except (ImportError, gym.error.DependencyNotInstalled) as error:
+        raise UserError(
+            f"render=true needs the env's renderer ({error}); pip install pygame, or drop render=true"
+        ) from None
+    frames = [first]
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        for step in range(max_steps):
+            td = policy(TensorDict({"observation": torch.as_tensor(observation, dtype=torch.float32)}, []))
+            observation, _, terminated, truncated, _ = env.step(int(td["action"]))
+            if step % every == 0:
+                frames.append(env.render())
+            if terminated or truncated:
+                break
+    env.close()
+    images = [Image.fromarray(frame).reduce(scale) for frame in frames]
+    images[0].save(path, save_all=True, append_images=images[1:], duration=40 * every, loop=0, optimize=True)
+    return path

@@ -283,6 +283,7 @@ def run(
     progress: bool = True,
     plots: bool = True,
     logger: dict[str, Any] | None = None,
+    render: bool = False,
 ) -> dict:
     """One run of ``method``; writes ``metrics.json``, ``curve.csv`` and the agent to ``output_dir``.
 
@@ -372,6 +373,11 @@ def run(
         from trl_unlearn.figures import run_figures
 
         run_figures(output_dir, outcome.curve, before[primary], after[primary], region, env_id)
+    if render:
+        from trl_unlearn.figures import render_episode
+
+        render_episode(agent.policy, env_id, output_dir / "before.gif", seed=eval_seed)
+        render_episode(outcome.agent.policy, env_id, output_dir / "after.gif", seed=eval_seed)
     write_json(metrics, output_dir / "metrics.json")
     return metrics
 

@@ -39,6 +39,7 @@ SCHEMA: dict[str, tuple[str, Any]] = {
     "base_seed": INT,
     "stage": one_of("pretrain", "collect", "unlearn"),
     "progress": BOOL,
+    "render": BOOL,
     "method.steps": NONNEGATIVE_INT,
     "method.lr": POSITIVE,
     "method.alpha": NONNEGATIVE,
