@@ -14,7 +14,56 @@ from torchrl.objectives import LossModule
 __all__ = ["BehavioralUnlearningLoss", "RegionAvoidanceLoss", "edit_target"]
 
 
-class BehavioralUnlearningLoss(LossModule):
+class _AnchoredActorLoss(LossModule):
+    """What both losses share: a functional actor, its parameters at construction
+    (theta_0) as buffers, the anchor penalty, and cached ``in_keys``.
+
+    Subclasses list their own entries in :meth:`_own_in_keys`.
+    """
+
+    actor_network: ProbabilisticTensorDictSequential
+    actor_network_params: TensorDictParams
+    anchor_params: TensorDictParams
+    target_actor_network_params: TensorDictParams | None
+
+    def __init__(self, actor_network: ProbabilisticTensorDictSequential, reduction: str) -> None:
+        if reduction not in ("mean", "sum"):
+            raise ValueError(f"reduction must be 'mean' or 'sum', got {reduction!r}")
+        super().__init__()
+        self._in_keys = None
+        self.convert_to_functional(actor_network, "actor_network")
+        # theta_0: buffers, so they follow .to(device) and state_dict, but no gradient.
+        self.anchor_params = TensorDictParams(self.actor_network_params.data.clone(), no_convert=True)
+        self.reduction = reduction
+
+    def _forward_value_estimator_keys(self, **kwargs) -> None:
+        pass
+
+    def _own_in_keys(self) -> list[NestedKey]:
+        raise NotImplementedError
+
+    @property
+    def in_keys(self) -> list[NestedKey]:
+        if self._in_keys is None:
+            self._in_keys = list(dict.fromkeys([*self._own_in_keys(), *self.actor_network.in_keys]))
+        return self._in_keys
+
+    @in_keys.setter
+    def in_keys(self, values: list[NestedKey]) -> None:
+        self._in_keys = values
+
+    def set_keys(self, **kwargs) -> None:
+        super().set_keys(**kwargs)
+        self._in_keys = None
+
+    def anchor_penalty(self) -> torch.Tensor:
+        r""":math:`\lVert\theta - \theta_0\rVert^2` over the actor's parameters."""
+        current = self.actor_network_params.flatten_keys()
+        anchor = self.anchor_params.flatten_keys()
+        return sum(((current[key] - anchor[key]) ** 2).sum() for key in current.keys())
+
+
+class BehavioralUnlearningLoss(_AnchoredActorLoss):
     r"""Gradient ascent on forget steps, descent on retain steps, anchored to the start.
 
     .. math::
@@ -86,11 +135,6 @@ class BehavioralUnlearningLoss(LossModule):
         "forget_fraction",
     ]
 
-    actor_network: ProbabilisticTensorDictSequential
-    actor_network_params: TensorDictParams
-    anchor_params: TensorDictParams
-    target_actor_network_params: TensorDictParams | None
-
     def __init__(
         self,
         actor_network: ProbabilisticTensorDictSequential,
@@ -103,46 +147,19 @@ class BehavioralUnlearningLoss(LossModule):
     ) -> None:
         if policy_loss not in ("nll", "ppo"):
             raise ValueError(f"policy_loss must be 'nll' or 'ppo', got {policy_loss!r}")
-        if reduction not in ("mean", "sum"):
-            raise ValueError(f"reduction must be 'mean' or 'sum', got {reduction!r}")
-        super().__init__()
-        self._in_keys = None
-        self.convert_to_functional(actor_network, "actor_network")
-        # theta_0: buffers, so they follow .to(device) and state_dict, but no gradient.
-        self.anchor_params = TensorDictParams(self.actor_network_params.data.clone(), no_convert=True)
+        super().__init__(actor_network, reduction)
         self.register_buffer("alpha", torch.tensor(float(alpha)))
         self.register_buffer("beta", torch.tensor(float(beta)))
         self.register_buffer("clip_epsilon", torch.tensor(float(clip_epsilon)))
         self.policy_loss = policy_loss
-        self.reduction = reduction
 
     _schedulable_buffers = frozenset({"alpha", "beta", "clip_epsilon"})
 
-    def _forward_value_estimator_keys(self, **kwargs) -> None:
-        pass
-
-    @property
-    def in_keys(self) -> list[NestedKey]:
-        if self._in_keys is None:
-            keys = [self.tensor_keys.action, self.tensor_keys.forget, *self.actor_network.in_keys]
-            if self.policy_loss == "ppo":
-                keys += [self.tensor_keys.sample_log_prob, self.tensor_keys.advantage]
-            self._in_keys = list(dict.fromkeys(keys))
-        return self._in_keys
-
-    @in_keys.setter
-    def in_keys(self, values: list[NestedKey]) -> None:
-        self._in_keys = values
-
-    def set_keys(self, **kwargs) -> None:
-        super().set_keys(**kwargs)
-        self._in_keys = None
-
-    def anchor_penalty(self) -> torch.Tensor:
-        r""":math:`\lVert\theta - \theta_0\rVert^2` over the actor's parameters."""
-        current = self.actor_network_params.flatten_keys()
-        anchor = self.anchor_params.flatten_keys()
-        return sum(((current[key] - anchor[key]) ** 2).sum() for key in current.keys())
+    def _own_in_keys(self) -> list[NestedKey]:
+        keys = [self.tensor_keys.action, self.tensor_keys.forget]
+        if self.policy_loss == "ppo":
+            keys += [self.tensor_keys.sample_log_prob, self.tensor_keys.advantage]
+        return keys
 
     def _per_step_policy_loss(self, tensordict: TensorDictBase, log_prob: torch.Tensor) -> torch.Tensor:
         if self.policy_loss == "nll":
@@ -212,7 +229,7 @@ def edit_target(
     return torch.log_softmax(log_prob - cost_advantage / high, dim=-1), high
 
 
-class RegionAvoidanceLoss(LossModule):
+class RegionAvoidanceLoss(_AnchoredActorLoss):
     r"""Distil the policy into a cost-edited target distribution, anchored to the start.
 
     .. math::
@@ -252,11 +269,6 @@ class RegionAvoidanceLoss(LossModule):
     default_keys = _AcceptedKeys
     out_keys = ["loss_distill", "loss_anchor", "kl_to_target", "anchor_distance"]
 
-    actor_network: ProbabilisticTensorDictSequential
-    actor_network_params: TensorDictParams
-    anchor_params: TensorDictParams
-    target_actor_network_params: TensorDictParams | None
-
     def __init__(
         self,
         actor_network: ProbabilisticTensorDictSequential,
@@ -264,37 +276,13 @@ class RegionAvoidanceLoss(LossModule):
         beta: float = 0.0,
         reduction: Literal["mean", "sum"] = "mean",
     ) -> None:
-        if reduction not in ("mean", "sum"):
-            raise ValueError(f"reduction must be 'mean' or 'sum', got {reduction!r}")
-        super().__init__()
-        self._in_keys = None
-        self.convert_to_functional(actor_network, "actor_network")
-        self.anchor_params = TensorDictParams(self.actor_network_params.data.clone(), no_convert=True)
+        super().__init__(actor_network, reduction)
         self.register_buffer("beta", torch.tensor(float(beta)))
-        self.reduction = reduction
 
     _schedulable_buffers = frozenset({"beta"})
 
-    def _forward_value_estimator_keys(self, **kwargs) -> None:
-        pass
-
-    @property
-    def in_keys(self) -> list[NestedKey]:
-        if self._in_keys is None:
-            self._in_keys = list(
-                dict.fromkeys([self.tensor_keys.target_log_prob, *self.actor_network.in_keys])
-            )
-        return self._in_keys
-
-    @in_keys.setter
-    def in_keys(self, values: list[NestedKey]) -> None:
-        self._in_keys = values
-
-    def set_keys(self, **kwargs) -> None:
-        super().set_keys(**kwargs)
-        self._in_keys = None
-
-    anchor_penalty = BehavioralUnlearningLoss.anchor_penalty
+    def _own_in_keys(self) -> list[NestedKey]:
+        return [self.tensor_keys.target_log_prob]
 
     @dispatch
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
