@@ -136,3 +136,15 @@ def test_malformed_overrides_exit_nonzero_without_a_traceback(cache_dir, tmp_pat
     assert result.returncode != 0
     assert "Traceback" not in result.stderr
     assert not (tmp_path / "run" / "metrics.json").exists()
+
+
+def test_a_cached_agent_whose_record_contradicts_its_name_is_refused(tmp_path, tiny_agent):
+    from trl_unlearn.pipeline import agent_filename, get_agent
+    from trl_unlearn.training import PPOConfig
+
+    ppo = PPOConfig(total_frames=4096)
+    stale = tiny_agent.clone()
+    stale.metadata["fingerprint"] = "trained-with-other-settings"
+    save_agent(stale, tmp_path / "agents" / agent_filename("CartPole-v1", 7, ppo))
+    with pytest.raises(UserError, match="was made with other settings"):
+        get_agent("CartPole-v1", ppo, 7, cache_dir=tmp_path, progress=False)

@@ -138,11 +138,17 @@ def get_agent(
     if path:
         return load_agent(path, env_id=env_id, obs_dim=spec.obs_dim, n_actions=spec.n_actions), Path(path)
     name = agent_filename(env_id, seed, ppo)
+    expected = agent_fingerprint(env_id, seed, ppo)
     for candidate in (SHIPPED_AGENTS / name, cache_dir / "agents" / name):
         if candidate.is_file():
-            return load_agent(
-                candidate, env_id=env_id, obs_dim=spec.obs_dim, n_actions=spec.n_actions
-            ), candidate
+            agent = load_agent(candidate, env_id=env_id, obs_dim=spec.obs_dim, n_actions=spec.n_actions)
+            if agent.metadata.get("fingerprint") != expected:
+                # The name promises settings the file's own record contradicts.
+                raise UserError(
+                    f"cached agent {candidate} was made with other settings (fingerprint "
+                    f"{agent.metadata.get('fingerprint')}, expected {expected}); delete it to retrain"
+                )
+            return agent, candidate
     target = cache_dir / "agents" / name
     log.info(
         "no agent for %s seed %d with these settings: training one (%d frames) into %s",
