@@ -42,6 +42,17 @@ for t in reversed(range(T)):
     G[:, t] = run
 # mask padded positions: run accumulates zeros beyond episode end, fine
 g = G[ep, st] * (1 - gamma)  # in [0,1]
+if len(sys.argv) > 5 and sys.argv[5] == "fraction":
+    # termination-aware: the discounted share of the *remaining* episode spent in the region
+    padone = torch.zeros(E, T)
+    padone[ep, st] = 1.0
+    L = torch.zeros(E, T)
+    run = torch.zeros(E)
+    for t in reversed(range(T)):
+        run = padone[:, t] + gamma * run
+        L[:, t] = run
+    g = G[ep, st] / L[ep, st]
+    print("fraction cost", flush=True)
 print("G computed", time.perf_counter() - t0, "mean", g.mean().item(), flush=True)
 nA = int(act.max()) + 1
 q = nn.Sequential(nn.Linear(obs.shape[1], 128), nn.Tanh(), nn.Linear(128, 128), nn.Tanh(), nn.Linear(128, nA))
