@@ -29,7 +29,7 @@ from trl_unlearn.envs import make_env
 from trl_unlearn.errors import UserError
 from trl_unlearn.progress import progress_bar
 from trl_unlearn.regions import Region
-from trl_unlearn.rollouts import iter_episodes
+from trl_unlearn.rollouts import collect_episodes
 
 __all__ = [
     "ForgetRetainSplit",
@@ -65,17 +65,10 @@ def collect_trajectories(
     tmp = Path(tempfile.mkdtemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp"))
     try:
         env = make_env(env_id, min(num_envs, episodes), seed=seed)
-        episode_list = []
         bar = progress_bar(total=episodes, desc="collect", unit="episode", enabled=progress)
-        for index, episode in enumerate(iter_episodes(env, policy, episodes, seed=seed)):
-            length = episode.shape[0]
-            episode.set("episode", torch.full((length,), index, dtype=torch.long))
-            episode.set("step", torch.arange(length))
-            episode_list.append(episode)
-            bar.update(1)
+        steps = collect_episodes(env, policy, episodes, seed=seed, on_episode=lambda: bar.update(1))
         bar.close()
         env.close()
-        steps = torch.cat(episode_list)
         buffer = TensorDictReplayBuffer(
             storage=LazyMemmapStorage(steps.shape[0], scratch_dir=tmp / "storage"),
             batch_size=256,

@@ -9,7 +9,7 @@ dropped.
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -94,12 +94,24 @@ def _iter_episodes(env, policy, n_episodes, deterministic, keys, chunk_steps):
                     pending[e].append(chunk[e, start:])
 
 
-def collect_episodes(env: EnvBase, policy: TensorDictModuleBase, n_episodes: int, **kwargs) -> TensorDict:
-    """All ``n_episodes`` episodes in one flat TensorDict with ``episode`` and ``step`` ids."""
+def collect_episodes(
+    env: EnvBase,
+    policy: TensorDictModuleBase,
+    n_episodes: int,
+    *,
+    on_episode: Callable[[], None] | None = None,
+    **kwargs,
+) -> TensorDict:
+    """All ``n_episodes`` episodes in one flat TensorDict with ``episode`` and ``step`` ids.
+
+    ``on_episode`` is called as each episode completes (a progress bar, say).
+    """
     episodes = []
     for index, episode in enumerate(iter_episodes(env, policy, n_episodes, **kwargs)):
         length = episode.shape[0]
         episode.set("episode", torch.full((length,), index, dtype=torch.long))
         episode.set("step", torch.arange(length))
         episodes.append(episode)
+        if on_episode is not None:
+            on_episode()
     return torch.cat(episodes)
