@@ -10,6 +10,7 @@ failed or is still running) is listed as missing, never silently averaged away.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import platform
@@ -55,13 +56,6 @@ def load_runs(root: str | Path) -> list[Run]:
     folders = {p.parent for p in root.rglob("metrics.json")} | {p.parent for p in root.rglob(".hydra")}
     runs = []
     for folder in sorted(folders):
-        if (
-            (folder / ".hydra").is_dir()
-            and not (folder / "config.yaml").exists()
-            and not (folder / "metrics.json").exists()
-            and any(folder.glob("*/.hydra"))
-        ):
-            continue  # a sweep's own folder, not a job
         overrides_file = folder / ".hydra" / "overrides.yaml"
         overrides = []
         if overrides_file.is_file():
@@ -71,10 +65,9 @@ def load_runs(root: str | Path) -> list[Run]:
         metrics_file = folder / "metrics.json"
         metrics = None
         if metrics_file.is_file():
-            try:
+            # A corrupted file leaves metrics None: the run is reported as missing.
+            with contextlib.suppress(ValueError):
                 metrics = json.loads(metrics_file.read_text())
-            except ValueError:
-                metrics = None
         if metrics is None and any(o.startswith("stage=") and o != "stage=unlearn" for o in overrides):
             continue  # pretrain and collect jobs write no metrics
         runs.append(Run(folder, metrics, overrides))
