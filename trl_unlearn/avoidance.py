@@ -10,11 +10,18 @@ in this state leads into the region?*
    spent in the region (:func:`~trl_unlearn.costs.discounted_cost_to_go`).
 2. Cost critic: ``Q_c(s, a)`` is regressed on it (:func:`~trl_unlearn.costs.fit_cost_critic`);
    the agent's stochastic actions give both actions in similar states.
-3. Target: at every stored state, out of the region or in it (the decisions
+3. Reward critic: ``Q_r(s, a)`` is regressed the same way on the one-step
+   reward target ``(1 - γ)(r + γ V(s'))`` from the agent's own critic ``V`` (the
+   discounted reward-to-go when the agent has no critic), in the cost's units.
+4. Target: at every stored state, out of the region or in it (the decisions
    that lead in are mostly taken outside), the policy is tilted away from
-   costly actions, ``π*(a|s) ∝ π0(a|s) exp(-A_c(s, a)/τ)``, with τ set so the mean
+   costly actions and towards rewarding ones,
+   ``π*(a|s) ∝ π0(a|s) exp(-(A_c(s, a) - w A_r(s, a))/τ)``, with τ set so the mean
    KL(π* ‖ π0) equals a budget (:func:`~trl_unlearn.objectives.edit_target`).
-4. Distillation: a few hundred Adam steps of cross-entropy to π* on batches of
+   Without the reward term (``w = 0``) the edit cannot tell a detour that keeps
+   the task from one that ends it, and larger budgets collapse the agent
+   (README, "Results").
+5. Distillation: a few hundred Adam steps of cross-entropy to π* on batches of
    stored states (:class:`~trl_unlearn.objectives.RegionAvoidanceLoss`).
 
 The task is kept because the target stays within the KL budget of the agent's
@@ -29,6 +36,7 @@ from dataclasses import dataclass
 
 import torch
 from tensordict import TensorDict, TensorDictBase
+from torchrl.modules import ActorValueOperator
 
 from trl_unlearn.agents import Agent
 from trl_unlearn.costs import discounted_cost_to_go, fit_cost_critic
@@ -36,7 +44,7 @@ from trl_unlearn.objectives import RegionAvoidanceLoss, edit_target
 from trl_unlearn.progress import progress_bar
 from trl_unlearn.unlearning import NonFiniteError
 
-__all__ = ["AvoidanceConfig", "AvoidanceResult", "avoid", "cost_edited_targets"]
+__all__ = ["AvoidanceConfig", "AvoidanceResult", "avoid", "cost_edited_targets", "reward_targets"]
 
 _CHUNK = 65_536
 
@@ -47,6 +55,7 @@ class AvoidanceConfig:
     lr: float = 1e-3
     batch_size: int = 256
     kl_budget: float = 0.1
+    reward_weight: float = 0.0
     beta: float = 0.0
     cost_gamma: float = 0.99
     critic_steps: int = 3000
@@ -78,27 +87,64 @@ def _policy_log_probs(agent: Agent, observation: torch.Tensor) -> torch.Tensor:
 def cost_edited_targets(
     agent: Agent, steps: TensorDictBase, in_region: torch.Tensor, config: AvoidanceConfig
 ) -> tuple[torch.Tensor, float, float]:
-    """Steps 1-3: the target log-probabilities of every stored state, τ and the critic's MSE."""
+    """Steps 1-4: the target log-probabilities of every stored state, τ and the critic's MSE."""
     observation = steps["observation"].clone()
     action = steps["action"].clone()
-    n_actions = agent.metadata["n_actions"]
     cost_to_go = discounted_cost_to_go(steps["episode"], steps["step"], in_region, config.cost_gamma)
+    log_prob = _policy_log_probs(agent, observation)
+    cost_advantage, mse = _critic_advantage(observation, action, cost_to_go, log_prob, config)
+    advantage = cost_advantage
+    if config.reward_weight:
+        reward_to_go = reward_targets(agent, steps, config.cost_gamma)
+        reward_advantage, _ = _critic_advantage(observation, action, reward_to_go, log_prob, config)
+        advantage = cost_advantage - config.reward_weight * reward_advantage
+    target, temperature = edit_target(log_prob, advantage, config.kl_budget)
+    return target, temperature, mse
+
+
+def _critic_advantage(
+    observation: torch.Tensor,
+    action: torch.Tensor,
+    target: torch.Tensor,
+    log_prob: torch.Tensor,
+    config: AvoidanceConfig,
+) -> tuple[torch.Tensor, float]:
+    """``Q(s, ·) - E_{π0}[Q(s, ·)]`` of a critic regressed on ``target``, and its MSE."""
     critic, mse = fit_cost_critic(
         observation,
         action,
-        cost_to_go,
-        n_actions,
+        target,
+        log_prob.shape[-1],
         steps=config.critic_steps,
         lr=config.critic_lr,
         hidden=config.critic_hidden,
         seed=config.seed,
     )
-    log_prob = _policy_log_probs(agent, observation)
     with torch.no_grad():
         q = torch.cat([critic(observation[s : s + _CHUNK]) for s in range(0, observation.shape[0], _CHUNK)])
-        advantage = q - (log_prob.exp() * q).sum(-1, keepdim=True)
-    target, temperature = edit_target(log_prob, advantage, config.kl_budget)
-    return target, temperature, mse
+    return q - (log_prob.exp() * q).sum(-1, keepdim=True), mse
+
+
+@torch.no_grad()
+def reward_targets(agent: Agent, steps: TensorDictBase, gamma: float) -> torch.Tensor:
+    """``(1 - γ)(r + γ V(s'))`` per stored step, or ``(1 - γ) Σ γ^k r_{t+k}`` without a critic.
+
+    The one-step target through the agent's own critic carries far less noise
+    than the sampled reward-to-go, and it does not mistake a truncated episode's
+    end for a failure.
+    """
+    reward = steps["next", "reward"].reshape(-1).float()
+    if not isinstance(agent.module, ActorValueOperator):
+        return discounted_cost_to_go(steps["episode"], steps["step"], reward, gamma)
+    next_observation = steps["next", "observation"]
+    terminated = steps["next", "terminated"].reshape(-1).float()
+    next_value = torch.cat(
+        [
+            agent.value(TensorDict({"observation": chunk}, [chunk.shape[0]]))["state_value"].reshape(-1)
+            for chunk in next_observation.split(_CHUNK)
+        ]
+    )
+    return (1.0 - gamma) * (reward + gamma * (1.0 - terminated) * next_value)
 
 
 def avoid(

@@ -130,6 +130,13 @@ def pretrain(
     return agent
 
 
+def agent_label(metadata: dict, base_seed: int) -> str:
+    """How reports name an agent: its training seed, and its frames if it is a snapshot."""
+    seed = metadata.get("seed", base_seed)
+    frames = metadata.get("snapshot_frames")
+    return f"{seed}@{frames // 1000}k" if frames else str(seed)
+
+
 def get_agent(
     env_id: str, ppo: PPOConfig, seed: int, *, cache_dir: Path, path: str | None = None, progress: bool = True
 ) -> tuple[Agent, Path]:
@@ -364,6 +371,7 @@ def run(
             "path": str(agent_file),
             "seed": base_seed,
             "fingerprint": agent.metadata.get("fingerprint"),
+            "label": agent_label(agent.metadata, base_seed),
         },
         "eval": asdict(eval_config),
         "versions": {"trl_unlearn": __version__, "torch": str(torch.__version__)},
@@ -532,6 +540,7 @@ def avoid_method(ctx: MethodContext) -> MethodOutcome:
         lr=method["lr"],
         batch_size=method["batch_size"],
         kl_budget=method["kl_budget"],
+        reward_weight=method["reward_weight"],
         beta=method["beta"],
         cost_gamma=method["cost_gamma"],
         critic_steps=method["critic_steps"],

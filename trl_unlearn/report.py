@@ -26,7 +26,8 @@ from trl_unlearn.paper import PAPER_TABLES
 
 __all__ = ["build_report", "load_runs", "main"]
 
-SEED_KEYS = {"seed", "base_seed"}
+# Overrides that pick seeds or agents: runs differing only in these are one group.
+SEED_KEYS = {"seed", "base_seed", "agent.path"}
 METHOD_ORDER = ["original", "ours", "no_filter", "random", "finetune", "retrain"]
 
 
@@ -207,10 +208,10 @@ def by_agent_table(env: str, groups: dict) -> list[str]:
         "|" + "---|" * 9,
     ]
     for key in sorted((k for k in groups if k[0] == env), key=_order):
-        by_agent: dict[int, list[dict]] = defaultdict(list)
+        by_agent: dict[str, list[dict]] = defaultdict(list)
         for m in groups[key]:
-            by_agent[m["base_seed"]].append(m)
-        for base_seed, runs in sorted(by_agent.items()):
+            by_agent[agent_label(m)].append(m)
+        for base_seed, runs in sorted(by_agent.items(), key=lambda item: _start_frf(item[1])):
             start = statistics.fmean(m["before"]["frf"] for m in runs)
             collapses = sum(collapsed(m) for m in runs)
             success = sum(m["after"]["frf"] <= 0.05 and not collapsed(m) for m in runs)
@@ -221,6 +222,47 @@ def by_agent_table(env: str, groups: dict) -> list[str]:
                 f"{_fmt(*_mean_std([m['after']['return_mean'] for m in runs]), 1)} | "
                 f"{_fmt(*_mean_std([m['after']['modes']['deterministic']['return_mean'] for m in runs]), 1)} | "
                 f"{collapses}/{len(runs)} | {success}/{len(runs)} |"
+            )
+    return lines
+
+
+def agent_label(metrics: dict) -> str:
+    return metrics["agent"].get("label", str(metrics["base_seed"]))
+
+
+def _start_frf(runs: list[dict]) -> float:
+    return statistics.fmean(m["before"]["frf"] for m in runs)
+
+
+# Start-FRF classes of issue 9: an agent's occupancy decides what stored data can teach.
+OCCUPANCY_CLASSES = (
+    ("low (< 0.2)", 0.0, 0.2),
+    ("moderate (0.2-0.8)", 0.2, 0.8),
+    ("0.8-0.9", 0.8, 0.9),
+    ("high (≥ 0.9)", 0.9, 1.01),
+)
+
+
+def occupancy_table(env: str, groups: dict) -> list[str]:
+    """Each method over the agents of each occupancy class, with collapses and budgets counted."""
+    lines = [
+        "| method | agents by start FRF | agents | runs | FRF after | return after (sampled) | "
+        "collapses | FRF ≤ 0.05 at return ≥ 95% | env steps | gradient steps |",
+        "|" + "---|" * 10,
+    ]
+    for key in sorted((k for k in groups if k[0] == env), key=_order):
+        for name, low, high in OCCUPANCY_CLASSES:
+            runs = [m for m in groups[key] if low <= m["before"]["frf"] < high]
+            if not runs:
+                continue
+            method = key[1] + (f" ({key[2]})" if key[2] else "")
+            success = sum(m["after"]["frf"] <= 0.05 and not collapsed(m) for m in runs)
+            lines.append(
+                f"| {method} | {name} | {len({agent_label(m) for m in runs})} | {len(runs)} | "
+                f"{_fmt(*_mean_std([m['after']['frf'] for m in runs]), 3)} | "
+                f"{_fmt(*_mean_std([m['after']['return_mean'] for m in runs]), 1)} | "
+                f"{sum(collapsed(m) for m in runs)}/{len(runs)} | {success}/{len(runs)} | "
+                f"{max(m['env_steps'] for m in runs):,} | {max(m['gradient_steps'] for m in runs):,} |"
             )
     return lines
 
@@ -372,16 +414,20 @@ def build_report(root: str | Path, out_dir: str | Path | None = None, *, figures
             "",
         ]
         lines += table(env, groups)
-        if len({m["base_seed"] for k, v in groups.items() if k[0] == env for m in v}) > 1:
+        if len({agent_label(m) for k, v in groups.items() if k[0] == env for m in v}) > 1:
             lines += [
                 "",
                 "By base agent (a collapse: return below 95% of the start, sampled or deterministic):",
                 "",
                 *by_agent_table(env, groups),
+                "",
+                "By the base agents' occupancy of the region (start FRF, sampled):",
+                "",
+                *occupancy_table(env, groups),
             ]
         bases = sorted(
             {
-                (m["agent"]["seed"], m["agent"]["fingerprint"], round(m["before"]["frf"], 3))
+                (agent_label(m), m["agent"]["fingerprint"], round(m["before"]["frf"], 3))
                 for k, v in groups.items()
                 if k[0] == env
                 for m in v

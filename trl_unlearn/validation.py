@@ -50,6 +50,7 @@ SCHEMA: dict[str, tuple[str, Any]] = {
     "method.retain_batch_size": POSITIVE_INT,
     "method.batch_size": POSITIVE_INT,
     "method.kl_budget": POSITIVE,
+    "method.reward_weight": NONNEGATIVE,
     "method.cost_gamma": DISCOUNT,
     "method.critic_steps": NONNEGATIVE_INT,
     "method.critic_lr": POSITIVE,
