@@ -1,0 +1,21 @@
+#!/usr/bin/env bash
+# The method comparison of issue 9 over the CartPole pool (benchmarks/results/pool/):
+# the paper's exact setting, ours, avoid (stored data only), and PPO fine-tuning on the
+# region-shaped reward with the hybrid budget (4,096 env steps, under 5K) and the
+# paper's baseline budget (50K), on 8 agents x 3 batch seeds.
+#
+#   bash benchmarks/compare_pool.sh            # ~40 min on 2 cores
+#
+# Writes benchmarks/results/pool_comparison/{stored,env}/ and report.md there.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+OUT=benchmarks/results/pool_comparison
+POOL=benchmarks/results/pool/agents
+SHIPPED=trl_unlearn/pretrained
+# Moderate occupancy (start FRF 0.2-0.8): 44, 52, 53 (final agents), 50 at 450K frames.
+# High occupancy (>= 0.9): 43, 45, 49, 50 (final agents).
+AGENTS=$SHIPPED/CartPole-v1-seed44-047e372d25a7.pt,$POOL/CartPole-v1-seed52-501k.pt,$POOL/CartPole-v1-seed53-501k.pt,$POOL/CartPole-v1-seed50-450k.pt,$SHIPPED/CartPole-v1-seed43-17b4cf4d42b8.pt,$POOL/CartPole-v1-seed45-c821566aa222.pt,$POOL/CartPole-v1-seed49-501k.pt,$POOL/CartPole-v1-seed50-501k.pt
+COMMON=(seed=42,43,44 "agent.path=$AGENTS" eval.every=500 progress=false hydra/launcher=joblib hydra.launcher.n_jobs=2)
+python -m trl_unlearn -m method=paper,ours,avoid "${COMMON[@]}" hydra.sweep.dir=$OUT/stored
+python -m trl_unlearn -m method=finetune method.env_steps=4096,50000 method.eval_every_frames=50000 "${COMMON[@]}" hydra.sweep.dir=$OUT/env
+python -m trl_unlearn.report $OUT --out $OUT
