@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The method comparison of issue 9 over the CartPole pool (benchmarks/results/pool/):
-# the paper's exact setting, ours, avoid (stored data only), and PPO fine-tuning on the
+# the paper's exact setting, ours, avoid (stored data only; also with its reward term), and PPO fine-tuning on the
 # region-shaped reward with the hybrid budget (4,096 env steps, under 5K) and the
 # paper's baseline budget (50K), on 8 agents x 3 batch seeds.
 #
@@ -17,5 +17,6 @@ SHIPPED=trl_unlearn/pretrained
 AGENTS=$SHIPPED/CartPole-v1-seed44-047e372d25a7.pt,$POOL/CartPole-v1-seed52-501k.pt,$POOL/CartPole-v1-seed53-501k.pt,$POOL/CartPole-v1-seed50-450k.pt,$SHIPPED/CartPole-v1-seed43-17b4cf4d42b8.pt,$POOL/CartPole-v1-seed45-c821566aa222.pt,$POOL/CartPole-v1-seed49-501k.pt,$POOL/CartPole-v1-seed50-501k.pt
 COMMON=(seed=42,43,44 "agent.path=$AGENTS" eval.every=500 progress=false hydra/launcher=joblib hydra.launcher.n_jobs=2)
 python -m trl_unlearn -m method=paper,ours,avoid "${COMMON[@]}" hydra.sweep.dir=$OUT/stored
+python -m trl_unlearn -m method=avoid method.reward_weight=1 "${COMMON[@]}" hydra.sweep.dir=$OUT/avoid_reward
 python -m trl_unlearn -m method=finetune method.env_steps=4096,50000 method.eval_every_frames=50000 "${COMMON[@]}" hydra.sweep.dir=$OUT/env
 python -m trl_unlearn.report $OUT --out $OUT
