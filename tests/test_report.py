@@ -5,7 +5,7 @@ import json
 import pytest
 
 from tests.conftest import run_cli
-from trl_unlearn.report import build_report, main
+from trl_unlearn.report import build_report, main, occupancy_table
 
 pytestmark = pytest.mark.slow
 
@@ -67,3 +67,34 @@ def test_report_marks_a_failed_job_instead_of_averaging_it_away(cache_dir, tmp_p
 def test_report_of_a_folder_without_runs_is_a_clear_error(tmp_path, capsys):
     assert main([str(tmp_path)]) == 2
     assert "no runs under" in capsys.readouterr().err
+
+
+def fake_run(label, frf_before, frf_after, return_after, env_steps=0):
+    def result(frf, ret):
+        modes = {mode: {"frf": frf, "return_mean": ret} for mode in ("sampled", "deterministic")}
+        return {"frf": frf, "return_mean": ret, "modes": modes}
+
+    return {
+        "env": "CartPole-v1",
+        "method": "avoid",
+        "base_seed": 44,
+        "agent": {"label": label},
+        "before": result(frf_before, 500.0),
+        "after": result(frf_after, return_after),
+        "env_steps": env_steps,
+        "gradient_steps": 500,
+    }
+
+
+def test_occupancy_table_reports_moderate_and_high_agents_apart_with_their_collapses():
+    groups = {
+        ("CartPole-v1", "avoid", ""): [
+            fake_run("44", 0.42, 0.04, 500.0),
+            fake_run("44", 0.42, 0.09, 500.0),
+            fake_run("43", 0.96, 0.50, 100.0),
+        ]
+    }
+    moderate, high = occupancy_table("CartPole-v1", groups)[2:]
+    assert moderate.startswith("| avoid | moderate (0.2-0.8) | 1 | 2 |")
+    assert "| 0/2 | 1/2 |" in moderate  # no collapse; one run at FRF <= 0.05
+    assert high.startswith("| avoid | high (≥ 0.9) | 1 | 1 |") and "| 1/1 | 0/1 |" in high

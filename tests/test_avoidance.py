@@ -1,0 +1,142 @@
+"""method=avoid's parts against cases with known answers: cost-to-go, critics, target editing, distillation."""
+
+import math
+
+import pytest
+import torch
+from tensordict import TensorDict
+from tensordict.nn import TensorDictModule
+from torch import nn
+from torchrl.modules import ProbabilisticActor
+
+from trl_unlearn.agents import Agent, make_agent
+from trl_unlearn.avoidance import AvoidanceConfig, avoid, reward_targets
+from trl_unlearn.costs import discounted_cost_to_go, fit_cost_critic
+from trl_unlearn.objectives import RegionAvoidanceLoss, edit_target
+
+
+def test_cost_to_go_is_the_discounted_share_of_the_coming_steps_in_the_region():
+    # Two interleaved episodes: [0, 1, 1, 0] and [1, 1]; gamma 0.5.
+    episode = torch.tensor([0, 1, 0, 1, 0, 0])
+    step = torch.tensor([0, 0, 1, 1, 2, 3])
+    cost = torch.tensor([0.0, 1.0, 1.0, 1.0, 1.0, 0.0])
+    to_go = discounted_cost_to_go(episode, step, cost, gamma=0.5)
+    # Episode 0: t3: 0; t2: 0.5 * 1; t1: 0.5 * (1 + 0.5); t0: 0.5 * (0 + 0.5 + 0.25).
+    # Episode 1: t1: 0.5 * 1; t0: 0.5 * (1 + 0.5).
+    expected = torch.tensor([0.375, 0.75, 0.75, 0.5, 0.5, 0.0])
+    torch.testing.assert_close(to_go, expected)
+
+
+def test_cost_critic_learns_the_discounted_occupancy_of_each_action():
+    # A two-state chain, hand-solved: from state A, action 1 moves to the region state B
+    # and stays there; action 0 stays in A. Q_c(A, 1) = (1 - g) * g / (1 - g) = g, Q_c(A, 0) = 0.
+    gamma = 0.9
+    observation = torch.tensor([[1.0, 0.0], [1.0, 0.0]]).repeat(256, 1)
+    action = torch.tensor([0, 1]).repeat(256)
+    target = torch.where(action == 1, torch.tensor(gamma), torch.tensor(0.0))
+    critic, mse = fit_cost_critic(observation, action, target, 2, steps=400, lr=1e-2, hidden=16)
+    q = critic(observation[:1]).squeeze(0).detach()
+    assert mse < 1e-3
+    torch.testing.assert_close(q, torch.tensor([0.0, gamma]), atol=0.02, rtol=0)
+
+
+def test_edited_target_spends_exactly_the_kl_budget_and_lowers_the_expected_cost():
+    generator = torch.Generator().manual_seed(0)
+    log_prob = torch.log_softmax(torch.randn(500, 3, generator=generator), -1)
+    advantage = torch.randn(500, 3, generator=generator)
+    target, tau = edit_target(log_prob, advantage, kl_budget=0.05)
+    kl = (target.exp() * (target - log_prob)).sum(-1).mean()
+    assert math.isclose(float(kl), 0.05, rel_tol=1e-3)
+    assert tau > 0
+    expected_before = (log_prob.exp() * advantage).sum(-1).mean()
+    expected_after = (target.exp() * advantage).sum(-1).mean()
+    assert expected_after < expected_before - 0.05
+
+
+def test_no_cost_difference_leaves_the_policy_as_it_was():
+    log_prob = torch.log_softmax(torch.randn(10, 2), -1)
+    target, _ = edit_target(log_prob, torch.zeros(10, 2), kl_budget=0.1)
+    torch.testing.assert_close(target, log_prob)
+
+
+def test_distillation_moves_the_policy_to_the_target_and_stops_there():
+    agent = make_agent("CartPole-v1", 4, 2)
+    observation = torch.randn(64, 4)
+    target = torch.log(torch.tensor([[0.9, 0.1]])).expand(64, 2)
+    data = TensorDict({"observation": observation, "target_log_prob": target}, [64])
+    loss = RegionAvoidanceLoss(agent.policy)
+    optimizer = torch.optim.Adam(agent.module.parameters(), lr=1e-2)
+    for _ in range(300):
+        out = loss(data)
+        optimizer.zero_grad()
+        (out["loss_distill"] + out["loss_anchor"]).backward()
+        optimizer.step()
+    assert float(loss(data)["kl_to_target"]) < 1e-3
+    assert out["kl_to_target"].requires_grad is False and out["loss_distill"].requires_grad
+
+
+def walk_store(episodes=200, length=30, seed=0):
+    """A 1-D track: action 1 moves right by 0.1, action 0 left; random actions; region x > 0."""
+    generator = torch.Generator().manual_seed(seed)
+    x = (torch.rand(episodes, generator=generator) - 0.5) * 0.6
+    rows = []
+    for t in range(length):
+        action = torch.randint(0, 2, (episodes,), generator=generator)
+        next_x = x + 0.1 * (2 * action - 1)
+        rows.append((x.clone(), action, next_x.clone(), t))
+        x = next_x
+    observation = torch.cat([torch.stack([r[0], *[torch.zeros(episodes)] * 3], -1) for r in rows])
+    next_observation = torch.cat([torch.stack([r[2], *[torch.zeros(episodes)] * 3], -1) for r in rows])
+    n = episodes * length
+    return TensorDict(
+        {
+            "observation": observation,
+            "action": torch.cat([r[1] for r in rows]),
+            "episode": torch.arange(episodes).repeat(length),
+            "step": torch.cat([torch.full((episodes,), r[3]) for r in rows]),
+            "next": {
+                "observation": next_observation,
+                "reward": torch.ones(n, 1),
+                "terminated": torch.zeros(n, 1, dtype=torch.bool),
+            },
+        },
+        [n],
+    )
+
+
+@pytest.mark.parametrize("reward_weight", [0.0, 1.0])
+def test_avoid_turns_the_policy_away_from_the_action_that_enters_the_region(reward_weight):
+    torch.manual_seed(0)
+    agent = make_agent("CartPole-v1", 4, 2)  # near-uniform at initialisation
+    steps = walk_store()
+    in_region = steps["observation"][:, 0] > 0
+    near_boundary = TensorDict(
+        {"observation": torch.tensor([[x, 0.0, 0.0, 0.0] for x in (-0.15, -0.05)])}, [2]
+    )
+    right_before = agent.policy.get_dist(near_boundary.clone()).probs[:, 1]
+    config = AvoidanceConfig(steps=200, critic_steps=600, kl_budget=0.1, reward_weight=reward_weight)
+    avoid(agent, steps, in_region, config, progress=False)
+    right_after = agent.policy.get_dist(near_boundary.clone()).probs[:, 1]
+    assert (right_after < right_before - 0.1).all()
+
+
+def test_reward_targets_are_one_step_targets_through_the_agents_critic():
+    agent = make_agent("CartPole-v1", 4, 2)
+    steps = walk_store(episodes=3, length=4)
+    steps["next", "terminated"][-1] = True  # the last step ends its episode: no bootstrap
+    with torch.no_grad():
+        value = agent.value(TensorDict({"observation": steps["next", "observation"]}, [12]))["state_value"]
+    expected = 0.01 * (1.0 + 0.99 * value.squeeze(-1) * (~steps["next", "terminated"].squeeze(-1)))
+    torch.testing.assert_close(reward_targets(agent, steps, 0.99), expected)
+
+
+def test_reward_targets_of_an_actor_without_critic_are_the_discounted_reward_to_go():
+    actor = ProbabilisticActor(
+        TensorDictModule(nn.Linear(4, 2), in_keys=["observation"], out_keys=["logits"]),
+        in_keys=["logits"],
+        distribution_class=torch.distributions.Categorical,
+    )
+    steps = walk_store(episodes=2, length=3)
+    to_go = reward_targets(Agent(actor, {"n_actions": 2}), steps, 0.5)
+    # Rewards of 1 over 3 steps: 0.5 * (1 + 0.5 + 0.25), 0.5 * (1 + 0.5), 0.5 * 1.
+    torch.testing.assert_close(to_go, torch.tensor([0.875, 0.875, 0.75, 0.75, 0.5, 0.5]))
