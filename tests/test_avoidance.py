@@ -115,9 +115,11 @@ def test_avoid_turns_the_policy_away_from_the_action_that_enters_the_region(rewa
     )
     right_before = agent.policy.get_dist(near_boundary.clone()).probs[:, 1]
     config = AvoidanceConfig(steps=200, critic_steps=600, kl_budget=0.1, reward_weight=reward_weight)
-    avoid(agent, steps, in_region, config, progress=False)
+    result = avoid(agent, steps, in_region, config, progress=False)
     right_after = agent.policy.get_dist(near_boundary.clone()).probs[:, 1]
     assert (right_after < right_before - 0.1).all()
+    # Every critic's regression steps are counted: 3 cost critics, and as many reward critics.
+    assert result.critic_gradient_steps == 600 * 3 * (2 if reward_weight else 1)
 
 
 def test_reward_targets_are_one_step_targets_through_the_agents_critic():

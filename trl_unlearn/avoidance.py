@@ -9,7 +9,8 @@ in this state leads into the region?*
 1. Cost-to-go: each stored step gets the discounted share of the coming steps
    spent in the region (:func:`~trl_unlearn.costs.discounted_cost_to_go`).
 2. Cost critic: ``Q_c(s, a)`` is regressed on it (:func:`~trl_unlearn.costs.fit_cost_critic`);
-   the agent's stochastic actions give both actions in similar states.
+   the agent's stochastic actions give both actions in similar states. The
+   advantages of a few independently seeded critics are averaged.
 3. Reward critic: ``Q_r(s, a)`` is regressed the same way on the one-step
    reward target ``(1 - γ)(r + γ V(s'))`` from the agent's own critic ``V`` (the
    discounted reward-to-go when the agent has no critic), in the cost's units.
@@ -59,6 +60,7 @@ class AvoidanceConfig:
     beta: float = 0.0
     cost_gamma: float = 0.99
     critic_steps: int = 3000
+    critics: int = 3
     critic_lr: float = 1e-3
     critic_hidden: int = 128
     seed: int = 0
@@ -109,20 +111,30 @@ def _critic_advantage(
     log_prob: torch.Tensor,
     config: AvoidanceConfig,
 ) -> tuple[torch.Tensor, float]:
-    """``Q(s, ·) - E_{π0}[Q(s, ·)]`` of a critic regressed on ``target``, and its MSE."""
-    critic, mse = fit_cost_critic(
-        observation,
-        action,
-        target,
-        log_prob.shape[-1],
-        steps=config.critic_steps,
-        lr=config.critic_lr,
-        hidden=config.critic_hidden,
-        seed=config.seed,
-    )
-    with torch.no_grad():
-        q = torch.cat([critic(observation[s : s + _CHUNK]) for s in range(0, observation.shape[0], _CHUNK)])
-    return q - (log_prob.exp() * q).sum(-1, keepdim=True), mse
+    """``Q(s, ·) - E_{π0}[Q(s, ·)]`` averaged over ``config.critics`` critics regressed on ``target``.
+
+    The action differences the edit follows are small against the noise of a
+    sampled cost-to-go, and one critic's errors decided whether a run removed the
+    behaviour or collapsed the agent; the mean of a few independently seeded
+    critics does not (README, "Design decisions"). Returns it and the mean MSE.
+    """
+    q_sum, mse_sum = torch.zeros_like(log_prob), 0.0
+    for member in range(config.critics):
+        critic, mse = fit_cost_critic(
+            observation,
+            action,
+            target,
+            log_prob.shape[-1],
+            steps=config.critic_steps,
+            lr=config.critic_lr,
+            hidden=config.critic_hidden,
+            seed=config.seed + 1000 * member,
+        )
+        with torch.no_grad():
+            q_sum += torch.cat([critic(chunk) for chunk in observation.split(_CHUNK)])
+        mse_sum += mse
+    q = q_sum / config.critics
+    return q - (log_prob.exp() * q).sum(-1, keepdim=True), mse_sum / config.critics
 
 
 @torch.no_grad()
@@ -185,5 +197,10 @@ def avoid(
             on_step(step, agent, {key: float(value.detach()) for key, value in out.items()})
     bar.close()
     return AvoidanceResult(
-        agent, config.steps, config.critic_steps, temperature, mse, time.perf_counter() - start
+        agent,
+        config.steps,
+        config.critic_steps * config.critics * (2 if config.reward_weight else 1),
+        temperature,
+        mse,
+        time.perf_counter() - start,
     )

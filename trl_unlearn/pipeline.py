@@ -544,6 +544,7 @@ def avoid_method(ctx: MethodContext) -> MethodOutcome:
         beta=method["beta"],
         cost_gamma=method["cost_gamma"],
         critic_steps=method["critic_steps"],
+        critics=method["critics"],
         critic_lr=method["critic_lr"],
         critic_hidden=method["critic_hidden"],
         seed=ctx.seed,

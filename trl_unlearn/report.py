@@ -28,6 +28,16 @@ __all__ = ["build_report", "load_runs", "main"]
 
 # Overrides that pick seeds or agents: runs differing only in these are one group.
 SEED_KEYS = {"seed", "base_seed", "agent.path"}
+# Overrides that change how a run is measured or logged, not what it does.
+BOOKKEEPING_PREFIXES = (
+    "hydra",
+    "eval.",
+    "progress",
+    "logger",
+    "render",
+    "method.eval_every_frames",
+    "method.checkpoint_every",
+)
 METHOD_ORDER = ["original", "ours", "no_filter", "random", "finetune", "retrain"]
 
 
@@ -43,7 +53,9 @@ class Run:
 def _set_variants(runs: list[Run]) -> None:
     def relevant(override: str) -> bool:
         key = override.split("=", 1)[0].lstrip("+~")
-        return key not in SEED_KEYS and key not in ("method", "env") and not key.startswith("hydra")
+        return (
+            key not in SEED_KEYS and key not in ("method", "env") and not key.startswith(BOOKKEEPING_PREFIXES)
+        )
 
     shared = set.intersection(*(set(r.overrides) for r in runs)) if runs else set()
     for run in runs:

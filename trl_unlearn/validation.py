@@ -53,6 +53,7 @@ SCHEMA: dict[str, tuple[str, Any]] = {
     "method.reward_weight": NONNEGATIVE,
     "method.cost_gamma": DISCOUNT,
     "method.critic_steps": NONNEGATIVE_INT,
+    "method.critics": POSITIVE_INT,
     "method.critic_lr": POSITIVE,
     "method.critic_hidden": POSITIVE_INT,
     "method.env_steps": POSITIVE_INT,

@@ -9,6 +9,7 @@ kl_budget: 0.1         # mean KL(target || agent) in nats: how far the policy ma
 reward_weight: 0.0     # weight of the reward advantage beside the cost's (0: cost only)
 beta: 0.0              # anchor weight; the KL budget already bounds the change
 cost_gamma: 0.99       # discount of the region occupancy-to-go
-critic_steps: 3000     # cost-critic regression steps (counted apart in metrics.json)
+critic_steps: 3000     # regression steps per critic (counted apart in metrics.json)
+critics: 3             # independently seeded critics whose advantages are averaged
 critic_lr: 1.0e-3
 critic_hidden: 128
