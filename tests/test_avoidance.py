@@ -5,13 +5,10 @@ import math
 import pytest
 import torch
 from tensordict import TensorDict
-from tensordict.nn import TensorDictModule
-from torch import nn
-from torchrl.modules import ProbabilisticActor
 
-from trl_unlearn.agents import Agent, make_agent
-from trl_unlearn.avoidance import AvoidanceConfig, avoid, reward_targets
-from trl_unlearn.costs import discounted_cost_to_go, fit_cost_critic
+from trl_unlearn.agents import make_agent
+from trl_unlearn.avoidance import AvoidanceConfig, avoid, costly_steps
+from trl_unlearn.costs import discounted_cost_to_go, evaluate_policy_cost, fit_cost_critic
 from trl_unlearn.objectives import RegionAvoidanceLoss, edit_target
 
 
@@ -104,8 +101,8 @@ def walk_store(episodes=200, length=30, seed=0):
     )
 
 
-@pytest.mark.parametrize("reward_weight", [0.0, 1.0])
-def test_avoid_turns_the_policy_away_from_the_action_that_enters_the_region(reward_weight):
+@pytest.mark.parametrize("rounds", [1, 2])
+def test_avoid_turns_the_policy_away_from_the_action_that_enters_the_region(rounds):
     torch.manual_seed(0)
     agent = make_agent("CartPole-v1", 4, 2)  # near-uniform at initialisation
     steps = walk_store()
@@ -114,31 +111,65 @@ def test_avoid_turns_the_policy_away_from_the_action_that_enters_the_region(rewa
         {"observation": torch.tensor([[x, 0.0, 0.0, 0.0] for x in (-0.15, -0.05)])}, [2]
     )
     right_before = agent.policy.get_dist(near_boundary.clone()).probs[:, 1]
-    config = AvoidanceConfig(steps=200, critic_steps=600, kl_budget=0.1, reward_weight=reward_weight)
+    config = AvoidanceConfig(steps=200, critic_steps=600, evaluation_steps=300, kl_budget=0.1, rounds=rounds)
     result = avoid(agent, steps, in_region, config, progress=False)
     right_after = agent.policy.get_dist(near_boundary.clone()).probs[:, 1]
     assert (right_after < right_before - 0.1).all()
-    # Every critic's regression steps are counted: 3 cost critics, and as many reward critics.
-    assert result.critic_gradient_steps == 600 * 3 * (2 if reward_weight else 1)
+    # Policy steps are split over the rounds; every critic's regression steps are counted.
+    assert result.gradient_steps == 200
+    assert result.critic_gradient_steps == 3 * (600 + (rounds - 1) * 300)
 
 
-def test_reward_targets_are_one_step_targets_through_the_agents_critic():
-    agent = make_agent("CartPole-v1", 4, 2)
-    steps = walk_store(episodes=3, length=4)
-    steps["next", "terminated"][-1] = True  # the last step ends its episode: no bootstrap
-    with torch.no_grad():
-        value = agent.value(TensorDict({"observation": steps["next", "observation"]}, [12]))["state_value"]
-    expected = 0.01 * (1.0 + 0.99 * value.squeeze(-1) * (~steps["next", "terminated"].squeeze(-1)))
-    torch.testing.assert_close(reward_targets(agent, steps, 0.99), expected)
+def test_a_second_round_moves_the_policy_further_from_the_region():
+    steps = walk_store()
+    in_region = steps["observation"][:, 0] > 0
+    near_boundary = TensorDict({"observation": torch.tensor([[-0.1, 0.0, 0.0, 0.0]])}, [1])
+    right = {}
+    for rounds in (1, 2):
+        torch.manual_seed(0)
+        agent = make_agent("CartPole-v1", 4, 2)
+        config = AvoidanceConfig(
+            steps=200, critic_steps=600, evaluation_steps=300, kl_budget=0.05, rounds=rounds
+        )
+        avoid(agent, steps, in_region, config, progress=False)
+        right[rounds] = float(agent.policy.get_dist(near_boundary.clone()).probs[0, 1].detach())
+    assert right[2] < right[1] - 0.02
 
 
-def test_reward_targets_of_an_actor_without_critic_are_the_discounted_reward_to_go():
-    actor = ProbabilisticActor(
-        TensorDictModule(nn.Linear(4, 2), in_keys=["observation"], out_keys=["logits"]),
-        in_keys=["logits"],
-        distribution_class=torch.distributions.Categorical,
+def test_fitted_q_evaluation_finds_the_cost_of_another_policy():
+    # The chain of the critic test, now evaluated for a policy that takes action 1 in A
+    # with probability p: Q(B, .) = 1, Q(A, 1) = g, Q(A, 0) = p g^2 / (1 - g + g p).
+    gamma, p = 0.5, 0.5
+    a, b = [1.0, 0.0], [0.0, 1.0]
+    observation = torch.tensor([a, a, b, b]).repeat(256, 1)
+    action = torch.tensor([0, 1, 0, 1]).repeat(256)
+    next_observation = torch.tensor([a, b, b, b]).repeat(256, 1)
+    cost = torch.tensor([0.0, 0.0, 1.0, 1.0]).repeat(256)
+    next_policy = torch.where(next_observation[:, :1] > 0, torch.tensor([1 - p, p]), torch.tensor([0.5, 0.5]))
+    start, _ = fit_cost_critic(observation, action, torch.zeros(1024), 2, steps=10, hidden=16)
+    critic = evaluate_policy_cost(
+        start,
+        observation,
+        action,
+        next_observation,
+        cost,
+        torch.zeros(1024, dtype=torch.bool),
+        next_policy,
+        gamma=gamma,
+        steps=3000,
+        lr=3e-3,
+        target_every=50,
     )
-    steps = walk_store(episodes=2, length=3)
-    to_go = reward_targets(Agent(actor, {"n_actions": 2}), steps, 0.5)
-    # Rewards of 1 over 3 steps: 0.5 * (1 + 0.5 + 0.25), 0.5 * (1 + 0.5), 0.5 * 1.
-    torch.testing.assert_close(to_go, torch.tensor([0.875, 0.875, 0.75, 0.75, 0.5, 0.5]))
+    q = critic(torch.tensor([a, b])).detach()
+    expected = torch.tensor([[p * gamma**2 / (1 - gamma + gamma * p), gamma], [1.0, 1.0]])
+    torch.testing.assert_close(q, expected, atol=0.03, rtol=0)
+
+
+def test_support_pessimism_makes_the_data_s_fringes_cost_like_the_region():
+    observation = torch.linspace(-1, 1, 1001).unsqueeze(-1)
+    in_region = observation[:, 0] > 0.5
+    costly = costly_steps(observation, in_region, 0.1)
+    assert bool(costly[observation[:, 0] < -0.81].all()) and not bool(
+        costly[(observation[:, 0] > -0.79) & ~in_region].any()
+    )
+    assert torch.equal(costly_steps(observation, in_region, 0.0), in_region)

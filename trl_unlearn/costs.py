@@ -11,10 +11,12 @@ says which action leads into the region.
 
 from __future__ import annotations
 
+import copy
+
 import torch
 from torch import nn
 
-__all__ = ["CostCritic", "discounted_cost_to_go", "fit_cost_critic"]
+__all__ = ["CostCritic", "discounted_cost_to_go", "evaluate_policy_cost", "fit_cost_critic"]
 
 
 def discounted_cost_to_go(
@@ -80,3 +82,48 @@ def fit_cost_critic(
         loss.backward()
         optimizer.step()
     return critic.eval(), float(loss.detach())
+
+
+def evaluate_policy_cost(
+    critic: CostCritic,
+    observation: torch.Tensor,
+    action: torch.Tensor,
+    next_observation: torch.Tensor,
+    cost: torch.Tensor,
+    terminated: torch.Tensor,
+    next_policy: torch.Tensor,
+    *,
+    gamma: float,
+    steps: int = 2000,
+    lr: float = 3e-4,
+    batch_size: int = 1024,
+    target_every: int = 100,
+    seed: int = 0,
+) -> CostCritic:
+    """Fitted Q evaluation of another policy's cost-to-go on the stored transitions.
+
+    A copy of ``critic`` is regressed on
+    ``(1 - γ) c(s) + γ (1 - terminated) Σ_a' π(a'|s') Q̄(s', a')``, with ``Q̄`` a
+    copy refreshed every ``target_every`` steps and ``next_policy`` the policy's
+    action probabilities at each ``s'``. Unlike the Monte-Carlo cost-to-go, this
+    needs no episode of the new policy: each stored step says where its action led.
+    """
+    generator = torch.Generator().manual_seed(seed)
+    critic = copy.deepcopy(critic).train()
+    target_critic = copy.deepcopy(critic)
+    optimizer = torch.optim.Adam(critic.parameters(), lr=lr)
+    continuing = 1.0 - terminated.float()
+    n = observation.shape[0]
+    for step in range(steps):
+        if step % target_every == 0:
+            target_critic.load_state_dict(critic.state_dict())
+        index = torch.randint(n, (batch_size,), generator=generator)
+        with torch.no_grad():
+            next_value = (next_policy[index] * target_critic(next_observation[index])).sum(-1)
+            target = (1.0 - gamma) * cost[index] + gamma * continuing[index] * next_value
+        predicted = critic(observation[index]).gather(-1, action[index].unsqueeze(-1)).squeeze(-1)
+        loss = ((predicted - target) ** 2).mean()
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+    return critic.eval()

@@ -50,7 +50,12 @@ SCHEMA: dict[str, tuple[str, Any]] = {
     "method.retain_batch_size": POSITIVE_INT,
     "method.batch_size": POSITIVE_INT,
     "method.kl_budget": POSITIVE,
-    "method.reward_weight": NONNEGATIVE,
+    "method.rounds": POSITIVE_INT,
+    "method.support_quantile": (
+        "a number in [0, 0.5)",
+        lambda v: isinstance(v, (int, float)) and 0 <= v < 0.5,
+    ),
+    "method.evaluation_steps": NONNEGATIVE_INT,
     "method.cost_gamma": DISCOUNT,
     "method.critic_steps": NONNEGATIVE_INT,
     "method.critics": POSITIVE_INT,

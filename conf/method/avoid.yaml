@@ -5,11 +5,13 @@ name: avoid
 steps: 500             # policy gradient steps (distillation)
 lr: 1.0e-3
 batch_size: 256
-kl_budget: 0.1         # mean KL(target || agent) in nats: how far the policy may move
-reward_weight: 0.0     # weight of the reward advantage beside the cost's (0: cost only)
+kl_budget: 0.1         # mean KL(target || policy) in nats per round: how far the policy may move
+rounds: 1              # >1: policy iteration, the critics re-fitted to each new policy (fitted Q evaluation)
+support_quantile: 0.0  # >0: leaving the data's [q, 1-q] box (per dimension) costs like the region
 beta: 0.0              # anchor weight; the KL budget already bounds the change
 cost_gamma: 0.99       # discount of the region occupancy-to-go
 critic_steps: 3000     # regression steps per critic (counted apart in metrics.json)
 critics: 3             # independently seeded critics whose advantages are averaged
 critic_lr: 1.0e-3
 critic_hidden: 128
+evaluation_steps: 2000 # fitted-Q-evaluation steps per critic in each round after the first

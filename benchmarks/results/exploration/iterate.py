@@ -66,6 +66,14 @@ def main():
     term = steps["next", "terminated"].reshape(-1).float()
     in_region = region_mask(steps, region)
     cost = in_region.float()
+    support = float(sys.argv[6]) if len(sys.argv) > 6 else 0.0
+    if support:
+        # pessimism: leaving the stored data's central box costs as much as the region
+        low, high = torch.quantile(obs[::7], support, dim=0), torch.quantile(obs[::7], 1 - support, dim=0)
+        outside = ((obs < low) | (obs > high)).any(-1)
+        print(f"support box {low.tolist()} {high.tolist()}: {outside.float().mean():.3f} of steps outside", flush=True)
+        cost = (in_region | outside).float()
+        in_region = in_region | outside
     mc = discounted_cost_to_go(steps["episode"], steps["step"], in_region, G)
     s0 = evaluate(base.policy, base.env_id, region, episodes=100, seed=10042)
     print(f"BASE {Path(path).name} frf {s0.frf:.3f} ret {s0.return_mean:.1f}", flush=True)
@@ -94,7 +102,7 @@ def main():
             s = evaluate(agent.policy, base.env_id, region, episodes=100, seed=10000 + seed)
             print(f"  round {r + 1}: frf {s.frf:.3f} ret {s.return_mean:.1f} x {s.obs_mean[0]:+.2f}", flush=True)
         d = evaluate(agent.policy, base.env_id, region, episodes=100, seed=10000 + seed, deterministic=True)
-        print(f"rounds {rounds} kl {kl} fqe {fqe_steps} seed {seed}: frf {s.frf:.3f} ret {s.return_mean:.1f} | det frf {d.frf:.3f} ret {d.return_mean:.1f}", flush=True)
+        print(f"rounds {rounds} kl {kl} fqe {fqe_steps} support {support} seed {seed}: frf {s.frf:.3f} ret {s.return_mean:.1f} | det frf {d.frf:.3f} ret {d.return_mean:.1f}", flush=True)
 
 
 if __name__ == "__main__":
