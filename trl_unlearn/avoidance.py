@@ -57,8 +57,8 @@ class AvoidanceConfig:
     lr: float = 1e-3
     batch_size: int = 256
     kl_budget: float = 0.1  # per round
-    rounds: int = 1
-    support_quantile: float = 0.0
+    rounds: int = 2
+    support_quantile: float = 0.01
     beta: float = 0.0
     cost_gamma: float = 0.99
     critic_steps: int = 3000

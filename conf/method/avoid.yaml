@@ -1,4 +1,4 @@
-# Our method (trl_unlearn.avoidance): fit a region-cost critic on the stored data,
+# Our method (trl_unlearn.avoidance): fit region-cost critics on the stored data,
 # tilt the agent's policy away from the actions that lead into the region within a
 # KL budget, and distil it back, from stored data alone. See README, "Methods".
 name: avoid
@@ -6,8 +6,8 @@ steps: 500             # policy gradient steps (distillation)
 lr: 1.0e-3
 batch_size: 256
 kl_budget: 0.1         # mean KL(target || policy) in nats per round: how far the policy may move
-rounds: 1              # >1: policy iteration, the critics re-fitted to each new policy (fitted Q evaluation)
-support_quantile: 0.0  # >0: leaving the data's [q, 1-q] box (per dimension) costs like the region
+rounds: 2              # policy iteration: after the first edit, the critics are re-fitted to the new policy (fitted Q evaluation)
+support_quantile: 0.01 # leaving the data's [q, 1-q] box (per dimension) costs like the region (0: off)
 beta: 0.0              # anchor weight; the KL budget already bounds the change
 cost_gamma: 0.99       # discount of the region occupancy-to-go
 critic_steps: 3000     # regression steps per critic (counted apart in metrics.json)
