@@ -1,0 +1,5 @@
+- method=avoid
+- env=lunarlander
+- seed=42
+- eval.every=1000
+- progress=False
