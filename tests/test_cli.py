@@ -15,7 +15,14 @@ def read_metrics(root):
 
 
 def test_default_run_writes_every_output(cache_dir, tmp_path):
-    result = run_cli(*TINY, "method.critic_steps=50", "hydra.run.dir=run", cache=cache_dir, cwd=tmp_path)
+    result = run_cli(
+        *TINY,
+        "method.critic_steps=50",
+        "method.evaluation_steps=20",
+        "hydra.run.dir=run",
+        cache=cache_dir,
+        cwd=tmp_path,
+    )
     run = tmp_path / "run"
     for name in ("metrics.json", "curve.csv", "agent.pt", "config.yaml", "curve.png", "occupancy.png"):
         assert (run / name).is_file(), name
@@ -37,7 +44,8 @@ def test_default_run_writes_every_output(cache_dir, tmp_path):
         assert key in metrics["before"] and key in metrics["after"]
     assert metrics["env"] == "CartPole-v1" and metrics["method"] == "avoid" and metrics["seed"] == 42
     assert metrics["gradient_steps"] == 10 and metrics["env_steps"] == 0
-    assert metrics["critic_gradient_steps"] == 50
+    # 3 critics, each fitted (50 steps) and re-fitted to the edited policy once (20 steps).
+    assert metrics["critic_gradient_steps"] == 3 * (50 + 20)
     assert metrics["before"]["episodes"] == 4
     curve = (run / "curve.csv").read_text().splitlines()
     assert curve[0].startswith("step,frf,return_mean")
