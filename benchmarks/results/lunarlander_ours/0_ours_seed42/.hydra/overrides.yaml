@@ -1,0 +1,5 @@
+- method=ours
+- env=lunarlander
+- seed=42
+- eval.every=1000
+- progress=False
