@@ -223,13 +223,13 @@ def by_agent_table(env: str, groups: dict) -> list[str]:
         by_agent: dict[str, list[dict]] = defaultdict(list)
         for m in groups[key]:
             by_agent[agent_label(m)].append(m)
-        for base_seed, runs in sorted(by_agent.items(), key=lambda item: _start_frf(item[1])):
-            start = statistics.fmean(m["before"]["frf"] for m in runs)
+        for label, runs in sorted(by_agent.items(), key=lambda item: _start_frf(item[1])):
+            start = _start_frf(runs)
             collapses = sum(collapsed(m) for m in runs)
-            success = sum(m["after"]["frf"] <= 0.05 and not collapsed(m) for m in runs)
+            success = sum(reached_target(m) for m in runs)
             name = key[1] + (f" ({key[2]})" if key[2] else "")
             lines.append(
-                f"| {name} | {base_seed} | {start:.3f} | {len(runs)} | "
+                f"| {name} | {label} | {start:.3f} | {len(runs)} | "
                 f"{_fmt(*_mean_std([m['after']['frf'] for m in runs]), 3)} | "
                 f"{_fmt(*_mean_std([m['after']['return_mean'] for m in runs]), 1)} | "
                 f"{_fmt(*_mean_std([m['after']['modes']['deterministic']['return_mean'] for m in runs]), 1)} | "
@@ -239,6 +239,7 @@ def by_agent_table(env: str, groups: dict) -> list[str]:
 
 
 def agent_label(metrics: dict) -> str:
+    """The run's base agent as ``pipeline.agent_label`` named it (the seed, for older runs)."""
     return metrics["agent"].get("label", str(metrics["base_seed"]))
 
 
@@ -268,7 +269,7 @@ def occupancy_table(env: str, groups: dict) -> list[str]:
             if not runs:
                 continue
             method = key[1] + (f" ({key[2]})" if key[2] else "")
-            success = sum(m["after"]["frf"] <= 0.05 and not collapsed(m) for m in runs)
+            success = sum(reached_target(m) for m in runs)
             lines.append(
                 f"| {method} | {name} | {len({agent_label(m) for m in runs})} | {len(runs)} | "
                 f"{_fmt(*_mean_std([m['after']['frf'] for m in runs]), 3)} | "
@@ -277,6 +278,11 @@ def occupancy_table(env: str, groups: dict) -> list[str]:
                 f"{max(m['env_steps'] for m in runs):,} | {max(m['gradient_steps'] for m in runs):,} |"
             )
     return lines
+
+
+def reached_target(metrics: dict) -> bool:
+    """Issue 9's target: FRF ≤ 0.05 without a collapse."""
+    return metrics["after"]["frf"] <= 0.05 and not collapsed(metrics)
 
 
 def collapsed(metrics: dict) -> bool:
