@@ -15,7 +15,7 @@ from trl_unlearn.data import (
     split_forget_retain,
     stored_steps,
 )
-from trl_unlearn.envs import make_env
+from trl_unlearn.envs import GymVectorEnv, make_env
 from trl_unlearn.errors import UserError
 from trl_unlearn.evaluation import EvalResult, evaluate
 from trl_unlearn.objectives import BehavioralUnlearningLoss, RegionAvoidanceLoss, edit_target
@@ -30,6 +30,7 @@ __all__ = [
     "BehavioralUnlearningLoss",
     "EvalResult",
     "ForgetRetainSplit",
+    "GymVectorEnv",
     "PPOConfig",
     "Region",
     "RegionAvoidanceLoss",

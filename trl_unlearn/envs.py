@@ -1,11 +1,16 @@
 """TorchRL environments from a Gymnasium id, vectorised in one process.
 
-``GymWrapper`` over a ``gymnasium.vector.SyncVectorEnv`` with same-step autoreset
-steps CartPole about five times faster than a single ``GymEnv`` on a 2-core
-machine, and ``ParallelEnv`` is slower than serial there (measured, see
-``benchmarks/RESULTS.md``). Same-step autoreset keeps the final observation of an
-episode in ``("next", "observation")`` and starts the next episode on the
-following step, which is what GAE and the region mask need.
+A ``gymnasium.vector.SyncVectorEnv`` with same-step autoreset steps CartPole about
+five times faster than a single ``GymEnv`` on a 2-core machine, and ``ParallelEnv``
+is slower than serial there (measured, see ``benchmarks/RESULTS.md``).
+``GymVectorEnv`` is a TorchRL ``EnvBase`` over such a vector env. TorchRL's
+``GymWrapper`` does the same job generically (info-dict readers, spec discovery,
+a ``VecGymEnvTransform`` for the autoreset) at 0.54 ms per step of 8 CartPoles,
+where the vector env itself takes 0.07 ms; this one reads the arrays straight into
+tensors at about 0.2 ms, and every stage that steps an env (pre-training, the
+trajectory store, evaluation) runs on it. Same-step autoreset keeps the final
+observation of an episode in ``("next", "observation")`` and starts the next
+episode on the following step, which is what GAE and the region mask need.
 """
 
 from __future__ import annotations
@@ -15,12 +20,16 @@ from dataclasses import dataclass
 from functools import cache
 
 import gymnasium as gym
+import numpy as np
+import torch
 from gymnasium.vector import AutoresetMode, SyncVectorEnv
-from torchrl.envs import GymWrapper
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Bounded, Categorical, Composite, Unbounded
+from torchrl.envs import EnvBase
 
 from trl_unlearn.errors import UserError
 
-__all__ = ["EnvSpec", "env_spec", "make_env"]
+__all__ = ["EnvSpec", "GymVectorEnv", "env_spec", "make_env"]
 
 # TorchRL logs an INFO line on every wrapper build (info-dict spec discovery).
 logging.getLogger("torchrl").setLevel(logging.WARNING)
@@ -75,7 +84,107 @@ def env_spec(env_id: str) -> EnvSpec:
         env.close()
 
 
-def make_env(env_id: str, num_envs: int, seed: int | None = None) -> GymWrapper:
+class GymVectorEnv(EnvBase):
+    """A batched TorchRL env over a same-step-autoreset ``SyncVectorEnv``.
+
+    Batch size ``[num_envs]``; entries ``observation``, integer ``action``,
+    ``reward``, ``done``, ``terminated`` and ``truncated`` as ``GymWrapper`` writes
+    them, so it is a drop-in for ``GymWrapper(vector_env, categorical_action_encoding=True)``,
+    down to the random streams: ``set_seed(s)`` resets the sub-environments with
+    seeds ``s, s + 1, ...`` the way ``GymWrapper.set_seed`` does. When a
+    sub-environment's episode ends, ``("next", "observation")`` holds its final
+    observation and the reset that follows (``maybe_reset``) hands out the first
+    observation of its next episode, which the vector env has already produced.
+    """
+
+    def __init__(self, vector_env: SyncVectorEnv):
+        if vector_env.metadata.get("autoreset_mode") != AutoresetMode.SAME_STEP:
+            raise ValueError(
+                "GymVectorEnv needs a vector env built with autoreset_mode=AutoresetMode.SAME_STEP"
+            )
+        num_envs = vector_env.num_envs
+        super().__init__(batch_size=torch.Size([num_envs]))
+        self.vector_env = vector_env
+        space = vector_env.single_observation_space
+        self._obs_dtype = torch.from_numpy(np.zeros((), dtype=space.dtype)).dtype
+        self.observation_spec = Composite(
+            observation=Bounded(
+                low=torch.as_tensor(np.broadcast_to(space.low, (num_envs, *space.shape)).copy()),
+                high=torch.as_tensor(np.broadcast_to(space.high, (num_envs, *space.shape)).copy()),
+                shape=(num_envs, *space.shape),
+                dtype=self._obs_dtype,
+            ),
+            shape=self.batch_size,
+        )
+        self.action_spec = Categorical(int(vector_env.single_action_space.n), shape=(num_envs,))
+        self.reward_spec = Unbounded(shape=(num_envs, 1), dtype=torch.float32)
+        self.done_spec = Composite(
+            {
+                key: Categorical(2, shape=(num_envs, 1), dtype=torch.bool)
+                for key in ("done", "terminated", "truncated")
+            },
+            shape=self.batch_size,
+        )
+        self._next_obs: torch.Tensor | None = None  # the vector env's latest observations
+        self._seed_on_reset: int | None = None
+
+    def _observation(self, array: np.ndarray) -> torch.Tensor:
+        return torch.as_tensor(array, dtype=self._obs_dtype)
+
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        mask = tensordict.get("_reset", None) if tensordict is not None else None
+        # Same-step autoreset: the vector env reset the sub-envs whose episodes
+        # ended, and their new first observations are already here. When every
+        # sub-env ended at once, GymWrapper resets the vector env a second time;
+        # so does this env, so that agents and data made with GymWrapper reproduce.
+        if mask is not None and not bool(mask.all()) and self._next_obs is not None:
+            observation = self._next_obs
+        else:
+            seed, self._seed_on_reset = self._seed_on_reset, None
+            array, _ = self.vector_env.reset(seed=seed)
+            observation = self._observation(array)
+        flags = torch.zeros(*self.batch_size, 1, dtype=torch.bool)
+        return TensorDict._new_unsafe(
+            {
+                "observation": observation,
+                "done": flags,
+                "terminated": flags.clone(),
+                "truncated": flags.clone(),
+            },
+            batch_size=self.batch_size,
+        )
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        action = tensordict.get("action").numpy()
+        array, reward, terminated, truncated, info = self.vector_env.step(action)
+        self._next_obs = self._observation(array)
+        done = terminated | truncated
+        if done.any():
+            array = array.copy()
+            array[done] = np.stack(info["final_obs"][done])
+        n = self.batch_size[0]
+        return TensorDict._new_unsafe(
+            {
+                "observation": self._observation(array),
+                "reward": torch.as_tensor(reward, dtype=torch.float32).view(n, 1),
+                "done": torch.as_tensor(done).view(n, 1),
+                "terminated": torch.as_tensor(terminated).view(n, 1),
+                "truncated": torch.as_tensor(truncated).view(n, 1),
+            },
+            batch_size=self.batch_size,
+        )
+
+    def _set_seed(self, seed: int | None) -> None:
+        # As GymWrapper does on gymnasium: seeding is a reset with that seed.
+        self._seed_on_reset = seed
+        self.reset()
+
+    def close(self, *, raise_if_closed: bool = True) -> None:
+        self.vector_env.close()
+        super().close(raise_if_closed=raise_if_closed)
+
+
+def make_env(env_id: str, num_envs: int, seed: int | None = None) -> GymVectorEnv:
     """A batched TorchRL env of ``num_envs`` copies of ``env_id``, integer actions.
 
     The batch size is ``[num_envs]``; with ``seed`` the sub-environments are
@@ -83,7 +192,7 @@ def make_env(env_id: str, num_envs: int, seed: int | None = None) -> GymWrapper:
     """
     env_spec(env_id)  # fail early, with a clear message, on a bad id or space
     vector_env = SyncVectorEnv([lambda: gym.make(env_id)] * num_envs, autoreset_mode=AutoresetMode.SAME_STEP)
-    env = GymWrapper(vector_env, categorical_action_encoding=True)
+    env = GymVectorEnv(vector_env)
     if seed is not None:
         env.set_seed(seed)
     return env

@@ -17,8 +17,12 @@ from pathlib import Path
 
 import torch
 from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModule
+from torch import nn
+from torch.distributions import Categorical
 from torchrl.collectors import Collector
 from torchrl.envs import EnvBase
+from torchrl.modules import ActorValueOperator
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
@@ -93,6 +97,7 @@ def train_ppo(
         # Parameters held functionally cost ~1 ms per minibatch in to_module();
         # PPO here owns its agent, so plain modules are enough.
         functional=False,
+        log_explained_variance=False,  # a diagnostic nobody reads here, computed per minibatch
     )
     advantage_module = GAE(
         gamma=config.gamma, lmbda=config.gae_lambda, value_network=value, average_gae=False
@@ -116,14 +121,17 @@ def train_ppo(
         return TrainingResult(agent, frames_done, gradient_steps, 0.0)
 
     env.set_seed(seed + frames_done)
-    collector = Collector(
-        env,
-        policy,
-        frames_per_batch=config.frames_per_batch,
-        total_frames=remaining,
-        trust_policy=True,
-        auto_register_policy_transforms=False,
-    )
+    # The Collector runs a policy without output specs once to learn its outputs;
+    # that probe must not move the random stream the training draws from.
+    with torch.random.fork_rng():
+        collector = Collector(
+            env,
+            _rollout_sampler(agent),
+            frames_per_batch=config.frames_per_batch,
+            total_frames=remaining,
+            trust_policy=True,
+            auto_register_policy_transforms=False,
+        )
     last_checkpoint = frames_done
     bar = progress_bar(
         total=config.total_frames, initial=frames_done, unit="frame", desc=description, enabled=progress
@@ -143,6 +151,38 @@ def train_ppo(
         collector.shutdown()
         bar.close()
     return TrainingResult(agent, frames_done, gradient_steps, time.perf_counter() - start)
+
+
+class _CategoricalSampler(nn.Module):
+    def __init__(self, trunk: nn.Module, policy_head: nn.Module):
+        super().__init__()
+        self.trunk, self.policy_head = trunk, policy_head
+
+    def forward(self, observation: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        distribution = Categorical(logits=self.policy_head(self.trunk(observation)))
+        action = distribution.sample()
+        return action, distribution.log_prob(action)
+
+
+def _rollout_sampler(agent: Agent) -> TensorDictModule:
+    """The agent's stochastic policy as one TensorDict module, over the agent's own parameters.
+
+    ``agent.policy`` runs each of the 2,048 steps of a batch through four nested
+    TensorDict modules; this computes the same sample and log-probability from
+    the same random stream (training is bit for bit what it was with
+    ``agent.policy``, ``tests/test_training.py``) and takes 15% off collection
+    (``benchmarks/RESULTS.md``). An agent of another shape collects with its own policy.
+    """
+    module = agent.module
+    if not isinstance(module, ActorValueOperator):
+        return agent.policy
+    trunk = module.module[0].module  # ActorValueOperator: (common, policy head, value head)
+    policy_head = module.get_policy_head().module[0].module
+    return TensorDictModule(
+        _CategoricalSampler(trunk, policy_head),
+        in_keys=["observation"],
+        out_keys=["action", "action_log_prob"],
+    )
 
 
 _PPO_KEYS = ("observation", "action", "action_log_prob", "advantage", "value_target")
