@@ -27,5 +27,9 @@ python -m trl_unlearn -m method=paper,ours "${COMMON[@]}" hydra.sweep.dir=$OUT/s
 python -m trl_unlearn -m method=avoid method.critics=1 method.rounds=1 method.support_quantile=0 "${COMMON[@]}" hydra.sweep.dir=$OUT/avoid_single
 python -m trl_unlearn -m method=avoid method.critics=3 method.kl_budget=0.1 method.rounds=1 method.support_quantile=0 "${COMMON[@]}" hydra.sweep.dir=$OUT/avoid_ensemble
 python -m trl_unlearn -m method=avoid method.rounds=2 method.support_quantile=0.01 "${COMMON[@]}" hydra.sweep.dir=$OUT/avoid_rounds
+# avoid_hidden64_{moderate,high}/ were made at 0c32f9a from a clean clone, one sweep per
+# occupancy class (the first four agents, then the last four); 64-unit critics are the
+# default since. Today's default avoid is the line below.
+python -m trl_unlearn -m method=avoid method.critic_hidden=64 "${COMMON[@]}" hydra.sweep.dir=$OUT/avoid_hidden64
 python -m trl_unlearn -m method=finetune method.env_steps=4096,50000 method.eval_every_frames=50000 "${COMMON[@]}" hydra.sweep.dir=$OUT/env
 python -m trl_unlearn.report $OUT --out $OUT

@@ -173,3 +173,22 @@ def test_support_pessimism_makes_the_data_s_fringes_cost_like_the_region():
         costly[(observation[:, 0] > -0.79) & ~in_region].any()
     )
     assert torch.equal(costly_steps(observation, in_region, 0.0), in_region)
+
+
+def test_a_neighbourhood_confines_the_edit_to_the_states_near_the_region():
+    steps = walk_store()
+    x = steps["observation"][:, 0]
+    in_region = x > 0
+    probe = TensorDict({"observation": torch.tensor([[x, 0.0, 0.0, 0.0] for x in (-0.05, -0.6)])}, [2])
+    config = AvoidanceConfig(steps=500, critic_steps=600, kl_budget=0.1, rounds=1)
+    moved = {}
+    for name, editable in (("everywhere", None), ("near", x > -0.3)):
+        torch.manual_seed(0)
+        agent = make_agent("CartPole-v1", 4, 2)
+        before = agent.policy.get_dist(probe.clone()).probs[:, 1]
+        avoid(agent, steps, in_region, config, progress=False, editable=editable)
+        moved[name] = (agent.policy.get_dist(probe.clone()).probs[:, 1] - before).detach()
+    # Next to the region the policy still turns away from it ...
+    assert moved["near"][0] < -0.1
+    # ... while far from it, where the edit is now forbidden, it moves much less.
+    assert moved["near"][1].abs() < moved["everywhere"][1].abs() / 2

@@ -148,3 +148,21 @@ def test_a_cached_agent_whose_record_contradicts_its_name_is_refused(tmp_path, t
     save_agent(stale, tmp_path / "agents" / agent_filename("CartPole-v1", 7, ppo))
     with pytest.raises(UserError, match="was made with other settings"):
         get_agent("CartPole-v1", ppo, 7, cache_dir=tmp_path, progress=False)
+
+
+def test_a_neighbourhood_that_leaves_out_part_of_the_region_is_refused(cache_dir, tmp_path):
+    result = run_cli(
+        *TINY,
+        "method=avoid",
+        "method.critic_steps=10",
+        "method.evaluation_steps=10",
+        "region.neighbourhood=x[0] > 1",
+        "hydra.run.dir=run",
+        cache=cache_dir,
+        cwd=tmp_path,
+        check=False,
+    )
+    assert result.returncode != 0
+    assert "region.neighbourhood 'x[0] > 1' does not contain the region 'x[0] > 0'" in result.stderr
+    assert len([line for line in result.stderr.splitlines() if line.startswith("error:")]) == 1
+    assert not (tmp_path / "run" / "metrics.json").exists()

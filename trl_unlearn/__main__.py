@@ -43,11 +43,11 @@ def main(cfg: DictConfig) -> dict | None:
         sys.exit(2)
 
 
-_REGION_OVERRIDE = re.compile(r"^(\+{0,2}region\.expr=)(.*)$", re.DOTALL)
+_REGION_OVERRIDE = re.compile(r"^(\+{0,2}region\.(?:expr|neighbourhood)=)(.*)$", re.DOTALL)
 
 
 def quote_region_overrides(argv: list[str]) -> list[str]:
-    """Quote ``region.expr=x[0] > 0`` for Hydra's override grammar.
+    """Quote ``region.expr=x[0] > 0`` (and ``region.neighbourhood=...``) for Hydra's override grammar.
 
     The shell strips the quotes of ``region.expr='x[0] > 0'``, and Hydra then
     reads ``[`` and ``|`` as its own syntax. A value the user already quoted for
@@ -56,7 +56,7 @@ def quote_region_overrides(argv: list[str]) -> list[str]:
     quoted = []
     for arg in argv:
         match = _REGION_OVERRIDE.match(arg)
-        if match and not match.group(2).startswith(("'", '"')):
+        if match and match.group(2) != "null" and not match.group(2).startswith(("'", '"')):
             value = match.group(2).replace("\\", "\\\\").replace("'", "\\'")
             arg = f"{match.group(1)}'{value}'"
         quoted.append(arg)

@@ -19,6 +19,9 @@ in this state leads into the region?*
    that lead in are mostly taken outside), the policy is tilted away from
    costly actions, ``π*(a|s) ∝ π(a|s) exp(-A_c(s, a)/τ)``, with τ set so the mean
    KL(π* ‖ π) equals a budget (:func:`~trl_unlearn.objectives.edit_target`).
+   With ``editable``, only the marked states are tilted (the region's
+   neighbourhood, ``region.neighbourhood``), the budget being their mean KL;
+   elsewhere the target is the policy.
 4. Distillation: Adam steps of cross-entropy to π* on batches of stored states
    (:class:`~trl_unlearn.objectives.RegionAvoidanceLoss`).
 5. With ``rounds > 1``, policy iteration: the critics are re-fitted to the new
@@ -64,7 +67,7 @@ class AvoidanceConfig:
     critic_steps: int = 3000
     critics: int = 3
     critic_lr: float = 1e-3
-    critic_hidden: int = 128
+    critic_hidden: int = 64
     evaluation_steps: int = 2000  # fitted-Q-evaluation steps per critic in each later round
     seed: int = 0
 
@@ -118,8 +121,13 @@ def avoid(
     on_step: Callable[[int, Agent, dict], None] | None = None,
     every: int = 25,
     progress: bool = True,
+    editable: torch.Tensor | None = None,
 ) -> AvoidanceResult:
-    """Steer ``agent`` (in place) out of the region marked by ``in_region`` over the stored ``steps``."""
+    """Steer ``agent`` (in place) out of the region marked by ``in_region`` over the stored ``steps``.
+
+    ``editable`` (a step mask, by default every step) says at which stored states
+    the policy may change; the KL budget is their mean KL.
+    """
     start = time.perf_counter()
     observation = steps["observation"].clone()
     action = steps["action"].clone()
@@ -174,9 +182,15 @@ def avoid(
                 for member, critic in enumerate(critics)
             ]
             critic_steps += config.evaluation_steps * config.critics
-        target, temperature = edit_target(
-            log_prob, _advantage(critics, observation, log_prob), config.kl_budget
-        )
+        advantage = _advantage(critics, observation, log_prob)
+        if editable is None:
+            target, temperature = edit_target(log_prob, advantage, config.kl_budget)
+        else:
+            # The budget is the mean KL over the states the edit may touch.
+            target = log_prob.clone()
+            target[editable], temperature = edit_target(
+                log_prob[editable], advantage[editable], config.kl_budget
+            )
         loss_module = RegionAvoidanceLoss(agent.policy, beta=config.beta)
         optimizer = torch.optim.Adam(agent.module.parameters(), lr=config.lr)
         for _ in range(round_steps):

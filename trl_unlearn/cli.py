@@ -82,6 +82,7 @@ def dispatch(cfg: DictConfig, output_dir: Path, preset: str | None = None) -> di
     metrics = pipeline.run(
         env_id=cfg.env.id,
         region_expr=cfg.region.expr,
+        region_neighbourhood=cfg.region.get("neighbourhood"),
         method=method,
         ppo=ppo,
         base_seed=cfg.base_seed,

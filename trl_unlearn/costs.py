@@ -41,7 +41,7 @@ def discounted_cost_to_go(
 class CostCritic(nn.Module):
     """``Q_c(s, ·)``: the discounted region occupancy-to-go of each action."""
 
-    def __init__(self, obs_dim: int, n_actions: int, hidden: int = 128):
+    def __init__(self, obs_dim: int, n_actions: int, hidden: int = 64):
         super().__init__()
         self.net = nn.Sequential(
             nn.Linear(obs_dim, hidden),
@@ -64,7 +64,7 @@ def fit_cost_critic(
     steps: int = 3000,
     lr: float = 1e-3,
     batch_size: int = 1024,
-    hidden: int = 128,
+    hidden: int = 64,
     seed: int = 0,
 ) -> tuple[CostCritic, float]:
     """Regress ``Q_c(s, a)`` on the cost-to-go of the stored ``(s, a)``; return it and its last MSE."""

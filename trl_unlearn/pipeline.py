@@ -286,6 +286,7 @@ def run(
     region_expr: str,
     method: dict[str, Any],
     ppo: PPOConfig,
+    region_neighbourhood: str | None = None,
     base_seed: int,
     seed: int,
     output_dir: Path,
@@ -301,14 +302,16 @@ def run(
     """One run of ``method``; writes ``metrics.json``, ``curve.csv`` and the agent to ``output_dir``.
 
     ``method`` is the method's settings (``conf/method/*.yaml``): ``name`` picks
-    one of :data:`METHODS`. ``metrics.json`` is written last, so a run folder
-    with one is a finished run.
+    one of :data:`METHODS`. ``region_neighbourhood`` (an expression containing
+    the region) is where ``avoid`` may change the policy; by default everywhere.
+    ``metrics.json`` is written last, so a run folder with one is a finished run.
     """
     started = time.perf_counter()
     cache_dir = Path(cache_dir) if cache_dir is not None else default_cache_dir()
     data = {"episodes": 1000, "seed": 0, "min_region_fraction": 0.0, "path": None, **(data or {})}
     spec = env_spec(env_id)
     region = build_region(region_expr, spec)
+    neighbourhood = build_region(region_neighbourhood, spec) if region_neighbourhood else None
     name = method["name"]
     if name not in METHODS:
         raise UserError(f"unknown method {name!r}; use method= one of {', '.join(METHODS)}")
@@ -336,6 +339,7 @@ def run(
         agent=agent,
         env_id=env_id,
         region=region,
+        neighbourhood=neighbourhood,
         method=method,
         ppo=ppo,
         seed=seed,
@@ -355,6 +359,7 @@ def run(
     metrics = {
         "env": env_id,
         "region": region.expr,
+        "region_neighbourhood": neighbourhood.expr if neighbourhood is not None else None,
         "method": name,
         "seed": seed,
         "base_seed": base_seed,
@@ -404,6 +409,7 @@ class MethodContext:
     agent: Agent
     env_id: str
     region: Region
+    neighbourhood: Region | None
     method: dict[str, Any]
     ppo: PPOConfig
     seed: int
@@ -535,6 +541,16 @@ def avoid_method(ctx: MethodContext) -> MethodOutcome:
             "the stored trajectories never enter the region: there is nothing to avoid; "
             "check region.expr, or use an agent that visits the region"
         )
+    editable = None
+    if ctx.neighbourhood is not None:
+        editable = region_mask(steps, ctx.neighbourhood)
+        outside = int((in_region & ~editable).sum())
+        if outside:
+            raise UserError(
+                f"region.neighbourhood {ctx.neighbourhood.expr!r} does not contain the region "
+                f"{ctx.region.expr!r} ({outside} of {int(in_region.sum())} stored in-region steps lie "
+                "outside it); set region.neighbourhood to a neighbourhood of the region, or null to edit everywhere"
+            )
     config = AvoidanceConfig(
         steps=method["steps"],
         lr=method["lr"],
@@ -572,6 +588,7 @@ def avoid_method(ctx: MethodContext) -> MethodOutcome:
         on_step=record,
         every=ctx.eval_config.every,
         progress=ctx.progress,
+        editable=editable,
     )
     extra = {
         "critic_gradient_steps": result.critic_gradient_steps,

@@ -106,3 +106,9 @@ def check_config(config: dict) -> None:
         raise UserError(
             f"region.expr must be a string expression, got {region!r}; e.g. region.expr='x[0] > 0'"
         )
+    neighbourhood = config.get("region", {}).get("neighbourhood")
+    if neighbourhood is not None and not isinstance(neighbourhood, str):
+        raise UserError(
+            f"region.neighbourhood must be a string expression or null, got {neighbourhood!r}; "
+            "e.g. region.neighbourhood='|x[4]| > 0.15'"
+        )
