@@ -203,9 +203,10 @@ def _update(
     parameters = list(loss_module.parameters())
     steps = 0
     for _ in range(config.epochs):
-        permutation = torch.randperm(n)
+        # One gather per epoch; each minibatch is then a slice (a view), not a gather.
+        shuffled = flat[torch.randperm(n)]
         for start in range(0, n, config.minibatch_size):
-            minibatch = flat[permutation[start : start + config.minibatch_size]]
+            minibatch = shuffled[start : start + config.minibatch_size]
             losses = loss_module(minibatch)
             loss = losses["loss_objective"] + losses["loss_critic"] + losses["loss_entropy"]
             optimizer.zero_grad(set_to_none=True)
