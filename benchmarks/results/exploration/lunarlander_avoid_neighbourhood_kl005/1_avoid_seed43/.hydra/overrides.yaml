@@ -1,0 +1,5 @@
+- env=lunarlander
+- seed=43
+- method.kl_budget=0.05
+- eval.every=1000
+- progress=False
