@@ -15,7 +15,6 @@ episode on the following step, which is what GAE and the region mask need.
 
 from __future__ import annotations
 
-import logging
 from dataclasses import dataclass
 from functools import cache
 
@@ -30,9 +29,6 @@ from torchrl.envs import EnvBase
 from trl_unlearn.errors import UserError
 
 __all__ = ["EnvSpec", "GymVectorEnv", "env_spec", "make_env"]
-
-# TorchRL logs an INFO line on every wrapper build (info-dict spec discovery).
-logging.getLogger("torchrl").setLevel(logging.WARNING)
 
 
 @dataclass(frozen=True)

@@ -359,7 +359,6 @@ def run(
     metrics = {
         "env": env_id,
         "region": region.expr,
-        "region_neighbourhood": neighbourhood.expr if neighbourhood is not None else None,
         "method": name,
         "seed": seed,
         "base_seed": base_seed,
@@ -592,7 +591,11 @@ def avoid_method(ctx: MethodContext) -> MethodOutcome:
     )
     extra = {
         "critic_gradient_steps": result.critic_gradient_steps,
-        "avoidance": {"temperature": result.temperature, "critic_mse": result.critic_mse},
+        "avoidance": {
+            "temperature": result.temperature,
+            "critic_mse": result.critic_mse,
+            "neighbourhood": ctx.neighbourhood.expr if ctx.neighbourhood is not None else None,
+        },
         "data": data_record,
     }
     return MethodOutcome(unlearned, result.gradient_steps, 0, curve, extra)

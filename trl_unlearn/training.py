@@ -171,13 +171,16 @@ def _rollout_sampler(agent: Agent) -> TensorDictModule:
     TensorDict modules; this computes the same sample and log-probability from
     the same random stream (training is bit for bit what it was with
     ``agent.policy``, ``tests/test_training.py``) and takes 15% off collection
-    (``benchmarks/RESULTS.md``). An agent of another shape collects with its own policy.
+    (``benchmarks/RESULTS.md``). Any other actor collects through its own policy.
     """
     module = agent.module
     if not isinstance(module, ActorValueOperator):
         return agent.policy
+    *_, head, sampling = module.get_policy_head().module  # ProbabilisticActor: (logits, sampling)
+    if getattr(sampling, "distribution_class", None) is not Categorical or sampling.distribution_kwargs:
+        return agent.policy
     trunk = module.module[0].module  # ActorValueOperator: (common, policy head, value head)
-    policy_head = module.get_policy_head().module[0].module
+    policy_head = head.module
     return TensorDictModule(
         _CategoricalSampler(trunk, policy_head),
         in_keys=["observation"],
