@@ -5,10 +5,10 @@ five times faster than a single ``GymEnv`` on a 2-core machine, and ``ParallelEn
 is slower than serial there (measured, see ``benchmarks/RESULTS.md``).
 ``GymVectorEnv`` is a TorchRL ``EnvBase`` over such a vector env. TorchRL's
 ``GymWrapper`` does the same job generically (info-dict readers, spec discovery,
-a ``VecGymEnvTransform`` for the autoreset) at 0.54 ms per step of 8 CartPoles,
-where the vector env itself takes 0.07 ms; this one reads the arrays straight into
-tensors at about 0.2 ms, and every stage that steps an env (pre-training, the
-trajectory store, evaluation) runs on it. Same-step autoreset keeps the final
+a ``VecGymEnvTransform`` for the autoreset); this one reads the arrays straight
+into tensors, which takes a 2,048-frame ``Collector`` batch from 0.314 to 0.196 s
+(``benchmarks/bench_pretrain_parts.py``), and every stage that steps an env
+(pre-training, the trajectory store, evaluation) runs on it. Same-step autoreset keeps the final
 observation of an episode in ``("next", "observation")`` and starts the next
 episode on the following step, which is what GAE and the region mask need.
 """

@@ -170,8 +170,8 @@ def _rollout_sampler(agent: Agent) -> TensorDictModule:
     ``agent.policy`` runs each of the 2,048 steps of a batch through four nested
     TensorDict modules; this computes the same sample and log-probability from
     the same random stream (training is bit for bit what it was with
-    ``agent.policy``, ``tests/test_training.py``) and takes 15% off collection
-    (``benchmarks/RESULTS.md``). Any other actor collects through its own policy.
+    ``agent.policy``, ``tests/test_training.py``) and takes a 2,048-frame batch
+    from 0.196 to 0.174 s (``benchmarks/bench_pretrain_parts.py``). Any other actor collects through its own policy.
     """
     module = agent.module
     if not isinstance(module, ActorValueOperator):
