@@ -13,5 +13,5 @@ cost_gamma: 0.99       # discount of the region occupancy-to-go
 critic_steps: 3000     # regression steps per critic (counted apart in metrics.json)
 critics: 3             # independently seeded critics whose advantages are averaged
 critic_lr: 1.0e-3
-critic_hidden: 64      # units per hidden layer of each critic (64: as good as 128 on the pool, 1.75x faster; README)
+critic_hidden: 64      # units per hidden layer of each critic (64: as good as 128 on the pool, 0.60 of the time per step; README)
 evaluation_steps: 2000 # fitted-Q-evaluation steps per critic in each round after the first
