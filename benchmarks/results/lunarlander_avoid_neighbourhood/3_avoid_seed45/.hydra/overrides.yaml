@@ -1,0 +1,4 @@
+- env=lunarlander
+- seed=45
+- eval.every=1000
+- progress=False

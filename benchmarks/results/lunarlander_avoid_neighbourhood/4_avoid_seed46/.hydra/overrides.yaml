@@ -1,0 +1,4 @@
+- env=lunarlander
+- seed=46
+- eval.every=1000
+- progress=False

@@ -1,0 +1,4 @@
+- env=lunarlander
+- seed=47
+- eval.every=1000
+- progress=False
