@@ -10,6 +10,9 @@ defaults:
   - logger: csv
   - method: avoid
   - env: cartpole        # also picks the env's default region (region=... overrides it)
+  # A method's settings measured best on one env, where they differ (tuning/<method>_<env>.yaml);
+  # command-line overrides still win.
+  - optional tuning: ${method}_${env}
   - optional experiment: null
   - override hydra/job_logging: default
 

@@ -158,3 +158,13 @@ def test_the_same_sweep_runs_through_submitit_locally(cache_dir, tmp_path):
 def test_the_slurm_launcher_config_composes(cache_dir, tmp_path):
     result = run_cli("hydra/launcher=slurm", "--cfg", "hydra", cache=cache_dir, cwd=tmp_path)
     assert "SlurmLauncher" in result.stdout and "cpus_per_task: 2" in result.stdout
+
+
+def test_lunarlander_runs_avoid_with_its_measured_settings(cache_dir, tmp_path):
+    config = run_cli("env=lunarlander", "--cfg", "job", cache=cache_dir, cwd=tmp_path).stdout
+    assert "kl_budget: 0.07" in config
+    assert "neighbourhood: ${.expr}" in config
+    cartpole = run_cli("--cfg", "job", cache=cache_dir, cwd=tmp_path).stdout
+    assert "kl_budget: 0.1" in cartpole and "neighbourhood: null" in cartpole
+    overridden = run_cli("env=lunarlander", "method.kl_budget=0.2", "--cfg", "job", cache=cache_dir, cwd=tmp_path)
+    assert "kl_budget: 0.2" in overridden.stdout
