@@ -166,5 +166,7 @@ def test_lunarlander_runs_avoid_with_its_measured_settings(cache_dir, tmp_path):
     assert "neighbourhood: ${.expr}" in config
     cartpole = run_cli("--cfg", "job", cache=cache_dir, cwd=tmp_path).stdout
     assert "kl_budget: 0.1" in cartpole and "neighbourhood: null" in cartpole
-    overridden = run_cli("env=lunarlander", "method.kl_budget=0.2", "--cfg", "job", cache=cache_dir, cwd=tmp_path)
+    overridden = run_cli(
+        "env=lunarlander", "method.kl_budget=0.2", "--cfg", "job", cache=cache_dir, cwd=tmp_path
+    )
     assert "kl_budget: 0.2" in overridden.stdout
