@@ -18,13 +18,10 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-from common import append_result
-from torchrl.collectors import Collector
+from common import append_result, cartpole_ppo_batch
 from torchrl.objectives import ClipPPOLoss
-from torchrl.objectives.value import GAE
 
 from trl_unlearn.agents import make_agent
-from trl_unlearn.envs import make_env
 
 VARIANTS = {
     "functional ClipPPOLoss, all keys, Adam": dict(functional=True, select=False, foreach=False, fused=False),
@@ -70,17 +67,7 @@ def run(flat, agent, functional, select, foreach, fused) -> float:
 def main() -> None:
     torch.set_num_threads(1)
     agent = make_agent("CartPole-v1", 4, 2)
-    collector = Collector(
-        make_env("CartPole-v1", 8, seed=0),
-        agent.policy,
-        frames_per_batch=2048,
-        total_frames=2048,
-        auto_register_policy_transforms=False,
-    )
-    batch = next(iter(collector))
-    collector.shutdown()
-    GAE(gamma=0.99, lmbda=0.95, value_network=agent.value)(batch)
-    flat = batch.reshape(-1)
+    flat = cartpole_ppo_batch(agent)
     times = {name: [] for name in VARIANTS}
     for _ in range(3):
         for name, options in VARIANTS.items():

@@ -25,12 +25,11 @@ from torch import nn
 from torchrl.collectors import Collector
 from torchrl.envs import GymWrapper
 from torchrl.objectives import ClipPPOLoss
-from torchrl.objectives.value import GAE
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 import reference_ppo
-from common import append_result
+from common import append_result, cartpole_ppo_batch
 
 from trl_unlearn.agents import make_agent
 from trl_unlearn.envs import make_env
@@ -146,13 +145,7 @@ def main() -> None:
         )
         collect["reference loop"].append(reference_collection())
 
-    collector = Collector(
-        make_env("CartPole-v1", 8, seed=0), agent.policy, frames_per_batch=2048, total_frames=2048
-    )
-    batch = next(iter(collector))
-    collector.shutdown()
-    GAE(gamma=0.99, lmbda=0.95, value_network=agent.value, average_gae=False)(batch)
-    flat = batch.reshape(-1).select(*_PPO_KEYS)
+    flat = cartpole_ppo_batch(agent).select(*_PPO_KEYS)
     parts = {"ours (ClipPPOLoss)": [], "reference": []}
     for _ in range(3):
         parts["ours (ClipPPOLoss)"].append(ours_update_parts(flat, agent))

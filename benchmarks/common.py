@@ -51,3 +51,23 @@ def append_result(section: str, header: str, row: str, *, command: str) -> None:
     )
     with RESULTS.open("a") as handle:
         handle.write(block)
+
+
+def cartpole_ppo_batch(agent):
+    """One 2,048-frame CartPole batch of ``agent`` over 8 envs, with GAE targets, flattened."""
+    from torchrl.collectors import Collector
+    from torchrl.objectives.value import GAE
+
+    from trl_unlearn.envs import make_env
+
+    collector = Collector(
+        make_env("CartPole-v1", 8, seed=0),
+        agent.policy,
+        frames_per_batch=2048,
+        total_frames=2048,
+        auto_register_policy_transforms=False,
+    )
+    batch = next(iter(collector))
+    collector.shutdown()
+    GAE(gamma=0.99, lmbda=0.95, value_network=agent.value, average_gae=False)(batch)
+    return batch.reshape(-1)
