@@ -3,12 +3,13 @@
     python benchmarks/bench_pretrain_parts.py
 
 Collection: seconds per 2,048-frame CartPole batch through TorchRL's ``Collector`` with
-``GymWrapper`` and ``agent.policy`` (what training used before), with ``GymVectorEnv``,
-and with ``GymVectorEnv`` and the one-module sampler (today's training); beside them the
-reference's own loop. Update: milliseconds per 64-sample minibatch step, split into
-forward (``ClipPPOLoss`` against the reference's hand-written loss), backward and
-optimiser (clip + Adam), on one batch. Interleaved repeats, medians. Appends to
-benchmarks/RESULTS.md.
+``GymWrapper`` and ``agent.policy`` (what training first used), with ``GymVectorEnv``,
+with ``GymVectorEnv`` and the one-module sampler, and through ``VectorEnvCollector``
+(today's training); beside them the reference's own loop. Update: milliseconds per
+64-sample minibatch step, split into forward (``ClipPPOLoss``, eager and compiled as
+``agent.compile=true`` compiles it, against the reference's hand-written loss),
+backward and optimiser (clip + Adam), on one batch. Interleaved repeats, medians.
+Appends to benchmarks/RESULTS.md.
 """
 
 from __future__ import annotations
@@ -32,8 +33,9 @@ import reference_ppo
 from common import append_result, cartpole_ppo_batch
 
 from trl_unlearn.agents import make_agent
+from trl_unlearn.collection import make_collector, rollout_sampler
 from trl_unlearn.envs import make_env
-from trl_unlearn.training import _PPO_KEYS, _rollout_sampler
+from trl_unlearn.training import _PPO_KEYS, _minibatch_loss
 
 BATCHES = 6
 
@@ -43,6 +45,18 @@ def gym_wrapper(num_envs: int) -> GymWrapper:
         [lambda: gym.make("CartPole-v1")] * num_envs, autoreset_mode=AutoresetMode.SAME_STEP
     )
     return GymWrapper(vector_env, categorical_action_encoding=True)
+
+
+def vector_env_collection(agent) -> float:
+    collector = make_collector(
+        make_env("CartPole-v1", 8, seed=0), agent, frames_per_batch=2048, total_frames=2048 * (BATCHES + 1)
+    )
+    batches = iter(collector)
+    next(batches)  # warm-up
+    start = time.perf_counter()
+    for _ in batches:
+        pass
+    return (time.perf_counter() - start) / BATCHES
 
 
 def collection(env, policy) -> float:
@@ -64,7 +78,7 @@ def reference_collection() -> float:
     return result["collect"] / BATCHES
 
 
-def ours_update_parts(flat, agent, steps: int = 320) -> dict[str, float]:
+def ours_loss(agent, compile: bool):
     loss_module = ClipPPOLoss(
         agent.policy,
         agent.value,
@@ -75,18 +89,20 @@ def ours_update_parts(flat, agent, steps: int = 320) -> dict[str, float]:
         functional=False,
         log_explained_variance=False,
     )
-    parameters = list(agent.module.parameters())
+    return _minibatch_loss(loss_module, compile=compile), list(loss_module.parameters())
+
+
+def ours_update_parts(flat, loss, parameters, steps: int = 320) -> dict[str, float]:
     optimizer = torch.optim.Adam(parameters, lr=0.0, fused=True)
     shuffled = flat[torch.randperm(flat.shape[0])]
     times = {"forward": 0.0, "backward": 0.0, "optimiser": 0.0}
     for step in range(steps):
         start = (step * 64) % flat.shape[0]
         t0 = time.perf_counter()
-        out = loss_module(shuffled[start : start + 64])
-        loss = out["loss_objective"] + out["loss_critic"] + out["loss_entropy"]
+        total = loss(shuffled[start : start + 64])
         t1 = time.perf_counter()
         optimizer.zero_grad(set_to_none=True)
-        loss.backward()
+        total.backward()
         t2 = time.perf_counter()
         torch.nn.utils.clip_grad_norm_(parameters, 0.5, foreach=True)
         optimizer.step()
@@ -133,22 +149,27 @@ def main() -> None:
     torch.manual_seed(0)
     agent = make_agent("CartPole-v1", 4, 2)
     collect = {"Collector + GymWrapper + agent.policy": [], "Collector + GymVectorEnv + agent.policy": []}
-    collect["Collector + GymVectorEnv + sampler (ours)"] = []
+    collect["Collector + GymVectorEnv + sampler"] = []
+    collect["VectorEnvCollector (ours)"] = []
     collect["reference loop"] = []
     for _ in range(3):
         collect["Collector + GymWrapper + agent.policy"].append(collection(gym_wrapper(8), agent.policy))
         collect["Collector + GymVectorEnv + agent.policy"].append(
             collection(make_env("CartPole-v1", 8), agent.policy)
         )
-        collect["Collector + GymVectorEnv + sampler (ours)"].append(
-            collection(make_env("CartPole-v1", 8), _rollout_sampler(agent))
+        collect["Collector + GymVectorEnv + sampler"].append(
+            collection(make_env("CartPole-v1", 8), rollout_sampler(agent))
         )
+        collect["VectorEnvCollector (ours)"].append(vector_env_collection(agent))
         collect["reference loop"].append(reference_collection())
 
     flat = cartpole_ppo_batch(agent).select(*_PPO_KEYS)
-    parts = {"ours (ClipPPOLoss)": [], "reference": []}
+    eager, compiled = ours_loss(agent, compile=False), ours_loss(agent, compile=True)
+    ours_update_parts(flat, *compiled, steps=64)  # compilation, outside the timing
+    parts = {"ours (ClipPPOLoss)": [], "ours compiled (agent.compile=true)": [], "reference": []}
     for _ in range(3):
-        parts["ours (ClipPPOLoss)"].append(ours_update_parts(flat, agent))
+        parts["ours (ClipPPOLoss)"].append(ours_update_parts(flat, *eager))
+        parts["ours compiled (agent.compile=true)"].append(ours_update_parts(flat, *compiled))
         parts["reference"].append(reference_update_parts(flat))
 
     rows = ["| collection | s per 2,048-frame batch (median of 3) |", "|---|---|"]

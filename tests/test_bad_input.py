@@ -128,6 +128,7 @@ def test_the_cli_refuses_a_stale_or_broken_agent(cache_dir, tmp_path, tiny_agent
             "stage=",
             "seed=1.5",
             "method.lrr=1",
+            "agent.compile=maybe",
         ]
     )
 )

@@ -1,26 +1,27 @@
-"""PPO pre-training: the fast collection path changes nothing but the speed."""
+"""PPO pre-training: the fast paths change nothing but the speed, unless asked to."""
 
+import pytest
 import torch
 from tensordict import TensorDict
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from trl_unlearn import training
+from trl_unlearn import collection, training
 from trl_unlearn.agents import make_agent
 from trl_unlearn.envs import make_env
 from trl_unlearn.training import PPOConfig, train_ppo
 
 
-def trained_weights() -> dict[str, torch.Tensor]:
+def trained_weights(**settings) -> dict[str, torch.Tensor]:
     torch.manual_seed(0)
     agent = make_agent("CartPole-v1", 4, 2)
-    config = PPOConfig(total_frames=4096, epochs=2)
+    config = PPOConfig(total_frames=4096, epochs=2, **settings)
     train_ppo(agent, make_env("CartPole-v1", 8), config, seed=3, progress=False)
     return agent.module.state_dict()
 
 
-def test_collecting_with_the_sampler_trains_exactly_as_the_agents_policy_does(monkeypatch):
+def test_the_fast_collection_trains_exactly_as_torchrls_collector_over_the_agents_policy(monkeypatch):
     fast = trained_weights()
-    monkeypatch.setattr(training, "_rollout_sampler", lambda agent: agent.policy)
+    monkeypatch.setattr(collection, "rollout_sampler", lambda agent: agent.policy)
     reference = trained_weights()
     assert all(torch.equal(fast[name], reference[name]) for name in reference)
 
@@ -33,6 +34,48 @@ def test_the_sampler_draws_what_the_policy_draws():
         torch.manual_seed(1)
         expected = agent.policy(observation.clone())
         torch.manual_seed(1)
-        drawn = training._rollout_sampler(agent)(observation.clone())
+        drawn = collection.rollout_sampler(agent)(observation.clone())
     assert torch.equal(drawn["action"], expected["action"])
     assert torch.equal(drawn["action_log_prob"], expected["action_log_prob"])
+
+
+def test_the_compiled_loss_is_the_eager_loss_up_to_rounding():
+    from torchrl.objectives import ClipPPOLoss
+    from torchrl.objectives.value import GAE
+
+    torch.manual_seed(0)
+    agent = make_agent("CartPole-v1", 4, 2)
+    collector = collection.make_collector(
+        make_env("CartPole-v1", 8, seed=0), agent, frames_per_batch=512, total_frames=512
+    )
+    batch = next(iter(collector))
+    GAE(gamma=0.99, lmbda=0.95, value_network=agent.value)(batch)
+    minibatch = batch.reshape(-1)[:64].select(*training._PPO_KEYS)
+    loss_module = ClipPPOLoss(agent.policy, agent.value, entropy_coeff=0.01, functional=False)
+    results = []
+    for compile in (False, True):
+        agent.module.zero_grad()
+        loss = training._minibatch_loss(loss_module, compile=compile)(minibatch)
+        loss.backward()
+        results.append((loss.detach(), [p.grad.clone() for p in loss_module.parameters()]))
+    (eager, eager_grads), (compiled, compiled_grads) = results
+    torch.testing.assert_close(compiled, eager, rtol=1e-5, atol=1e-6)
+    for want, have in zip(eager_grads, compiled_grads, strict=True):
+        torch.testing.assert_close(have, want, rtol=1e-4, atol=1e-6)
+
+
+def test_compiling_names_a_different_agent_and_the_eager_default_keeps_the_shipped_names():
+    from trl_unlearn.pipeline import SHIPPED_AGENTS, agent_filename
+
+    shipped = {path.name for path in SHIPPED_AGENTS.glob("CartPole-v1-*.pt")}
+    assert agent_filename("CartPole-v1", 42, PPOConfig()) in shipped
+    assert agent_filename("CartPole-v1", 42, PPOConfig(compile=True)) not in shipped
+
+
+def test_compiling_without_a_cpp_compiler_is_one_clear_error(monkeypatch):
+    from trl_unlearn.errors import UserError
+
+    monkeypatch.setattr(training.shutil, "which", lambda name: None)
+    agent = make_agent("CartPole-v1", 4, 2)
+    with pytest.raises(UserError, match=r"needs a C\+\+ compiler.*agent.compile=false"):
+        train_ppo(agent, make_env("CartPole-v1", 8), PPOConfig(total_frames=2048, compile=True), seed=0)

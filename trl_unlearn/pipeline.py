@@ -76,7 +76,12 @@ class EvalConfig:
 
 
 def agent_fingerprint(env_id: str, seed: int, ppo: PPOConfig, hidden: int = 64) -> str:
-    return fingerprint({"env_id": env_id, "seed": seed, "ppo": asdict(ppo), "hidden": hidden})
+    settings = asdict(ppo)
+    # Every agent trained before PPOConfig.compile existed is an eager one: leaving
+    # the eager default out of the hash keeps their names, the shipped agents' among them.
+    if not settings["compile"]:
+        del settings["compile"]
+    return fingerprint({"env_id": env_id, "seed": seed, "ppo": settings, "hidden": hidden})
 
 
 def agent_filename(env_id: str, seed: int, ppo: PPOConfig) -> str:

@@ -1,7 +1,7 @@
 """PPO with TorchRL: pre-training, fine-tuning with a shaped reward, retraining.
 
-The loop is CleanRL's shape written with TorchRL parts: a ``Collector`` over a
-vectorised env, ``GAE`` on the whole batch, then epochs of ``ClipPPOLoss`` over
+The loop is CleanRL's shape written with TorchRL parts: batches from a collector
+over a vectorised env (``trl_unlearn.collection``), ``GAE`` on the whole batch, then epochs of ``ClipPPOLoss`` over
 minibatches taken by slicing the flat batch with a permutation. Slicing one
 TensorDict is much cheaper than a replay buffer's per-sample machinery, and that
 update is where PPO spends its time on a CPU (see ``benchmarks/RESULTS.md``).
@@ -10,6 +10,8 @@ update is where PPO spends its time on a CPU (see ``benchmarks/RESULTS.md``).
 from __future__ import annotations
 
 import logging
+import os
+import shutil
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
@@ -17,16 +19,13 @@ from pathlib import Path
 
 import torch
 from tensordict import TensorDictBase
-from tensordict.nn import TensorDictModule
-from torch import nn
-from torch.distributions import Categorical
-from torchrl.collectors import Collector
 from torchrl.envs import EnvBase
-from torchrl.modules import ActorValueOperator
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
 from trl_unlearn.agents import Agent, atomic_save
+from trl_unlearn.collection import make_collector
+from trl_unlearn.errors import UserError
 from trl_unlearn.progress import progress_bar
 
 __all__ = ["PPOConfig", "TrainingResult", "train_ppo"]
@@ -51,6 +50,11 @@ class PPOConfig:
     critic_coeff: float = 0.5
     max_grad_norm: float = 0.5
     normalize_advantage: bool = True
+    # torch.compile the minibatch loss, ClipPPOLoss's forward with its backward: the
+    # update runs ~1.8x faster after a one-off compilation (benchmarks/RESULTS.md).
+    # Compiled kernels round differently from eager ones, so a compiled run trains
+    # a different agent from the same seed; agent_fingerprint says so.
+    compile: bool = False
 
 
 @dataclass
@@ -102,6 +106,8 @@ def train_ppo(
     advantage_module = GAE(
         gamma=config.gamma, lmbda=config.gae_lambda, value_network=value, average_gae=False
     )
+    minibatch_loss = _minibatch_loss(loss_module, compile=config.compile)
+    parameters = list(loss_module.parameters())
     # The fused CPU kernel takes ~0.1 ms off each of the ~25K minibatch steps of a run.
     optimizer = torch.optim.Adam(agent.module.parameters(), lr=config.lr, fused=True)
     frames_done, gradient_steps = 0, 0
@@ -121,17 +127,7 @@ def train_ppo(
         return TrainingResult(agent, frames_done, gradient_steps, 0.0)
 
     env.set_seed(seed + frames_done)
-    # The Collector runs a policy without output specs once to learn its outputs;
-    # that probe must not move the random stream the training draws from.
-    with torch.random.fork_rng():
-        collector = Collector(
-            env,
-            _rollout_sampler(agent),
-            frames_per_batch=config.frames_per_batch,
-            total_frames=remaining,
-            trust_policy=True,
-            auto_register_policy_transforms=False,
-        )
+    collector = make_collector(env, agent, frames_per_batch=config.frames_per_batch, total_frames=remaining)
     last_checkpoint = frames_done
     bar = progress_bar(
         total=config.total_frames, initial=frames_done, unit="frame", desc=description, enabled=progress
@@ -139,7 +135,7 @@ def train_ppo(
     try:
         for batch in collector:
             frames_done += batch.numel()
-            gradient_steps += _update(batch, loss_module, advantage_module, optimizer, config)
+            gradient_steps += _update(batch, minibatch_loss, advantage_module, optimizer, parameters, config)
             collector.update_policy_weights_()
             bar.update(batch.numel())
             if on_batch is not None and on_batch(frames_done, agent):
@@ -153,49 +149,30 @@ def train_ppo(
     return TrainingResult(agent, frames_done, gradient_steps, time.perf_counter() - start)
 
 
-class _CategoricalSampler(nn.Module):
-    def __init__(self, trunk: nn.Module, policy_head: nn.Module):
-        super().__init__()
-        self.trunk, self.policy_head = trunk, policy_head
-
-    def forward(self, observation: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        distribution = Categorical(logits=self.policy_head(self.trunk(observation)))
-        action = distribution.sample()
-        return action, distribution.log_prob(action)
-
-
-def _rollout_sampler(agent: Agent) -> TensorDictModule:
-    """The agent's stochastic policy as one TensorDict module, over the agent's own parameters.
-
-    ``agent.policy`` runs each of the 2,048 steps of a batch through four nested
-    TensorDict modules; this computes the same sample and log-probability from
-    the same random stream (training is bit for bit what it was with
-    ``agent.policy``, ``tests/test_training.py``) and takes a 2,048-frame batch
-    from 0.196 to 0.174 s (``benchmarks/bench_pretrain_parts.py``). Any other actor collects through its own policy.
-    """
-    module = agent.module
-    if not isinstance(module, ActorValueOperator):
-        return agent.policy
-    *_, head, sampling = module.get_policy_head().module  # ProbabilisticActor: (logits, sampling)
-    if getattr(sampling, "distribution_class", None) is not Categorical or sampling.distribution_kwargs:
-        return agent.policy
-    trunk = module.module[0].module  # ActorValueOperator: (common, policy head, value head)
-    policy_head = head.module
-    return TensorDictModule(
-        _CategoricalSampler(trunk, policy_head),
-        in_keys=["observation"],
-        out_keys=["action", "action_log_prob"],
-    )
-
-
 _PPO_KEYS = ("observation", "action", "action_log_prob", "advantage", "value_target")
+
+
+def _minibatch_loss(loss_module: ClipPPOLoss, *, compile: bool) -> Callable[[TensorDictBase], torch.Tensor]:
+    def total_loss(minibatch: TensorDictBase) -> torch.Tensor:
+        losses = loss_module(minibatch)
+        return losses["loss_objective"] + losses["loss_critic"] + losses["loss_entropy"]
+
+    if not compile:
+        return total_loss
+    if not any(shutil.which(name) for name in (os.environ.get("CXX", "g++"), "g++", "c++", "clang++")):
+        raise UserError(
+            "agent.compile=true needs a C++ compiler for torch.compile on a CPU (g++ or clang++ on PATH); "
+            "install one or set agent.compile=false"
+        )
+    return torch.compile(total_loss)
 
 
 def _update(
     batch: TensorDictBase,
-    loss_module: ClipPPOLoss,
+    minibatch_loss: Callable[[TensorDictBase], torch.Tensor],
     advantage_module: GAE,
     optimizer: torch.optim.Optimizer,
+    parameters: list[torch.Tensor],
     config: PPOConfig,
 ) -> int:
     with torch.no_grad():
@@ -203,15 +180,13 @@ def _update(
     # Only the entries ClipPPOLoss reads: indexing fewer tensors per minibatch.
     flat = batch.reshape(-1).select(*_PPO_KEYS)
     n = flat.shape[0]
-    parameters = list(loss_module.parameters())
     steps = 0
     for _ in range(config.epochs):
         # One gather per epoch; each minibatch is then a slice (a view), not a gather.
         shuffled = flat[torch.randperm(n)]
         for start in range(0, n, config.minibatch_size):
             minibatch = shuffled[start : start + config.minibatch_size]
-            losses = loss_module(minibatch)
-            loss = losses["loss_objective"] + losses["loss_critic"] + losses["loss_entropy"]
+            loss = minibatch_loss(minibatch)
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             torch.nn.utils.clip_grad_norm_(parameters, config.max_grad_norm, foreach=True)

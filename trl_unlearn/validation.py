@@ -68,6 +68,7 @@ SCHEMA: dict[str, tuple[str, Any]] = {
     "method.checkpoint_every": POSITIVE_INT,
     "agent.total_frames": POSITIVE_INT,
     "agent.frames_per_batch": POSITIVE_INT,
+    "agent.compile": BOOL,
     "agent.num_envs": POSITIVE_INT,
     "agent.epochs": POSITIVE_INT,
     "agent.minibatch_size": POSITIVE_INT,

@@ -15,3 +15,7 @@ entropy_coeff: 0.01
 critic_coeff: 0.5
 max_grad_norm: 0.5
 normalize_advantage: true
+# torch.compile the PPO loss: ~1.8x faster updates, pre-training at or above the
+# plain-PyTorch reference's speed (benchmarks/RESULTS.md); needs a C++ compiler and
+# trains a different agent from the same seed (compiled kernels round differently).
+compile: false

@@ -1,0 +1,170 @@
+"""Collecting PPO's batches: TorchRL's ``Collector``, or its batches written straight from arrays.
+
+``make_collector`` hands pre-training an iterable of ``[num_envs, steps]`` batches.
+For the common case, a plain ``GymVectorEnv`` and an agent whose policy is the
+library's categorical actor-critic, it returns a ``VectorEnvCollector``. That
+collector steps the vector env with arrays, writes each step into preallocated
+tensors, and builds one TensorDict per batch instead of several per step. It
+yields the ``Collector``'s batches bit for bit, from the same random stream
+(``tests/test_collection.py``). A 2,048-frame CartPole batch then takes 0.08 s
+against the ``Collector``'s 0.17 s (``benchmarks/bench_pretrain_parts.py``).
+For anything else (a ``TransformedEnv`` that shapes the reward, a user's own
+actor) it returns TorchRL's ``Collector`` over the same sampler.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+import numpy as np
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModule
+from torch import nn
+from torch.distributions import Categorical
+from torchrl.collectors import Collector
+from torchrl.envs import EnvBase
+from torchrl.modules import ActorValueOperator
+
+from trl_unlearn.agents import Agent
+from trl_unlearn.envs import GymVectorEnv
+
+__all__ = ["CategoricalSampler", "VectorEnvCollector", "make_collector", "rollout_sampler"]
+
+
+class CategoricalSampler(nn.Module):
+    """``observation -> (action, log-probability)`` of a categorical policy over ``trunk`` and ``policy_head``."""
+
+    def __init__(self, trunk: nn.Module, policy_head: nn.Module):
+        super().__init__()
+        self.trunk, self.policy_head = trunk, policy_head
+
+    def forward(self, observation: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        distribution = Categorical(logits=self.policy_head(self.trunk(observation)))
+        action = distribution.sample()
+        return action, distribution.log_prob(action)
+
+
+def rollout_sampler(agent: Agent) -> TensorDictModule:
+    """The agent's stochastic policy as one TensorDict module, over the agent's own parameters.
+
+    ``agent.policy`` runs each step through four nested TensorDict modules; this
+    computes the same sample and log-probability from the same random stream
+    (training is bit for bit what it was with ``agent.policy``,
+    ``tests/test_training.py``) and takes a 2,048-frame ``Collector`` batch from
+    0.196 to 0.174 s. Any other actor collects through its own policy.
+    """
+    module = agent.module
+    if not isinstance(module, ActorValueOperator):
+        return agent.policy
+    *_, head, sampling = module.get_policy_head().module  # ProbabilisticActor: (logits, sampling)
+    if getattr(sampling, "distribution_class", None) is not Categorical or sampling.distribution_kwargs:
+        return agent.policy
+    trunk = module.module[0].module  # ActorValueOperator: (common, policy head, value head)
+    return TensorDictModule(
+        CategoricalSampler(trunk, head.module),
+        in_keys=["observation"],
+        out_keys=["action", "action_log_prob"],
+    )
+
+
+class VectorEnvCollector:
+    """The ``Collector``'s batches for a ``GymVectorEnv`` and a ``CategoricalSampler``, from arrays.
+
+    Each batch is a ``[num_envs, frames_per_batch // num_envs]`` TensorDict with
+    ``observation``, ``action``, ``action_log_prob`` and ``("next", ...)``
+    ``observation``, ``reward``, ``done``, ``terminated``, ``truncated``: what GAE
+    and ``ClipPPOLoss`` read. Episodes end and restart exactly as
+    ``EnvBase.step_and_maybe_reset`` makes them, including the second reset of the
+    vector env when every sub-env ends on the same step (``GymVectorEnv``). The
+    sampler is called with the agent's current parameters at every step, so no
+    weight update is needed between batches.
+    """
+
+    def __init__(
+        self, env: GymVectorEnv, sampler: CategoricalSampler, frames_per_batch: int, total_frames: int
+    ):
+        num_envs = env.batch_size[0]
+        if frames_per_batch % num_envs:
+            raise ValueError(f"frames_per_batch={frames_per_batch} is not a multiple of num_envs={num_envs}")
+        self.env, self.sampler = env, sampler
+        self.steps = frames_per_batch // num_envs
+        self.total_frames = total_frames
+        self._observation = env.reset()["observation"]  # as the Collector resets at construction
+
+    def __iter__(self) -> Iterator[TensorDictBase]:
+        frames = 0
+        while frames < self.total_frames:
+            batch = self._batch()
+            frames += batch.numel()
+            yield batch
+
+    @torch.no_grad()
+    def _batch(self) -> TensorDictBase:
+        vector_env, steps, n = self.env.vector_env, self.steps, self.env.batch_size[0]
+        observation = self._observation
+        observations = torch.empty(n, steps, *observation.shape[1:], dtype=observation.dtype)
+        next_observations = torch.empty_like(observations)
+        actions = torch.empty(n, steps, dtype=torch.long)
+        log_probs = torch.empty(n, steps)
+        rewards = torch.empty(n, steps, 1)
+        flags = {
+            key: torch.empty(n, steps, 1, dtype=torch.bool) for key in ("done", "terminated", "truncated")
+        }
+        for t in range(steps):
+            action, log_prob = self.sampler(observation)
+            array, reward, terminated, truncated, info = vector_env.step(action.numpy())
+            following = self.env._observation(array)
+            done = terminated | truncated
+            if done.any():
+                array = array.copy()
+                array[done] = np.stack(info["final_obs"][done])
+                if done.all():  # GymVectorEnv's maybe_reset resets the vector env again here
+                    following = self.env._observation(vector_env.reset()[0])
+            observations[:, t] = observation
+            actions[:, t] = action
+            log_probs[:, t] = log_prob
+            next_observations[:, t] = self.env._observation(array)
+            rewards[:, t, 0] = torch.from_numpy(np.asarray(reward, dtype=np.float32))
+            for key, value in (("done", done), ("terminated", terminated), ("truncated", truncated)):
+                flags[key][:, t, 0] = torch.from_numpy(value)
+            observation = following
+        self._observation = observation
+        return TensorDict(
+            {
+                "observation": observations,
+                "action": actions,
+                "action_log_prob": log_probs,
+                "next": {"observation": next_observations, "reward": rewards, **flags},
+            },
+            batch_size=[n, steps],
+        )
+
+    def update_policy_weights_(self) -> None:
+        """Nothing to do: the sampler runs on the agent's parameters themselves."""
+
+    def shutdown(self) -> None:
+        """Nothing to release; the env belongs to the caller."""
+
+
+def make_collector(
+    env: EnvBase, agent: Agent, *, frames_per_batch: int, total_frames: int
+) -> VectorEnvCollector | Collector:
+    """Batches of ``frames_per_batch`` frames of ``agent`` in ``env`` until ``total_frames``.
+
+    A ``VectorEnvCollector`` where it applies (same batches, faster), else TorchRL's ``Collector``.
+    """
+    sampler = rollout_sampler(agent)
+    if type(env) is GymVectorEnv and isinstance(getattr(sampler, "module", None), CategoricalSampler):
+        return VectorEnvCollector(env, sampler.module, frames_per_batch, total_frames)
+    # The Collector runs a policy without output specs once to learn its outputs;
+    # that probe must not move the random stream the training draws from.
+    with torch.random.fork_rng():
+        return Collector(
+            env,
+            sampler,
+            frames_per_batch=frames_per_batch,
+            total_frames=total_frames,
+            trust_policy=True,
+            auto_register_policy_transforms=False,
+        )
