@@ -1,10 +1,12 @@
 """The command line end to end, in subprocesses, on small budgets."""
 
 import json
+from pathlib import Path
 
 import pytest
 
 from tests.conftest import TINY, run_cli
+from trl_unlearn.agents import load_agent
 
 pytestmark = pytest.mark.slow
 
@@ -117,6 +119,24 @@ def test_pretrain_stage_saves_an_agent(cache_dir, tmp_path):
     )
     path = result.stdout.strip().splitlines()[-1]
     assert path.endswith(".pt") and "seed5" in path
+
+
+def test_a_compiled_pretraining_is_its_own_agent(cache_dir, tmp_path):
+    def pretrain(*overrides):
+        result = run_cli(
+            "stage=pretrain",
+            "seed=5",
+            "agent.total_frames=2048",
+            "progress=false",
+            *overrides,
+            cache=cache_dir,
+            cwd=tmp_path,
+        )
+        return Path(result.stdout.strip().splitlines()[-1])
+
+    eager, compiled = pretrain(), pretrain("agent.compile=true")
+    assert compiled != eager and compiled.is_file()
+    assert load_agent(compiled).metadata["ppo"]["compile"] is True
 
 
 @pytest.mark.parametrize(
