@@ -21,7 +21,8 @@ def git_commit() -> str:
             check=True,
         ).stdout.strip()
         dirty = subprocess.run(
-            ["git", "status", "--porcelain", "--untracked-files=no"],
+            # This file is where results are appended: its own changes are not the code's.
+            ["git", "status", "--porcelain", "--untracked-files=no", "--", ":/", ":!benchmarks/RESULTS.md"],
             capture_output=True,
             text=True,
             cwd=RESULTS.parent,
