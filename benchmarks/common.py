@@ -22,7 +22,15 @@ def git_commit() -> str:
         ).stdout.strip()
         dirty = subprocess.run(
             # This file is where results are appended: its own changes are not the code's.
-            ["git", "status", "--porcelain", "--untracked-files=no", "--", ":(top)", ":(top,exclude)benchmarks/RESULTS.md"],
+            [
+                "git",
+                "status",
+                "--porcelain",
+                "--untracked-files=no",
+                "--",
+                ":(top)",
+                ":(top,exclude)benchmarks/RESULTS.md",
+            ],
             capture_output=True,
             text=True,
             cwd=RESULTS.parent,
