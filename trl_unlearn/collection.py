@@ -6,8 +6,8 @@ library's categorical actor-critic, it returns a ``VectorEnvCollector``. That
 collector steps the vector env with arrays, writes each step into preallocated
 tensors, and builds one TensorDict per batch instead of several per step. It
 yields the ``Collector``'s batches bit for bit, from the same random stream
-(``tests/test_collection.py``). A 2,048-frame CartPole batch then takes 0.08 s
-against the ``Collector``'s 0.17 s (``benchmarks/bench_pretrain_parts.py``).
+(``tests/test_collection.py``). A 2,048-frame CartPole batch then takes 0.084 s
+against the ``Collector``'s 0.156 s (``benchmarks/bench_pretrain_parts.py``).
 For anything else (a ``TransformedEnv`` that shapes the reward, a user's own
 actor) it returns TorchRL's ``Collector`` over the same sampler.
 """
