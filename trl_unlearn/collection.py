@@ -19,53 +19,72 @@ from collections.abc import Iterator
 import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
-from tensordict.nn import TensorDictModule
+from tensordict.nn import ProbabilisticTensorDictSequential, TensorDictModule, TensorDictModuleBase
 from torch import nn
 from torch.distributions import Categorical
 from torchrl.collectors import Collector
 from torchrl.envs import EnvBase
-from torchrl.modules import ActorValueOperator
 
 from trl_unlearn.agents import Agent
 from trl_unlearn.envs import GymVectorEnv
 
-__all__ = ["CategoricalSampler", "VectorEnvCollector", "make_collector", "rollout_sampler"]
+__all__ = ["CategoricalSampler", "VectorEnvCollector", "make_collector", "policy_sampler", "rollout_sampler"]
 
 
 class CategoricalSampler(nn.Module):
-    """``observation -> (action, log-probability)`` of a categorical policy over ``trunk`` and ``policy_head``."""
+    """``observation -> (action, log-probability)`` of a categorical policy over ``trunk`` and ``policy_head``.
 
-    def __init__(self, trunk: nn.Module, policy_head: nn.Module):
+    The action is drawn, or with ``deterministic`` the most likely one (the
+    distribution's mode, as TorchRL's ``DETERMINISTIC`` exploration takes it).
+    """
+
+    def __init__(self, trunk: nn.Module, policy_head: nn.Module, *, deterministic: bool = False):
         super().__init__()
         self.trunk, self.policy_head = trunk, policy_head
+        self.deterministic = deterministic
 
     def forward(self, observation: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         distribution = Categorical(logits=self.policy_head(self.trunk(observation)))
-        action = distribution.sample()
+        action = distribution.mode if self.deterministic else distribution.sample()
         return action, distribution.log_prob(action)
 
 
-def rollout_sampler(agent: Agent) -> TensorDictModule:
+def policy_sampler(policy: TensorDictModuleBase, *, deterministic: bool = False) -> CategoricalSampler | None:
+    """A ``CategoricalSampler`` over the parameters of an ``Agent.policy``, or None for any other policy.
+
+    ``Agent.policy`` is ``observation -> hidden -> logits -> (action, action_log_prob)``
+    through a plain categorical; a policy of another shape has no such sampler.
+    """
+    if not isinstance(policy, ProbabilisticTensorDictSequential) or len(policy.module) != 3:
+        return None
+    trunk, head, sampling = policy.module
+    if not (isinstance(trunk, TensorDictModule) and isinstance(head, TensorDictModule)):
+        return None
+    chained = (
+        trunk.in_keys == ["observation"]
+        and head.in_keys == trunk.out_keys
+        and sampling.in_keys == head.out_keys == ["logits"]
+        and sampling.out_keys == ["action", "action_log_prob"]
+    )
+    plain = getattr(sampling, "distribution_class", None) is Categorical and not sampling.distribution_kwargs
+    if not (chained and plain):
+        return None
+    return CategoricalSampler(trunk.module, head.module, deterministic=deterministic)
+
+
+def rollout_sampler(agent: Agent) -> TensorDictModuleBase:
     """The agent's stochastic policy as one TensorDict module, over the agent's own parameters.
 
-    ``agent.policy`` runs each step through four nested TensorDict modules; this
+    ``agent.policy`` runs each step through three TensorDict modules; this
     computes the same sample and log-probability from the same random stream
     (training is bit for bit what it was with ``agent.policy``,
     ``tests/test_training.py``) and takes a 2,048-frame ``Collector`` batch from
     0.196 to 0.174 s. Any other actor collects through its own policy.
     """
-    module = agent.module
-    if not isinstance(module, ActorValueOperator):
+    sampler = policy_sampler(agent.policy)
+    if sampler is None:
         return agent.policy
-    *_, head, sampling = module.get_policy_head().module  # ProbabilisticActor: (logits, sampling)
-    if getattr(sampling, "distribution_class", None) is not Categorical or sampling.distribution_kwargs:
-        return agent.policy
-    trunk = module.module[0].module  # ActorValueOperator: (common, policy head, value head)
-    return TensorDictModule(
-        CategoricalSampler(trunk, head.module),
-        in_keys=["observation"],
-        out_keys=["action", "action_log_prob"],
-    )
+    return TensorDictModule(sampler, in_keys=["observation"], out_keys=["action", "action_log_prob"])
 
 
 class VectorEnvCollector:
@@ -95,12 +114,13 @@ class VectorEnvCollector:
     def __iter__(self) -> Iterator[TensorDictBase]:
         frames = 0
         while frames < self.total_frames:
-            batch = self._batch()
+            batch = self.rollout()
             frames += batch.numel()
             yield batch
 
     @torch.no_grad()
-    def _batch(self) -> TensorDictBase:
+    def rollout(self) -> TensorDictBase:
+        """The next batch: ``frames_per_batch // num_envs`` steps of every sub-env."""
         vector_env, steps, n = self.env.vector_env, self.steps, self.env.batch_size[0]
         observation = self._observation
         observations = torch.empty(n, steps, *observation.shape[1:], dtype=observation.dtype)

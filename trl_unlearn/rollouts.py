@@ -16,6 +16,9 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import EnvBase, ExplorationType, set_exploration_type
 
+from trl_unlearn.collection import VectorEnvCollector, policy_sampler
+from trl_unlearn.envs import GymVectorEnv
+
 __all__ = ["STEP_KEYS", "iter_episodes"]
 
 STEP_KEYS = (
@@ -60,38 +63,55 @@ def iter_episodes(
         yield from _iter_episodes(env, policy, n_episodes, deterministic, keys, chunk_steps)
 
 
-def _iter_episodes(env, policy, n_episodes, deterministic, keys, chunk_steps):
-    keys = tuple(dict.fromkeys((*keys, ("next", "done"))))  # episode ends are always needed
-    num_envs = env.batch_size[0]
-    quota = _quotas(n_episodes, num_envs)
-    finished = torch.zeros(num_envs, dtype=torch.long)
-    pending: list[list[TensorDictBase]] = [[] for _ in range(num_envs)]
+def _chunks(env, policy, deterministic, keys, chunk_steps) -> Iterator[TensorDictBase]:
+    """Endless ``[num_envs, chunk_steps]`` chunks of ``policy`` acting in ``env``.
+
+    For an ``Agent.policy`` in a plain ``GymVectorEnv`` they come from a
+    ``VectorEnvCollector``: the same chunks, bit for bit (``tests/test_rollouts.py``),
+    without building TensorDicts at every step.
+    """
+    sampler = policy_sampler(policy, deterministic=deterministic) if type(env) is GymVectorEnv else None
+    if sampler is not None and set(keys) <= set(STEP_KEYS):
+        collector = VectorEnvCollector(env, sampler, env.batch_size[0] * chunk_steps, total_frames=0)
+        while True:
+            yield collector.rollout().select(*keys)
     exploration = ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM
     td = env.reset()
     with set_exploration_type(exploration):
-        while bool((finished < quota).any()):
+        while True:
             steps = []
             for _ in range(chunk_steps):
                 td = policy(td)
                 td, td_next = env.step_and_maybe_reset(td)
                 steps.append(td.select(*keys))
                 td = td_next
-            chunk = torch.stack(steps, dim=1).contiguous()  # [num_envs, chunk_steps]
-            done = chunk["next", "done"].squeeze(-1)
-            for e in range(num_envs):
+            yield torch.stack(steps, dim=1).contiguous()
+
+
+def _iter_episodes(env, policy, n_episodes, deterministic, keys, chunk_steps):
+    keys = tuple(dict.fromkeys((*keys, ("next", "done"))))  # episode ends are always needed
+    num_envs = env.batch_size[0]
+    quota = _quotas(n_episodes, num_envs)
+    finished = torch.zeros(num_envs, dtype=torch.long)
+    pending: list[list[TensorDictBase]] = [[] for _ in range(num_envs)]
+    chunks = _chunks(env, policy, deterministic, keys, chunk_steps)
+    while bool((finished < quota).any()):
+        chunk = next(chunks)  # [num_envs, chunk_steps]
+        done = chunk["next", "done"].squeeze(-1)
+        for e in range(num_envs):
+            if finished[e] >= quota[e]:
+                continue
+            start = 0
+            for end in (done[e].nonzero().squeeze(-1) + 1).tolist():
                 if finished[e] >= quota[e]:
-                    continue
-                start = 0
-                for end in (done[e].nonzero().squeeze(-1) + 1).tolist():
-                    if finished[e] >= quota[e]:
-                        break
-                    pieces = pending[e] + [chunk[e, start:end]]
-                    pending[e] = []
-                    finished[e] += 1
-                    yield torch.cat(pieces) if len(pieces) > 1 else pieces[0]
-                    start = end
-                if finished[e] < quota[e] and start < chunk_steps:
-                    pending[e].append(chunk[e, start:])
+                    break
+                pieces = pending[e] + [chunk[e, start:end]]
+                pending[e] = []
+                finished[e] += 1
+                yield torch.cat(pieces) if len(pieces) > 1 else pieces[0]
+                start = end
+            if finished[e] < quota[e] and start < chunk_steps:
+                pending[e].append(chunk[e, start:])
 
 
 def collect_episodes(
