@@ -148,6 +148,10 @@ def test_a_compiled_pretraining_is_its_own_agent(cache_dir, tmp_path):
         (["region.expr=x[0] > 100"], "the forget set is empty"),
         (["region.expr=x[0] > -100"], "nothing to retain"),
         (["stage=fly"], "stage must be one of pretrain, collect, unlearn, got 'fly'"),
+        (
+            ["agent.frames_per_batch=1020"],
+            "agent.frames_per_batch=1020 is not a multiple of agent.num_envs=8",
+        ),
     ],
 )
 def test_bad_input_gets_one_clear_line_and_a_nonzero_exit(cache_dir, tmp_path, overrides, message):

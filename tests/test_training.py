@@ -21,7 +21,7 @@ def trained_weights(**settings) -> dict[str, torch.Tensor]:
 
 def test_the_fast_collection_trains_exactly_as_torchrls_collector_over_the_agents_policy(monkeypatch):
     fast = trained_weights()
-    monkeypatch.setattr(collection, "rollout_sampler", lambda agent: agent.policy)
+    monkeypatch.setattr(collection, "policy_sampler", lambda policy: None)
     reference = trained_weights()
     assert all(torch.equal(fast[name], reference[name]) for name in reference)
 

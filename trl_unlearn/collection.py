@@ -97,7 +97,8 @@ class VectorEnvCollector:
     ``EnvBase.step_and_maybe_reset`` makes them, including the second reset of the
     vector env when every sub-env ends on the same step (``GymVectorEnv``). The
     sampler is called with the agent's current parameters at every step, so no
-    weight update is needed between batches.
+    weight update is needed between batches. While it runs, the env is stepped
+    through it only.
     """
 
     def __init__(
@@ -134,17 +135,17 @@ class VectorEnvCollector:
         for t in range(steps):
             action, log_prob = self.sampler(observation)
             array, reward, terminated, truncated, info = vector_env.step(action.numpy())
-            following = self.env._observation(array)
+            following = self.env.as_observation(array)
             done = terminated | truncated
             if done.any():
                 array = array.copy()
                 array[done] = np.stack(info["final_obs"][done])
                 if done.all():  # GymVectorEnv's maybe_reset resets the vector env again here
-                    following = self.env._observation(vector_env.reset()[0])
+                    following = self.env.as_observation(vector_env.reset()[0])
             observations[:, t] = observation
             actions[:, t] = action
             log_probs[:, t] = log_prob
-            next_observations[:, t] = self.env._observation(array)
+            next_observations[:, t] = self.env.as_observation(array)
             rewards[:, t, 0] = torch.from_numpy(np.asarray(reward, dtype=np.float32))
             for key, value in (("done", done), ("terminated", terminated), ("truncated", truncated)):
                 flags[key][:, t, 0] = torch.from_numpy(value)
@@ -174,15 +175,15 @@ def make_collector(
 
     A ``VectorEnvCollector`` where it applies (same batches, faster), else TorchRL's ``Collector``.
     """
-    sampler = rollout_sampler(agent)
-    if type(env) is GymVectorEnv and isinstance(getattr(sampler, "module", None), CategoricalSampler):
-        return VectorEnvCollector(env, sampler.module, frames_per_batch, total_frames)
+    sampler = policy_sampler(agent.policy)
+    if type(env) is GymVectorEnv and sampler is not None:
+        return VectorEnvCollector(env, sampler, frames_per_batch, total_frames)
     # The Collector runs a policy without output specs once to learn its outputs;
     # that probe must not move the random stream the training draws from.
     with torch.random.fork_rng():
         return Collector(
             env,
-            sampler,
+            rollout_sampler(agent),
             frames_per_batch=frames_per_batch,
             total_frames=total_frames,
             trust_policy=True,

@@ -124,7 +124,8 @@ class GymVectorEnv(EnvBase):
         self._next_obs: torch.Tensor | None = None  # the vector env's latest observations
         self._seed_on_reset: int | None = None
 
-    def _observation(self, array: np.ndarray) -> torch.Tensor:
+    def as_observation(self, array: np.ndarray) -> torch.Tensor:
+        """The vector env's observation array as this env's observation tensor."""
         return torch.as_tensor(array, dtype=self._obs_dtype)
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
@@ -138,7 +139,7 @@ class GymVectorEnv(EnvBase):
         else:
             seed, self._seed_on_reset = self._seed_on_reset, None
             array, _ = self.vector_env.reset(seed=seed)
-            observation = self._observation(array)
+            observation = self.as_observation(array)
         flags = torch.zeros(*self.batch_size, 1, dtype=torch.bool)
         return TensorDict._new_unsafe(
             {
@@ -153,7 +154,7 @@ class GymVectorEnv(EnvBase):
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         action = tensordict.get("action").numpy()
         array, reward, terminated, truncated, info = self.vector_env.step(action)
-        self._next_obs = self._observation(array)
+        self._next_obs = self.as_observation(array)
         done = terminated | truncated
         if done.any():
             array = array.copy()
@@ -161,7 +162,7 @@ class GymVectorEnv(EnvBase):
         n = self.batch_size[0]
         return TensorDict._new_unsafe(
             {
-                "observation": self._observation(array),
+                "observation": self.as_observation(array),
                 "reward": torch.as_tensor(reward, dtype=torch.float32).view(n, 1),
                 "done": torch.as_tensor(done).view(n, 1),
                 "terminated": torch.as_tensor(terminated).view(n, 1),

@@ -102,6 +102,13 @@ def check_config(config: dict) -> None:
         present, value = _get(config, key)
         if present and value is not None and not accepts(value):
             raise UserError(f"{key} must be {expected}, got {value!r}; fix the override or the config file")
+    agent = config.get("agent", {})
+    frames, envs = agent.get("frames_per_batch"), agent.get("num_envs")
+    if isinstance(frames, int) and isinstance(envs, int) and envs > 0 and frames % envs:
+        raise UserError(
+            f"agent.frames_per_batch={frames} is not a multiple of agent.num_envs={envs}; "
+            f"pick a multiple, e.g. agent.frames_per_batch={frames // envs * envs or envs}"
+        )
     region = config.get("region", {}).get("expr")
     if not isinstance(region, str):
         raise UserError(
