@@ -7,6 +7,7 @@ __version__ = "0.1.0"
 
 from trl_unlearn.agents import Agent, load_agent, make_agent, save_agent
 from trl_unlearn.avoidance import AvoidanceConfig, avoid
+from trl_unlearn.collection import VectorEnvCollector, make_collector
 from trl_unlearn.data import (
     ForgetRetainSplit,
     collect_trajectories,
@@ -39,6 +40,7 @@ __all__ = [
     "RegionSyntaxError",
     "UnlearningConfig",
     "UserError",
+    "VectorEnvCollector",
     "avoid",
     "collect_trajectories",
     "edit_target",
@@ -46,6 +48,7 @@ __all__ = [
     "load_agent",
     "load_trajectories",
     "make_agent",
+    "make_collector",
     "make_env",
     "region_mask",
     "save_agent",
