@@ -9,17 +9,7 @@ from torchrl.envs.transforms import RewardScaling
 from trl_unlearn.agents import make_agent
 from trl_unlearn.collection import VectorEnvCollector, make_collector, rollout_sampler
 from trl_unlearn.envs import make_env
-
-COMPARED = (
-    "observation",
-    "action",
-    "action_log_prob",
-    ("next", "observation"),
-    ("next", "reward"),
-    ("next", "done"),
-    ("next", "terminated"),
-    ("next", "truncated"),
-)
+from trl_unlearn.rollouts import STEP_KEYS as COMPARED  # what a batch holds
 
 
 def batches(make, env_id: str, num_envs: int, n_batches: int = 3) -> list:
