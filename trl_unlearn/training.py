@@ -3,9 +3,9 @@
 The loop is CleanRL's shape written with TorchRL parts: batches from a collector
 over a vectorised env (``trl_unlearn.collection``), ``GAE`` on the whole batch,
 then epochs of ``ClipPPOLoss`` over minibatches taken by slicing the flat batch
-with a permutation. Slicing one
-TensorDict is much cheaper than a replay buffer's per-sample machinery, and that
-update is where PPO spends its time on a CPU (see ``benchmarks/RESULTS.md``).
+with a permutation. Slicing one TensorDict is much cheaper than a replay buffer's
+per-sample machinery, and that update is where PPO spends its time on a CPU (see
+``benchmarks/RESULTS.md``).
 """
 
 from __future__ import annotations
