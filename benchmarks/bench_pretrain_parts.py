@@ -25,7 +25,6 @@ from gymnasium.vector import AutoresetMode, SyncVectorEnv
 from torch import nn
 from torchrl.collectors import Collector
 from torchrl.envs import GymWrapper
-from torchrl.objectives import ClipPPOLoss
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
@@ -35,7 +34,7 @@ from common import append_result, cartpole_ppo_batch
 from trl_unlearn.agents import make_agent
 from trl_unlearn.collection import make_collector, rollout_sampler
 from trl_unlearn.envs import make_env
-from trl_unlearn.training import _PPO_KEYS, _minibatch_loss
+from trl_unlearn.training import _PPO_KEYS, PPOConfig, _minibatch_loss, _ppo_loss
 
 BATCHES = 6
 
@@ -79,38 +78,41 @@ def reference_collection() -> float:
 
 
 def ours_loss(agent, compile: bool):
-    loss_module = ClipPPOLoss(
-        agent.policy,
-        agent.value,
-        entropy_coeff=0.01,
-        critic_coeff=0.5,
-        loss_critic_type="l2",
-        normalize_advantage=True,
-        functional=False,
-        log_explained_variance=False,
-    )
+    loss_module = _ppo_loss(agent.policy, agent.value, PPOConfig())  # what training builds
     return _minibatch_loss(loss_module, compile=compile), list(loss_module.parameters())
 
 
-def ours_update_parts(flat, loss, parameters, steps: int = 320) -> dict[str, float]:
-    optimizer = torch.optim.Adam(parameters, lr=0.0, fused=True)
-    shuffled = flat[torch.randperm(flat.shape[0])]
+def timed_parts(steps: int, forward, optimizer, clip_and_step) -> dict[str, float]:
+    """Mean milliseconds of ``forward(step)``, of zero-grad + backward, and of ``clip_and_step()``."""
     times = {"forward": 0.0, "backward": 0.0, "optimiser": 0.0}
     for step in range(steps):
-        start = (step * 64) % flat.shape[0]
         t0 = time.perf_counter()
-        total = loss(shuffled[start : start + 64])
+        loss = forward(step)
         t1 = time.perf_counter()
         optimizer.zero_grad(set_to_none=True)
-        total.backward()
+        loss.backward()
         t2 = time.perf_counter()
-        torch.nn.utils.clip_grad_norm_(parameters, 0.5, foreach=True)
-        optimizer.step()
+        clip_and_step()
         t3 = time.perf_counter()
         times["forward"] += t1 - t0
         times["backward"] += t2 - t1
         times["optimiser"] += t3 - t2
     return {key: value / steps * 1e3 for key, value in times.items()}
+
+
+def ours_update_parts(flat, loss, parameters, steps: int = 320) -> dict[str, float]:
+    optimizer = torch.optim.Adam(parameters, lr=0.0, fused=True)
+    shuffled = flat[torch.randperm(flat.shape[0])]
+
+    def forward(step):
+        start = (step * 64) % flat.shape[0]
+        return loss(shuffled[start : start + 64])
+
+    def clip_and_step():
+        torch.nn.utils.clip_grad_norm_(parameters, 0.5, foreach=True)
+        optimizer.step()
+
+    return timed_parts(steps, forward, optimizer, clip_and_step)
 
 
 def reference_update_parts(flat, steps: int = 320) -> dict[str, float]:
@@ -119,29 +121,23 @@ def reference_update_parts(flat, steps: int = 320) -> dict[str, float]:
     obs, act, logp = flat["observation"], flat["action"], flat["action_log_prob"]
     adv, target = flat["advantage"].squeeze(-1), flat["value_target"].squeeze(-1)
     permutation = torch.randperm(flat.shape[0])
-    times = {"forward": 0.0, "backward": 0.0, "optimiser": 0.0}
-    for step in range(steps):
+
+    def forward(step):
         start = (step * 64) % flat.shape[0]
         index = permutation[start : start + 64]
-        t0 = time.perf_counter()
         logits, value = net(obs[index])
         dist = torch.distributions.Categorical(logits=logits)
         ratio = (dist.log_prob(act[index]) - logp[index]).exp()
         a = adv[index]
         a = (a - a.mean()) / (a.std() + 1e-8)
         policy_loss = -torch.min(ratio * a, ratio.clamp(0.8, 1.2) * a).mean()
-        loss = policy_loss + 0.5 * ((value - target[index]) ** 2).mean() - 0.01 * dist.entropy().mean()
-        t1 = time.perf_counter()
-        optimizer.zero_grad()
-        loss.backward()
-        t2 = time.perf_counter()
+        return policy_loss + 0.5 * ((value - target[index]) ** 2).mean() - 0.01 * dist.entropy().mean()
+
+    def clip_and_step():
         nn.utils.clip_grad_norm_(net.parameters(), 0.5)
         optimizer.step()
-        t3 = time.perf_counter()
-        times["forward"] += t1 - t0
-        times["backward"] += t2 - t1
-        times["optimiser"] += t3 - t2
-    return {key: value / steps * 1e3 for key, value in times.items()}
+
+    return timed_parts(steps, forward, optimizer, clip_and_step)
 
 
 def main() -> None:

@@ -20,6 +20,7 @@ from pathlib import Path
 
 import torch
 from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import EnvBase
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
@@ -91,19 +92,7 @@ def train_ppo(
     """
     torch.manual_seed(seed)
     policy, value = agent.policy, agent.value
-    loss_module = ClipPPOLoss(
-        policy,
-        value,
-        clip_epsilon=config.clip_epsilon,
-        entropy_coeff=config.entropy_coeff,
-        critic_coeff=config.critic_coeff,
-        loss_critic_type="l2",
-        normalize_advantage=config.normalize_advantage,
-        # Parameters held functionally cost ~1 ms per minibatch in to_module();
-        # PPO here owns its agent, so plain modules are enough.
-        functional=False,
-        log_explained_variance=False,  # a diagnostic nobody reads here, computed per minibatch
-    )
+    loss_module = _ppo_loss(policy, value, config)
     advantage_module = GAE(
         gamma=config.gamma, lmbda=config.gae_lambda, value_network=value, average_gae=False
     )
@@ -151,6 +140,22 @@ def train_ppo(
 
 
 _PPO_KEYS = ("observation", "action", "action_log_prob", "advantage", "value_target")
+
+
+def _ppo_loss(policy: TensorDictModuleBase, value: TensorDictModuleBase, config: PPOConfig) -> ClipPPOLoss:
+    return ClipPPOLoss(
+        policy,
+        value,
+        clip_epsilon=config.clip_epsilon,
+        entropy_coeff=config.entropy_coeff,
+        critic_coeff=config.critic_coeff,
+        loss_critic_type="l2",
+        normalize_advantage=config.normalize_advantage,
+        # Parameters held functionally cost ~1 ms per minibatch in to_module();
+        # PPO here owns its agent, so plain modules are enough.
+        functional=False,
+        log_explained_variance=False,  # a diagnostic nobody reads here, computed per minibatch
+    )
 
 
 def _minibatch_loss(loss_module: ClipPPOLoss, *, compile: bool) -> Callable[[TensorDictBase], torch.Tensor]:
