@@ -87,9 +87,9 @@ def measure(path: Path, episodes: int) -> dict:
     return row
 
 
-def print_table() -> None:
+def print_table(results: Path) -> None:
     rows = []
-    for file in sorted(RESULTS.glob("seed*.json")):
+    for file in sorted(results.glob("seed*.json")):
         rows += json.loads(file.read_text())["snapshots"]
     print("| seed | frames | FRF sampled | return sampled | FRF det. | return det. | cart pos. |")
     print("|---|---|---|---|---|---|---|")
@@ -109,20 +109,27 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=100)
     parser.add_argument("--frames", type=int, default=PPOConfig.total_frames, help="training frames")
     parser.add_argument("--table", action="store_true", help="print the table of every measured seed")
+    parser.add_argument(
+        "--results",
+        type=Path,
+        default=RESULTS,
+        help="where the measurements go: the tuning pool (default) or a held-out set (benchmarks/results/heldout)",
+    )
     args = parser.parse_args()
     torch.set_num_threads(1)
     cache = default_cache_dir()
     ppo = PPOConfig(total_frames=args.frames)
-    RESULTS.mkdir(parents=True, exist_ok=True)
+    args.results.mkdir(parents=True, exist_ok=True)
     for seed in args.seeds:
         paths = train_with_snapshots(seed, ppo, args.first, args.every, cache)
         snapshots = [measure(path, args.episodes) for path in paths]
-        record = {"command": "python benchmarks/make_pool.py --seeds " + str(seed), "snapshots": snapshots}
-        (RESULTS / f"seed{seed}.json").write_text(json.dumps(record, indent=1) + "\n")
+        command = f"python benchmarks/make_pool.py --seeds {seed} --results {args.results}"
+        record = {"command": command, "snapshots": snapshots}
+        (args.results / f"seed{seed}.json").write_text(json.dumps(record, indent=1) + "\n")
         for row in snapshots:
             print(row, flush=True)
     if args.table:
-        print_table()
+        print_table(args.results)
 
 
 if __name__ == "__main__":
