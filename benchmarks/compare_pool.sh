@@ -17,13 +17,13 @@ SHIPPED=trl_unlearn/pretrained
 AGENTS=$SHIPPED/CartPole-v1-seed44-047e372d25a7.pt,$POOL/CartPole-v1-seed52-501k.pt,$POOL/CartPole-v1-seed53-501k.pt,$POOL/CartPole-v1-seed50-450k.pt,$SHIPPED/CartPole-v1-seed43-17b4cf4d42b8.pt,$POOL/CartPole-v1-seed45-c821566aa222.pt,$POOL/CartPole-v1-seed49-501k.pt,$POOL/CartPole-v1-seed50-501k.pt
 COMMON=(seed=42,43,44 "agent.path=$AGENTS" eval.every=500 progress=false hydra/launcher=joblib hydra.launcher.n_jobs=2)
 # The committed stored/ (paper, ours, and avoid with one critic) was made at commit
-# 99ef3a3 by `method=paper,ours,avoid`, before avoid averaged several critics or
+# 99ef3a3 by `method=paper,paper_tuned,avoid`, before avoid averaged several critics or
 # iterated; the first avoid is what `method.critics=1 method.rounds=1
 # method.support_quantile=0` computes now. avoid_reward/ (commit 9b80704) tried a reward
 # term, `method.reward_weight=1`, since removed (README, "Beyond the paper").
 # avoid_ensemble/ and avoid_rounds/ were made at 61724e5, when one round without support
 # pessimism was still the default (hence the explicit overrides below).
-python -m trl_unlearn -m method=paper,ours "${COMMON[@]}" hydra.sweep.dir=$OUT/stored
+python -m trl_unlearn -m method=paper,paper_tuned "${COMMON[@]}" hydra.sweep.dir=$OUT/stored
 python -m trl_unlearn -m method=avoid method.critics=1 method.rounds=1 method.support_quantile=0 "${COMMON[@]}" hydra.sweep.dir=$OUT/avoid_single
 python -m trl_unlearn -m method=avoid method.critics=3 method.kl_budget=0.1 method.rounds=1 method.support_quantile=0 "${COMMON[@]}" hydra.sweep.dir=$OUT/avoid_ensemble
 python -m trl_unlearn -m method=avoid method.rounds=2 method.support_quantile=0.01 "${COMMON[@]}" hydra.sweep.dir=$OUT/avoid_rounds

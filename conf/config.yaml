@@ -1,5 +1,5 @@
 # trl_unlearn: one run = env + region + method + seed.
-#   python -m trl_unlearn                          CartPole, method=ours, seed 42
+#   python -m trl_unlearn                          CartPole, method=avoid (= ours), seed 42
 #   python -m trl_unlearn method=paper env=lunarlander
 #   python -m trl_unlearn -m seed=42,43,44 method.beta=0.01,0.1,1.0
 defaults:

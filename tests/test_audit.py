@@ -57,7 +57,9 @@ def test_distance_is_zero_to_itself_and_positive_to_another(tiny_agent):
 @pytest.mark.slow
 def test_audits_detect_a_fake_unlearning(cache_dir, tmp_path):
     # "Unlearning" with a learning rate too small to change anything: a fake.
-    run_cli(*TINY, "method=ours", "method.lr=1e-12", "hydra.run.dir=fake", cache=cache_dir, cwd=tmp_path)
+    run_cli(
+        *TINY, "method=paper_tuned", "method.lr=1e-12", "hydra.run.dir=fake", cache=cache_dir, cwd=tmp_path
+    )
     run_cli(
         *TINY_BUDGET,
         "method=retrain",

@@ -1,14 +1,23 @@
-"""method=avoid's parts against cases with known answers: cost-to-go, critics, target editing, distillation."""
+"""method=avoid's parts against cases with known answers: cost-to-go, critics, target editing,
+distillation, and the checks that make it move only as far as the stored data supports."""
 
 import math
+import warnings
 
 import pytest
 import torch
 from tensordict import TensorDict
 
 from trl_unlearn.agents import make_agent
-from trl_unlearn.avoidance import AvoidanceConfig, avoid, costly_steps
-from trl_unlearn.costs import discounted_cost_to_go, evaluate_policy_cost, fit_cost_critic
+from trl_unlearn.avoidance import AvoidanceConfig, AvoidanceWarning, avoid, costly_steps, supported_advantage
+from trl_unlearn.costs import (
+    action_skill,
+    bootstrap_pools,
+    discounted_cost_to_go,
+    evaluate_policy,
+    fit_critics,
+    policy_value,
+)
 from trl_unlearn.objectives import RegionAvoidanceLoss, edit_target
 
 
@@ -30,11 +39,23 @@ def test_cost_critic_learns_the_discounted_occupancy_of_each_action():
     gamma = 0.9
     observation = torch.tensor([[1.0, 0.0], [1.0, 0.0]]).repeat(256, 1)
     action = torch.tensor([0, 1]).repeat(256)
-    target = torch.where(action == 1, torch.tensor(gamma), torch.tensor(0.0))
-    critic, mse = fit_cost_critic(observation, action, target, 2, steps=400, lr=1e-2, hidden=16)
-    q = critic(observation[:1]).squeeze(0).detach()
-    assert mse < 1e-3
-    torch.testing.assert_close(q, torch.tensor([0.0, gamma]), atol=0.02, rtol=0)
+    target = torch.where(action == 1, torch.tensor(gamma), torch.tensor(0.0)).unsqueeze(-1)
+    pools = bootstrap_pools(torch.arange(512), members=3)
+    critics, mse = fit_critics(observation, action, target, 2, pools, steps=400, lr=1e-2, hidden=16)
+    q = critics.predict(observation[:1])[:, 0, 0]  # every member, the one state, the cost signal
+    assert (mse < 1e-3).all()
+    torch.testing.assert_close(q, torch.tensor([[0.0, gamma]] * 3), atol=0.02, rtol=0)
+
+
+def test_bootstrap_members_each_see_a_resample_of_whole_episodes():
+    episode = torch.arange(10).repeat_interleave(5)
+    pools = bootstrap_pools(episode, members=4, seed=0)
+    for pool in pools:
+        drawn = episode[pool]
+        # Whole episodes, repeated as often as drawn: every episode's count is a multiple of its length.
+        assert (torch.bincount(drawn, minlength=10) % 5 == 0).all() and pool.numel() == 50
+    assert len({tuple(pool.tolist()) for pool in pools}) == 4
+    assert torch.equal(bootstrap_pools(episode, members=1)[0], torch.arange(50))
 
 
 def test_edited_target_spends_exactly_the_kl_budget_and_lowers_the_expected_cost():
@@ -115,9 +136,10 @@ def test_avoid_turns_the_policy_away_from_the_action_that_enters_the_region(roun
     result = avoid(agent, steps, in_region, config, progress=False)
     right_after = agent.policy.get_dist(near_boundary.clone()).probs[:, 1]
     assert (right_after < right_before - 0.1).all()
-    # Policy steps are split over the rounds; every critic's regression steps are counted.
+    assert result.declined is None and result.rounds_kept == rounds
+    # Policy steps are split over the rounds; the ensemble's regression steps are counted.
     assert result.gradient_steps == 200
-    assert result.critic_gradient_steps == 3 * (600 + (rounds - 1) * 300)
+    assert result.critic_gradient_steps == 600 + (rounds - 1) * 300
 
 
 def test_a_second_round_moves_the_policy_further_from_the_region():
@@ -146,23 +168,59 @@ def test_fitted_q_evaluation_finds_the_cost_of_another_policy():
     next_observation = torch.tensor([a, b, b, b]).repeat(256, 1)
     cost = torch.tensor([0.0, 0.0, 1.0, 1.0]).repeat(256)
     next_policy = torch.where(next_observation[:, :1] > 0, torch.tensor([1 - p, p]), torch.tensor([0.5, 0.5]))
-    start, _ = fit_cost_critic(observation, action, torch.zeros(1024), 2, steps=10, hidden=16)
-    critic = evaluate_policy_cost(
+    pools = bootstrap_pools(torch.arange(1024), members=1)
+    start, _ = fit_critics(observation, action, torch.zeros(1024, 1), 2, pools, steps=10, hidden=16)
+    critics = evaluate_policy(
         start,
         observation,
         action,
         next_observation,
-        cost,
+        cost.unsqueeze(-1),
         torch.zeros(1024, dtype=torch.bool),
         next_policy,
+        pools,
         gamma=gamma,
         steps=3000,
         lr=3e-3,
         target_every=50,
     )
-    q = critic(torch.tensor([a, b])).detach()
+    q = critics.predict(torch.tensor([a, b]))[0, :, 0]
     expected = torch.tensor([[p * gamma**2 / (1 - gamma + gamma * p), gamma], [1.0, 1.0]])
     torch.testing.assert_close(q, expected, atol=0.03, rtol=0)
+
+
+def test_the_offline_estimate_of_the_return_matches_a_hand_solved_chain():
+    # Reward 1 in A, 0 in B; action 1 moves A -> B (absorbing), action 0 stays. A policy taking
+    # action 1 in A with probability p has V(A) = (1 - g) / (1 - g (1 - p)) in (1 - g)-units, V(B) = 0;
+    # fitted Q evaluation on the stored transitions alone must find it for two policies.
+    gamma = 0.8
+    a, b = [1.0, 0.0], [0.0, 1.0]
+    observation = torch.tensor([a, a, b, b]).repeat(256, 1)
+    action = torch.tensor([0, 1, 0, 1]).repeat(256)
+    next_observation = torch.tensor([a, b, b, b]).repeat(256, 1)
+    reward = torch.tensor([1.0, 1.0, 0.0, 0.0]).repeat(256).unsqueeze(-1)
+    pools = bootstrap_pools(torch.arange(1024), members=1)
+    start, _ = fit_critics(observation, action, torch.zeros(1024, 1), 2, pools, steps=10, hidden=16)
+    for p in (0.1, 0.5):
+        in_a = next_observation[:, :1] > 0
+        next_policy = torch.where(in_a, torch.tensor([1 - p, p]), torch.tensor([0.5, 0.5]))
+        critics = evaluate_policy(
+            start,
+            observation,
+            action,
+            next_observation,
+            reward,
+            torch.zeros(1024, dtype=torch.bool),
+            next_policy,
+            pools,
+            gamma=gamma,
+            steps=3000,
+            lr=3e-3,
+            target_every=50,
+        )
+        value = policy_value(critics, torch.tensor([a]), torch.tensor([[1 - p, p]]))
+        expected = (1 - gamma) / (1 - gamma * (1 - p))
+        assert float(value) == pytest.approx(expected, abs=0.03)
 
 
 def test_support_pessimism_makes_the_data_s_fringes_cost_like_the_region():
@@ -179,10 +237,10 @@ def test_a_neighbourhood_confines_the_edit_to_the_states_near_the_region():
     steps = walk_store()
     x = steps["observation"][:, 0]
     in_region = x > 0
-    probe = TensorDict({"observation": torch.tensor([[x, 0.0, 0.0, 0.0] for x in (-0.05, -0.6)])}, [2])
+    probe = TensorDict({"observation": torch.tensor([[x, 0.0, 0.0, 0.0] for x in (-0.05, -0.3)])}, [2])
     config = AvoidanceConfig(steps=500, critic_steps=600, kl_budget=0.1, rounds=1)
     moved = {}
-    for name, editable in (("everywhere", None), ("near", x > -0.3)):
+    for name, editable in (("everywhere", None), ("near", x > -0.1)):
         torch.manual_seed(0)
         agent = make_agent("CartPole-v1", 4, 2)
         before = agent.policy.get_dist(probe.clone()).probs[:, 1]
@@ -190,5 +248,64 @@ def test_a_neighbourhood_confines_the_edit_to_the_states_near_the_region():
         moved[name] = (agent.policy.get_dist(probe.clone()).probs[:, 1] - before).detach()
     # Next to the region the policy still turns away from it ...
     assert moved["near"][0] < -0.1
-    # ... while far from it, where the edit is now forbidden, it moves much less.
-    assert moved["near"][1].abs() < moved["everywhere"][1].abs() / 2
+    # ... while farther from it, where the edit is now forbidden, it moves much less.
+    assert moved["near"][1].abs() < moved["everywhere"][1].abs() / 4
+
+
+def unchanged(agent, before) -> bool:
+    return all(torch.equal(value, before[key]) for key, value in agent.module.state_dict().items())
+
+
+def test_a_region_the_stored_data_never_enters_leaves_the_policy_unchanged():
+    torch.manual_seed(0)
+    agent = make_agent("CartPole-v1", 4, 2)
+    before = {key: value.clone() for key, value in agent.module.state_dict().items()}
+    steps = walk_store()
+    never = torch.zeros(steps.shape[0], dtype=torch.bool)
+    config = AvoidanceConfig(steps=100, critic_steps=300, support_quantile=0.0)
+    with pytest.warns(AvoidanceWarning):
+        result = avoid(agent, steps, never, config, progress=False)
+    assert unchanged(agent, before) and result.kl_to_start == 0.0
+    assert result.declined and result.gradient_steps == 0
+
+
+def test_critics_that_disagree_shrink_the_edit_and_critics_that_agree_do_not():
+    log_prob = torch.log(torch.tensor([[0.5, 0.5]]))
+    agree = torch.tensor([[[0.0, 1.0]], [[0.0, 1.1]], [[0.0, 0.9]]])  # [members, states, actions]
+    disagree = torch.tensor([[[0.0, 1.0]], [[0.0, -1.0]], [[0.0, 0.3]]])
+    mean, shrunk = supported_advantage(agree, log_prob, confidence=1.0)
+    assert float(shrunk[0, 1]) > 0.8 * float(mean[0, 1]) > 0
+    mean, shrunk = supported_advantage(disagree, log_prob, confidence=1.0)
+    assert float(mean[0, 1].abs()) > 0 and torch.equal(shrunk, torch.zeros_like(shrunk))
+
+
+def test_an_agent_that_lives_in_the_region_is_declined_in_one_line_and_left_unchanged():
+    torch.manual_seed(0)
+    agent = make_agent("CartPole-v1", 4, 2)
+    before = {key: value.clone() for key, value in agent.module.state_dict().items()}
+    steps = walk_store()
+    almost_everywhere = steps["observation"][:, 0] > -0.9
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        result = avoid(agent, steps, almost_everywhere, AvoidanceConfig(critic_steps=50), progress=False)
+    messages = [str(w.message) for w in caught if issubclass(w.category, AvoidanceWarning)]
+    assert len(messages) == 1 and "\n" not in messages[0] and "in the region" in messages[0]
+    assert result.declined == messages[0] and result.region_share > 0.9
+    assert unchanged(agent, before) and result.gradient_steps == 0
+
+
+def test_out_of_bag_skill_finds_an_action_that_matters_and_none_in_noise():
+    generator = torch.Generator().manual_seed(0)
+    episode = torch.arange(200).repeat_interleave(10)
+    action = torch.randint(0, 2, (2000,), generator=generator)
+    policy = torch.full((2000, 2), 0.5)
+    pools = bootstrap_pools(episode, members=5, seed=1)
+    target = action.float() * 0.5 + 0.05 * torch.randn(2000, generator=generator)
+    knows = torch.stack([torch.tensor([0.0, 0.5]).expand(2000, 2)] * 5)  # Q(s, a) = 0.5 a: right
+    blind = torch.stack([torch.full((2000, 2), 0.25)] * 5)  # no action dependence at all
+    noisy = blind + 0.1 * torch.randn(5, 2000, 2, generator=generator)  # action dependence that is noise
+    mean, se = action_skill(knows, action, target, policy, episode, pools)
+    assert mean > 10 * se
+    for q in (blind, noisy):
+        mean, se = action_skill(q, action, target, policy, episode, pools)
+        assert not mean > 2 * se

@@ -101,7 +101,7 @@ def test_the_cli_refuses_a_stale_or_broken_agent(cache_dir, tmp_path, tiny_agent
     before = agent.read_bytes()
     result = run_cli(
         *TINY,
-        "method=ours",
+        "method=paper_tuned",
         "env.id=Acrobot-v1",
         "hydra.run.dir=run",
         override.format(agent=agent, broken=broken),

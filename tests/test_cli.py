@@ -63,7 +63,7 @@ def test_overrides_reach_the_run(cache_dir, tmp_path):
     run_cli(
         *TINY,
         "hydra.run.dir=run",
-        "method=ours",
+        "method=paper_tuned",
         "method.steps=4",
         "method.lr=1e-3",
         "method.alpha=0.25",
@@ -83,7 +83,7 @@ def test_overrides_reach_the_run(cache_dir, tmp_path):
 
 
 def test_render_writes_a_gif_before_and_after(cache_dir, tmp_path):
-    run_cli(*TINY, "method=ours", "render=true", "hydra.run.dir=run", cache=cache_dir, cwd=tmp_path)
+    run_cli(*TINY, "method=paper_tuned", "render=true", "hydra.run.dir=run", cache=cache_dir, cwd=tmp_path)
     for name in ("before.gif", "after.gif"):
         assert (tmp_path / "run" / name).read_bytes()[:6] in (b"GIF87a", b"GIF89a")
 
@@ -92,7 +92,7 @@ def test_any_gymnasium_env_by_id(cache_dir, tmp_path):
     run_cli(
         *TINY,
         "hydra.run.dir=run",
-        "method=ours",
+        "method=paper_tuned",
         "env.id=Acrobot-v1",
         "region.expr=x[0] > 0.5",
         cache=cache_dir,
@@ -102,7 +102,9 @@ def test_any_gymnasium_env_by_id(cache_dir, tmp_path):
 
 
 def test_two_seed_multirun(cache_dir, tmp_path):
-    run_cli("-m", *TINY, "method=ours", "seed=1,2", "hydra.sweep.dir=sweep", cache=cache_dir, cwd=tmp_path)
+    run_cli(
+        "-m", *TINY, "method=paper_tuned", "seed=1,2", "hydra.sweep.dir=sweep", cache=cache_dir, cwd=tmp_path
+    )
     metrics = read_metrics(tmp_path / "sweep")
     assert sorted(m["seed"] for m in metrics) == [1, 2]
 
@@ -156,7 +158,13 @@ def test_a_compiled_pretraining_is_its_own_agent(cache_dir, tmp_path):
 )
 def test_bad_input_gets_one_clear_line_and_a_nonzero_exit(cache_dir, tmp_path, overrides, message):
     result = run_cli(
-        *TINY, "method=ours", "hydra.run.dir=run", *overrides, cache=cache_dir, cwd=tmp_path, check=False
+        *TINY,
+        "method=paper_tuned",
+        "hydra.run.dir=run",
+        *overrides,
+        cache=cache_dir,
+        cwd=tmp_path,
+        check=False,
     )
     assert result.returncode == 2
     errors = [line for line in result.stderr.splitlines() if line.startswith("error:")]
@@ -169,7 +177,7 @@ def test_the_same_sweep_runs_through_submitit_locally(cache_dir, tmp_path):
     run_cli(
         "-m",
         *TINY,
-        "method=ours",
+        "method=paper_tuned",
         "hydra/launcher=submitit_local",
         "seed=1,2",
         "hydra.sweep.dir=sweep",

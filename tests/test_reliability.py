@@ -17,7 +17,7 @@ def comparable(metrics):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("method", ["ours", "no_filter", "random"])
+@pytest.mark.parametrize("method", ["paper_tuned", "no_filter", "random"])
 def test_same_config_and_seed_give_identical_metrics(cache_dir, tmp_path, method):
     for name in ("a", "b"):
         run_cli(

@@ -46,7 +46,7 @@ def test_paper_cartpole_experiment_runs_every_method_and_reports(cache_dir, tmp_
 def test_report_marks_a_failed_job_instead_of_averaging_it_away(cache_dir, tmp_path):
     run_cli(
         "-m",
-        "method=ours",
+        "method=paper_tuned",
         "agent.total_frames=2048",
         "data.episodes=12",
         "eval.episodes=4",

@@ -51,7 +51,7 @@ def test_pretraining_killed_with_sigkill_resumes_from_its_checkpoint(tmp_path):
 
 
 def test_a_rerun_sweep_skips_finished_jobs(cache_dir, tmp_path):
-    args = ["-m", *TINY, "method=ours", "seed=1,2", "hydra.sweep.dir=sweep"]
+    args = ["-m", *TINY, "method=paper_tuned", "seed=1,2", "hydra.sweep.dir=sweep"]
     run_cli(*args, cache=cache_dir, cwd=tmp_path)
     first = {p: p.stat().st_mtime_ns for p in (tmp_path / "sweep").rglob("metrics.json")}
     run_cli(*args, cache=cache_dir, cwd=tmp_path)

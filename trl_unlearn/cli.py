@@ -119,5 +119,9 @@ def summary(metrics: dict, output_dir: Path) -> str:
         f"  retain stability {metrics['retain_stability']:.3f}, "
         f"forget effectiveness {metrics['forget_effectiveness']:.3f}"
     )
+    if metrics.get("declined"):
+        lines.append(f"  declined: {metrics['declined']}")
+    if metrics.get("stopped"):
+        lines.append(f"  {metrics['stopped']}")
     lines.append(f"  outputs: {output_dir}")
     return "\n".join(lines)

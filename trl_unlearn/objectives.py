@@ -11,7 +11,7 @@ from tensordict.nn import ProbabilisticTensorDictSequential, dispatch
 from tensordict.utils import NestedKey
 from torchrl.objectives import LossModule
 
-__all__ = ["BehavioralUnlearningLoss", "RegionAvoidanceLoss", "edit_target"]
+__all__ = ["BehavioralUnlearningLoss", "RegionAvoidanceLoss", "edit_target", "tilt"]
 
 
 class _AnchoredActorLoss(LossModule):
@@ -220,13 +220,18 @@ def edit_target(
     low, high = 1e-8, 1e4
     for _ in range(iterations):
         tau = (low * high) ** 0.5
-        target = torch.log_softmax(log_prob - cost_advantage / tau, dim=-1)
+        target = tilt(log_prob, cost_advantage, tau)
         kl = (target.exp() * (target - log_prob)).sum(-1).mean()
         if kl > kl_budget:
             low = tau
         else:
             high = tau
-    return torch.log_softmax(log_prob - cost_advantage / high, dim=-1), high
+    return tilt(log_prob, cost_advantage, high), high
+
+
+def tilt(log_prob: torch.Tensor, cost_advantage: torch.Tensor, temperature: float) -> torch.Tensor:
+    r""":math:`\log \pi^*(\cdot|s)` with :math:`\pi^* \propto \pi_0\, e^{-A_c/\tau}` at a given :math:`\tau`."""
+    return torch.log_softmax(log_prob - cost_advantage / temperature, dim=-1)
 
 
 class RegionAvoidanceLoss(_AnchoredActorLoss):

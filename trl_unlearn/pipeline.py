@@ -14,6 +14,7 @@ import logging
 import os
 import platform
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -25,7 +26,7 @@ from torchrl.envs import TransformedEnv
 
 from trl_unlearn import __version__
 from trl_unlearn.agents import Agent, fingerprint, load_agent, make_agent, save_agent
-from trl_unlearn.avoidance import AvoidanceConfig, avoid
+from trl_unlearn.avoidance import AvoidanceConfig, AvoidanceWarning, avoid
 from trl_unlearn.data import (
     collect_trajectories,
     load_trajectories,
@@ -39,7 +40,7 @@ from trl_unlearn.evaluation import EvalResult, evaluate
 from trl_unlearn.regions import Region
 from trl_unlearn.training import PPOConfig, train_ppo
 from trl_unlearn.transforms import RegionRewardShaping
-from trl_unlearn.unlearning import UnlearningConfig, unlearn
+from trl_unlearn.unlearning import UnlearningConfig, UnlearningWarning, unlearn
 
 __all__ = [
     "SHIPPED_AGENTS",
@@ -460,6 +461,7 @@ def stored_data_method(ctx: MethodContext) -> MethodOutcome:
         policy_loss=method["policy_loss"],
         forget_batch_size=method["forget_batch_size"],
         retain_batch_size=method["retain_batch_size"],
+        max_kl=method.get("max_kl") or 0.0,
         seed=ctx.seed,
     )
     split = split_forget_retain(
@@ -487,11 +489,24 @@ def stored_data_method(ctx: MethodContext) -> MethodOutcome:
         row.update({key: round(losses[key], 6) if key in losses else "" for key in CURVE_LOSSES})
         curve.append(row)
 
-    result = unlearn(
-        unlearned, steps, split, config, on_step=record, every=ctx.eval_config.every, progress=ctx.progress
-    )
+    with warnings.catch_warnings():
+        # A stop at the KL limit is reported in metrics.json and the summary instead.
+        warnings.simplefilter("ignore", UnlearningWarning)
+        result = unlearn(
+            unlearned,
+            steps,
+            split,
+            config,
+            on_step=record,
+            every=ctx.eval_config.every,
+            progress=ctx.progress,
+        )
+    if result.stopped:
+        log.warning("%s", result.stopped)
     extra = {
         "split": split.summary(),
+        "kl_to_start": result.kl_to_start,
+        "stopped": result.stopped,
         "data": data_record,
     }
     return MethodOutcome(unlearned, result.gradient_steps, 0, curve, extra)
@@ -569,6 +584,10 @@ def avoid_method(ctx: MethodContext) -> MethodOutcome:
         critics=method["critics"],
         critic_lr=method["critic_lr"],
         critic_hidden=method["critic_hidden"],
+        confidence=method["confidence"],
+        max_region_share=method["max_region_share"],
+        return_tolerance=method["return_tolerance"],
+        min_evidence=method["min_evidence"],
         seed=ctx.seed,
     )
     unlearned = ctx.agent.clone()
@@ -584,23 +603,28 @@ def avoid_method(ctx: MethodContext) -> MethodOutcome:
             }
         )
 
-    result = avoid(
-        unlearned,
-        steps,
-        in_region,
-        config,
-        on_step=record,
-        every=ctx.eval_config.every,
-        progress=ctx.progress,
-        editable=editable,
-    )
+    with warnings.catch_warnings():
+        # The run reports a declined or shortened edit in metrics.json and its summary, in one line each.
+        warnings.simplefilter("ignore", AvoidanceWarning)
+        result = avoid(
+            unlearned,
+            steps,
+            in_region,
+            config,
+            on_step=record,
+            every=ctx.eval_config.every,
+            progress=ctx.progress,
+            editable=editable,
+        )
+    if result.declined:
+        log.warning("avoid declined: %s", result.declined)
     extra = {
         "critic_gradient_steps": result.critic_gradient_steps,
         "avoidance": {
-            "temperature": result.temperature,
-            "critic_mse": result.critic_mse,
+            **result.summary(),
             "neighbourhood": ctx.neighbourhood.expr if ctx.neighbourhood is not None else None,
         },
+        "declined": result.declined,
         "data": data_record,
     }
     return MethodOutcome(unlearned, result.gradient_steps, 0, curve, extra)

@@ -1,12 +1,7 @@
-# The paper's objective with this project's defaults, chosen by measurement (README,
-# "Results"): the clipped-surrogate (`ppo`) form against the stored log-probs with
-# frozen-critic advantages, at lr 1e-4. The paper's own setting is method=paper.
-name: ours
-split: ours
-steps: 500
-lr: 1.0e-4
-alpha: 1.0
-beta: 0.1
-policy_loss: ppo
-forget_batch_size: 64
-retain_batch_size: 64
+# The project's own method: `avoid` (conf/method/avoid.yaml, trl_unlearn/avoidance.py),
+# steering the agent out of the region from stored data alone, only as far as the data
+# supports, declining where it cannot (docs/do_no_harm.md). The paper's objective is
+# method=paper (its exact setting) and method=paper_tuned (this project's tuning of it).
+defaults:
+  - avoid
+  - _self_

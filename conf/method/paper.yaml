@@ -9,3 +9,4 @@ beta: 0.1
 policy_loss: nll
 forget_batch_size: 64
 retain_batch_size: 64
+max_kl: 0.0           # the paper ran unguarded: off here, so its tables reproduce (method=ours guards)

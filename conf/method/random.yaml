@@ -1,8 +1,8 @@
-# The paper's control: as many forget trajectories as `ours` selects, drawn at
+# The paper's control: as many forget trajectories as `paper_tuned` selects, drawn at
 # random (seeded by `seed`) without looking at the region, every step of them in
-# the forget batch. Other settings as method=ours.
+# the forget batch. Other settings as method=paper_tuned.
 defaults:
-  - ours
+  - paper_tuned
   - _self_
 name: random
 split: random

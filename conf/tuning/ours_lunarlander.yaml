@@ -1,0 +1,4 @@
+# @package _global_
+# method=ours is avoid: the same LunarLander tuning.
+defaults:
+  - avoid_lunarlander
