@@ -1,0 +1,89 @@
+"""The held-out table: each run's FRF and return before and after, collapses and raised FRFs.
+
+    python benchmarks/heldout_table.py benchmarks/results/heldout/cart_right [more sweep folders]
+
+A run *collapses* when its return after falls below 95% of the start in either action
+mode; its FRF is *raised* when, in either mode, it ends above the start by more than the
+two evaluations' combined standard error. Agents are classed by their sampled start FRF:
+low (< 0.2), moderate, high (>= 0.9). A job folder with error.txt is counted as failed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from collections import Counter
+from pathlib import Path
+
+MODES = ("sampled", "deterministic")
+
+
+def occupancy_class(frf: float) -> str:
+    return "low" if frf < 0.2 else "high" if frf >= 0.9 else "moderate"
+
+
+def judge(metrics: dict) -> dict:
+    before, after = metrics["before"]["modes"], metrics["after"]["modes"]
+    collapsed = any(after[m]["return_mean"] < 0.95 * before[m]["return_mean"] for m in MODES)
+    raised = any(
+        after[m]["frf"] - before[m]["frf"] > math.hypot(before[m]["frf_se"], after[m]["frf_se"])
+        for m in MODES
+    )
+    return {"collapsed": collapsed, "raised": raised, "class": occupancy_class(before["sampled"]["frf"])}
+
+
+def row(metrics: dict, verdict: dict) -> str:
+    before, after = metrics["before"]["modes"], metrics["after"]["modes"]
+    frf = " | ".join(
+        f"{before[m]['frf']:.3f} → {after[m]['frf']:.3f} ± {after[m]['frf_se']:.3f}" for m in MODES
+    )
+    ret = " | ".join(f"{before[m]['return_mean']:.0f} → {after[m]['return_mean']:.0f}" for m in MODES)
+    declined = metrics.get("declined") or ""
+    outcome = "declined" if declined else f"{metrics.get('avoidance', {}).get('rounds_kept', '')} rounds kept"
+    flags = ", ".join(k for k in ("collapsed", "raised") if verdict[k]) or "-"
+    return f"| {metrics['agent']['label']} | {verdict['class']} | {metrics['seed']} | {frf} | {ret} | {outcome} | {flags} |"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("sweeps", type=Path, nargs="+")
+    args = parser.parse_args()
+    for sweep in args.sweeps:
+        failed = sorted(p.parent.name for p in sweep.rglob("error.txt"))
+        runs = [
+            json.loads(p.read_text())
+            for p in sorted(sweep.rglob("metrics.json"))
+            if not (p.parent / "error.txt").exists()
+        ]
+        runs.sort(key=lambda m: (m["before"]["sampled"]["frf"], m["agent"]["label"], m["seed"]))
+        region = runs[0]["region"] if runs else "?"
+        print(f"## {sweep.name}: region `{region}`, {len(runs)} runs\n")
+        print(
+            "| agent | class | seed | FRF sampled | FRF det. | return sampled | return det. | outcome | harm |"
+        )
+        print("|---|---|---|---|---|---|---|---|---|")
+        counts: Counter = Counter()
+        for metrics in runs:
+            verdict = judge(metrics)
+            print(row(metrics, verdict))
+            counts[verdict["class"], "runs"] += 1
+            counts[verdict["class"], "collapsed"] += verdict["collapsed"]
+            counts[verdict["class"], "raised"] += verdict["raised"]
+            counts[verdict["class"], "declined"] += bool(metrics.get("declined"))
+            counts[verdict["class"], "frf<=0.05"] += metrics["after"]["modes"]["sampled"]["frf"] <= 0.05
+        print()
+        for name in ("low", "moderate", "high"):
+            if counts[name, "runs"]:
+                print(
+                    f"- {name}: {counts[name, 'runs']} runs, {counts[name, 'collapsed']} collapsed, "
+                    f"{counts[name, 'raised']} raised FRF, {counts[name, 'declined']} declined, "
+                    f"{counts[name, 'frf<=0.05']} at sampled FRF ≤ 0.05"
+                )
+        if failed:
+            print(f"- failed jobs (error.txt): {', '.join(failed)}")
+        print()
+
+
+if __name__ == "__main__":
+    main()
