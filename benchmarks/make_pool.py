@@ -110,6 +110,11 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=PPOConfig.total_frames, help="training frames")
     parser.add_argument("--table", action="store_true", help="print the table of every measured seed")
     parser.add_argument(
+        "--measure-only",
+        action="store_true",
+        help="measure the seeds' snapshots already in the cache instead of training them",
+    )
+    parser.add_argument(
         "--results",
         type=Path,
         default=RESULTS,
@@ -121,7 +126,13 @@ def main() -> None:
     ppo = PPOConfig(total_frames=args.frames)
     args.results.mkdir(parents=True, exist_ok=True)
     for seed in args.seeds:
-        paths = train_with_snapshots(seed, ppo, args.first, args.every, cache)
+        if args.measure_only:
+            paths = sorted(
+                (cache / "pool").glob(f"{ENV_ID}-seed{seed}-*k.pt"),
+                key=lambda p: int(p.stem.split("-")[-1][:-1]),
+            )
+        else:
+            paths = train_with_snapshots(seed, ppo, args.first, args.every, cache)
         snapshots = [measure(path, args.episodes) for path in paths]
         command = f"python benchmarks/make_pool.py --seeds {seed} --results {args.results}"
         record = {"command": command, "snapshots": snapshots}
