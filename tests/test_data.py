@@ -56,7 +56,7 @@ def test_corrupted_store_gets_a_clear_error(store, tmp_path):
     broken = tmp_path / "broken"
     shutil.copytree(store, broken)
     (broken / "trl_unlearn.json").write_text("{not json")
-    with pytest.raises(UserError, match="corrupted; delete the folder and rerun"):
+    with pytest.raises(UserError, match=r"corrupted: trl_unlearn\.json .*; delete the folder .* and rerun"):
         load_trajectories(broken)
 
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import logging
 import math
 import os
 import tempfile
@@ -26,7 +27,9 @@ from torchrl.modules import ActorValueOperator, ProbabilisticActor, ValueOperato
 from trl_unlearn import __version__
 from trl_unlearn.errors import UserError
 
-__all__ = ["Agent", "fingerprint", "load_agent", "make_agent", "save_agent"]
+__all__ = ["Agent", "fingerprint", "load_agent", "make_agent", "save_agent", "weights_hash"]
+
+log = logging.getLogger("trl_unlearn")
 
 AGENT_FORMAT = 1
 
@@ -70,6 +73,10 @@ class Agent:
     def env_id(self) -> str:
         return self.metadata["env_id"]
 
+    def content_hash(self) -> str:
+        """The hash of the weights as they are now (:func:`weights_hash`): what the agent *is*."""
+        return weights_hash(self.module.state_dict())
+
     def clone(self) -> Agent:
         copy = make_agent(
             self.metadata["env_id"], self.obs_dim, self.metadata["n_actions"], self.metadata["hidden"]
@@ -110,6 +117,20 @@ def fingerprint(config: dict[str, Any]) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:12]
 
 
+def weights_hash(state_dict: dict[str, torch.Tensor]) -> str:
+    """sha256 of every tensor's name, dtype, shape and bytes, in name order.
+
+    Two agents with this hash act identically, whatever their metadata says;
+    one changed bit changes it.
+    """
+    digest = hashlib.sha256()
+    for name in sorted(state_dict):
+        tensor = state_dict[name].detach().cpu().contiguous()
+        digest.update(f"{name}|{tensor.dtype}|{tuple(tensor.shape)}|".encode())
+        digest.update(tensor.reshape(-1).view(torch.uint8).numpy().tobytes())
+    return digest.hexdigest()
+
+
 def atomic_save(obj: Any, path: Path) -> None:
     """``torch.save`` to a temporary file in the same folder, then rename over ``path``.
 
@@ -130,13 +151,15 @@ def atomic_save(obj: Any, path: Path) -> None:
 
 
 def save_agent(agent: Agent, path: str | Path) -> Path:
-    """Write the agent's weights and metadata to ``path`` atomically."""
+    """Write the agent's weights, their hash and metadata to ``path`` atomically."""
     path = Path(path)
+    state_dict = agent.module.state_dict()
     payload = {
         "format": AGENT_FORMAT,
         "library_version": __version__,
         "metadata": agent.metadata,
-        "state_dict": agent.module.state_dict(),
+        "state_dict": state_dict,
+        "content_hash": weights_hash(state_dict),
     }
     atomic_save(payload, path)
     return path
@@ -145,7 +168,11 @@ def save_agent(agent: Agent, path: str | Path) -> Path:
 def load_agent(
     path: str | Path, *, env_id: str | None = None, obs_dim: int | None = None, n_actions: int | None = None
 ) -> Agent:
-    """Load an agent, checking that it was made for the env the caller expects."""
+    """Load an agent, checking its weights against their saved hash and its env against the caller's.
+
+    Only tensors and plain containers are read (``torch.load(weights_only=True)``):
+    an agent file cannot run code.
+    """
     path = Path(path)
     rebuild = "delete it and run `python -m trl_unlearn stage=pretrain` to rebuild it"
     if not path.is_file():
@@ -154,10 +181,25 @@ def load_agent(
         payload = torch.load(path, map_location="cpu", weights_only=True)
         metadata = payload["metadata"]
         state_dict = payload["state_dict"]
+        if not all(isinstance(tensor, torch.Tensor) for tensor in state_dict.values()):
+            raise TypeError("a state_dict entry is not a tensor")
     except Exception as error:
         raise UserError(
             f"agent file {path} is corrupted or not an agent ({type(error).__name__}); {rebuild}"
         ) from None
+    saved_hash = payload.get("content_hash")
+    if saved_hash is None:
+        # Agents saved before content hashes existed: usable, but nothing vouches for them.
+        log.warning(
+            "agent file %s carries no content hash (an older file): its weights are not checked", path
+        )
+    elif weights_hash(state_dict) != saved_hash:
+        raise UserError(
+            f"agent file {path} was modified: its weights do not match their saved hash; {rebuild}"
+        )
+    for name, tensor in state_dict.items():
+        if tensor.is_floating_point() and not bool(torch.isfinite(tensor).all()):
+            raise UserError(f"agent file {path} holds non-finite weights (NaN or inf in {name}); {rebuild}")
     if env_id is not None and metadata.get("env_id") != env_id:
         raise UserError(
             f"agent file {path} was trained on {metadata.get('env_id')}, not {env_id}; "

@@ -34,13 +34,12 @@ def dispatch(cfg: DictConfig, output_dir: Path, preset: str | None = None) -> di
     stage = cfg.stage
     if stage == "pretrain":
         target = cache_dir / "agents" / pipeline.agent_filename(cfg.env.id, cfg.seed, ppo)
-        agent = pipeline.pretrain(
+        agent = pipeline.train_agent(
             cfg.env.id,
             ppo,
             cfg.seed,
             target,
             progress=cfg.progress,
-            checkpoint_path=target.with_suffix(".ckpt"),
             checkpoint_every=cfg.agent.checkpoint_every,
         )
         log.info(

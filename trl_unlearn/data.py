@@ -1,9 +1,12 @@
 """The trajectory store, and splitting it into forget and retain sets.
 
-Trajectories are flat steps in a ``TensorDictReplayBuffer`` on a
-``LazyMemmapStorage``: written once by :func:`collect_trajectories`, saved with
-``dumps`` and memory-mapped back by :func:`load_trajectories`, so a run reads
-only the steps its batches touch. Each step carries ``episode`` and ``step``
+Trajectories are flat steps written once by :func:`collect_trajectories` as a
+memory-mapped TensorDict (``storage/``: raw ``.memmap`` files and the JSON that
+gives their dtypes and shapes) and mapped back, copy-on-write, by
+:func:`load_trajectories` as a ``TensorDictReplayBuffer``, so a run reads only the
+steps its batches touch. ``manifest.json``, written last, holds every other file's
+size and sha256: a store whose files do not match it is refused, and loading reads
+JSON and raw tensors only, never a pickle, and never writes to the store. Each step carries ``episode`` and ``step``
 ids, ``observation``, ``action``, ``action_log_prob`` and the ``next`` entries
 (reward, done flags, next observation). The region is not stored: a
 :class:`~trl_unlearn.transforms.RegionMask` appended to the buffer marks steps as
@@ -12,6 +15,7 @@ they are read, so one store serves every region.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import shutil
 import tempfile
@@ -20,9 +24,9 @@ from pathlib import Path
 from typing import Literal
 
 import torch
-from tensordict import TensorDictBase
+from tensordict import MemoryMappedTensor, TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
-from torchrl.data import LazyMemmapStorage, TensorDictReplayBuffer
+from torchrl.data import TensorDictReplayBuffer, TensorStorage
 
 from trl_unlearn import __version__
 from trl_unlearn.envs import make_env
@@ -33,6 +37,7 @@ from trl_unlearn.rollouts import collect_episodes
 
 __all__ = [
     "ForgetRetainSplit",
+    "check_store",
     "collect_trajectories",
     "load_trajectories",
     "region_mask",
@@ -40,7 +45,9 @@ __all__ = [
 ]
 
 METADATA_FILE = "trl_unlearn.json"
+MANIFEST_FILE = "manifest.json"
 _READ_CHUNK = 65_536
+_HASH_CHUNK = 1 << 20
 
 
 def collect_trajectories(
@@ -69,13 +76,9 @@ def collect_trajectories(
         steps = collect_episodes(env, policy, episodes, seed=seed, on_episode=lambda: bar.update(1))
         bar.close()
         env.close()
-        buffer = TensorDictReplayBuffer(
-            storage=LazyMemmapStorage(steps.shape[0], scratch_dir=tmp / "storage"),
-            batch_size=256,
-        )
-        for start in range(0, steps.shape[0], _READ_CHUNK):
-            buffer.extend(steps[start : start + _READ_CHUNK])
-        buffer.dumps(tmp)
+        # tensordict's own memmap layout, as LazyMemmapStorage writes it, without the
+        # replay buffer's pickled state around it.
+        steps.memmap(prefix=tmp / "storage")
         info = {
             "library_version": __version__,
             "env_id": env_id,
@@ -86,6 +89,8 @@ def collect_trajectories(
             **(metadata or {}),
         }
         (tmp / METADATA_FILE).write_text(json.dumps(info, indent=2))
+        # Last: a store with a manifest is complete.
+        (tmp / MANIFEST_FILE).write_text(json.dumps(_describe_files(tmp), indent=2))
         try:
             tmp.rename(path)
         except OSError:
@@ -100,22 +105,111 @@ def collect_trajectories(
     return load_trajectories(path)
 
 
+def _sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with path.open("rb") as handle:
+        while chunk := handle.read(_HASH_CHUNK):
+            digest.update(chunk)
+    return digest.hexdigest()
+
+
+def _describe_files(folder: Path) -> dict[str, dict]:
+    return {
+        file.relative_to(folder).as_posix(): {"size": file.stat().st_size, "sha256": _sha256(file)}
+        for file in sorted(folder.rglob("*"))
+        if file.is_file() and file.name != MANIFEST_FILE
+    }
+
+
+def _rebuild(path: Path) -> str:
+    return f"delete the folder {path} and rerun to collect it again"
+
+
+def check_store(path: str | Path) -> set[str]:
+    """The files the store's manifest lists; :class:`UserError` unless each has its size and sha256."""
+    path = Path(path)
+    try:
+        manifest = json.loads((path / MANIFEST_FILE).read_text())
+    except OSError:
+        raise UserError(
+            f"trajectory store {path} has no {MANIFEST_FILE} (its collection did not finish, or an "
+            f"older trl_unlearn wrote it), so its content cannot be checked; {_rebuild(path)}"
+        ) from None
+    except ValueError:
+        raise UserError(f"trajectory store {path}: {MANIFEST_FILE} is corrupted; {_rebuild(path)}") from None
+    if not isinstance(manifest, dict) or METADATA_FILE not in manifest:
+        raise UserError(
+            f"trajectory store {path}: {MANIFEST_FILE} is not a store's manifest; {_rebuild(path)}"
+        )
+    for name, expected in manifest.items():
+        file = path / name
+        # A manifest entry naming a file outside the store is a forged manifest, not a store.
+        if ".." in Path(name).parts or Path(name).is_absolute() or not isinstance(expected, dict):
+            raise UserError(f"trajectory store {path}: {MANIFEST_FILE} lists {name!r}; {_rebuild(path)}")
+        if not file.is_file():
+            raise UserError(f"trajectory store {path} is corrupted: {name} is missing; {_rebuild(path)}")
+        size = file.stat().st_size
+        if size != expected.get("size"):
+            raise UserError(
+                f"trajectory store {path} is corrupted: {name} is {size} bytes, not {expected.get('size')}; "
+                f"{_rebuild(path)}"
+            )
+        if _sha256(file) != expected.get("sha256"):
+            raise UserError(
+                f"trajectory store {path} is corrupted: {name} was modified (its sha256 differs from "
+                f"the manifest's); {_rebuild(path)}"
+            )
+    return set(manifest)
+
+
 def read_metadata(path: str | Path) -> dict:
     path = Path(path)
     try:
         return json.loads((path / METADATA_FILE).read_text())
     except (OSError, ValueError):
-        raise UserError(
-            f"trajectory store {path} is missing or corrupted; delete the folder and rerun "
-            "to collect it again"
-        ) from None
+        raise UserError(f"trajectory store {path} is missing or corrupted; {_rebuild(path)}") from None
+
+
+def _map_tensordict(root: Path, folder: str, checked: set[str]) -> TensorDict:
+    """The memmapped TensorDict in ``folder``, from its ``meta.json``, mapped copy-on-write.
+
+    ``TensorDict.load_memmap`` maps writable files shared, and ``torch.from_file``
+    then extends a short file to the size it expects: a truncated store would be
+    "repaired" with zeros on disk. Copy-on-write mapping of files whose sizes are
+    checked first leaves the store as it is, whatever the caller does to the tensors.
+    """
+
+    def checked_file(name: str) -> Path:
+        if name not in checked:
+            raise ValueError(f"{name} is not in the manifest")
+        return root / name
+
+    meta = json.loads(checked_file(f"{folder}/meta.json").read_text())
+    entries = {}
+    for key, entry in meta.items():
+        if not isinstance(entry, dict):
+            continue
+        if entry.get("type") == "TensorDict":
+            entries[key] = _map_tensordict(root, f"{folder}/{key}", checked)
+            continue
+        dtype = getattr(torch, str(entry["dtype"]).removeprefix("torch."), None)
+        if not isinstance(dtype, torch.dtype) or entry.get("is_nested"):
+            raise ValueError(f"{key} has an unsupported dtype {entry['dtype']!r}")
+        shape = torch.Size(int(n) for n in entry["shape"])
+        file = checked_file(f"{folder}/{key}.memmap")
+        expected = shape.numel() * dtype.itemsize
+        if file.stat().st_size != expected:
+            raise ValueError(f"{file.name} holds {file.stat().st_size} bytes, {expected} expected")
+        entries[key] = MemoryMappedTensor.from_filename(file, dtype, shape, mode="r")
+    return TensorDict(entries, batch_size=[int(n) for n in meta["shape"]])
 
 
 def load_trajectories(
     path: str | Path, *, env_id: str | None = None, expect: dict | None = None
 ) -> TensorDictReplayBuffer:
-    """Memory-map the store at ``path``, checking it was made for ``env_id`` and ``expect``."""
+    """Memory-map the store at ``path``, checking its content and that it was made for ``env_id`` and ``expect``."""
     path = Path(path)
+    checked = check_store(path)
     info = read_metadata(path)
     if env_id is not None and info.get("env_id") != env_id:
         raise UserError(
@@ -129,19 +223,14 @@ def load_trajectories(
                 "delete it or drop data.path to collect a matching one"
             )
     try:
-        buffer = TensorDictReplayBuffer(
-            storage=LazyMemmapStorage(info["steps"], scratch_dir=path / "storage"),
-            batch_size=256,
-        )
-        buffer.loads(path)
-        if len(buffer) != info["steps"]:
-            raise ValueError(f"{len(buffer)} steps stored, {info['steps']} expected")
+        steps = _map_tensordict(path, "storage", checked)
+        if steps.shape[0] != info["steps"]:
+            raise ValueError(f"{steps.shape[0]} steps stored, {info['steps']} expected")
     except Exception as error:
         raise UserError(
-            f"trajectory store {path} is corrupted ({type(error).__name__}: {error}); "
-            "delete the folder and rerun to collect it again"
+            f"trajectory store {path} is corrupted ({type(error).__name__}: {error}); {_rebuild(path)}"
         ) from None
-    return buffer
+    return TensorDictReplayBuffer(storage=TensorStorage(steps), batch_size=256)
 
 
 def stored_steps(buffer: TensorDictReplayBuffer) -> TensorDictBase:

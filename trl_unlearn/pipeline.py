@@ -25,6 +25,7 @@ from torchrl.envs import TransformedEnv
 
 from trl_unlearn import __version__
 from trl_unlearn.agents import Agent, fingerprint, load_agent, make_agent, save_agent
+from trl_unlearn.artefacts import remove_stale_temporaries, writer_lock
 from trl_unlearn.avoidance import AvoidanceConfig, avoid
 from trl_unlearn.data import (
     collect_trajectories,
@@ -49,6 +50,7 @@ __all__ = [
     "get_trajectories",
     "pretrain",
     "run",
+    "train_agent",
 ]
 
 log = logging.getLogger("trl_unlearn")
@@ -142,6 +144,50 @@ def agent_label(metadata: dict, base_seed: int) -> str:
     return f"{seed}@{frames // 1000}k" if frames else str(seed)
 
 
+def _load_cached_agent(path: Path, env_id: str, expected: str) -> Agent:
+    spec = env_spec(env_id)
+    agent = load_agent(path, env_id=env_id, obs_dim=spec.obs_dim, n_actions=spec.n_actions)
+    if agent.metadata.get("fingerprint") != expected:
+        # The name promises settings the file's own record contradicts.
+        raise UserError(
+            f"cached agent {path} was made with other settings (fingerprint "
+            f"{agent.metadata.get('fingerprint')}, expected {expected}); delete it to retrain"
+        )
+    return agent
+
+
+def train_agent(
+    env_id: str,
+    ppo: PPOConfig,
+    seed: int,
+    target: Path,
+    *,
+    progress: bool = True,
+    checkpoint_every: int = 50_000,
+) -> Agent:
+    """The agent at ``target``, trained now unless it is there, one process at a time.
+
+    A process that finds another one training it waits, then reuses the agent
+    that one saved; a checkpoint is only ever resumed by the lock's holder.
+    """
+    with writer_lock(target, "training"):
+        if target.is_file():
+            log.info("reusing %s, trained by another process", target)
+            return _load_cached_agent(target, env_id, agent_fingerprint(env_id, seed, ppo))
+        checkpoint = target.with_suffix(".ckpt")
+        remove_stale_temporaries(target)
+        remove_stale_temporaries(checkpoint)
+        return pretrain(
+            env_id,
+            ppo,
+            seed,
+            target,
+            progress=progress,
+            checkpoint_path=checkpoint,
+            checkpoint_every=checkpoint_every,
+        )
+
+
 def get_agent(
     env_id: str, ppo: PPOConfig, seed: int, *, cache_dir: Path, path: str | None = None, progress: bool = True
 ) -> tuple[Agent, Path]:
@@ -153,14 +199,7 @@ def get_agent(
     expected = agent_fingerprint(env_id, seed, ppo)
     for candidate in (SHIPPED_AGENTS / name, cache_dir / "agents" / name):
         if candidate.is_file():
-            agent = load_agent(candidate, env_id=env_id, obs_dim=spec.obs_dim, n_actions=spec.n_actions)
-            if agent.metadata.get("fingerprint") != expected:
-                # The name promises settings the file's own record contradicts.
-                raise UserError(
-                    f"cached agent {candidate} was made with other settings (fingerprint "
-                    f"{agent.metadata.get('fingerprint')}, expected {expected}); delete it to retrain"
-                )
-            return agent, candidate
+            return _load_cached_agent(candidate, env_id, expected), candidate
     target = cache_dir / "agents" / name
     log.info(
         "no agent for %s seed %d with these settings: training one (%d frames) into %s",
@@ -169,10 +208,7 @@ def get_agent(
         ppo.total_frames,
         target,
     )
-    agent = pretrain(
-        env_id, ppo, seed, target, progress=progress, checkpoint_path=target.with_suffix(".ckpt")
-    )
-    return agent, target
+    return train_agent(env_id, ppo, seed, target, progress=progress), target
 
 
 # --- trajectories -------------------------------------------------------------
@@ -181,25 +217,34 @@ def get_agent(
 def get_trajectories(
     agent: Agent, *, episodes: int, seed: int, cache_dir: Path, path: str | None = None, progress: bool = True
 ):
-    """The agent's trajectory store: given, cached, or collected now."""
-    expect = {"agent_fingerprint": agent.metadata.get("fingerprint"), "episodes": episodes, "seed": seed}
+    """The agent's trajectory store: given, cached, or collected now (one process at a time).
+
+    The store is keyed by the agent's weights (``Agent.content_hash``), not by the
+    settings its metadata claims: an edited agent never reuses the store of the one it came from.
+    """
+    expect = {"agent_content_hash": agent.content_hash(), "episodes": episodes, "seed": seed}
     if path:
         return load_trajectories(path, env_id=agent.env_id, expect=expect), Path(path)
     key = fingerprint(expect)
     target = cache_dir / "trajectories" / f"{agent.env_id}-{key}"
-    if target.is_dir():
-        return load_trajectories(target, env_id=agent.env_id, expect=expect), target
-    log.info("collecting %d episodes of %s into %s", episodes, agent.env_id, target)
-    buffer = collect_trajectories(
-        agent.policy,
-        agent.env_id,
-        target,
-        episodes=episodes,
-        seed=seed,
-        metadata={"agent_fingerprint": expect["agent_fingerprint"]},
-        progress=progress,
-    )
-    return buffer, target
+    if not target.is_dir():
+        with writer_lock(target, "collecting"):
+            if not target.is_dir():
+                remove_stale_temporaries(target)
+                log.info("collecting %d episodes of %s into %s", episodes, agent.env_id, target)
+                collect_trajectories(
+                    agent.policy,
+                    agent.env_id,
+                    target,
+                    episodes=episodes,
+                    seed=seed,
+                    metadata={
+                        "agent_content_hash": expect["agent_content_hash"],
+                        "agent_fingerprint": agent.metadata.get("fingerprint"),
+                    },
+                    progress=progress,
+                )
+    return load_trajectories(target, env_id=agent.env_id, expect=expect), target
 
 
 # --- evaluation -------------------------------------------------------------

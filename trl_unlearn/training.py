@@ -101,16 +101,15 @@ def train_ppo(
     # The fused CPU kernel takes ~0.1 ms off each of the ~25K minibatch steps of a run.
     optimizer = torch.optim.Adam(agent.module.parameters(), lr=config.lr, fused=True)
     frames_done, gradient_steps = 0, 0
-    if checkpoint_path is not None and Path(checkpoint_path).is_file():
-        state = torch.load(checkpoint_path, map_location="cpu", weights_only=False)
-        if state["config"] == asdict(config) and state["seed"] == seed:
-            agent.module.load_state_dict(state["module"])
-            optimizer.load_state_dict(state["optimizer"])
-            frames_done, gradient_steps = state["frames"], state["gradient_steps"]
-            torch.set_rng_state(state["torch_rng"])
-            log.info(
-                "resuming %s from its checkpoint at frame %d (%s)", description, frames_done, checkpoint_path
-            )
+    state = _read_checkpoint(checkpoint_path)
+    if state is not None and state["config"] == asdict(config) and state["seed"] == seed:
+        agent.module.load_state_dict(state["module"])
+        optimizer.load_state_dict(state["optimizer"])
+        frames_done, gradient_steps = state["frames"], state["gradient_steps"]
+        torch.set_rng_state(state["torch_rng"])
+        log.info(
+            "resuming %s from its checkpoint at frame %d (%s)", description, frames_done, checkpoint_path
+        )
     remaining = config.total_frames - frames_done
     start = time.perf_counter()
     if remaining <= 0:
@@ -199,6 +198,18 @@ def _update(
             optimizer.step()
             steps += 1
     return steps
+
+
+def _read_checkpoint(path: Path | None) -> dict | None:
+    """The checkpoint at ``path`` (tensors and plain values only: it cannot run code), or None."""
+    if path is None or not Path(path).is_file():
+        return None
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as error:
+        # Only progress is lost: training starts over and overwrites it.
+        log.warning("ignoring the unreadable checkpoint %s (%s): training from the start", path, error)
+        return None
 
 
 def _save_checkpoint(
