@@ -31,6 +31,10 @@ progress: true
 render: false
 
 hydra:
+  callbacks:
+    # A sweep with a failed job ends with one line and exit status 2 (trl_unlearn/report.py).
+    failed_jobs:
+      _target_: trl_unlearn.report.FailedJobs
   run:
     dir: outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}_${method.name}_${env.name}
   sweep:

@@ -3,14 +3,17 @@
 Every test here failed before the fix it names.
 """
 
+import importlib.util
 import json
 import os
 import pickle
+import re
 import shutil
 
 import pytest
 import torch
 
+from tests.conftest import TINY, TINY_BUDGET, run_cli
 from trl_unlearn.agents import load_agent, save_agent
 from trl_unlearn.data import collect_trajectories, load_trajectories, stored_steps
 from trl_unlearn.errors import UserError
@@ -179,3 +182,122 @@ def test_a_crafted_training_checkpoint_is_ignored_without_running_it(tmp_path, t
     )
     env.close()
     assert result.env_steps == 256 and not marker.exists()
+
+
+# --- 2. a run folder's result belongs to its config and its outcome ----------------
+
+
+def one_error_line(result):
+    errors = [line for line in result.stderr.splitlines() if line.startswith("error:")]
+    assert len(errors) == 1 and "Traceback" not in result.stderr, result.stderr[-3000:]
+    return errors[0]
+
+
+@pytest.fixture(scope="module")
+def finished_run(cache_dir, tmp_path_factory):
+    """A finished run's folder, copied by each test that reruns into it."""
+    cwd = tmp_path_factory.mktemp("finished")
+    run_cli(*TINY, "method=ours", "method.steps=5", "hydra.run.dir=run", cache=cache_dir, cwd=cwd)
+    return cwd / "run"
+
+
+@pytest.mark.slow
+def test_a_failed_rerun_removes_the_earlier_result_and_is_never_skipped(cache_dir, tmp_path, finished_run):
+    shutil.copytree(finished_run, tmp_path / "run")
+    failing = [*TINY, "method=ours", "method.steps=5", "method.lr=inf", "hydra.run.dir=run"]
+    for _ in range(2):
+        result = run_cli(*failing, cache=cache_dir, cwd=tmp_path, check=False)
+        assert result.returncode == 2 and "method.lr must be a positive finite number" in one_error_line(
+            result
+        )
+        assert not (tmp_path / "run" / "metrics.json").exists()
+        assert (tmp_path / "run" / "error.txt").is_file()
+    assert "skipping" not in (tmp_path / "run" / "__main__.log").read_text()
+
+
+@pytest.mark.slow
+def test_a_truncated_metrics_json_in_a_rerun_folder_is_recomputed(cache_dir, tmp_path, finished_run):
+    shutil.copytree(finished_run, tmp_path / "run")
+    metrics = tmp_path / "run" / "metrics.json"
+    whole = json.loads(metrics.read_text())
+    metrics.write_text(metrics.read_text()[:100])
+    run_cli(*TINY, "method=ours", "method.steps=5", "hydra.run.dir=run", cache=cache_dir, cwd=tmp_path)
+    again = json.loads(metrics.read_text())
+    assert {k: v for k, v in again.items() if k != "wall_time_s"} == {
+        k: v for k, v in whole.items() if k != "wall_time_s"
+    }
+
+
+def test_a_finished_run_counts_only_without_an_error_and_with_the_same_config(tmp_path):
+    from trl_unlearn.cli import finished_result
+
+    (tmp_path / "config.yaml").write_text("seed: 1\n")
+    (tmp_path / "metrics.json").write_text('{"seed": 1}')
+    assert finished_result(tmp_path, "seed: 1\n") == {"seed": 1}
+    assert finished_result(tmp_path, "seed: 2\n") is None
+    (tmp_path / "error.txt").write_text("it failed\n")
+    assert finished_result(tmp_path, "seed: 1\n") is None
+
+
+def test_the_report_counts_a_job_with_error_txt_as_missing_whatever_else_it_holds(tmp_path):
+    from trl_unlearn.report import load_runs
+
+    for job in ("0_ok", "1_failed"):
+        (tmp_path / job / ".hydra").mkdir(parents=True)
+        (tmp_path / job / ".hydra" / "overrides.yaml").write_text(f"- seed={job[0]}\n")
+        (tmp_path / job / "metrics.json").write_text('{"method": "ours", "env": "CartPole-v1"}')
+    (tmp_path / "1_failed" / "error.txt").write_text("method.lr must be a positive finite number\n")
+    runs = {run.path.name: run for run in load_runs(tmp_path)}
+    assert runs["0_ok"].metrics is not None
+    assert runs["1_failed"].metrics is None
+
+
+# --- 5. every setting checked before work starts -----------------------------------
+
+
+@pytest.mark.parametrize(
+    ("override", "message"),
+    [
+        ("agent.max_grad_norm=-1", "agent.max_grad_norm must be a positive finite number, got -1"),
+        ("agent.clip_epsilon=abc", "agent.clip_epsilon must be a positive finite number, got 'abc'"),
+        ("agent.entropy_coeff=-0.1", "agent.entropy_coeff must be a non-negative finite number"),
+        ("agent.normalize_advantage=maybe", "agent.normalize_advantage must be true or false"),
+        ("method.lr=inf", "method.lr must be a positive finite number, got inf"),
+        ("seed=-10001", "seed must be an integer from 0 to 2147483647, got -10001"),
+        ("data.seed=-1", "data.seed must be an integer from 0 to 2147483647, got -1"),
+        ("seed=99999999999999999999", "seed must be an integer from 0 to 2147483647"),
+        ("eval.seed=null", "eval.seed must be an integer"),
+    ],
+)
+def test_every_setting_is_checked_with_one_line(override, message):
+    from hydra import compose, initialize_config_dir
+    from omegaconf import OmegaConf
+
+    from trl_unlearn.__main__ import CONFIG_DIR
+    from trl_unlearn.validation import check_config
+
+    with initialize_config_dir(config_dir=str(CONFIG_DIR), version_base="1.3"):
+        cfg = compose("config", overrides=["method=ours", override])
+    with pytest.raises(UserError, match=re.escape(message)):
+        check_config(OmegaConf.to_container(cfg, resolve=True))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    ("override", "message"),
+    [
+        ("agent.max_grad_norm=-1", "agent.max_grad_norm must be a positive finite number"),
+        ("seed=99999999999999999999", "seed must be an integer from 0 to 2147483647"),
+        ("logger=wandb", "logger=wandb needs the wandb package, which is not installed"),
+    ],
+)
+def test_a_bad_setting_stops_a_cold_run_before_any_training(tmp_path, override, message):
+    if override == "logger=wandb" and importlib.util.find_spec("wandb") is not None:
+        pytest.skip("wandb is installed here: nothing is missing")
+    cache = tmp_path / "cache"
+    result = run_cli(
+        *TINY_BUDGET, "method=retrain", override, "hydra.run.dir=run", cache=cache, cwd=tmp_path, check=False
+    )
+    assert result.returncode == 2 and message in one_error_line(result)
+    assert not (cache / "agents").exists() and not (cache / "trajectories").exists()
+    assert not (tmp_path / "run" / "metrics.json").exists()

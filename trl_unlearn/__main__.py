@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
+import errno
 import logging
 import re
+import signal
 import sys
 from pathlib import Path
 
@@ -22,6 +25,25 @@ _PACKAGE_DIR = Path(__file__).resolve().parent
 CONFIG_DIR = _PACKAGE_DIR / "conf" if (_PACKAGE_DIR / "conf").is_dir() else _PACKAGE_DIR.parent / "conf"
 
 
+# Writes that fail for want of space: the disk, the quota, or a file-size limit (ulimit -f).
+_NO_SPACE = {errno.ENOSPC, errno.EDQUOT, errno.EFBIG}
+INTERRUPTED = (
+    "interrupted: cached agents and stores are whole or absent, a training checkpoint is kept, "
+    "nothing half-written is; rerun the same command to go on from there"
+)
+
+
+def _fail(output_dir: Path, message: str, status: int, multirun: bool) -> None:
+    log.error("%s", message)
+    print(f"error: {message}", file=sys.stderr)
+    # Best effort: with the disk full, the line on stderr is what the user gets.
+    with contextlib.suppress(OSError):
+        (output_dir / "error.txt").write_text(f"{message}\n")
+    if not multirun:
+        sys.exit(status)
+    # A job of a sweep returns: the other jobs run, and FailedJobs ends the sweep with one line.
+
+
 @hydra.main(config_path=str(CONFIG_DIR), config_name="config", version_base="1.3")
 def main(cfg: DictConfig) -> dict | None:
     # One thread is as fast or faster for these small networks on 2 cores, and
@@ -31,19 +53,33 @@ def main(cfg: DictConfig) -> dict | None:
 
     hydra_config = HydraConfig.get()
     output_dir = Path(hydra_config.runtime.output_dir)
+    multirun = hydra_config.mode == RunMode.MULTIRUN
     try:
         return cli.dispatch(cfg, output_dir, preset=hydra_config.runtime.choices.get("method"))
     except UserError as error:
-        log.error("%s", error)
-        print(f"error: {error}", file=sys.stderr)
-        if hydra_config.mode == RunMode.MULTIRUN:
-            # Raise, not exit: the launcher records this job as failed and runs the others.
-            (output_dir / "error.txt").write_text(f"{error}\n")
+        _fail(output_dir, str(error), 2, multirun)
+    except OSError as error:
+        if error.errno not in _NO_SPACE:
             raise
-        sys.exit(2)
+        where = f" writing {error.filename}" if error.filename else ""
+        _fail(
+            output_dir,
+            f"no space left{where} ({error.strerror}); free some space (or raise the file-size limit) "
+            "and rerun: nothing half-written was kept",
+            1,
+            multirun,
+        )
+    except KeyboardInterrupt:
+        print(f"error: {INTERRUPTED}", file=sys.stderr)
+        sys.exit(130)
+    return None
 
 
 _REGION_OVERRIDE = re.compile(r"^(\+{0,2}region\.(?:expr|neighbourhood)=)(.*)$", re.DOTALL)
+
+
+def _quote(value: str) -> str:
+    return "'" + value.replace("\\", "\\\\").replace("'", "\\'") + "'"
 
 
 def quote_region_overrides(argv: list[str]) -> list[str]:
@@ -51,22 +87,32 @@ def quote_region_overrides(argv: list[str]) -> list[str]:
 
     The shell strips the quotes of ``region.expr='x[0] > 0'``, and Hydra then
     reads ``[`` and ``|`` as its own syntax. A value the user already quoted for
-    Hydra (``"region.expr='...'"``) is left alone.
+    Hydra (``"region.expr='...'"``) is left alone. In a multirun, commas separate
+    regions (the region grammar has none), so ``-m 'region.expr=x[0] > 0,x[1] > 0'``
+    is a sweep over two regions, as Hydra's own lists are.
     """
+    multirun = any(arg in ("-m", "--multirun") or arg.lower() == "hydra.mode=multirun" for arg in argv[1:])
     quoted = []
     for arg in argv:
         match = _REGION_OVERRIDE.match(arg)
         if match and match.group(2) != "null" and not match.group(2).startswith(("'", '"')):
-            value = match.group(2).replace("\\", "\\\\").replace("'", "\\'")
-            arg = f"{match.group(1)}'{value}'"
+            values = match.group(2).split(",") if multirun else [match.group(2)]
+            arg = match.group(1) + ",".join(_quote(value.strip()) for value in values)
         quoted.append(arg)
     return quoted
 
 
 def cli() -> None:
     """The console entry point: ``python -m trl_unlearn`` and ``trl-unlearn``."""
+    # Past a file-size limit, a write fails (EFBIG, one line above) instead of killing the process.
+    signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
     sys.argv = quote_region_overrides(sys.argv)
-    main()
+    try:
+        main()
+    except KeyboardInterrupt:
+        # Ctrl-C outside a job: while Hydra starts, or between the jobs of a sweep.
+        print(f"error: {INTERRUPTED}", file=sys.stderr)
+        sys.exit(130)
 
 
 if __name__ == "__main__":

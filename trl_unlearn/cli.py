@@ -10,6 +10,7 @@ from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
 from trl_unlearn import pipeline
+from trl_unlearn.artefacts import check_cache_dir
 from trl_unlearn.errors import UserError
 from trl_unlearn.training import PPOConfig
 from trl_unlearn.validation import check_config
@@ -23,13 +24,50 @@ def ppo_config(cfg: DictConfig) -> PPOConfig:
     return PPOConfig(**{k: v for k, v in cfg.agent.items() if k in _PPO_FIELDS})
 
 
+def finished_result(output_dir: Path, config_text: str) -> dict | None:
+    """The metrics of a run of this very config that finished in ``output_dir``, or None.
+
+    Finished means ``metrics.json`` readable, ``config.yaml`` equal to this config
+    and no ``error.txt``: a folder's result belongs to its config and its outcome.
+    """
+    try:
+        if (output_dir / "error.txt").exists() or (output_dir / "config.yaml").read_text() != config_text:
+            return None
+        return json.loads((output_dir / "metrics.json").read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def forget_result(output_dir: Path) -> None:
+    """Remove what an earlier run left in ``output_dir`` as its outcome, before this one starts.
+
+    Whatever happens next (a bad value, a crash, Ctrl-C), the folder then never
+    shows another config's ``metrics.json`` beside this run's ``.hydra/``.
+    """
+    for name in ("metrics.json", "error.txt"):
+        (output_dir / name).unlink(missing_ok=True)
+
+
 def dispatch(cfg: DictConfig, output_dir: Path, preset: str | None = None) -> dict | None:
     try:
         resolved = OmegaConf.to_container(cfg, resolve=True)
     except OmegaConfBaseException as error:
+        forget_result(output_dir)
         raise UserError(f"the config does not resolve: {error}".replace("\n", " ")) from None
+    config_text = OmegaConf.to_yaml(resolved)
+    if resolved.get("stage") == "unlearn":
+        finished = finished_result(output_dir, config_text)
+        if finished is not None:
+            # A rerun of a sweep in its old folder: this job already finished with this config.
+            log.info("skipping: %s already holds a finished run of this config", output_dir)
+            return finished
+    forget_result(output_dir)
     check_config(resolved)
-    cache_dir = Path(str(cfg.cache_dir)).expanduser()
+    # cache_dir=null is the default cache, not a folder named "None".
+    cache_dir = (
+        Path(cfg.cache_dir).expanduser() if cfg.cache_dir is not None else pipeline.default_cache_dir()
+    )
+    check_cache_dir(cache_dir)
     ppo = ppo_config(cfg)
     stage = cfg.stage
     if stage == "pretrain":
@@ -65,16 +103,6 @@ def dispatch(cfg: DictConfig, output_dir: Path, preset: str | None = None) -> di
         )
         print(path)
         return None
-    config_text = OmegaConf.to_yaml(resolved)
-    finished = output_dir / "metrics.json"
-    if (
-        finished.is_file()
-        and (output_dir / "config.yaml").is_file()
-        and ((output_dir / "config.yaml").read_text() == config_text)
-    ):
-        # A rerun of a sweep in its old folder: this job already finished with this config.
-        log.info("skipping: %s already holds a finished run of this config", output_dir)
-        return json.loads(finished.read_text())
     (output_dir / "config.yaml").write_text(config_text)
     # Which conf/method/*.yaml made the run: method=paper and method=ours share a name.
     method = {**resolved["method"], "preset": preset or resolved["method"]["name"]}

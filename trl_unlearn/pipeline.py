@@ -367,6 +367,8 @@ def run(
         raise UserError(f"unknown method {name!r}; use method= one of {', '.join(METHODS)}")
     output_dir = Path(output_dir)
     output_dir.mkdir(parents=True, exist_ok=True)
+    # An earlier run's result must not outlive this run's start in its folder.
+    (output_dir / "metrics.json").unlink(missing_ok=True)
 
     agent, agent_file = get_agent(
         env_id, ppo, base_seed, cache_dir=cache_dir, path=agent_path, progress=progress

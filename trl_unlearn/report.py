@@ -3,8 +3,9 @@
 Every folder below the given one that holds a Hydra job (``.hydra/``) or a
 ``metrics.json`` is a run. Runs are grouped by env, method and every override
 other than the seeds, and each group is summarised as mean ± std over its seeds
-beside the paper's number. A job folder without ``metrics.json`` (a job that
-failed or is still running) is listed as missing, never silently averaged away.
+beside the paper's number. A job folder without a readable ``metrics.json``, or
+with an ``error.txt`` (a job that failed or is still running), is listed as
+missing, never silently averaged away.
 """
 
 from __future__ import annotations
@@ -77,7 +78,8 @@ def load_runs(root: str | Path) -> list[Run]:
             ]
         metrics_file = folder / "metrics.json"
         metrics = None
-        if metrics_file.is_file():
+        # A job that wrote error.txt failed, whatever else its folder holds.
+        if metrics_file.is_file() and not (folder / "error.txt").is_file():
             # A corrupted file leaves metrics None: the run is reported as missing.
             with contextlib.suppress(ValueError):
                 metrics = json.loads(metrics_file.read_text())
@@ -379,10 +381,13 @@ def per_seed_rows(runs: list[Run]) -> list[str]:
         m = run.metrics
         if m is None:
             error_file = run.path / "error.txt"
-            why = error_file.read_text().strip() if error_file.is_file() else "failed or unfinished"
+            why = (
+                f"failed: {error_file.read_text().strip()}"
+                if error_file.is_file()
+                else "failed or unfinished"
+            )
             lines.append(
-                f"| {run.path.name} | | **missing: no metrics.json ({why})** "
-                f"| {' '.join(run.overrides)} | | | | | | | |"
+                f"| {run.path.name} | | **missing ({why})** | {' '.join(run.overrides)} | | | | | | | |"
             )
             continue
         lines.append(
@@ -420,8 +425,8 @@ def build_report(root: str | Path, out_dir: str | Path | None = None, *, figures
     lines = [f"# trl_unlearn report: {root}", ""]
     if missing:
         lines += [
-            f"**{len(missing)} of {len(runs)} runs are missing** (no metrics.json: failed or "
-            "unfinished); the tables average only the finished ones, listed per seed below.",
+            f"**{len(missing)} of {len(runs)} runs are missing** (an error.txt or no metrics.json: "
+            "failed or unfinished); the tables average only the finished ones, listed per seed below.",
             "",
         ]
     for env in envs:
@@ -527,6 +532,37 @@ class ReportCallback:
             print(f"report: {sweep_dir / 'report.md'}")
         except UserError as error:
             print(f"error: no report for {sweep_dir}: {error}", file=sys.stderr)
+
+    def __getattr__(self, name):
+        if name.startswith("on_"):
+            return lambda *args, **kwargs: None
+        raise AttributeError(name)
+
+
+class FailedJobs:
+    """A Hydra callback that ends a multirun with one line and exit status 2 when a job failed.
+
+    A failed job writes ``error.txt`` and returns, so the launcher runs the others
+    (``trl_unlearn.__main__``); this says which failed once all have ended, after
+    any report callback listed after it (Hydra calls end callbacks in reverse order).
+    It is on in ``conf/config.yaml``.
+    """
+
+    def on_multirun_end(self, config, **kwargs) -> None:
+        sweep_dir = Path(str(config.hydra.sweep.dir))
+        failed = sorted(sweep_dir.rglob("error.txt"))
+        if not failed:
+            return
+        jobs = len({p.parent for p in sweep_dir.rglob(".hydra")}) or len(failed)
+        first = failed[0]
+        reason = first.read_text().strip().splitlines()[0] if first.read_text().strip() else "see its log"
+        print(
+            f"error: {len(failed)} of {jobs} jobs failed ({first.parent.relative_to(sweep_dir)}: {reason}); "
+            f"each failed job's error.txt says why; fix and rerun the sweep into {sweep_dir}: finished jobs are skipped",
+            file=sys.stderr,
+        )
+        # SystemExit passes Hydra's callback guard (it catches Exception) and sets the exit status.
+        sys.exit(2)
 
     def __getattr__(self, name):
         if name.startswith("on_"):
