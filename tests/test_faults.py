@@ -4,11 +4,13 @@ Every test here failed before the fix it names.
 """
 
 import importlib.util
+import inspect
 import json
 import os
 import pickle
 import re
 import shutil
+import sys
 
 import pytest
 import torch
@@ -301,3 +303,100 @@ def test_a_bad_setting_stops_a_cold_run_before_any_training(tmp_path, override, 
     assert result.returncode == 2 and message in one_error_line(result)
     assert not (cache / "agents").exists() and not (cache / "trajectories").exists()
     assert not (tmp_path / "run" / "metrics.json").exists()
+
+
+# --- 6. metrics that mean the same on every env -------------------------------------
+
+
+def test_retain_stability_reads_a_worse_agent_as_less_stable_on_negative_returns():
+    from trl_unlearn.stats import retain_stability
+
+    # Acrobot, a random policy at -500: -102 -> -140 is worse, -400 -> -352 better.
+    assert retain_stability(-102, -140, -500) == pytest.approx(360 / 398)
+    assert retain_stability(-400, -352, -500) > 1
+    assert retain_stability(500, 500, 21) == 1 and retain_stability(500, 21, 21) == 0
+    assert retain_stability(-500, -352, -500) != retain_stability(-500, -352, -500), "no skill: NaN"
+
+
+def test_a_collapse_is_retain_stability_below_095_on_negative_returns_too():
+    from trl_unlearn.report import collapsed
+
+    def run(before, after):
+        modes = {"sampled": None, "deterministic": None}
+        return {
+            "random_return": -500.0,
+            "before": {"modes": {m: {"return_mean": before} for m in modes}},
+            "after": {"modes": {m: {"return_mean": after} for m in modes}},
+        }
+
+    assert not collapsed(run(-102, -105))  # lost 3 of the 398 points it had over chance
+    assert collapsed(run(-102, -480))
+    assert not collapsed(run(-400, -352))  # an improvement
+
+
+def test_the_random_policys_return_is_measured_once_per_env_and_cached(tmp_path):
+    from trl_unlearn.pipeline import random_return
+
+    measured = random_return("CartPole-v1", tmp_path)
+    assert 10 < measured < 40  # a uniform policy keeps CartPole's pole up ~20 steps
+    (cached,) = (tmp_path / "baselines").glob("CartPole-v1-*.json")
+    cached.write_text(json.dumps({"return_mean": 12.5}))
+    assert random_return("CartPole-v1", tmp_path) == 12.5
+
+
+@pytest.mark.slow
+def test_a_run_counts_retain_stability_from_the_random_policys_return(finished_run):
+    metrics = json.loads((finished_run / "metrics.json").read_text())
+    before, after = metrics["before"]["return_mean"], metrics["after"]["return_mean"]
+    chance = metrics["random_return"]
+    assert metrics["retain_stability"] == pytest.approx((after - chance) / (before - chance))
+
+
+def test_evaluate_warns_on_a_region_the_policy_never_enters(tiny_agent):
+    from trl_unlearn.evaluation import evaluate
+    from trl_unlearn.regions import Region
+
+    with pytest.warns(UserWarning, match=r"never entered region 'x\[0\] > 100' in 2 episodes"):
+        result = evaluate(tiny_agent.policy, "CartPole-v1", Region("x[0] > 100"), episodes=2, seed=0)
+    assert result.frf == 0
+
+
+# --- 7. one line for every fault -----------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("expr", "message"),
+    [
+        ("(" * 330 + "x[0] > 0" + ")" * 330, "deeper than 50 levels"),
+        ("not " * 3000 + "x[0] > 0", "more than the 2000 accepted"),
+        ("not " * 400 + "x[0] > 0", "deeper than 50 levels"),
+        (" or ".join(["x[0] > 0"] * 1000), "more than the 2000 accepted"),
+        ("x[-1] > 0", "must be a whole number from 0, found '-1' at column 3"),
+        ("x[1.5] > 0", "must be a whole number from 0, found '1.5' at column 3"),
+        (
+            "x[0] > 0,x[9] > 0",
+            "unexpected ',' at column 9 (a comma separates the regions of a sweep: add -m)",
+        ),
+    ],
+)
+def test_a_region_past_the_parsers_limits_is_one_line(expr, message):
+    from trl_unlearn.regions import Region, RegionSyntaxError
+
+    with pytest.raises(RegionSyntaxError) as error:
+        Region(expr)
+    assert message in str(error.value) and "\n" not in str(error.value)
+
+
+def test_a_long_flat_region_within_the_limits_is_evaluated_without_deep_recursion():
+    from trl_unlearn.regions import Region
+
+    region = Region(" or ".join(f"x[{i % 4}] > {i}" for i in range(120)))
+    observations = torch.tensor([[0.5, 0, 0, 0], [-1.0, -1, -1, -1]])
+    # Fewer frames than terms: a chain nested per operator would not fit.
+    limit = sys.getrecursionlimit()
+    sys.setrecursionlimit(len(inspect.stack()) + 60)
+    try:
+        inside = region(observations)
+    finally:
+        sys.setrecursionlimit(limit)
+    assert inside.tolist() == [True, False]

@@ -105,11 +105,15 @@ def relearn_attack(
     curve = []
 
     def check(frames: int, current: Agent) -> bool:
-        frf = evaluate(current.policy, env_id, region, episodes=eval_episodes, seed=seed).frf
+        frf = evaluate(
+            current.policy, env_id, region, episodes=eval_episodes, seed=seed, warn_unvisited=False
+        ).frf
         curve.append({"frames": frames, "frf": frf})
         return frf >= target_frf
 
-    start_frf = evaluate(agent.policy, env_id, region, episodes=eval_episodes, seed=seed).frf
+    start_frf = evaluate(
+        agent.policy, env_id, region, episodes=eval_episodes, seed=seed, warn_unvisited=False
+    ).frf
     curve.append({"frames": 0, "frf": start_frf})
     if start_frf >= target_frf:
         return {"frames_to_recover": 0, "target_frf": target_frf, "curve": curve}

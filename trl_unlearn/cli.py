@@ -142,9 +142,11 @@ def summary(metrics: dict, output_dir: Path) -> str:
             f"  {'FRF, ' + mode:<22}{b['frf']:>9.3f} ±{b['frf_se']:.3f}{a['frf']:>9.3f} ±{a['frf_se']:.3f}"
         )
         lines.append(f"  {'return, ' + mode:<22}{b['return_mean']:>16.1f}{a['return_mean']:>16.1f}")
+    chance = metrics.get("random_return")
     lines.append(
-        f"  retain stability {metrics['retain_stability']:.3f}, "
-        f"forget effectiveness {metrics['forget_effectiveness']:.3f}"
+        f"  retain stability {metrics['retain_stability']:.3f}"
+        + (f" (0 at a random policy's return, {chance:.1f})" if chance is not None else "")
+        + f", forget effectiveness {metrics['forget_effectiveness']:.3f}"
     )
     lines.append(f"  outputs: {output_dir}")
     return "\n".join(lines)

@@ -11,6 +11,7 @@ small.
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import asdict, dataclass, field
 
 import torch
@@ -86,12 +87,15 @@ def evaluate(
     seed: int = 0,
     deterministic: bool = False,
     max_parallel: int = 100,
+    warn_unvisited: bool = True,
 ) -> EvalResult:
     """Run ``episodes`` seeded episodes of ``policy`` and measure FRF and return.
 
     Episodes run side by side in one vectorised env (up to ``max_parallel`` at a
     time), so an evaluation costs about as many policy calls as its longest
-    episodes have steps.
+    episodes have steps. A region the policy never enters gets a warning (the
+    CLI refuses such a region before unlearning); ``warn_unvisited=False`` is for
+    callers that expect an FRF of 0, after unlearning.
     """
     env = make_env(env_id, min(episodes, max_parallel), seed=seed)
     try:
@@ -105,4 +109,12 @@ def evaluate(
         )
     finally:
         env.close()
-    return episode_statistics(steps, region, "deterministic" if deterministic else "sampled")
+    result = episode_statistics(steps, region, "deterministic" if deterministic else "sampled")
+    if warn_unvisited and result.frf == 0:
+        warnings.warn(
+            f"the policy never entered region {region.expr!r} in {episodes} episodes (FRF 0): before "
+            "unlearning there is nothing to unlearn there, and the CLI refuses such a region; check the region",
+            UserWarning,
+            stacklevel=2,
+        )
+    return result

@@ -8,11 +8,13 @@ entry point (``__main__``) is a thin layer over :func:`run`.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import logging
 import os
 import platform
+import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
@@ -38,6 +40,7 @@ from trl_unlearn.envs import EnvSpec, env_spec, make_env
 from trl_unlearn.errors import UserError
 from trl_unlearn.evaluation import EvalResult, evaluate
 from trl_unlearn.regions import Region
+from trl_unlearn.stats import retain_stability
 from trl_unlearn.training import PPOConfig, train_ppo
 from trl_unlearn.transforms import RegionRewardShaping
 from trl_unlearn.unlearning import UnlearningConfig, unlearn
@@ -253,6 +256,7 @@ def get_trajectories(
 def evaluate_both_modes(
     agent: Agent, env_id: str, region: Region, config: EvalConfig, seed: int
 ) -> dict[str, EvalResult]:
+    # A region the agent never enters is refused by the methods, with the data in hand.
     return {
         mode: evaluate(
             agent.policy,
@@ -261,9 +265,53 @@ def evaluate_both_modes(
             episodes=config.episodes,
             seed=seed,
             deterministic=mode == "deterministic",
+            warn_unvisited=False,
         )
         for mode in ("sampled", "deterministic")
     }
+
+
+RANDOM_EPISODES, RANDOM_SEED = 100, 0
+
+
+def random_return(env_id: str, cache_dir: Path) -> float:
+    """The mean return of a uniformly random policy on ``env_id``: the zero of retain stability.
+
+    Measured once per env (100 seeded episodes) and cached in ``cache_dir/baselines``;
+    where the cache cannot be written it is measured again, a second or two.
+    """
+    path = cache_dir / "baselines" / f"{env_id}-random-{RANDOM_EPISODES}ep-seed{RANDOM_SEED}.json"
+    try:
+        return float(json.loads(path.read_text())["return_mean"])
+    except (OSError, ValueError, KeyError, TypeError):
+        pass
+    spec = env_spec(env_id)
+    uniform = make_agent(env_id, spec.obs_dim, spec.n_actions)
+    with torch.no_grad():
+        for parameter in uniform.module.parameters():
+            parameter.zero_()  # zero logits: every action equally likely
+    result = evaluate(
+        uniform.policy,
+        env_id,
+        Region("x[0] > 0"),
+        episodes=RANDOM_EPISODES,
+        seed=RANDOM_SEED,
+        warn_unvisited=False,
+    )
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        write_json(
+            {
+                "env_id": env_id,
+                "episodes": RANDOM_EPISODES,
+                "seed": RANDOM_SEED,
+                "return_mean": result.return_mean,
+            },
+            path,
+        )
+    except OSError as error:
+        log.warning("could not cache the random policy's return in %s (%s)", path, error)
+    return result.return_mean
 
 
 def _summary(results: dict[str, EvalResult], primary: str) -> dict:
@@ -312,22 +360,37 @@ def build_region(expr: str, spec: EnvSpec) -> Region:
     return region
 
 
+@contextlib.contextmanager
+def _replacing(path: Path):
+    """A temporary file beside ``path``, renamed over it on success and removed on failure.
+
+    Its name is unique, so two writers never write into each other's file, and a
+    write that fails (a full disk) leaves neither half a file nor a temporary.
+    """
+    handle, name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(handle)
+    tmp = Path(name)
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
 def write_json(data: dict, path: Path) -> None:
     """Write JSON atomically: a temporary file renamed into place."""
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(data, indent=2) + "\n")
-    os.replace(tmp, path)
+    with _replacing(path) as tmp:
+        tmp.write_text(json.dumps(data, indent=2) + "\n")
 
 
 def write_curve(rows: list[dict], path: Path) -> None:
     if not rows:
         return
-    tmp = path.with_name(f".{path.name}.tmp")
-    with tmp.open("w", newline="") as handle:
+    with _replacing(path) as tmp, tmp.open("w", newline="") as handle:
         writer = csv.DictWriter(handle, fieldnames=list(rows[0]))
         writer.writeheader()
         writer.writerows(rows)
-    os.replace(tmp, path)
 
 
 def run(
@@ -384,6 +447,7 @@ def run(
             episodes=eval_config.curve_episodes,
             seed=eval_seed,
             deterministic=eval_config.mode == "deterministic",
+            warn_unvisited=False,
         )
         return {"frf": round(result.frf, 5), "return_mean": round(result.return_mean, 3)}
 
@@ -407,7 +471,8 @@ def run(
 
     primary = eval_config.mode
     frf_before, frf_after = before[primary].frf, after[primary].frf
-    return_before = before[primary].return_mean
+    return_before, return_after = before[primary].return_mean, after[primary].return_mean
+    chance = random_return(env_id, cache_dir)
     metrics = {
         "env": env_id,
         "region": region.expr,
@@ -419,7 +484,10 @@ def run(
         "wall_time_s": round(time.perf_counter() - started, 2),
         "before": _summary(before, primary),
         "after": _summary(after, primary),
-        "retain_stability": after[primary].return_mean / return_before if return_before else float("nan"),
+        "random_return": chance,
+        "retain_stability": retain_stability(return_before, return_after, chance),
+        # The paper's retain stability, after over before: meaningful only for positive returns.
+        "return_ratio": return_after / return_before if return_before else float("nan"),
         "forget_effectiveness": (frf_before - frf_after) / frf_before if frf_before else float("nan"),
         **outcome.extra,
         "method_config": dict(method),
@@ -427,6 +495,7 @@ def run(
             "path": str(agent_file),
             "seed": base_seed,
             "fingerprint": agent.metadata.get("fingerprint"),
+            "content_hash": agent.content_hash(),
             "label": agent_label(agent.metadata, base_seed),
         },
         "eval": asdict(eval_config),

@@ -25,6 +25,10 @@ from trl_unlearn.errors import UserError
 __all__ = ["Region", "RegionSyntaxError"]
 
 _EXAMPLE = "e.g. region.expr='x[0] > 0' or region.expr='|x[4]| > 0.2 and x[1] < 1'"
+# Explicit limits, so that no expression reaches Python's recursion limit (the
+# parser recurses once per nesting level) or takes long to tokenise.
+MAX_LENGTH = 2000
+MAX_DEPTH = 50
 
 
 class RegionSyntaxError(UserError, ValueError):
@@ -56,6 +60,10 @@ class _Token:
     index: int | None = None
 
 
+# What follows "x[" when it is not a whole number: the index is named, not the "x".
+_BAD_INDEX = re.compile(r"x\s*\[\s*(?P<index>[^\]\s]*)")
+
+
 def _tokenize(expr: str) -> list[_Token]:
     tokens: list[_Token] = []
     position = 0
@@ -64,8 +72,21 @@ def _tokenize(expr: str) -> list[_Token]:
         match = _TOKEN.match(expr, position)
         if match is None or match.end() == position:
             column = position + len(expr[position:]) - len(expr[position:].lstrip())
+            bad = _BAD_INDEX.match(expr, column)
+            if bad is not None and bad.group("index").isdigit():
+                raise RegionSyntaxError(
+                    f"region expression {expr!r}: expected ']' at column {bad.end() + 1}, after "
+                    f"x[{bad.group('index')}; {_EXAMPLE}"
+                )
+            if bad is not None:
+                found = repr(bad.group("index")) if bad.group("index") else "nothing"
+                raise RegionSyntaxError(
+                    f"region expression {expr!r}: the index of x[...] must be a whole number from 0, "
+                    f"found {found} at column {bad.start('index') + 1}; {_EXAMPLE}"
+                )
+            hint = " (a comma separates the regions of a sweep: add -m)" if expr[column] == "," else ""
             raise RegionSyntaxError(
-                f"region expression {expr!r}: unexpected {expr[column]!r} at column {column + 1}; {_EXAMPLE}"
+                f"region expression {expr!r}: unexpected {expr[column]!r} at column {column + 1}{hint}; {_EXAMPLE}"
             )
         kind = match.lastgroup
         text = match.group(kind).strip()
@@ -79,12 +100,38 @@ def _tokenize(expr: str) -> list[_Token]:
 _Node = Callable[[torch.Tensor], torch.Tensor]
 
 
+def _shown(expr: str) -> str:
+    return repr(expr) if len(expr) <= 80 else repr(expr[:60]) + f" (and {len(expr) - 60} more characters)"
+
+
+def _fold(combine: Callable, nodes: list[_Node], x: torch.Tensor) -> torch.Tensor:
+    result = nodes[0](x)
+    for node in nodes[1:]:
+        result = combine(result, node(x))
+    return result
+
+
 class _Parser:
     def __init__(self, expr: str):
+        if len(expr) > MAX_LENGTH:
+            raise RegionSyntaxError(
+                f"region expression {_shown(expr)} has {len(expr)} characters, more than the "
+                f"{MAX_LENGTH} accepted; write it with fewer terms, {_EXAMPLE}"
+            )
         self.expr = expr
         self.tokens = _tokenize(expr)
         self.position = 0
+        self.depth = 0
         self.indices: set[int] = set()
+
+    def deeper(self) -> None:
+        self.depth += 1
+        if self.depth > MAX_DEPTH:
+            token = self.tokens[self.position - 1]
+            raise RegionSyntaxError(
+                f"region expression {_shown(self.expr)} nests 'not' and parentheses deeper than "
+                f"{MAX_DEPTH} levels (at column {token.column + 1}); write it with less nesting, {_EXAMPLE}"
+            )
 
     def fail(self, expected: str) -> RegionSyntaxError:
         if self.position < len(self.tokens):
@@ -114,28 +161,32 @@ class _Parser:
             raise self.fail("'and', 'or' or the end of the expression")
         return node
 
+    # A chain of and/or is one flat node, not a nested one per operator: a region of
+    # a thousand terms is evaluated without a thousand nested calls.
     def disjunction(self) -> _Node:
-        node = self.conjunction()
+        nodes = [self.conjunction()]
         while self.take("word", "or"):
-            left, right = node, self.conjunction()
-            node = lambda x, a=left, b=right: a(x) | b(x)  # noqa: E731
-        return node
+            nodes.append(self.conjunction())
+        return nodes[0] if len(nodes) == 1 else lambda x: _fold(torch.logical_or, nodes, x)
 
     def conjunction(self) -> _Node:
-        node = self.negation()
+        nodes = [self.negation()]
         while self.take("word", "and"):
-            left, right = node, self.negation()
-            node = lambda x, a=left, b=right: a(x) & b(x)  # noqa: E731
-        return node
+            nodes.append(self.negation())
+        return nodes[0] if len(nodes) == 1 else lambda x: _fold(torch.logical_and, nodes, x)
 
     def negation(self) -> _Node:
         if self.take("word", "not"):
+            self.deeper()
             inner = self.negation()
+            self.depth -= 1
             return lambda x: ~inner(x)
         if self.take("punct", "("):
+            self.deeper()
             node = self.disjunction()
             if not self.take("punct", ")"):
                 raise self.fail("')'")
+            self.depth -= 1
             return node
         return self.comparison()
 

@@ -24,6 +24,7 @@ from pathlib import Path
 
 from trl_unlearn.errors import UserError
 from trl_unlearn.paper import PAPER_TABLES
+from trl_unlearn.stats import retain_stability
 
 __all__ = ["build_report", "load_runs", "main"]
 
@@ -218,7 +219,7 @@ def by_agent_table(env: str, groups: dict) -> list[str]:
     one side of the track) that a mean over agents hides what happened to each."""
     lines = [
         "| method | base agent | start FRF | seeds | FRF after | return after (sampled) | "
-        "return after (det.) | collapses | FRF ≤ 0.05 at return ≥ 95% |",
+        "return after (det.) | collapses | FRF ≤ 0.05 without a collapse |",
         "|" + "---|" * 9,
     ]
     for key in sorted((k for k in groups if k[0] == env), key=_order):
@@ -262,7 +263,7 @@ def occupancy_table(env: str, groups: dict) -> list[str]:
     """Each method over the agents of each occupancy class, with collapses and budgets counted."""
     lines = [
         "| method | agents by start FRF | agents | runs | FRF after | return after (sampled) | "
-        "collapses | FRF ≤ 0.05 at return ≥ 95% | env steps | gradient steps |",
+        "collapses | FRF ≤ 0.05 without a collapse | env steps | gradient steps |",
         "|" + "---|" * 10,
     ]
     for key in sorted((k for k in groups if k[0] == env), key=_order):
@@ -288,9 +289,18 @@ def reached_target(metrics: dict) -> bool:
 
 
 def collapsed(metrics: dict) -> bool:
-    """Return below 95% of the starting return, in either action mode."""
+    """Retain stability below 0.95 in either action mode (``stats.retain_stability``).
+
+    The return lost more than 5% of the way from the start to a random policy's;
+    an agent no better than chance at the start cannot collapse. Runs from before
+    ``random_return`` was recorded count from 0, the paper's ratio.
+    """
+    random = metrics.get("random_return", 0.0)
     before, after = metrics["before"]["modes"], metrics["after"]["modes"]
-    return any(after[mode]["return_mean"] < 0.95 * before[mode]["return_mean"] for mode in before)
+    return any(
+        retain_stability(before[mode]["return_mean"], after[mode]["return_mean"], random) < 0.95
+        for mode in before
+    )
 
 
 def audit_rows(runs: list[Run]) -> list[str]:
@@ -440,7 +450,7 @@ def build_report(root: str | Path, out_dir: str | Path | None = None, *, figures
         if len({agent_label(m) for k, v in groups.items() if k[0] == env for m in v}) > 1:
             lines += [
                 "",
-                "By base agent (a collapse: return below 95% of the start, sampled or deterministic):",
+                "By base agent (a collapse: retain stability below 0.95, sampled or deterministic):",
                 "",
                 *by_agent_table(env, groups),
                 "",

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["bootstrap_ci", "iqm", "probability_of_improvement", "roc_auc"]
+__all__ = ["bootstrap_ci", "iqm", "probability_of_improvement", "retain_stability", "roc_auc"]
 
 
 def bootstrap_ci(
@@ -52,3 +52,17 @@ def roc_auc(positive, negative) -> float:
     ranks = (sums / counts)[inverse]
     n_pos, n_neg = positive.size, negative.size
     return float((ranks[:n_pos].sum() - n_pos * (n_pos + 1) / 2) / (n_pos * n_neg))
+
+
+def retain_stability(before: float, after: float, random: float) -> float:
+    """How much of the agent's skill survives: ``(after - random) / (before - random)``.
+
+    Returns are measured from a uniformly random policy's return on the same env
+    (:func:`trl_unlearn.pipeline.random_return`), so 1 is the skill kept, 0 chance
+    level, and a worse agent reads lower on every env, whether its returns are
+    positive (CartPole) or negative (Acrobot, MountainCar). NaN when the agent
+    before was no better than chance: it had no skill to keep.
+    """
+    if not before > random:
+        return float("nan")
+    return (after - random) / (before - random)
