@@ -9,13 +9,18 @@ import json
 import os
 import pickle
 import re
+import resource
 import shutil
+import signal
+import subprocess
 import sys
+import time
+from pathlib import Path
 
 import pytest
 import torch
 
-from tests.conftest import TINY, TINY_BUDGET, run_cli
+from tests.conftest import ROOT, TINY, TINY_BUDGET, run_cli
 from trl_unlearn.agents import load_agent, save_agent
 from trl_unlearn.data import collect_trajectories, load_trajectories, stored_steps
 from trl_unlearn.errors import UserError
@@ -400,3 +405,171 @@ def test_a_long_flat_region_within_the_limits_is_evaluated_without_deep_recursio
     finally:
         sys.setrecursionlimit(limit)
     assert inside.tolist() == [True, False]
+
+
+def cli_env(cache):
+    return {**os.environ, "TRL_UNLEARN_CACHE": str(cache), "PYTHONPATH": str(ROOT), "HYDRA_FULL_ERROR": "0"}
+
+
+def start_pretraining(cache, cwd, seed, frames=200_000):
+    """A cold ``stage=pretrain`` in a subprocess, returned once its first checkpoint is on disk."""
+    args = [
+        sys.executable,
+        "-m",
+        "trl_unlearn",
+        "stage=pretrain",
+        f"seed={seed}",
+        f"agent.total_frames={frames}",
+        "agent.checkpoint_every=2048",
+        "progress=false",
+        "hydra.run.dir=pretrain",
+    ]
+    process = subprocess.Popen(
+        args, cwd=cwd, env=cli_env(cache), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
+    deadline = time.monotonic() + 120
+    while not list(cache.glob("agents/*.ckpt")):
+        assert process.poll() is None, process.communicate()[1][-3000:]
+        assert time.monotonic() < deadline, "no checkpoint appeared"
+        time.sleep(0.1)
+    return process
+
+
+@pytest.mark.slow
+def test_ctrl_c_exits_130_with_one_line_and_keeps_the_checkpoint(tmp_path):
+    cache = tmp_path / "cache"
+    process = start_pretraining(cache, tmp_path, seed=7)
+    process.send_signal(signal.SIGINT)
+    _, stderr = process.communicate(timeout=60)
+    assert process.returncode == 130
+    (line,) = [line for line in stderr.splitlines() if line.startswith("error:")]
+    assert "interrupted" in line and "checkpoint is kept" in line and "Traceback" not in stderr
+    assert len(list(cache.glob("agents/*.ckpt"))) == 1 and not list(cache.glob("agents/*.pt"))
+    assert not list(cache.rglob("*.tmp"))
+
+
+@pytest.mark.slow
+def test_a_full_disk_is_one_line_and_leaves_nothing_half_written(tmp_path):
+    cache = tmp_path / "cache"
+
+    def small_file_limit():
+        resource.setrlimit(resource.RLIMIT_FSIZE, (200_000, 200_000))  # as `ulimit -f 195`
+
+    result = subprocess.run(
+        [sys.executable, "-m", "trl_unlearn", "stage=collect", "data.episodes=50", "progress=false"],
+        cwd=tmp_path,
+        env=cli_env(cache),
+        capture_output=True,
+        text=True,
+        preexec_fn=small_file_limit,
+        timeout=120,
+    )
+    assert result.returncode == 1
+    assert "a file-size limit was reached" in one_error_line(result)
+    assert not list((cache / "trajectories").iterdir()) or all(
+        p.suffix == ".lock" for p in (cache / "trajectories").iterdir()
+    ), "no store, no temporary folder"
+
+
+@pytest.mark.slow
+def test_a_read_only_cold_cache_is_one_line_before_any_work(tmp_path):
+    cache = tmp_path / "read-only"
+    cache.mkdir()
+    cache.chmod(0o555)
+    if os.geteuid() == 0:  # root writes through file modes: a folder in sysfs refuses even root
+        cache = Path("/sys/trl_unlearn_cache")
+    result = run_cli(
+        "stage=collect", "data.episodes=3", "progress=false", cache=cache, cwd=tmp_path, check=False
+    )
+    assert result.returncode == 2
+    assert f"cache folder {cache}" in one_error_line(result) and "is not usable" in result.stderr
+
+
+@pytest.mark.slow
+def test_a_cache_that_is_a_file_is_one_line(tmp_path):
+    cache = tmp_path / "cache"
+    cache.write_text("not a folder")
+    result = run_cli(
+        "stage=collect", "data.episodes=3", "progress=false", cache=cache, cwd=tmp_path, check=False
+    )
+    assert result.returncode == 2
+    assert f"cache folder {cache} is a file, not a folder" in one_error_line(result)
+
+
+@pytest.mark.slow
+def test_cache_dir_null_is_the_default_cache_not_a_folder_named_none(tmp_path):
+    cache = tmp_path / "cache"
+    result = run_cli(
+        "stage=collect", "data.episodes=3", "progress=false", "cache_dir=null", cache=cache, cwd=tmp_path
+    )
+    assert result.stdout.strip().splitlines()[-1].startswith(str(cache / "trajectories"))
+    assert not (tmp_path / "None").exists()
+
+
+def test_an_interrupted_collections_temporary_folder_is_removed_by_the_next_collection(tmp_path, tiny_agent):
+    from trl_unlearn.pipeline import get_trajectories
+
+    _, store = get_trajectories(tiny_agent, episodes=2, seed=0, cache_dir=tmp_path, progress=False)
+    shutil.rmtree(store)
+    leftover = store.parent / f".{store.name}.k1ll3d00.tmp"
+    (leftover / "storage").mkdir(parents=True)
+    (leftover / "storage" / "observation.memmap").write_bytes(bytes(1 << 20))
+    get_trajectories(tiny_agent, episodes=2, seed=0, cache_dir=tmp_path, progress=False)
+    assert store.is_dir() and not leftover.exists()
+
+
+@pytest.mark.slow
+def test_a_sweep_over_two_regions_is_two_jobs_and_ends_with_one_line_for_the_failed_one(cache_dir, tmp_path):
+    result = run_cli(
+        "-m",
+        *TINY,
+        "method=ours",
+        "region.expr=x[9] > 0,x[0] > 0",
+        "hydra.sweep.dir=sweep",
+        cache=cache_dir,
+        cwd=tmp_path,
+        check=False,
+    )
+    assert result.returncode == 2 and "Traceback" not in result.stderr
+    jobs = sorted(p.parent for p in (tmp_path / "sweep").rglob(".hydra"))
+    assert len(jobs) == 2
+    assert [(job / "metrics.json").exists() for job in jobs] == [False, True]
+    last = result.stderr.strip().splitlines()[-1]
+    assert last.startswith("error: 1 of 2 jobs failed") and "reads x[9]" in last
+
+
+# --- 4. one writer per artefact ------------------------------------------------------
+
+
+@pytest.mark.slow
+def test_a_run_started_while_its_agent_trains_waits_and_reuses_the_saved_agent(tmp_path):
+    cache = tmp_path / "cache"
+    trainer = start_pretraining(cache, tmp_path, seed=9, frames=16_384)
+    second = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "trl_unlearn",
+            "stage=collect",
+            "base_seed=9",
+            "agent.total_frames=16384",
+            "data.episodes=3",
+            "progress=false",
+            "hydra.run.dir=collect",
+        ],
+        cwd=tmp_path,
+        env=cli_env(cache),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    _, stderr = trainer.communicate(timeout=300)
+    assert trainer.returncode == 0, stderr[-3000:]
+    (agent,) = cache.glob("agents/*.pt")
+    saved = (agent.read_bytes(), agent.stat().st_mtime_ns)
+    _, stderr = second.communicate(timeout=300)
+    assert second.returncode == 0, stderr[-3000:]
+    log = (tmp_path / "collect" / "__main__.log").read_text()
+    assert "waiting for another process training" in log and "reusing" in log and "resuming" not in log
+    assert (agent.read_bytes(), agent.stat().st_mtime_ns) == saved, "the finished agent is never rewritten"
+    assert load_agent(agent).metadata["env_steps"] == 16_384

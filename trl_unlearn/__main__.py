@@ -27,6 +27,8 @@ CONFIG_DIR = _PACKAGE_DIR / "conf" if (_PACKAGE_DIR / "conf").is_dir() else _PAC
 
 # Writes that fail for want of space: the disk, the quota, or a file-size limit (ulimit -f).
 _NO_SPACE = {errno.ENOSPC, errno.EDQUOT, errno.EFBIG}
+# torch reports the same failures of its own writers (torch.save, memory-mapped files) as RuntimeError.
+_NO_SPACE_TEXT = re.compile(r"No space left|File too large|Disk quota|file write failed|failed writing", re.I)
 INTERRUPTED = (
     "interrupted: cached agents and stores are whole or absent, a training checkpoint is kept, "
     "nothing half-written is; rerun the same command to go on from there"
@@ -58,14 +60,17 @@ def main(cfg: DictConfig) -> dict | None:
         return cli.dispatch(cfg, output_dir, preset=hydra_config.runtime.choices.get("method"))
     except UserError as error:
         _fail(output_dir, str(error), 2, multirun)
-    except OSError as error:
-        if error.errno not in _NO_SPACE:
+    except (OSError, RuntimeError) as error:
+        if isinstance(error, OSError) and error.errno in _NO_SPACE:
+            what = f"{error.strerror}, writing {error.filename}" if error.filename else str(error.strerror)
+        elif isinstance(error, RuntimeError) and _NO_SPACE_TEXT.search(str(error)):
+            what = " ".join(str(error).split())
+        else:
             raise
-        where = f" writing {error.filename}" if error.filename else ""
         _fail(
             output_dir,
-            f"no space left{where} ({error.strerror}); free some space (or raise the file-size limit) "
-            "and rerun: nothing half-written was kept",
+            f"the disk is full or a file-size limit was reached ({what}); free some space or raise "
+            "the limit and rerun: nothing half-written was kept",
             1,
             multirun,
         )

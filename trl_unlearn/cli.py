@@ -68,6 +68,9 @@ def dispatch(cfg: DictConfig, output_dir: Path, preset: str | None = None) -> di
         Path(cfg.cache_dir).expanduser() if cfg.cache_dir is not None else pipeline.default_cache_dir()
     )
     check_cache_dir(cache_dir)
+    for key, path in (("agent.path", cfg.agent.path), ("data.path", cfg.data.path)):
+        if path is not None and not Path(path).exists():
+            raise UserError(f"{key}={path} does not exist; point it at an existing one, or drop it")
     ppo = ppo_config(cfg)
     stage = cfg.stage
     if stage == "pretrain":

@@ -128,6 +128,8 @@ def _rebuild(path: Path) -> str:
 def check_store(path: str | Path) -> set[str]:
     """The files the store's manifest lists; :class:`UserError` unless each has its size and sha256."""
     path = Path(path)
+    if not path.is_dir():
+        raise UserError(f"trajectory store {path} does not exist; check data.path, or drop it to collect one")
     try:
         manifest = json.loads((path / MANIFEST_FILE).read_text())
     except OSError:
