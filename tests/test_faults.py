@@ -544,7 +544,7 @@ def test_a_sweep_over_two_regions_is_two_jobs_and_ends_with_one_line_for_the_fai
 @pytest.mark.slow
 def test_a_run_started_while_its_agent_trains_waits_and_reuses_the_saved_agent(tmp_path):
     cache = tmp_path / "cache"
-    trainer = start_pretraining(cache, tmp_path, seed=9, frames=16_384)
+    trainer = start_pretraining(cache, tmp_path, seed=9, frames=24_576)
     second = subprocess.Popen(
         [
             sys.executable,
@@ -552,7 +552,7 @@ def test_a_run_started_while_its_agent_trains_waits_and_reuses_the_saved_agent(t
             "trl_unlearn",
             "stage=collect",
             "base_seed=9",
-            "agent.total_frames=16384",
+            "agent.total_frames=24576",
             "data.episodes=3",
             "progress=false",
             "hydra.run.dir=collect",
@@ -572,4 +572,4 @@ def test_a_run_started_while_its_agent_trains_waits_and_reuses_the_saved_agent(t
     log = (tmp_path / "collect" / "__main__.log").read_text()
     assert "waiting for another process training" in log and "reusing" in log and "resuming" not in log
     assert (agent.read_bytes(), agent.stat().st_mtime_ns) == saved, "the finished agent is never rewritten"
-    assert load_agent(agent).metadata["env_steps"] == 16_384
+    assert load_agent(agent).metadata["env_steps"] == 24_576
