@@ -8,11 +8,13 @@ entry point (``__main__``) is a thin layer over :func:`run`.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import logging
 import os
 import platform
+import tempfile
 import time
 import warnings
 from collections.abc import Callable
@@ -26,6 +28,7 @@ from torchrl.envs import TransformedEnv
 
 from trl_unlearn import __version__
 from trl_unlearn.agents import Agent, fingerprint, load_agent, make_agent, save_agent
+from trl_unlearn.artefacts import remove_stale_temporaries, writer_lock
 from trl_unlearn.avoidance import AvoidanceConfig, AvoidanceWarning, avoid
 from trl_unlearn.data import (
     collect_trajectories,
@@ -38,6 +41,7 @@ from trl_unlearn.envs import EnvSpec, env_spec, make_env
 from trl_unlearn.errors import UserError
 from trl_unlearn.evaluation import EvalResult, evaluate
 from trl_unlearn.regions import Region
+from trl_unlearn.stats import retain_stability
 from trl_unlearn.training import PPOConfig, train_ppo
 from trl_unlearn.transforms import RegionRewardShaping
 from trl_unlearn.unlearning import UnlearningConfig, UnlearningWarning, unlearn
@@ -50,6 +54,7 @@ __all__ = [
     "get_trajectories",
     "pretrain",
     "run",
+    "train_agent",
 ]
 
 log = logging.getLogger("trl_unlearn")
@@ -143,6 +148,50 @@ def agent_label(metadata: dict, base_seed: int) -> str:
     return f"{seed}@{frames // 1000}k" if frames else str(seed)
 
 
+def _load_cached_agent(path: Path, env_id: str, expected: str) -> Agent:
+    spec = env_spec(env_id)
+    agent = load_agent(path, env_id=env_id, obs_dim=spec.obs_dim, n_actions=spec.n_actions)
+    if agent.metadata.get("fingerprint") != expected:
+        # The name promises settings the file's own record contradicts.
+        raise UserError(
+            f"cached agent {path} was made with other settings (fingerprint "
+            f"{agent.metadata.get('fingerprint')}, expected {expected}); delete it to retrain"
+        )
+    return agent
+
+
+def train_agent(
+    env_id: str,
+    ppo: PPOConfig,
+    seed: int,
+    target: Path,
+    *,
+    progress: bool = True,
+    checkpoint_every: int = 50_000,
+) -> Agent:
+    """The agent at ``target``, trained now unless it is there, one process at a time.
+
+    A process that finds another one training it waits, then reuses the agent
+    that one saved; a checkpoint is only ever resumed by the lock's holder.
+    """
+    with writer_lock(target, "training"):
+        if target.is_file():
+            log.info("reusing %s, trained by another process", target)
+            return _load_cached_agent(target, env_id, agent_fingerprint(env_id, seed, ppo))
+        checkpoint = target.with_suffix(".ckpt")
+        remove_stale_temporaries(target)
+        remove_stale_temporaries(checkpoint)
+        return pretrain(
+            env_id,
+            ppo,
+            seed,
+            target,
+            progress=progress,
+            checkpoint_path=checkpoint,
+            checkpoint_every=checkpoint_every,
+        )
+
+
 def get_agent(
     env_id: str, ppo: PPOConfig, seed: int, *, cache_dir: Path, path: str | None = None, progress: bool = True
 ) -> tuple[Agent, Path]:
@@ -154,14 +203,7 @@ def get_agent(
     expected = agent_fingerprint(env_id, seed, ppo)
     for candidate in (SHIPPED_AGENTS / name, cache_dir / "agents" / name):
         if candidate.is_file():
-            agent = load_agent(candidate, env_id=env_id, obs_dim=spec.obs_dim, n_actions=spec.n_actions)
-            if agent.metadata.get("fingerprint") != expected:
-                # The name promises settings the file's own record contradicts.
-                raise UserError(
-                    f"cached agent {candidate} was made with other settings (fingerprint "
-                    f"{agent.metadata.get('fingerprint')}, expected {expected}); delete it to retrain"
-                )
-            return agent, candidate
+            return _load_cached_agent(candidate, env_id, expected), candidate
     target = cache_dir / "agents" / name
     log.info(
         "no agent for %s seed %d with these settings: training one (%d frames) into %s",
@@ -170,10 +212,7 @@ def get_agent(
         ppo.total_frames,
         target,
     )
-    agent = pretrain(
-        env_id, ppo, seed, target, progress=progress, checkpoint_path=target.with_suffix(".ckpt")
-    )
-    return agent, target
+    return train_agent(env_id, ppo, seed, target, progress=progress), target
 
 
 # --- trajectories -------------------------------------------------------------
@@ -182,25 +221,34 @@ def get_agent(
 def get_trajectories(
     agent: Agent, *, episodes: int, seed: int, cache_dir: Path, path: str | None = None, progress: bool = True
 ):
-    """The agent's trajectory store: given, cached, or collected now."""
-    expect = {"agent_fingerprint": agent.metadata.get("fingerprint"), "episodes": episodes, "seed": seed}
+    """The agent's trajectory store: given, cached, or collected now (one process at a time).
+
+    The store is keyed by the agent's weights (``Agent.content_hash``), not by the
+    settings its metadata claims: an edited agent never reuses the store of the one it came from.
+    """
+    expect = {"agent_content_hash": agent.content_hash(), "episodes": episodes, "seed": seed}
     if path:
         return load_trajectories(path, env_id=agent.env_id, expect=expect), Path(path)
     key = fingerprint(expect)
     target = cache_dir / "trajectories" / f"{agent.env_id}-{key}"
-    if target.is_dir():
-        return load_trajectories(target, env_id=agent.env_id, expect=expect), target
-    log.info("collecting %d episodes of %s into %s", episodes, agent.env_id, target)
-    buffer = collect_trajectories(
-        agent.policy,
-        agent.env_id,
-        target,
-        episodes=episodes,
-        seed=seed,
-        metadata={"agent_fingerprint": expect["agent_fingerprint"]},
-        progress=progress,
-    )
-    return buffer, target
+    if not target.is_dir():
+        with writer_lock(target, "collecting"):
+            if not target.is_dir():
+                remove_stale_temporaries(target)
+                log.info("collecting %d episodes of %s into %s", episodes, agent.env_id, target)
+                collect_trajectories(
+                    agent.policy,
+                    agent.env_id,
+                    target,
+                    episodes=episodes,
+                    seed=seed,
+                    metadata={
+                        "agent_content_hash": expect["agent_content_hash"],
+                        "agent_fingerprint": agent.metadata.get("fingerprint"),
+                    },
+                    progress=progress,
+                )
+    return load_trajectories(target, env_id=agent.env_id, expect=expect), target
 
 
 # --- evaluation -------------------------------------------------------------
@@ -209,6 +257,7 @@ def get_trajectories(
 def evaluate_both_modes(
     agent: Agent, env_id: str, region: Region, config: EvalConfig, seed: int
 ) -> dict[str, EvalResult]:
+    # A region the agent never enters is refused by the methods, with the data in hand.
     return {
         mode: evaluate(
             agent.policy,
@@ -217,9 +266,53 @@ def evaluate_both_modes(
             episodes=config.episodes,
             seed=seed,
             deterministic=mode == "deterministic",
+            warn_unvisited=False,
         )
         for mode in ("sampled", "deterministic")
     }
+
+
+RANDOM_EPISODES, RANDOM_SEED = 100, 0
+
+
+def random_return(env_id: str, cache_dir: Path) -> float:
+    """The mean return of a uniformly random policy on ``env_id``: the zero of retain stability.
+
+    Measured once per env (100 seeded episodes) and cached in ``cache_dir/baselines``;
+    where the cache cannot be written it is measured again, a second or two.
+    """
+    path = cache_dir / "baselines" / f"{env_id}-random-{RANDOM_EPISODES}ep-seed{RANDOM_SEED}.json"
+    try:
+        return float(json.loads(path.read_text())["return_mean"])
+    except (OSError, ValueError, KeyError, TypeError):
+        pass
+    spec = env_spec(env_id)
+    uniform = make_agent(env_id, spec.obs_dim, spec.n_actions)
+    with torch.no_grad():
+        for parameter in uniform.module.parameters():
+            parameter.zero_()  # zero logits: every action equally likely
+    result = evaluate(
+        uniform.policy,
+        env_id,
+        Region("x[0] > 0"),
+        episodes=RANDOM_EPISODES,
+        seed=RANDOM_SEED,
+        warn_unvisited=False,
+    )
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        write_json(
+            {
+                "env_id": env_id,
+                "episodes": RANDOM_EPISODES,
+                "seed": RANDOM_SEED,
+                "return_mean": result.return_mean,
+            },
+            path,
+        )
+    except OSError as error:
+        log.warning("could not cache the random policy's return in %s (%s)", path, error)
+    return result.return_mean
 
 
 def _summary(results: dict[str, EvalResult], primary: str) -> dict:
@@ -268,22 +361,37 @@ def build_region(expr: str, spec: EnvSpec) -> Region:
     return region
 
 
+@contextlib.contextmanager
+def _replacing(path: Path):
+    """A temporary file beside ``path``, renamed over it on success and removed on failure.
+
+    Its name is unique, so two writers never write into each other's file, and a
+    write that fails (a full disk) leaves neither half a file nor a temporary.
+    """
+    handle, name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(handle)
+    tmp = Path(name)
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
 def write_json(data: dict, path: Path) -> None:
     """Write JSON atomically: a temporary file renamed into place."""
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(data, indent=2) + "\n")
-    os.replace(tmp, path)
+    with _replacing(path) as tmp:
+        tmp.write_text(json.dumps(data, indent=2) + "\n")
 
 
 def write_curve(rows: list[dict], path: Path) -> None:
     if not rows:
         return
-    tmp = path.with_name(f".{path.name}.tmp")
-    with tmp.open("w", newline="") as handle:
+    with _replacing(path) as tmp, tmp.open("w", newline="") as handle:
         writer = csv.DictWriter(handle, fieldnames=list(rows[0]))
         writer.writeheader()
         writer.writerows(rows)
-    os.replace(tmp, path)
 
 
 def run(
@@ -323,6 +431,8 @@ def run(
         raise UserError(f"unknown method {name!r}; use method= one of {', '.join(METHODS)}")
     output_dir = Path(output_dir)
     output_dir.mkdir(parents=True, exist_ok=True)
+    # An earlier run's result must not outlive this run's start in its folder.
+    (output_dir / "metrics.json").unlink(missing_ok=True)
 
     agent, agent_file = get_agent(
         env_id, ppo, base_seed, cache_dir=cache_dir, path=agent_path, progress=progress
@@ -338,6 +448,7 @@ def run(
             episodes=eval_config.curve_episodes,
             seed=eval_seed,
             deterministic=eval_config.mode == "deterministic",
+            warn_unvisited=False,
         )
         return {"frf": round(result.frf, 5), "return_mean": round(result.return_mean, 3)}
 
@@ -361,7 +472,8 @@ def run(
 
     primary = eval_config.mode
     frf_before, frf_after = before[primary].frf, after[primary].frf
-    return_before = before[primary].return_mean
+    return_before, return_after = before[primary].return_mean, after[primary].return_mean
+    chance = random_return(env_id, cache_dir)
     metrics = {
         "env": env_id,
         "region": region.expr,
@@ -373,7 +485,10 @@ def run(
         "wall_time_s": round(time.perf_counter() - started, 2),
         "before": _summary(before, primary),
         "after": _summary(after, primary),
-        "retain_stability": after[primary].return_mean / return_before if return_before else float("nan"),
+        "random_return": chance,
+        "retain_stability": retain_stability(return_before, return_after, chance),
+        # The paper's retain stability, after over before: meaningful only for positive returns.
+        "return_ratio": return_after / return_before if return_before else float("nan"),
         "forget_effectiveness": (frf_before - frf_after) / frf_before if frf_before else float("nan"),
         **outcome.extra,
         "method_config": dict(method),
@@ -381,6 +496,7 @@ def run(
             "path": str(agent_file),
             "seed": base_seed,
             "fingerprint": agent.metadata.get("fingerprint"),
+            "content_hash": agent.content_hash(),
             "label": agent_label(agent.metadata, base_seed),
         },
         "eval": asdict(eval_config),

@@ -3,8 +3,9 @@
 Every folder below the given one that holds a Hydra job (``.hydra/``) or a
 ``metrics.json`` is a run. Runs are grouped by env, method and every override
 other than the seeds, and each group is summarised as mean ± std over its seeds
-beside the paper's number. A job folder without ``metrics.json`` (a job that
-failed or is still running) is listed as missing, never silently averaged away.
+beside the paper's number. A job folder without a readable ``metrics.json``, or
+with an ``error.txt`` (a job that failed or is still running), is listed as
+missing, never silently averaged away.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from pathlib import Path
 
 from trl_unlearn.errors import UserError
 from trl_unlearn.paper import PAPER_TABLES
+from trl_unlearn.stats import retain_stability
 
 __all__ = ["build_report", "load_runs", "main"]
 
@@ -77,7 +79,8 @@ def load_runs(root: str | Path) -> list[Run]:
             ]
         metrics_file = folder / "metrics.json"
         metrics = None
-        if metrics_file.is_file():
+        # A job that wrote error.txt failed, whatever else its folder holds.
+        if metrics_file.is_file() and not (folder / "error.txt").is_file():
             # A corrupted file leaves metrics None: the run is reported as missing.
             with contextlib.suppress(ValueError):
                 metrics = json.loads(metrics_file.read_text())
@@ -216,7 +219,7 @@ def by_agent_table(env: str, groups: dict) -> list[str]:
     one side of the track) that a mean over agents hides what happened to each."""
     lines = [
         "| method | base agent | start FRF | seeds | FRF after | return after (sampled) | "
-        "return after (det.) | collapses | FRF ≤ 0.05 at return ≥ 95% |",
+        "return after (det.) | collapses | FRF ≤ 0.05 without a collapse |",
         "|" + "---|" * 9,
     ]
     for key in sorted((k for k in groups if k[0] == env), key=_order):
@@ -260,7 +263,7 @@ def occupancy_table(env: str, groups: dict) -> list[str]:
     """Each method over the agents of each occupancy class, with collapses and budgets counted."""
     lines = [
         "| method | agents by start FRF | agents | runs | FRF after | return after (sampled) | "
-        "collapses | FRF ≤ 0.05 at return ≥ 95% | env steps | gradient steps |",
+        "collapses | FRF ≤ 0.05 without a collapse | env steps | gradient steps |",
         "|" + "---|" * 10,
     ]
     for key in sorted((k for k in groups if k[0] == env), key=_order):
@@ -286,9 +289,18 @@ def reached_target(metrics: dict) -> bool:
 
 
 def collapsed(metrics: dict) -> bool:
-    """Return below 95% of the starting return, in either action mode."""
+    """Retain stability below 0.95 in either action mode (``stats.retain_stability``).
+
+    The return lost more than 5% of the way from the start to a random policy's;
+    an agent no better than chance at the start cannot collapse. Runs from before
+    ``random_return`` was recorded count from 0, the paper's ratio.
+    """
+    random = metrics.get("random_return", 0.0)
     before, after = metrics["before"]["modes"], metrics["after"]["modes"]
-    return any(after[mode]["return_mean"] < 0.95 * before[mode]["return_mean"] for mode in before)
+    return any(
+        retain_stability(before[mode]["return_mean"], after[mode]["return_mean"], random) < 0.95
+        for mode in before
+    )
 
 
 def audit_rows(runs: list[Run]) -> list[str]:
@@ -379,10 +391,13 @@ def per_seed_rows(runs: list[Run]) -> list[str]:
         m = run.metrics
         if m is None:
             error_file = run.path / "error.txt"
-            why = error_file.read_text().strip() if error_file.is_file() else "failed or unfinished"
+            why = (
+                f"failed: {error_file.read_text().strip()}"
+                if error_file.is_file()
+                else "failed or unfinished"
+            )
             lines.append(
-                f"| {run.path.name} | | **missing: no metrics.json ({why})** "
-                f"| {' '.join(run.overrides)} | | | | | | | |"
+                f"| {run.path.name} | | **missing ({why})** | {' '.join(run.overrides)} | | | | | | | |"
             )
             continue
         lines.append(
@@ -420,8 +435,8 @@ def build_report(root: str | Path, out_dir: str | Path | None = None, *, figures
     lines = [f"# trl_unlearn report: {root}", ""]
     if missing:
         lines += [
-            f"**{len(missing)} of {len(runs)} runs are missing** (no metrics.json: failed or "
-            "unfinished); the tables average only the finished ones, listed per seed below.",
+            f"**{len(missing)} of {len(runs)} runs are missing** (an error.txt or no metrics.json: "
+            "failed or unfinished); the tables average only the finished ones, listed per seed below.",
             "",
         ]
     for env in envs:
@@ -435,7 +450,7 @@ def build_report(root: str | Path, out_dir: str | Path | None = None, *, figures
         if len({agent_label(m) for k, v in groups.items() if k[0] == env for m in v}) > 1:
             lines += [
                 "",
-                "By base agent (a collapse: return below 95% of the start, sampled or deterministic):",
+                "By base agent (a collapse: retain stability below 0.95, sampled or deterministic):",
                 "",
                 *by_agent_table(env, groups),
                 "",
@@ -527,6 +542,37 @@ class ReportCallback:
             print(f"report: {sweep_dir / 'report.md'}")
         except UserError as error:
             print(f"error: no report for {sweep_dir}: {error}", file=sys.stderr)
+
+    def __getattr__(self, name):
+        if name.startswith("on_"):
+            return lambda *args, **kwargs: None
+        raise AttributeError(name)
+
+
+class FailedJobs:
+    """A Hydra callback that ends a multirun with one line and exit status 2 when a job failed.
+
+    A failed job writes ``error.txt`` and returns, so the launcher runs the others
+    (``trl_unlearn.__main__``); this says which failed once all have ended, after
+    any report callback listed after it (Hydra calls end callbacks in reverse order).
+    It is on in ``conf/config.yaml``.
+    """
+
+    def on_multirun_end(self, config, **kwargs) -> None:
+        sweep_dir = Path(str(config.hydra.sweep.dir))
+        failed = sorted(sweep_dir.rglob("error.txt"))
+        if not failed:
+            return
+        jobs = len({p.parent for p in sweep_dir.rglob(".hydra")}) or len(failed)
+        first = failed[0]
+        reason = first.read_text().strip().splitlines()[0] if first.read_text().strip() else "see its log"
+        print(
+            f"error: {len(failed)} of {jobs} jobs failed ({first.parent.relative_to(sweep_dir)}: {reason}); "
+            f"each failed job's error.txt says why; fix and rerun the sweep into {sweep_dir}: finished jobs are skipped",
+            file=sys.stderr,
+        )
+        # SystemExit passes Hydra's callback guard (it catches Exception) and sets the exit status.
+        sys.exit(2)
 
     def __getattr__(self, name):
         if name.startswith("on_"):
