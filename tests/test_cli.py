@@ -21,6 +21,11 @@ def test_default_run_writes_every_output(cache_dir, tmp_path):
         *TINY,
         "method.critic_steps=50",
         "method.evaluation_steps=20",
+        # Twelve stored episodes of a barely trained agent are too little evidence for an edit;
+        # with the checks off the run goes through every stage (tests/test_do_no_harm.py tests them).
+        "method.min_evidence=0",
+        "method.confidence=0",
+        "method.return_tolerance=1e9",
         "hydra.run.dir=run",
         cache=cache_dir,
         cwd=tmp_path,
@@ -46,8 +51,8 @@ def test_default_run_writes_every_output(cache_dir, tmp_path):
         assert key in metrics["before"] and key in metrics["after"]
     assert metrics["env"] == "CartPole-v1" and metrics["method"] == "avoid" and metrics["seed"] == 42
     assert metrics["gradient_steps"] == 10 and metrics["env_steps"] == 0
-    # 3 critics, each fitted (50 steps) and re-fitted to the edited policy once (20 steps).
-    assert metrics["critic_gradient_steps"] == 3 * (50 + 20)
+    # The critic ensemble, fitted (50 steps) and re-fitted to the edited policy once (20 steps).
+    assert metrics["critic_gradient_steps"] == 50 + 20
     assert metrics["before"]["episodes"] == 4
     curve = (run / "curve.csv").read_text().splitlines()
     assert curve[0].startswith("step,frf,return_mean")

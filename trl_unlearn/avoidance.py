@@ -297,7 +297,7 @@ def avoid(
                 q[:, :, _COST], action, to_go[:, _COST], log_prob.exp(), episode, pools
             )
             result.action_skill = {"mean": skill, "se": skill_se}
-            if not skill > config.min_evidence * skill_se:
+            if config.min_evidence and not skill > config.min_evidence * skill_se:
                 result.rounds.append(
                     {"round": 1, "action_skill": skill, "action_skill_se": skill_se, "kept": False}
                 )

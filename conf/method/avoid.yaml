@@ -20,4 +20,4 @@ evaluation_steps: 2000 # fitted-Q-evaluation steps of the ensemble in each round
 confidence: 1.0        # ensemble standard deviations an advantage, and a round's estimated effect, must clear
 max_region_share: 0.9  # decline when more stored steps than this lie in the region (the agent lives there)
 return_tolerance: 0.05 # a round is undone if the data estimates it costs more than this share of the return
-min_evidence: 2.0      # standard errors by which the critics' out-of-bag action skill must exceed zero, or avoid declines
+min_evidence: 2.0      # standard errors by which the critics' out-of-bag action skill must exceed zero, or avoid declines (0: off)
