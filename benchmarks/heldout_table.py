@@ -56,7 +56,7 @@ def main() -> None:
             for p in sorted(sweep.rglob("metrics.json"))
             if not (p.parent / "error.txt").exists()
         ]
-        runs.sort(key=lambda m: (m["before"]["sampled"]["frf"], m["agent"]["label"], m["seed"]))
+        runs.sort(key=lambda m: (m["before"]["modes"]["sampled"]["frf"], m["agent"]["label"], m["seed"]))
         region = runs[0]["region"] if runs else "?"
         print(f"## {sweep.name}: region `{region}`, {len(runs)} runs\n")
         print(

@@ -137,9 +137,10 @@ def test_avoid_turns_the_policy_away_from_the_action_that_enters_the_region(roun
     right_after = agent.policy.get_dist(near_boundary.clone()).probs[:, 1]
     assert (right_after < right_before - 0.1).all()
     assert result.declined is None and result.rounds_kept == rounds
-    # Policy steps are split over the rounds; the ensemble's regression steps are counted.
+    # Policy steps are split over the rounds; the ensemble's regression steps are counted: the
+    # Monte-Carlo fit, then fitted Q evaluation of the start policy and of each round's policy.
     assert result.gradient_steps == 200
-    assert result.critic_gradient_steps == 600 + (rounds - 1) * 300
+    assert result.critic_gradient_steps == 600 + (rounds + 1) * 300
 
 
 def test_a_second_round_moves_the_policy_further_from_the_region():

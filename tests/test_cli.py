@@ -51,8 +51,9 @@ def test_default_run_writes_every_output(cache_dir, tmp_path):
         assert key in metrics["before"] and key in metrics["after"]
     assert metrics["env"] == "CartPole-v1" and metrics["method"] == "avoid" and metrics["seed"] == 42
     assert metrics["gradient_steps"] == 10 and metrics["env_steps"] == 0
-    # The critic ensemble, fitted (50 steps) and re-fitted to the edited policy once (20 steps).
-    assert metrics["critic_gradient_steps"] == 50 + 20
+    # The critic ensemble, fitted (50 steps), then evaluated (20 steps each) for the start
+    # policy and for each of the two rounds' policies.
+    assert metrics["critic_gradient_steps"] == 50 + 3 * 20
     assert metrics["before"]["episodes"] == 4
     curve = (run / "curve.csv").read_text().splitlines()
     assert curve[0].startswith("step,frf,return_mean")

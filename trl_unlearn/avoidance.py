@@ -65,6 +65,7 @@ from trl_unlearn.costs import (
     discounted_cost_to_go,
     evaluate_policy,
     fit_critics,
+    policy_value,
 )
 from trl_unlearn.objectives import RegionAvoidanceLoss, edit_target, tilt
 from trl_unlearn.progress import progress_bar
@@ -92,7 +93,7 @@ class AvoidanceConfig:
     critics: int = 5  # ensemble members, each on a bootstrap resample of the stored episodes
     critic_lr: float = 1e-3
     critic_hidden: int = 64  # units per hidden layer of each critic
-    evaluation_steps: int = 2000  # fitted-Q-evaluation steps of the ensemble in each later round
+    evaluation_steps: int = 2000  # fitted-Q-evaluation steps of the ensemble for each policy checked (0: no FQE check)
     confidence: float = 1.0  # bootstrap standard deviations an advantage, and the edit's effect, must clear
     min_evidence: float = (
         2.0  # standard errors by which the critics' out-of-bag action skill must exceed zero
@@ -259,9 +260,6 @@ def avoid(
     )
     result.critic_mse = float(mse.mean())
     result.critic_gradient_steps = config.critic_steps
-    if config.rounds > 1:
-        next_observation = steps["next", "observation"].clone()
-        terminated = steps["next", "terminated"].reshape(-1).clone()
 
     generator = torch.Generator().manual_seed(config.seed)
     n = observation.shape[0]
@@ -272,29 +270,39 @@ def avoid(
         on_step(0, agent, {})
     recorded = 0
     start_log_prob = _policy_log_probs(agent, observation)
+    start_states = observation[steps["step"] == 0]
+    next_observation = steps["next", "observation"].clone()
+    terminated = steps["next", "terminated"].reshape(-1).clone()
+
+    def evaluate_fqe(current, index: int):
+        result.critic_gradient_steps += config.evaluation_steps
+        return evaluate_policy(
+            current,
+            observation,
+            action,
+            next_observation,
+            signals,
+            terminated,
+            _policy_log_probs(agent, next_observation).exp(),
+            pools,
+            gamma=config.cost_gamma,
+            steps=config.evaluation_steps,
+            seed=config.seed + index,
+        )
+
     kept_state = {k: v.clone() for k, v in agent.module.state_dict().items()}
     bar = progress_bar(total=config.steps, desc="avoid", unit="step", enabled=progress)
     for round_index, round_steps in enumerate(per_round):
         log_prob = _policy_log_probs(agent, observation)
-        if round_index > 0:
-            critics = evaluate_policy(
-                critics,
-                observation,
-                action,
-                next_observation,
-                signals,
-                terminated,
-                _policy_log_probs(agent, next_observation).exp(),
-                pools,
-                gamma=config.cost_gamma,
-                steps=config.evaluation_steps,
-                seed=config.seed + round_index,
-            )
-            result.critic_gradient_steps += config.evaluation_steps
         q = critics.predict(observation)
         if round_index == 0:
             skill, skill_se = action_skill(
-                q[:, :, _COST], action, to_go[:, _COST], log_prob.exp(), episode, pools
+                q[:, :, _COST],
+                action,
+                to_go[:, _COST],
+                log_prob.exp(),
+                episode,
+                pools,
             )
             result.action_skill = {"mean": skill, "se": skill_se}
             if config.min_evidence and not skill > config.min_evidence * skill_se:
@@ -302,6 +310,11 @@ def avoid(
                     {"round": 1, "action_skill": skill, "action_skill_se": skill_se, "kept": False}
                 )
                 break
+        if round_index == 0 and config.evaluation_steps:
+            # The start policy's values by fitted Q evaluation too, so that each round's
+            # estimate is compared with one made the same way (Monte Carlo stops at truncation).
+            evaluated = evaluate_fqe(critics, 0)
+            policy_value_at_start = policy_value(evaluated, start_states, log_prob[steps["step"] == 0].exp())
         mean_advantage, advantage = supported_advantage(q[:, :, _COST], log_prob, config.confidence)
         mask = editable if editable is not None else torch.ones(n, dtype=torch.bool)
         # τ is where the mean advantage would spend the budget; the shrunk one spends at most that.
@@ -347,6 +360,23 @@ def avoid(
                 recorded = result.gradient_steps
 
         effect = _effect(q, log_prob, _policy_log_probs(agent, observation))
+        if config.evaluation_steps:
+            # The new policy's values on the stored transitions: this round's check, and the next round's critics.
+            evaluated = evaluate_fqe(evaluated, round_index + 1)
+            after = policy_value(evaluated, start_states, _policy_log_probs(agent, start_states).exp())
+            before = policy_value_at_start
+            record.update(
+                start_occupancy=[float(before[:, _COST].mean()), float(after[:, _COST].mean())],
+                start_return=[float(before[:, _REWARD].mean()), float(after[:, _REWARD].mean())],
+            )
+            fqe_return = (after[:, _REWARD] - before[:, _REWARD]) / before[:, _REWARD].abs().clamp_min(1e-8)
+            fqe_occupancy = after[:, _COST] - before[:, _COST]
+            record.update(
+                fqe_return_change=float(fqe_return.mean()),
+                fqe_return_change_se=_sd(fqe_return),
+                fqe_occupancy_change=float(fqe_occupancy.mean()),
+                fqe_occupancy_change_se=_sd(fqe_occupancy),
+            )
         occupancy, relative_return = (
             effect[:, _COST],
             effect[:, _REWARD] / value[:, _REWARD].abs().clamp_min(1e-8),
@@ -359,12 +389,19 @@ def avoid(
         )
         lowers_occupancy = record["occupancy_change"] + config.confidence * record["occupancy_change_se"] < 0
         keeps_return = record["return_change"] > -config.return_tolerance
+        if config.evaluation_steps:
+            lowers_occupancy &= (
+                record["fqe_occupancy_change"] - config.confidence * record["fqe_occupancy_change_se"] < 0
+            )
+            keeps_return &= record["fqe_return_change"] > -config.return_tolerance
         record["kept"] = bool(lowers_occupancy and keeps_return)
         if not record["kept"]:
             agent.module.load_state_dict(kept_state)
             break
         result.rounds_kept += 1
         kept_state = {k: v.clone() for k, v in agent.module.state_dict().items()}
+        if config.evaluation_steps:
+            critics, policy_value_at_start = evaluated, after
     bar.close()
 
     if result.rounds_kept == 0:
