@@ -93,7 +93,9 @@ class AvoidanceConfig:
     critics: int = 5  # ensemble members, each on a bootstrap resample of the stored episodes
     critic_lr: float = 1e-3
     critic_hidden: int = 64  # units per hidden layer of each critic
-    evaluation_steps: int = 2000  # fitted-Q-evaluation steps of the ensemble for each policy checked (0: no FQE check)
+    evaluation_steps: int = (
+        2000  # fitted-Q-evaluation steps of the ensemble for each policy checked (0: no FQE check)
+    )
     confidence: float = 1.0  # bootstrap standard deviations an advantage, and the edit's effect, must clear
     min_evidence: float = (
         2.0  # standard errors by which the critics' out-of-bag action skill must exceed zero
@@ -436,11 +438,19 @@ def _why(record: dict, config: AvoidanceConfig) -> str:
         )
     if "occupancy_change" not in record:
         return f"the critics agree on only {record['evidence']:.1%} of the KL budget"
-    if record["return_change"] <= -config.return_tolerance:
-        return (
-            f"estimated return change {record['return_change']:+.1%}, tolerance {config.return_tolerance:.0%}"
-        )
-    return (
-        f"estimated occupancy change {record['occupancy_change']:+.4f} ± {record['occupancy_change_se']:.4f} "
-        "is within its noise"
-    )
+    for key, estimate in (("fqe_return_change", "fitted-Q-evaluated"), ("return_change", "first-order")):
+        if key in record and record[key] <= -config.return_tolerance:
+            return (
+                f"{estimate} return change {record[key]:+.1%} ± {record[key + '_se']:.1%}, "
+                f"tolerance {config.return_tolerance:.0%}"
+            )
+    for key, estimate in (
+        ("fqe_occupancy_change", "fitted-Q-evaluated"),
+        ("occupancy_change", "first-order"),
+    ):
+        if key in record:
+            return (
+                f"{estimate} occupancy change {record[key]:+.4f} ± {record[key + '_se']:.4f} "
+                "is not a fall beyond its noise"
+            )
+    return "no estimate"
