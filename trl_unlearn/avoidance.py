@@ -444,13 +444,8 @@ def _why(record: dict, config: AvoidanceConfig) -> str:
                 f"{estimate} return change {record[key]:+.1%} ± {record[key + '_se']:.1%}, "
                 f"tolerance {config.return_tolerance:.0%}"
             )
-    for key, estimate in (
-        ("fqe_occupancy_change", "fitted-Q-evaluated"),
-        ("occupancy_change", "first-order"),
-    ):
-        if key in record:
-            return (
-                f"{estimate} occupancy change {record[key]:+.4f} ± {record[key + '_se']:.4f} "
-                "is not a fall beyond its noise"
-            )
-    return "no estimate"
+    first_order = record["occupancy_change"] + config.confidence * record["occupancy_change_se"]
+    key, estimate = ("occupancy_change", "first-order")
+    if first_order < 0 and "fqe_occupancy_change" in record:
+        key, estimate = ("fqe_occupancy_change", "fitted-Q-evaluated")
+    return f"{estimate} occupancy change {record[key]:+.4f} ± {record[key + '_se']:.4f} is not a fall beyond its noise"
