@@ -1,5 +1,7 @@
 """BehavioralUnlearningLoss: ascent on forget steps, descent on retain steps, an anchor to theta_0."""
 
+import re
+
 import pytest
 import torch
 from tensordict import TensorDict
@@ -9,7 +11,7 @@ from torchrl.modules import ProbabilisticActor, TanhNormal
 from torchrl.objectives import ClipPPOLoss
 
 from trl_unlearn.agents import make_agent
-from trl_unlearn.objectives import BehavioralUnlearningLoss
+from trl_unlearn.objectives import BehavioralUnlearningLoss, RegionAvoidanceLoss
 
 
 def batch(n=32, n_forget=16, seed=0):
@@ -182,3 +184,36 @@ def test_moves_with_the_module_state_dict():
     state = loss.state_dict()
     assert any(key.startswith("anchor_params") for key in state)
     assert state["beta"].item() == 0.5
+
+
+@pytest.mark.parametrize(
+    ("policy_loss", "entry", "key"),
+    [
+        ("nll", "forget", "forget"),
+        ("nll", "action", "action"),
+        ("ppo", "advantage", "advantage"),
+        ("ppo", "sample_log_prob", "action_log_prob"),
+    ],
+)
+def test_a_missing_entry_is_named_with_the_set_keys_that_renames_it(policy_loss, entry, key):
+    loss = BehavioralUnlearningLoss(make_agent("CartPole-v1", 4, 2).policy, policy_loss=policy_loss)
+    data = batch().exclude(key)
+    with pytest.raises(
+        KeyError, match=re.escape(f"'{key}' ({entry})") + ".*" + re.escape(f"set_keys({entry}=")
+    ):
+        loss(data)
+    loss.set_keys(**{entry: "renamed"})
+    data["renamed"] = batch()[key]
+    assert torch.isfinite(loss(data)["loss_forget"])
+
+
+def test_a_missing_target_is_named_by_the_avoidance_loss():
+    loss = RegionAvoidanceLoss(make_agent("CartPole-v1", 4, 2).policy)
+    with pytest.raises(KeyError, match=re.escape("set_keys(target_log_prob=...)")):
+        loss(TensorDict({"observation": torch.randn(8, 4)}, [8]))
+
+
+def test_a_missing_observation_is_named_as_the_actors_input():
+    loss = BehavioralUnlearningLoss(make_agent("CartPole-v1", 4, 2).policy)
+    with pytest.raises(KeyError, match="actor reads 'observation'"):
+        loss(batch().exclude("observation"))

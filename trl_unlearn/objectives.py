@@ -56,6 +56,26 @@ class _AnchoredActorLoss(LossModule):
         super().set_keys(**kwargs)
         self._in_keys = None
 
+    def _entry(self, tensordict: TensorDictBase, name: str) -> torch.Tensor:
+        """The entry that ``tensor_keys.<name>`` points to, or a ``KeyError`` naming it and its ``set_keys`` argument."""
+        key = getattr(self.tensor_keys, name)
+        value = tensordict.get(key, None)
+        if value is None:
+            raise KeyError(
+                f"{type(self).__name__} needs the entry {key!r} ({name}), which the input lacks; "
+                f"add it, or point the loss at the entry that holds it with set_keys({name}=...)"
+            )
+        return value
+
+    def _check_actor_inputs(self, tensordict: TensorDictBase) -> None:
+        # Without this, a missing observation surfaces deep inside the actor's modules.
+        missing = [key for key in self.actor_network.in_keys if tensordict.get(key, None) is None]
+        if missing:
+            raise KeyError(
+                f"{type(self).__name__}'s actor reads {', '.join(repr(key) for key in missing)}, which the "
+                "input lacks; add it, or build the loss on an actor whose in_keys name the entries you have"
+            )
+
     def anchor_penalty(self) -> torch.Tensor:
         r""":math:`\lVert\theta - \theta_0\rVert^2` over the actor's parameters."""
         current = self.actor_network_params.flatten_keys()
@@ -97,7 +117,9 @@ class BehavioralUnlearningLoss(_AnchoredActorLoss):
     Returns a TensorDict whose ``loss_forget``, ``loss_retain`` and ``loss_anchor``
     are to be summed; ``forget_log_prob``, ``retain_log_prob``, ``anchor_distance``
     and ``forget_fraction`` are detached diagnostics. Masked positions (see
-    ``loss_mask_key``) are left out of both sets.
+    ``loss_mask_key``) are left out of both sets. An input without one of the
+    entries it reads raises a ``KeyError`` naming the entry and the
+    ``set_keys(...)`` argument that points the loss at another one.
 
     Examples:
         >>> loss = BehavioralUnlearningLoss(agent.policy, alpha=1.0, beta=0.1)
@@ -164,8 +186,8 @@ class BehavioralUnlearningLoss(_AnchoredActorLoss):
     def _per_step_policy_loss(self, tensordict: TensorDictBase, log_prob: torch.Tensor) -> torch.Tensor:
         if self.policy_loss == "nll":
             return -log_prob
-        advantage = tensordict.get(self.tensor_keys.advantage).reshape(log_prob.shape)
-        log_ratio = log_prob - tensordict.get(self.tensor_keys.sample_log_prob).reshape(log_prob.shape)
+        advantage = self._entry(tensordict, "advantage").reshape(log_prob.shape)
+        log_ratio = log_prob - self._entry(tensordict, "sample_log_prob").reshape(log_prob.shape)
         ratio = log_ratio.exp()
         clipped = ratio.clamp(1.0 - self.clip_epsilon, 1.0 + self.clip_epsilon)
         return -torch.minimum(ratio * advantage, clipped * advantage)
@@ -173,11 +195,13 @@ class BehavioralUnlearningLoss(_AnchoredActorLoss):
     @dispatch
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         tensordict = tensordict.copy()
+        self._check_actor_inputs(tensordict)
+        action, forget = self._entry(tensordict, "action"), self._entry(tensordict, "forget")
         with self.actor_network_params.to_module(self.actor_network):
             dist = self.actor_network.get_dist(tensordict)
-        log_prob = dist.log_prob(tensordict.get(self.tensor_keys.action))
+        log_prob = dist.log_prob(action)
         per_step = self._per_step_policy_loss(tensordict, log_prob)
-        forget = tensordict.get(self.tensor_keys.forget).reshape(log_prob.shape).bool()
+        forget = forget.reshape(log_prob.shape).bool()
 
         loss_forget = -self._reduce_loss(per_step, tensordict, mask=forget)
         loss_retain = self.alpha * self._reduce_loss(per_step, tensordict, mask=~forget)
@@ -256,7 +280,8 @@ class RegionAvoidanceLoss(_AnchoredActorLoss):
         reduction (str): ``"mean"`` or ``"sum"`` over steps. Defaults to ``"mean"``.
 
     Returns a TensorDict with ``loss_distill`` and ``loss_anchor`` (to be summed)
-    and the detached diagnostics ``kl_to_target`` and ``anchor_distance``.
+    and the detached diagnostics ``kl_to_target`` and ``anchor_distance``. An input
+    without ``target_log_prob`` raises a ``KeyError`` naming it and ``set_keys(target_log_prob=...)``.
     """
 
     @dataclass
@@ -292,10 +317,11 @@ class RegionAvoidanceLoss(_AnchoredActorLoss):
     @dispatch
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         tensordict = tensordict.copy()
+        self._check_actor_inputs(tensordict)
+        target = self._entry(tensordict, "target_log_prob")
         with self.actor_network_params.to_module(self.actor_network):
             dist = self.actor_network.get_dist(tensordict)
         log_prob = torch.log_softmax(dist.logits, dim=-1)
-        target = tensordict.get(self.tensor_keys.target_log_prob)
         cross_entropy = -(target.exp() * log_prob).sum(-1)
         anchor = self.anchor_penalty()
         with torch.no_grad():
