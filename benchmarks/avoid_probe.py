@@ -23,10 +23,10 @@ from pathlib import Path
 import torch
 
 from trl_unlearn.agents import load_agent
-from trl_unlearn.avoidance import AvoidanceConfig, AvoidanceWarning, avoid
+from trl_unlearn.artefacts import default_cache_dir, get_trajectories
 from trl_unlearn.data import region_mask, stored_steps
 from trl_unlearn.evaluation import evaluate
-from trl_unlearn.pipeline import default_cache_dir, get_trajectories
+from trl_unlearn.methods.avoid import AvoidanceConfig, AvoidanceWarning, avoid
 from trl_unlearn.regions import Region
 
 

@@ -28,11 +28,11 @@ CASE = r"""
 import json, resource, sys, time, torch
 torch.set_num_threads(1)
 from pathlib import Path
-from trl_unlearn.pipeline import get_agent, get_trajectories
+from trl_unlearn.artefacts import get_agent, get_trajectories
 from trl_unlearn.training import PPOConfig
 from trl_unlearn.data import load_trajectories, region_mask, split_forget_retain, stored_steps
-from trl_unlearn.unlearning import UnlearningConfig, unlearn
-from trl_unlearn.avoidance import AvoidanceConfig, avoid
+from trl_unlearn.methods.paper import UnlearningConfig, unlearn
+from trl_unlearn.methods.avoid import AvoidanceConfig, avoid
 from trl_unlearn.evaluation import evaluate
 from trl_unlearn.regions import Region
 kind, episodes, steps_n, cache = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), Path(sys.argv[4])

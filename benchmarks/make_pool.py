@@ -23,10 +23,10 @@ from pathlib import Path
 import torch
 
 from trl_unlearn import __version__
-from trl_unlearn.agents import fingerprint, load_agent, make_agent, save_agent
+from trl_unlearn.agents import load_agent, make_agent, save_agent
+from trl_unlearn.artefacts import default_cache_dir, fingerprint
 from trl_unlearn.envs import env_spec, make_env
 from trl_unlearn.evaluation import evaluate
-from trl_unlearn.pipeline import default_cache_dir
 from trl_unlearn.regions import Region
 from trl_unlearn.training import PPOConfig, train_ppo
 

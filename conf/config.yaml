@@ -1,8 +1,10 @@
-# trl_unlearn: one run = env + region + method + seed.
+# trl_unlearn: one run = env + region + method + seed. Every key is a field of
+# trl_unlearn.config.RunConfig (config_schema), documented there with its range.
 #   python -m trl_unlearn                          CartPole, method=avoid (= ours), seed 42
 #   python -m trl_unlearn method=paper env=lunarlander
 #   python -m trl_unlearn -m seed=42,43,44 method.beta=0.01,0.1,1.0
 defaults:
+  - config_schema
   - _self_
   - agent: ppo
   - data: default
@@ -10,25 +12,18 @@ defaults:
   - logger: csv
   - method: avoid
   - env: cartpole        # also picks the env's default region (region=... overrides it)
-  # A method's settings measured best on one env, where they differ (tuning/<method>_<env>.yaml);
+  # A method's settings measured best on one env, where they differ: tuning/<method>_<env>.yaml
+  # applies the named preset method=<method>_<env> (conf/method/, README "Methods");
   # command-line overrides still win.
   - optional tuning: ${method}_${env}
   - optional experiment: null
   - override hydra/job_logging: default
 
-# The unlearning seed: batch draws, evaluation episodes, random selection.
-seed: 42
 # The pre-trained agent unlearned: by default the env's shipped agent (the authors'
 # protocol: one base agent, several unlearning seeds). base_seed='${seed}' gives one
 # base agent per seed.
 base_seed: ${env.base_seed}
-# pretrain: train and save agent seed=${seed}; collect: store its trajectories;
-# unlearn: the whole run (training or collecting first what is missing).
-stage: unlearn
 cache_dir: ${oc.env:TRL_UNLEARN_CACHE,"~/.cache/trl_unlearn"}
-progress: true
-# Write before.gif and after.gif of one episode each (needs pygame: pip install 'trl_unlearn[render]').
-render: false
 
 hydra:
   callbacks:

@@ -19,9 +19,7 @@ from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.envs import GymWrapper
 from torchrl.modules import ProbabilisticActor
 
-from trl_unlearn import Agent, AvoidanceConfig, Region, RegionMask, avoid
-from trl_unlearn.evaluation import episode_statistics
-from trl_unlearn.rollouts import collect_episodes
+from trl_unlearn import AvoidanceConfig, Region, RegionMask, avoid, collect_episodes, episode_statistics
 
 
 class Corridor(gym.Env):
@@ -70,10 +68,10 @@ def main() -> None:
     print(f"a sampled batch: {buffer.sample()['in_region'].float().mean():.2f} of its steps in the region")
 
     before = episode_statistics(steps, region, "sampled")
-    agent = Agent(actor, {"n_actions": 2})  # avoid() needs only .policy and n_actions
     in_region = region(steps["observation"])
+    # avoid() edits the actor in place; Agent.from_actor(actor) is the agent it wraps it in.
     avoid(
-        agent, steps, in_region, AvoidanceConfig(steps=300, kl_budget=0.3, critic_steps=1000), progress=False
+        actor, steps, in_region, AvoidanceConfig(steps=300, kl_budget=0.3, critic_steps=1000), progress=False
     )
     env.set_seed(1)
     after = episode_statistics(collect_episodes(env, actor, 200, seed=1), region, "sampled")

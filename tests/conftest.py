@@ -28,12 +28,14 @@ def run_cli(
     cwd: Path,
     check: bool = True,
     module: str = "trl_unlearn",
+    script: Path | None = None,
     timeout: int = 300,
 ) -> subprocess.CompletedProcess:
-    """Run ``python -m trl_unlearn`` in a subprocess, as a user would."""
+    """Run ``python -m trl_unlearn`` (or ``python <script>``) in a subprocess, as a user would."""
     env = {**os.environ, "TRL_UNLEARN_CACHE": str(cache), "PYTHONPATH": str(ROOT), "HYDRA_FULL_ERROR": "0"}
+    command = [str(script)] if script is not None else ["-m", module]
     result = subprocess.run(
-        [sys.executable, "-m", module, *overrides],
+        [sys.executable, *command, *overrides],
         cwd=cwd,
         env=env,
         capture_output=True,

@@ -9,7 +9,6 @@ import torch
 from tensordict import TensorDict
 
 from trl_unlearn.agents import make_agent
-from trl_unlearn.avoidance import AvoidanceConfig, AvoidanceWarning, avoid, costly_steps, supported_advantage
 from trl_unlearn.costs import (
     action_skill,
     bootstrap_pools,
@@ -17,6 +16,13 @@ from trl_unlearn.costs import (
     evaluate_policy,
     fit_critics,
     policy_value,
+)
+from trl_unlearn.methods.avoid import (
+    AvoidanceConfig,
+    AvoidanceWarning,
+    avoid,
+    costly_steps,
+    supported_advantage,
 )
 from trl_unlearn.objectives import RegionAvoidanceLoss, edit_target
 

@@ -140,7 +140,7 @@ def test_malformed_overrides_exit_nonzero_without_a_traceback(cache_dir, tmp_pat
 
 
 def test_a_cached_agent_whose_record_contradicts_its_name_is_refused(tmp_path, tiny_agent):
-    from trl_unlearn.pipeline import agent_filename, get_agent
+    from trl_unlearn.artefacts import agent_filename, get_agent
     from trl_unlearn.training import PPOConfig
 
     ppo = PPOConfig(total_frames=4096)

@@ -82,6 +82,21 @@ def test_overrides_reach_the_run(cache_dir, tmp_path):
     assert metrics["after"]["episodes"] == 3
 
 
+def test_the_python_api_runs_what_the_cli_runs(cache_dir, tmp_path):
+    from omegaconf import OmegaConf
+
+    from trl_unlearn import compose, run
+
+    overrides = [*TINY, "method=paper_tuned", "seed=3"]
+    run_cli(*overrides, "hydra.run.dir=cli", cache=cache_dir, cwd=tmp_path)
+    config = OmegaConf.to_object(compose([*overrides, f"cache_dir={cache_dir}"]))
+    in_process = run(config, tmp_path / "api", preset="paper_tuned", plots=False)
+    from_cli = json.loads((tmp_path / "cli" / "metrics.json").read_text())
+    assert {k: v for k, v in in_process.items() if k != "wall_time_s"} == {
+        k: v for k, v in from_cli.items() if k != "wall_time_s"
+    }
+
+
 def test_render_writes_a_gif_before_and_after(cache_dir, tmp_path):
     run_cli(*TINY, "method=paper_tuned", "render=true", "hydra.run.dir=run", cache=cache_dir, cwd=tmp_path)
     for name in ("before.gif", "after.gif"):

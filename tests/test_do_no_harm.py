@@ -10,7 +10,7 @@ import torch
 from tests.conftest import TINY, run_cli
 from trl_unlearn.agents import load_agent
 from trl_unlearn.data import split_forget_retain
-from trl_unlearn.unlearning import UnlearningConfig, UnlearningWarning, unlearn
+from trl_unlearn.methods.paper import UnlearningConfig, UnlearningWarning, unlearn
 
 
 def stored(agent, episodes=8):

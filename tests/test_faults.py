@@ -124,7 +124,7 @@ def test_an_agent_with_non_finite_weights_is_refused(tmp_path, tiny_agent):
 
 def test_every_shipped_agent_carries_the_hash_of_its_weights():
     from trl_unlearn.agents import weights_hash
-    from trl_unlearn.pipeline import SHIPPED_AGENTS
+    from trl_unlearn.artefacts import SHIPPED_AGENTS
 
     shipped = sorted(SHIPPED_AGENTS.glob("*.pt"))
     assert shipped
@@ -134,7 +134,7 @@ def test_every_shipped_agent_carries_the_hash_of_its_weights():
 
 
 def test_an_edited_agent_does_not_reuse_the_store_of_the_agent_it_came_from(tmp_path, tiny_agent):
-    from trl_unlearn.pipeline import get_trajectories
+    from trl_unlearn.artefacts import get_trajectories
 
     edited = tiny_agent.clone()
     with torch.no_grad():
@@ -277,16 +277,14 @@ def test_the_report_counts_a_job_with_error_txt_as_missing_whatever_else_it_hold
     ],
 )
 def test_every_setting_is_checked_with_one_line(override, message):
-    from hydra import compose, initialize_config_dir
     from omegaconf import OmegaConf
 
-    from trl_unlearn.__main__ import CONFIG_DIR
+    from trl_unlearn.config import compose
     from trl_unlearn.validation import check_config
 
-    with initialize_config_dir(config_dir=str(CONFIG_DIR), version_base="1.3"):
-        cfg = compose("config", overrides=["method=ours", override])
+    # A wrong type stops the composition (the schema), a wrong range the check: the same line either way.
     with pytest.raises(UserError, match=re.escape(message)):
-        check_config(OmegaConf.to_container(cfg, resolve=True))
+        check_config(OmegaConf.to_container(compose(["method=ours", override]), resolve=True))
 
 
 @pytest.mark.slow
@@ -340,7 +338,7 @@ def test_a_collapse_is_retain_stability_below_095_on_negative_returns_too():
 
 
 def test_the_random_policys_return_is_measured_once_per_env_and_cached(tmp_path):
-    from trl_unlearn.pipeline import random_return
+    from trl_unlearn.artefacts import random_return
 
     measured = random_return("CartPole-v1", tmp_path)
     assert 10 < measured < 40  # a uniform policy keeps CartPole's pole up ~20 steps
@@ -507,7 +505,7 @@ def test_cache_dir_null_is_the_default_cache_not_a_folder_named_none(tmp_path):
 
 
 def test_an_interrupted_collections_temporary_folder_is_removed_by_the_next_collection(tmp_path, tiny_agent):
-    from trl_unlearn.pipeline import get_trajectories
+    from trl_unlearn.artefacts import get_trajectories
 
     _, store = get_trajectories(tiny_agent, episodes=2, seed=0, cache_dir=tmp_path, progress=False)
     shutil.rmtree(store)

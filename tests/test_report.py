@@ -31,7 +31,15 @@ def test_paper_cartpole_experiment_runs_every_method_and_reports(cache_dir, tmp_
     assert methods == ["finetune", "no_filter", "ours", "random", "retrain"]
     report = (sweep / "report.md").read_text()
     assert "report:" in result.stdout
-    for row in ("| original |", "| ours |", "| no_filter |", "| random |", "| finetune |", "| retrain |"):
+    # A row per preset, named by it and by the registry's label of the method it runs.
+    for row in (
+        "| original |",
+        "| paper |",
+        "| paper_no_filter (no_filter) |",
+        "| paper_random (random) |",
+        "| finetune |",
+        "| retrain |",
+    ):
         assert row in report
     assert "0.038 ± 0.005" in report  # the paper's number, beside ours
     for figure in (

@@ -65,7 +65,7 @@ def test_the_compiled_loss_is_the_eager_loss_up_to_rounding():
 
 
 def test_compiling_names_a_different_agent_and_the_eager_default_keeps_the_shipped_names():
-    from trl_unlearn.pipeline import SHIPPED_AGENTS, agent_filename
+    from trl_unlearn.artefacts import SHIPPED_AGENTS, agent_filename
 
     shipped = {path.name for path in SHIPPED_AGENTS.glob("CartPole-v1-*.pt")}
     assert agent_filename("CartPole-v1", 42, PPOConfig()) in shipped

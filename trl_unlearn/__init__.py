@@ -1,13 +1,16 @@
 """trl_unlearn: make a trained RL agent unlearn a behaviour in a region of its state space.
 
-The public API; the CLI (``python -m trl_unlearn``) is a thin layer over it.
+The public API; the CLI (``python -m trl_unlearn``) is a thin layer over it:
+``run(RunConfig(...), output_dir)`` is a run of the CLI's, and ``compose([...overrides])``
+the config the CLI composes from the same overrides.
 """
 
 __version__ = "0.1.0"
 
 from trl_unlearn.agents import Agent, load_agent, make_agent, save_agent
-from trl_unlearn.avoidance import AvoidanceConfig, avoid
+from trl_unlearn.artefacts import get_agent, get_trajectories, load_shipped_agent
 from trl_unlearn.collection import VectorEnvCollector, make_collector
+from trl_unlearn.config import RunConfig, compose
 from trl_unlearn.data import (
     ForgetRetainSplit,
     collect_trajectories,
@@ -18,39 +21,56 @@ from trl_unlearn.data import (
 )
 from trl_unlearn.envs import GymVectorEnv, make_env
 from trl_unlearn.errors import UserError
-from trl_unlearn.evaluation import EvalResult, evaluate
+from trl_unlearn.evaluation import EvalResult, episode_statistics, evaluate
+from trl_unlearn.methods import REGISTRY, Method, MethodContext, MethodOutcome, register
+from trl_unlearn.methods.avoid import AvoidanceConfig, avoid
+from trl_unlearn.methods.paper import UnlearningConfig, unlearn
 from trl_unlearn.objectives import BehavioralUnlearningLoss, RegionAvoidanceLoss, edit_target
+from trl_unlearn.pipeline import run
 from trl_unlearn.regions import Region, RegionSyntaxError
+from trl_unlearn.rollouts import collect_episodes
 from trl_unlearn.training import PPOConfig, train_ppo
 from trl_unlearn.transforms import RegionMask, RegionRewardShaping
-from trl_unlearn.unlearning import UnlearningConfig, unlearn
 
 __all__ = [
+    "REGISTRY",
     "Agent",
     "AvoidanceConfig",
     "BehavioralUnlearningLoss",
     "EvalResult",
     "ForgetRetainSplit",
     "GymVectorEnv",
+    "Method",
+    "MethodContext",
+    "MethodOutcome",
     "PPOConfig",
     "Region",
     "RegionAvoidanceLoss",
     "RegionMask",
     "RegionRewardShaping",
     "RegionSyntaxError",
+    "RunConfig",
     "UnlearningConfig",
     "UserError",
     "VectorEnvCollector",
     "avoid",
+    "collect_episodes",
     "collect_trajectories",
+    "compose",
     "edit_target",
+    "episode_statistics",
     "evaluate",
+    "get_agent",
+    "get_trajectories",
     "load_agent",
+    "load_shipped_agent",
     "load_trajectories",
     "make_agent",
     "make_collector",
     "make_env",
     "region_mask",
+    "register",
+    "run",
     "save_agent",
     "split_forget_retain",
     "stored_steps",

@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import errno
 import logging
+import os
 import re
 import signal
 import sys
@@ -13,16 +14,20 @@ from pathlib import Path
 import hydra
 import torch
 from hydra.core.hydra_config import HydraConfig
+from hydra.errors import HydraException
 from hydra.types import RunMode
 from omegaconf import DictConfig
+from omegaconf.errors import OmegaConfBaseException
 
+# Importing the config and the registry stores their schemas in Hydra's ConfigStore.
+import trl_unlearn.methods  # noqa: F401
+from trl_unlearn.config import CONFIG_DIR
 from trl_unlearn.errors import UserError
+from trl_unlearn.validation import composition_error
+
+__all__ = ["CONFIG_DIR", "cli", "main"]
 
 log = logging.getLogger("trl_unlearn")
-
-# Configs ship inside the wheel (trl_unlearn/conf); in a checkout they are ../conf.
-_PACKAGE_DIR = Path(__file__).resolve().parent
-CONFIG_DIR = _PACKAGE_DIR / "conf" if (_PACKAGE_DIR / "conf").is_dir() else _PACKAGE_DIR.parent / "conf"
 
 
 # Writes that fail for want of space: the disk, the quota, or a file-size limit (ulimit -f).
@@ -112,12 +117,21 @@ def cli() -> None:
     # Past a file-size limit, a write fails (EFBIG, one line above) instead of killing the process.
     signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
     sys.argv = quote_region_overrides(sys.argv)
+    asked_for_traceback = os.environ.get("HYDRA_FULL_ERROR") == "1"
+    # Hydra prints a config it cannot compose over several lines and exits 1; raised
+    # instead, its error becomes the same one line and exit status as a bad value.
+    os.environ["HYDRA_FULL_ERROR"] = "1"
     try:
         main()
     except KeyboardInterrupt:
         # Ctrl-C outside a job: while Hydra starts, or between the jobs of a sweep.
         print(f"error: {INTERRUPTED}", file=sys.stderr)
         sys.exit(130)
+    except (HydraException, OmegaConfBaseException) as error:
+        if asked_for_traceback:
+            raise
+        print(f"error: {composition_error(error)}", file=sys.stderr)
+        sys.exit(2)
 
 
 if __name__ == "__main__":

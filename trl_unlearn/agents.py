@@ -8,6 +8,7 @@ policy head (logits of a categorical) and a value head. In TorchRL terms it is a
 
 from __future__ import annotations
 
+import copy
 import hashlib
 import json
 import logging
@@ -19,7 +20,8 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from tensordict.nn import TensorDictModule
+from tensordict import TensorDict
+from tensordict.nn import TensorDictModule, TensorDictModuleBase
 from torch import nn
 from torch.distributions import Categorical
 from torchrl.modules import ActorValueOperator, ProbabilisticActor, ValueOperator
@@ -27,7 +29,7 @@ from torchrl.modules import ActorValueOperator, ProbabilisticActor, ValueOperato
 from trl_unlearn import __version__
 from trl_unlearn.errors import UserError
 
-__all__ = ["Agent", "fingerprint", "load_agent", "make_agent", "save_agent", "weights_hash"]
+__all__ = ["Agent", "as_agent", "load_agent", "make_agent", "save_agent", "weights_hash"]
 
 log = logging.getLogger("trl_unlearn")
 
@@ -45,17 +47,56 @@ def _layer(n_in: int, n_out: int, gain: float) -> nn.Linear:
 
 @dataclass
 class Agent:
-    """An actor-critic and the metadata that says what made it."""
+    """An actor-critic and the metadata that says what made it.
 
-    module: ActorValueOperator
+    ``module`` is the package's :func:`make_agent` network, or a user's own TorchRL
+    actor (see :meth:`from_actor`), used as it is: methods edit it in place.
+    """
+
+    module: ActorValueOperator | TensorDictModuleBase
     metadata: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.module, TensorDictModuleBase):
+            raise UserError(
+                f"an Agent wraps a TorchRL actor (a TensorDictModule such as a ProbabilisticActor), not a "
+                f"{type(self.module).__name__}; wrap your network in TensorDictModule(net, "
+                "in_keys=['observation'], out_keys=['logits']) and a ProbabilisticActor"
+            )
+
+    @classmethod
+    def from_actor(
+        cls,
+        actor: TensorDictModuleBase,
+        *,
+        obs_dim: int | None = None,
+        n_actions: int | None = None,
+        env_id: str | None = None,
+        **metadata: Any,
+    ) -> Agent:
+        """A user's own discrete TorchRL actor as an agent the methods can edit (in place).
+
+        ``actor`` reads ``observation`` and its distribution has ``logits`` (a
+        ``ProbabilisticActor`` with a ``Categorical``). ``obs_dim`` defaults to the
+        input size of its first ``nn.Linear``, ``n_actions`` to the width of its logits.
+        Without a critic, the paper's ``ppo`` form is unavailable (``nll`` is not).
+        """
+        agent = cls(actor, {"env_id": env_id, **metadata})
+        if obs_dim is None:
+            first = next((m for m in actor.modules() if isinstance(m, nn.Linear)), None)
+            if first is None:
+                raise UserError(
+                    "cannot tell the actor's observation size (it has no nn.Linear); pass obs_dim="
+                )
+            obs_dim = first.in_features
+        if n_actions is None:
+            n_actions = int(_logits(actor, torch.zeros(1, obs_dim)).shape[-1])
+        agent.metadata.update(obs_dim=obs_dim, n_actions=n_actions)
+        return agent
 
     @property
     def policy(self) -> ProbabilisticActor:
-        """The actor: ``observation -> action, action_log_prob`` (and ``logits``).
-
-        ``module`` may also be a user's own actor (no critic), used as it is.
-        """
+        """The actor: ``observation -> action, action_log_prob`` (and ``logits``)."""
         if isinstance(self.module, ActorValueOperator):
             return self.module.get_policy_operator()
         return self.module
@@ -63,27 +104,67 @@ class Agent:
     @property
     def value(self) -> TensorDictModule:
         """The critic: ``observation -> state_value``."""
+        if not isinstance(self.module, ActorValueOperator):
+            raise UserError(
+                "this agent is a bare actor without a critic, which this needs (the paper's ppo form, "
+                "fine-tuning); use policy_loss='nll', or an agent from make_agent / load_agent"
+            )
         return self.module.get_value_operator()
 
     @property
     def obs_dim(self) -> int:
-        return self.metadata["obs_dim"]
+        return self._described("obs_dim")
+
+    @property
+    def n_actions(self) -> int:
+        return int(self._described("n_actions"))
 
     @property
     def env_id(self) -> str:
-        return self.metadata["env_id"]
+        return self._described("env_id")
+
+    def _described(self, key: str) -> Any:
+        if self.metadata.get(key) is None:
+            raise UserError(
+                f"this agent's metadata does not say its {key}; build it with Agent.from_actor(actor, ...), "
+                "which infers the sizes, or pass them there"
+            )
+        return self.metadata[key]
 
     def content_hash(self) -> str:
         """The hash of the weights as they are now (:func:`weights_hash`): what the agent *is*."""
         return weights_hash(self.module.state_dict())
 
     def clone(self) -> Agent:
-        copy = make_agent(
-            self.metadata["env_id"], self.obs_dim, self.metadata["n_actions"], self.metadata["hidden"]
+        if not isinstance(self.module, ActorValueOperator):
+            return copy.deepcopy(self)
+        clone = make_agent(self.env_id, self.obs_dim, self.n_actions, self.metadata["hidden"])
+        clone.module.load_state_dict(self.module.state_dict())
+        clone.metadata = json.loads(json.dumps(self.metadata))
+        return clone
+
+
+def as_agent(agent: Agent | TensorDictModuleBase) -> Agent:
+    """``agent`` itself, or a TorchRL actor as :meth:`Agent.from_actor` wraps it (the same module, edited in place)."""
+    return agent if isinstance(agent, Agent) else Agent.from_actor(agent)
+
+
+def _logits(actor: TensorDictModuleBase, observation: torch.Tensor) -> torch.Tensor:
+    with torch.no_grad():
+        try:
+            dist = actor.get_dist(TensorDict({"observation": observation}, [observation.shape[0]]))
+        except (KeyError, RuntimeError, AttributeError) as error:
+            raise UserError(
+                f"the actor does not map an observation of size {observation.shape[-1]} to a distribution "
+                f"({type(error).__name__}: {str(error).splitlines()[0] if str(error) else ''}); it needs "
+                "in_keys=['observation'] and a get_dist (a ProbabilisticActor); pass obs_dim= if the size is wrong"
+            ) from None
+    if not hasattr(dist, "logits"):
+        raise UserError(
+            f"the actor's distribution ({type(dist).__name__}) has no logits: the methods edit discrete "
+            "policies (a ProbabilisticActor with a Categorical)"
         )
-        copy.module.load_state_dict(self.module.state_dict())
-        copy.metadata = json.loads(json.dumps(self.metadata))
-        return copy
+    return dist.logits
 
 
 def make_agent(env_id: str, obs_dim: int, n_actions: int, hidden: int = 64) -> Agent:
@@ -109,12 +190,6 @@ def make_agent(env_id: str, obs_dim: int, n_actions: int, hidden: int = 64) -> A
     module = ActorValueOperator(trunk, policy, value)
     metadata = {"env_id": env_id, "obs_dim": obs_dim, "n_actions": n_actions, "hidden": hidden}
     return Agent(module, metadata)
-
-
-def fingerprint(config: dict[str, Any]) -> str:
-    """A short stable hash of the settings that decide an artefact's content."""
-    text = json.dumps(config, sort_keys=True, default=str)
-    return hashlib.sha256(text.encode()).hexdigest()[:12]
 
 
 def weights_hash(state_dict: dict[str, torch.Tensor]) -> str:

@@ -1,28 +1,121 @@
-"""One writer per cached artefact, and a cache folder checked before work starts.
+"""Artefacts: what a run reads from disk and writes to it, named by content and written safely.
 
-An agent or a trajectory store in the cache is made by whichever process needs
-it first. :func:`writer_lock` makes that one process at a time: a second one
-waits, then finds the finished artefact and reuses it, instead of training from
-the first one's live checkpoint or overwriting what it saved. The lock is an
-``flock`` on a ``<artefact>.lock`` file (``filelock``); the kernel releases it
-when its holder dies, so a killed run never leaves a lock that blocks the next.
+- Fingerprints: every cached artefact (an agent, a trajectory store, a baseline) is
+  named by a short hash of the settings that decide its content, so a cache is reused
+  only when it matches, and each one's own record is checked against its name.
+- Caches: :func:`get_agent` (given, shipped, cached or trained now),
+  :func:`get_trajectories` (given, cached or collected now) and :func:`random_return`
+  (the zero of retain stability), shared by the pipeline and the audits.
+- Atomic writes: a file is written beside its target and renamed over it, so a crash
+  leaves the old file or the new one, never half of one (agent files: ``agents.atomic_save``).
+- One writer per artefact: an agent or a store in the cache is made by whichever
+  process needs it first. :func:`writer_lock` makes that one process at a time: a
+  second one waits, then finds the finished artefact and reuses it, instead of
+  training from the first one's live checkpoint or overwriting what it saved. The
+  lock is an ``flock`` on a ``<artefact>.lock`` file (``filelock``); the kernel
+  releases it when its holder dies, so a killed run never leaves a lock that blocks the next.
 """
 
 from __future__ import annotations
 
+import csv
+import hashlib
+import json
 import logging
+import os
+import platform
 import shutil
+import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
+from dataclasses import asdict
 from pathlib import Path
+from typing import Any
 
+import torch
 from filelock import FileLock, Timeout
 
+from trl_unlearn import __version__
+from trl_unlearn.agents import Agent, load_agent, make_agent, save_agent
+from trl_unlearn.data import collect_trajectories, load_trajectories
+from trl_unlearn.envs import env_spec, make_env
 from trl_unlearn.errors import UserError
+from trl_unlearn.evaluation import evaluate
+from trl_unlearn.regions import Region
+from trl_unlearn.training import PPOConfig, train_ppo
 
-__all__ = ["check_cache_dir", "remove_stale_temporaries", "writer_lock"]
+__all__ = [
+    "SHIPPED_AGENTS",
+    "agent_filename",
+    "agent_fingerprint",
+    "check_cache_dir",
+    "default_cache_dir",
+    "fingerprint",
+    "get_agent",
+    "get_trajectories",
+    "load_shipped_agent",
+    "pretrain",
+    "random_return",
+    "remove_stale_temporaries",
+    "train_agent",
+    "write_curve",
+    "write_json",
+    "writer_lock",
+]
 
 log = logging.getLogger("trl_unlearn")
+
+SHIPPED_AGENTS = Path(__file__).parent / "pretrained"
+
+
+def default_cache_dir() -> Path:
+    return Path(os.environ.get("TRL_UNLEARN_CACHE", "~/.cache/trl_unlearn")).expanduser()
+
+
+def fingerprint(config: dict[str, Any]) -> str:
+    """A short stable hash of the settings that decide an artefact's content."""
+    text = json.dumps(config, sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:12]
+
+
+# --- atomic writes ----------------------------------------------------------------
+
+
+@contextmanager
+def _replacing(path: Path):
+    """A temporary file beside ``path``, renamed over it on success and removed on failure.
+
+    Its name is unique, so two writers never write into each other's file, and a
+    write that fails (a full disk) leaves neither half a file nor a temporary.
+    """
+    handle, name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(handle)
+    tmp = Path(name)
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def write_json(data: dict, path: Path) -> None:
+    """Write JSON atomically: a temporary file renamed into place."""
+    with _replacing(path) as tmp:
+        tmp.write_text(json.dumps(data, indent=2) + "\n")
+
+
+def write_curve(rows: list[dict], path: Path) -> None:
+    """Write a run's curve (one row per point) as CSV, atomically; nothing for an empty curve."""
+    if not rows:
+        return
+    with _replacing(path) as tmp, tmp.open("w", newline="") as handle:
+        writer = csv.DictWriter(handle, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+
+
+# --- caches and locks -------------------------------------------------------------
 
 
 def _unwritable(folder: Path, error: OSError) -> UserError:
@@ -74,3 +167,237 @@ def remove_stale_temporaries(target: Path) -> None:
             shutil.rmtree(tmp, ignore_errors=True)
         else:
             tmp.unlink(missing_ok=True)
+
+
+# --- agents -------------------------------------------------------------------------
+
+
+def agent_fingerprint(env_id: str, seed: int, ppo: PPOConfig, hidden: int = 64) -> str:
+    settings = asdict(ppo)
+    # Every agent trained before PPOConfig.compile existed is an eager one: leaving
+    # the eager default out of the hash keeps their names, the shipped agents' among them.
+    if not settings["compile"]:
+        del settings["compile"]
+    return fingerprint({"env_id": env_id, "seed": seed, "ppo": settings, "hidden": hidden})
+
+
+def agent_filename(env_id: str, seed: int, ppo: PPOConfig) -> str:
+    return f"{env_id}-seed{seed}-{agent_fingerprint(env_id, seed, ppo)}.pt"
+
+
+def pretrain(
+    env_id: str,
+    ppo: PPOConfig,
+    seed: int,
+    path: Path,
+    *,
+    progress: bool = True,
+    checkpoint_path: Path | None = None,
+    checkpoint_every: int = 50_000,
+) -> Agent:
+    """Train a PPO agent from scratch and save it, with what made it, at ``path``.
+
+    With ``checkpoint_path``, training checkpoints every ``checkpoint_every``
+    frames and resumes from a checkpoint it finds there.
+    """
+    spec = env_spec(env_id)
+    torch.manual_seed(seed)
+    agent = make_agent(env_id, spec.obs_dim, spec.n_actions)
+    env = make_env(env_id, ppo.num_envs)
+    result = train_ppo(
+        agent,
+        env,
+        ppo,
+        seed=seed,
+        progress=progress,
+        checkpoint_path=checkpoint_path,
+        checkpoint_every=checkpoint_every,
+        description=f"pretrain {env_id} seed {seed}",
+    )
+    env.close()
+    agent.metadata.update(
+        seed=seed,
+        ppo=asdict(ppo),
+        fingerprint=agent_fingerprint(env_id, seed, ppo),
+        env_steps=result.env_steps,
+        gradient_steps=result.gradient_steps,
+        wall_time_s=round(result.wall_time_s, 1),
+        library_version=__version__,
+        torch_version=str(torch.__version__),
+        machine=platform.machine(),
+    )
+    save_agent(agent, path)
+    if checkpoint_path is not None:
+        Path(checkpoint_path).unlink(missing_ok=True)
+    return agent
+
+
+def agent_label(metadata: dict, base_seed: int) -> str:
+    """How reports name an agent: its training seed, and its frames if it is a snapshot."""
+    seed = metadata.get("seed", base_seed)
+    frames = metadata.get("snapshot_frames")
+    return f"{seed}@{frames // 1000}k" if frames else str(seed)
+
+
+def _load_cached_agent(path: Path, env_id: str, expected: str) -> Agent:
+    spec = env_spec(env_id)
+    agent = load_agent(path, env_id=env_id, obs_dim=spec.obs_dim, n_actions=spec.n_actions)
+    if agent.metadata.get("fingerprint") != expected:
+        # The name promises settings the file's own record contradicts.
+        raise UserError(
+            f"cached agent {path} was made with other settings (fingerprint "
+            f"{agent.metadata.get('fingerprint')}, expected {expected}); delete it to retrain"
+        )
+    return agent
+
+
+def train_agent(
+    env_id: str,
+    ppo: PPOConfig,
+    seed: int,
+    target: Path,
+    *,
+    progress: bool = True,
+    checkpoint_every: int = 50_000,
+) -> Agent:
+    """The agent at ``target``, trained now unless it is there, one process at a time.
+
+    A process that finds another one training it waits, then reuses the agent
+    that one saved; a checkpoint is only ever resumed by the lock's holder.
+    """
+    with writer_lock(target, "training"):
+        if target.is_file():
+            log.info("reusing %s, trained by another process", target)
+            return _load_cached_agent(target, env_id, agent_fingerprint(env_id, seed, ppo))
+        checkpoint = target.with_suffix(".ckpt")
+        remove_stale_temporaries(target)
+        remove_stale_temporaries(checkpoint)
+        return pretrain(
+            env_id,
+            ppo,
+            seed,
+            target,
+            progress=progress,
+            checkpoint_path=checkpoint,
+            checkpoint_every=checkpoint_every,
+        )
+
+
+def get_agent(
+    env_id: str, ppo: PPOConfig, seed: int, *, cache_dir: Path, path: str | None = None, progress: bool = True
+) -> tuple[Agent, Path]:
+    """The agent for (env, seed, PPO settings): given, shipped, cached, or trained now."""
+    spec = env_spec(env_id)
+    if path:
+        return load_agent(path, env_id=env_id, obs_dim=spec.obs_dim, n_actions=spec.n_actions), Path(path)
+    name = agent_filename(env_id, seed, ppo)
+    expected = agent_fingerprint(env_id, seed, ppo)
+    for candidate in (SHIPPED_AGENTS / name, cache_dir / "agents" / name):
+        if candidate.is_file():
+            return _load_cached_agent(candidate, env_id, expected), candidate
+    target = cache_dir / "agents" / name
+    log.info(
+        "no agent for %s seed %d with these settings: training one (%d frames) into %s",
+        env_id,
+        seed,
+        ppo.total_frames,
+        target,
+    )
+    return train_agent(env_id, ppo, seed, target, progress=progress), target
+
+
+def load_shipped_agent(env_id: str, seed: int | None = None) -> Agent:
+    """One of the agents shipped with the package (``trl_unlearn/pretrained/``), by env and training seed.
+
+    Without ``seed``, the env's only shipped agent. The file names carry a hash of
+    the training settings; this finds the file without it.
+    """
+    pattern = f"{env_id}-seed{seed if seed is not None else '*'}-*.pt"
+    found = sorted(SHIPPED_AGENTS.glob(pattern))
+    shipped = ", ".join(sorted(p.name.rsplit("-", 1)[0] for p in SHIPPED_AGENTS.glob("*.pt")))
+    if len(found) != 1:
+        what = "no shipped agent" if not found else f"{len(found)} shipped agents"
+        raise UserError(
+            f"{what} for {env_id}{f' seed {seed}' if seed is not None else ''}; the package ships {shipped}"
+            + ("; pass seed=" if found else "")
+        )
+    return load_agent(found[0], env_id=env_id)
+
+
+# --- trajectories and baselines ----------------------------------------------------
+
+
+def get_trajectories(
+    agent: Agent, *, episodes: int, seed: int, cache_dir: Path, path: str | None = None, progress: bool = True
+):
+    """The agent's trajectory store: given, cached, or collected now (one process at a time).
+
+    The store is keyed by the agent's weights (``Agent.content_hash``), not by the
+    settings its metadata claims: an edited agent never reuses the store of the one it came from.
+    """
+    expect = {"agent_content_hash": agent.content_hash(), "episodes": episodes, "seed": seed}
+    if path:
+        return load_trajectories(path, env_id=agent.env_id, expect=expect), Path(path)
+    key = fingerprint(expect)
+    target = cache_dir / "trajectories" / f"{agent.env_id}-{key}"
+    if not target.is_dir():
+        with writer_lock(target, "collecting"):
+            if not target.is_dir():
+                remove_stale_temporaries(target)
+                log.info("collecting %d episodes of %s into %s", episodes, agent.env_id, target)
+                collect_trajectories(
+                    agent.policy,
+                    agent.env_id,
+                    target,
+                    episodes=episodes,
+                    seed=seed,
+                    metadata={
+                        "agent_content_hash": expect["agent_content_hash"],
+                        "agent_fingerprint": agent.metadata.get("fingerprint"),
+                    },
+                    progress=progress,
+                )
+    return load_trajectories(target, env_id=agent.env_id, expect=expect), target
+
+
+RANDOM_EPISODES, RANDOM_SEED = 100, 0
+
+
+def random_return(env_id: str, cache_dir: Path) -> float:
+    """The mean return of a uniformly random policy on ``env_id``: the zero of retain stability.
+
+    Measured once per env (100 seeded episodes) and cached in ``cache_dir/baselines``;
+    where the cache cannot be written it is measured again, a second or two.
+    """
+    path = cache_dir / "baselines" / f"{env_id}-random-{RANDOM_EPISODES}ep-seed{RANDOM_SEED}.json"
+    try:
+        return float(json.loads(path.read_text())["return_mean"])
+    except (OSError, ValueError, KeyError, TypeError):
+        pass
+    spec = env_spec(env_id)
+    uniform = make_agent(env_id, spec.obs_dim, spec.n_actions)
+    with torch.no_grad():
+        for parameter in uniform.module.parameters():
+            parameter.zero_()  # zero logits: every action equally likely
+    result = evaluate(
+        uniform.policy,
+        env_id,
+        Region("x[0] > 0"),
+        episodes=RANDOM_EPISODES,
+        seed=RANDOM_SEED,
+        warn_unvisited=False,
+    )
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        write_json(
+            {
+                "env_id": env_id,
+                "episodes": RANDOM_EPISODES,
+                "seed": RANDOM_SEED,
+                "return_mean": result.return_mean,
+            },
+            path,
+        )
+    except OSError as error:
+        log.warning("could not cache the random policy's return in %s (%s)", path, error)
+    return result.return_mean

@@ -35,6 +35,7 @@ import torch
 from tensordict import TensorDict
 
 from trl_unlearn.agents import Agent, load_agent
+from trl_unlearn.artefacts import default_cache_dir, get_trajectories, write_json
 from trl_unlearn.data import load_trajectories, region_mask, stored_steps
 from trl_unlearn.envs import make_env
 from trl_unlearn.errors import UserError
@@ -143,17 +144,13 @@ def _write(run_dir: Path, key: str, result: dict) -> None:
     path = run_dir / "audit.json"
     audits = json.loads(path.read_text()) if path.is_file() else {}
     audits[key] = result
-    tmp = path.with_name(".audit.json.tmp")
-    tmp.write_text(json.dumps(audits, indent=2) + "\n")
-    tmp.replace(path)
+    write_json(audits, path)
 
 
 def _stored_steps(metrics: dict, original: Agent):
     """The store the run unlearned from; for env methods, the base agent's default store."""
     if "data" in metrics:
         return stored_steps(load_trajectories(metrics["data"]["path"]))
-    from trl_unlearn.pipeline import default_cache_dir, get_trajectories
-
     buffer, _ = get_trajectories(
         original, episodes=1000, seed=0, cache_dir=default_cache_dir(), progress=False
     )

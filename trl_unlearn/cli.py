@@ -9,19 +9,12 @@ from pathlib import Path
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
-from trl_unlearn import pipeline
-from trl_unlearn.artefacts import check_cache_dir
+from trl_unlearn import artefacts, pipeline
+from trl_unlearn.config import RunConfig
 from trl_unlearn.errors import UserError
-from trl_unlearn.training import PPOConfig
 from trl_unlearn.validation import check_config
 
 log = logging.getLogger("trl_unlearn")
-
-_PPO_FIELDS = set(PPOConfig.__dataclass_fields__)
-
-
-def ppo_config(cfg: DictConfig) -> PPOConfig:
-    return PPOConfig(**{k: v for k, v in cfg.agent.items() if k in _PPO_FIELDS})
 
 
 def finished_result(output_dir: Path, config_text: str) -> dict | None:
@@ -63,69 +56,57 @@ def dispatch(cfg: DictConfig, output_dir: Path, preset: str | None = None) -> di
             return finished
     forget_result(output_dir)
     check_config(resolved)
+    config: RunConfig = OmegaConf.to_object(cfg)
     # cache_dir=null is the default cache, not a folder named "None".
     cache_dir = (
-        Path(cfg.cache_dir).expanduser() if cfg.cache_dir is not None else pipeline.default_cache_dir()
+        Path(config.cache_dir).expanduser() if config.cache_dir is not None else artefacts.default_cache_dir()
     )
-    check_cache_dir(cache_dir)
-    for key, path in (("agent.path", cfg.agent.path), ("data.path", cfg.data.path)):
+    artefacts.check_cache_dir(cache_dir)
+    for key, path in (("agent.path", config.agent.path), ("data.path", config.data.path)):
         if path is not None and not Path(path).exists():
             raise UserError(f"{key}={path} does not exist; point it at an existing one, or drop it")
-    ppo = ppo_config(cfg)
-    stage = cfg.stage
-    if stage == "pretrain":
-        target = cache_dir / "agents" / pipeline.agent_filename(cfg.env.id, cfg.seed, ppo)
-        agent = pipeline.train_agent(
-            cfg.env.id,
+    ppo = config.ppo()
+    if config.stage == "pretrain":
+        target = cache_dir / "agents" / artefacts.agent_filename(config.env.id, config.seed, ppo)
+        agent = artefacts.train_agent(
+            config.env.id,
             ppo,
-            cfg.seed,
+            config.seed,
             target,
-            progress=cfg.progress,
-            checkpoint_every=cfg.agent.checkpoint_every,
+            progress=config.progress,
+            checkpoint_every=config.agent.checkpoint_every,
         )
         log.info(
             "saved agent %s seed %d (%d frames) to %s",
-            cfg.env.id,
-            cfg.seed,
+            config.env.id,
+            config.seed,
             agent.metadata["env_steps"],
             target,
         )
         print(target)
         return None
-    if stage == "collect":
-        agent, _ = pipeline.get_agent(
-            cfg.env.id, ppo, cfg.base_seed, cache_dir=cache_dir, path=cfg.agent.path, progress=cfg.progress
-        )
-        _, path = pipeline.get_trajectories(
-            agent,
-            episodes=cfg.data.episodes,
-            seed=cfg.data.seed,
+    if config.stage == "collect":
+        agent, _ = artefacts.get_agent(
+            config.env.id,
+            ppo,
+            config.agent_seed,
             cache_dir=cache_dir,
-            path=cfg.data.path,
-            progress=cfg.progress,
+            path=config.agent.path,
+            progress=config.progress,
+        )
+        _, path = artefacts.get_trajectories(
+            agent,
+            episodes=config.data.episodes,
+            seed=config.data.seed,
+            cache_dir=cache_dir,
+            path=config.data.path,
+            progress=config.progress,
         )
         print(path)
         return None
     (output_dir / "config.yaml").write_text(config_text)
-    # Which conf/method/*.yaml made the run: method=paper and method=ours share a name.
-    method = {**resolved["method"], "preset": preset or resolved["method"]["name"]}
-    metrics = pipeline.run(
-        env_id=cfg.env.id,
-        region_expr=cfg.region.expr,
-        region_neighbourhood=cfg.region.get("neighbourhood"),
-        method=method,
-        ppo=ppo,
-        base_seed=cfg.base_seed,
-        seed=cfg.seed,
-        output_dir=output_dir,
-        eval_config=pipeline.EvalConfig(**resolved["eval"]),
-        data=resolved["data"],
-        agent_path=cfg.agent.path,
-        cache_dir=cache_dir,
-        progress=cfg.progress,
-        logger=resolved["logger"],
-        render=cfg.render,
-    )
+    # Which conf/method/*.yaml made the run: method=paper and method=paper_tuned share a name.
+    metrics = pipeline.run(config, output_dir, preset=preset)
     print(summary(metrics, output_dir))
     return metrics
 

@@ -21,7 +21,6 @@ import shutil
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
 
 import torch
 from tensordict import MemoryMappedTensor, TensorDict, TensorDictBase
@@ -36,6 +35,7 @@ from trl_unlearn.regions import Region
 from trl_unlearn.rollouts import collect_episodes
 
 __all__ = [
+    "SPLIT_RULES",
     "ForgetRetainSplit",
     "check_store",
     "collect_trajectories",
@@ -255,7 +255,8 @@ def region_mask(steps: TensorDictBase, region: Region) -> torch.Tensor:
     )
 
 
-SplitRule = Literal["ours", "no_filter", "random"]
+# The forget sets of the paper's loop (trl_unlearn.methods.paper), named as the paper names its methods.
+SPLIT_RULES = ("ours", "no_filter", "random")
 
 
 @dataclass
@@ -292,7 +293,7 @@ def split_forget_retain(
     episode: torch.Tensor,
     in_region: torch.Tensor,
     *,
-    rule: SplitRule = "ours",
+    rule: str = "ours",
     min_region_fraction: float = 0.0,
     min_retain_steps: int = 1,
     seed: int = 0,
@@ -315,8 +316,8 @@ def split_forget_retain(
             trajectories instead, and ``retain_source`` says so.
         seed: the draw of ``"random"``.
     """
-    if rule not in ("ours", "no_filter", "random"):
-        raise UserError(f"unknown split rule {rule!r}; use ours, no_filter or random")
+    if rule not in SPLIT_RULES:
+        raise UserError(f"unknown split rule {rule!r}; use {', '.join(SPLIT_RULES)}")
     n_traj = int(episode.max()) + 1
     length = torch.bincount(episode, minlength=n_traj)
     in_count = torch.bincount(episode, weights=in_region.double(), minlength=n_traj)

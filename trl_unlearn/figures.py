@@ -13,16 +13,18 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
+from trl_unlearn.methods import colour, order, run_name
+
 __all__ = ["read_curve", "report_figures"]
 
-COLORS = {
-    "ours": "tab:blue",
-    "no_filter": "tab:orange",
-    "random": "tab:red",
-    "finetune": "tab:purple",
-    "retrain": "tab:green",
-    "original": "tab:gray",
-}
+ORIGINAL_COLOUR = "tab:gray"
+# A method's colour is its registry entry's; its second and later presets or variants
+# differ from its first by line style, marker and hatch.
+_LINESTYLES = ("-", "--", ":", "-.")
+_MARKERS = ("o", "D", "^", "s", "P", "v")
+_HATCHES = ("", "//", "..", "xx")
+# A level drawn across a plot of curves is dashed, whatever its group's line style.
+_LEVELS = ("--", ":", "-.", (0, (1, 4)))
 
 
 def read_curve(run_dir: str | Path) -> list[dict]:
@@ -36,145 +38,168 @@ def read_curve(run_dir: str | Path) -> list[dict]:
         ]
 
 
-def _by_method(metrics: list[dict], env: str) -> dict[str, list[dict]]:
+def _groups(metrics: list[dict], env: str) -> dict[str, list[dict]]:
+    """The runs of ``env`` by the report's groups (a table row each, ``_group``), in table order."""
     groups: dict[str, list[dict]] = defaultdict(list)
     for m in metrics:
         if m["env"] == env:
-            groups[m["method"]].append(m)
-    return groups
+            name = m.get("_group") or run_name(m["method"], m.get("method_config", {}).get("preset"))
+            groups[name].append(m)
+    return dict(sorted(groups.items(), key=lambda item: (order(item[1][0]["method"]), item[0])))
 
 
-def figure_unlearning_curves(metrics: list[dict], env: str, path: Path) -> bool:
-    """Figure 1: FRF over unlearning steps, a line per method and a band across seeds."""
-    groups = {k: v for k, v in _by_method(metrics, env).items() if k in ("ours", "no_filter", "random")}
-    if not groups:
-        return False
-    fig, ax = plt.subplots(figsize=(6, 3.5))
-    for method, runs in groups.items():
-        curves = [read_curve(m["_path"]) for m in runs]
-        curves = [c for c in curves if c]
-        if not curves:
-            continue
+def _styles(groups: dict[str, list[dict]]) -> dict[str, dict]:
+    seen: dict[str, int] = defaultdict(int)
+    styles = {}
+    for name, runs in groups.items():
+        method = runs[0]["method"]
+        k = seen[method]
+        seen[method] += 1
+        styles[name] = {
+            "color": colour(method),
+            "linestyle": _LINESTYLES[k % len(_LINESTYLES)],
+            "marker": _MARKERS[k % len(_MARKERS)],
+            "hatch": _HATCHES[k % len(_HATCHES)],
+            "level": _LEVELS[k % len(_LEVELS)],
+        }
+    return styles
+
+
+def _curves(runs: list[dict], x_key: str) -> list[list[dict]]:
+    return [c for c in (read_curve(m["_path"]) for m in runs) if c and x_key in c[0]]
+
+
+def _originals(groups: dict[str, list[dict]]) -> list[dict]:
+    """The agents before unlearning, once per (base agent, eval seed)."""
+    return list({(m["agent"]["fingerprint"], m["seed"]): m for v in groups.values() for m in v}.values())
+
+
+def _save(fig, path: Path) -> None:
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def figure_unlearning_curves(metrics: list[dict], env: str, path: Path) -> list[str]:
+    """Figure 1: FRF over unlearning steps, a line per stored-data group and a band across seeds."""
+    groups = _groups(metrics, env)
+    styles = _styles(groups)
+    drawn = {name: curves for name, runs in groups.items() if (curves := _curves(runs, "step"))}
+    if not drawn:
+        return []
+    fig, ax = plt.subplots(figsize=(6.5, 3.8))
+    for name, curves in drawn.items():
         length = min(len(c) for c in curves)
-        steps = np.array([c[i]["step"] for i in range(length) for c in curves[:1]])
+        steps = np.array([curves[0][i]["step"] for i in range(length)])
         frf = np.array([[c[i]["frf"] for i in range(length)] for c in curves])
-        mean = frf.mean(0)
-        ax.plot(steps, mean, label=f"{method} (n={len(curves)})", color=COLORS.get(method))
-        ax.fill_between(steps, frf.min(0), frf.max(0), alpha=0.2, color=COLORS.get(method))
+        style = styles[name]
+        ax.plot(
+            steps, frf.mean(0), label=f"{name} (n={len(curves)})", color=style["color"], ls=style["linestyle"]
+        )
+        ax.fill_between(steps, frf.min(0), frf.max(0), alpha=0.15, color=style["color"])
     ax.set_xlabel("unlearning step")
     ax.set_ylabel("forget-region fraction")
     ax.set_title(f"{env}: FRF during unlearning (band: min-max over seeds)")
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return True
+    ax.legend(fontsize=8)
+    _save(fig, path)
+    return list(drawn)
 
 
-def figure_retraining(metrics: list[dict], env: str, path: Path) -> bool:
-    """Figure 2: retraining's FRF and return over its frames, with ours marked."""
-    groups = _by_method(metrics, env)
-    if "retrain" not in groups:
-        return False
-    fig, (top, bottom) = plt.subplots(2, 1, figsize=(6, 5), sharex=True)
-    for m in groups["retrain"]:
-        curve = read_curve(m["_path"])
-        if curve:
+def figure_retraining(metrics: list[dict], env: str, path: Path) -> list[str]:
+    """Figure 2: the env-stepping groups' FRF and return over their frames, the stored-data groups' end marked."""
+    groups = _groups(metrics, env)
+    styles = _styles(groups)
+    stepping = {name: curves for name, runs in groups.items() if (curves := _curves(runs, "frames"))}
+    if not stepping:
+        return []
+    fig, (top, bottom) = plt.subplots(2, 1, figsize=(6.5, 5.5), sharex=True)
+    for name, curves in stepping.items():
+        style = styles[name]
+        for i, curve in enumerate(curves):
             frames = [row["frames"] for row in curve]
-            top.plot(frames, [row["frf"] for row in curve], color=COLORS["retrain"], alpha=0.7)
-            bottom.plot(frames, [row["return_mean"] for row in curve], color=COLORS["retrain"], alpha=0.7)
-    if "ours" in groups:
-        top.axhline(
-            np.mean([m["after"]["frf"] for m in groups["ours"]]),
-            color=COLORS["ours"],
-            ls="--",
-            label="ours after 500 steps",
-        )
-        bottom.axhline(
-            np.mean([m["after"]["return_mean"] for m in groups["ours"]]),
-            color=COLORS["ours"],
-            ls="--",
-            label="ours",
-        )
-        top.legend()
+            line = {"color": style["color"], "ls": style["linestyle"], "alpha": 0.7}
+            top.plot(frames, [row["frf"] for row in curve], label=name if i == 0 else None, **line)
+            bottom.plot(frames, [row["return_mean"] for row in curve], **line)
+    stored = [name for name in groups if name not in stepping]
+    for name in stored:
+        runs, style = groups[name], styles[name]
+        line = {"color": style["color"], "ls": style["level"], "lw": 1}
+        top.axhline(np.mean([m["after"]["frf"] for m in runs]), label=f"{name}, after", **line)
+        bottom.axhline(np.mean([m["after"]["return_mean"] for m in runs]), **line)
+    top.legend(fontsize=7)
     top.set_ylabel("FRF")
     bottom.set_ylabel("return (shaping off)")
     bottom.set_xlabel("environment frames")
-    top.set_title(f"{env}: full retraining on the shaped reward")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return True
+    top.set_title(f"{env}: env-budget methods on the shaped reward")
+    _save(fig, path)
+    return [*stepping, *stored]
 
 
-def figure_frf_vs_return(metrics: list[dict], env: str, path: Path) -> bool:
-    """Figure 3: per-seed FRF against return, one marker per method."""
-    groups = _by_method(metrics, env)
-    markers = {"ours": "o", "no_filter": "D", "random": "^", "finetune": "P", "retrain": "s"}
-    fig, ax = plt.subplots(figsize=(5.5, 4))
-    originals = {(m["agent"]["fingerprint"], m["seed"]): m for v in groups.values() for m in v}
+def figure_frf_vs_return(metrics: list[dict], env: str, path: Path) -> list[str]:
+    """Figure 3: per-seed FRF against return, one colour per method and one marker per group."""
+    groups = _groups(metrics, env)
+    if not groups:
+        return []
+    styles = _styles(groups)
+    fig, ax = plt.subplots(figsize=(6, 4.2))
+    originals = _originals(groups)
     ax.scatter(
-        [m["before"]["frf"] for m in originals.values()],
-        [m["before"]["return_mean"] for m in originals.values()],
+        [m["before"]["frf"] for m in originals],
+        [m["before"]["return_mean"] for m in originals],
         marker="x",
-        color=COLORS["original"],
+        color=ORIGINAL_COLOUR,
         label="original",
     )
-    for method, runs in groups.items():
+    for name, runs in groups.items():
         ax.scatter(
             [m["after"]["frf"] for m in runs],
             [m["after"]["return_mean"] for m in runs],
-            marker=markers.get(method, "o"),
-            color=COLORS.get(method),
-            label=method,
+            marker=styles[name]["marker"],
+            color=styles[name]["color"],
+            label=name,
             alpha=0.8,
         )
     ax.set_xlabel("forget-region fraction (lower is better)")
     ax.set_ylabel("return")
     ax.set_title(f"{env}: per seed (ideal: upper left)")
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return True
+    ax.legend(fontsize=7)
+    _save(fig, path)
+    return list(groups)
 
 
-def figure_summary_bars(metrics: list[dict], env: str, path: Path) -> bool:
-    """Figure 4: FRF, return and mean of observation 0 (cart position) per method."""
-    groups = _by_method(metrics, env)
+def figure_summary_bars(metrics: list[dict], env: str, path: Path) -> list[str]:
+    """Figure 4: FRF, return and mean of observation 0 (cart position) per group."""
+    groups = _groups(metrics, env)
     if not groups:
-        return False
-    originals = list({(m["agent"]["fingerprint"], m["seed"]): m for v in groups.values() for m in v}.values())
-    names = ["original", *[k for k in COLORS if k in groups]]
-    data = {
-        "original": [
-            (m["before"]["frf"], m["before"]["return_mean"], m["before"]["obs_mean"][0]) for m in originals
-        ]
-    }
-    for k in names[1:]:
-        data[k] = [
-            (m["after"]["frf"], m["after"]["return_mean"], m["after"]["obs_mean"][0]) for m in groups[k]
-        ]
-    fig, axes = plt.subplots(3, 1, figsize=(6, 6.5), sharex=True)
-    for i, (ax, label) in enumerate(zip(axes, ["FRF", "return", "mean obs[0] (cart pos.)"], strict=True)):
-        values = [np.array([row[i] for row in data[k]]) for k in names]
+        return []
+    styles = _styles(groups)
+    rows = {"original": [(m["before"], ORIGINAL_COLOUR, "") for m in _originals(groups)]}
+    for name, runs in groups.items():
+        rows[name] = [(m["after"], styles[name]["color"], styles[name]["hatch"]) for m in runs]
+    names = list(rows)
+    fig, axes = plt.subplots(3, 1, figsize=(max(6, 0.9 * len(names)), 7), sharex=True)
+    measures = (("FRF", lambda r: r["frf"]), ("return", lambda r: r["return_mean"]))
+    measures += (("mean obs[0] (cart pos.)", lambda r: r["obs_mean"][0]),)
+    for ax, (ylabel, value) in zip(axes, measures, strict=True):
+        values = [np.array([value(result) for result, _, _ in rows[name]]) for name in names]
         ax.bar(
             names,
             [v.mean() for v in values],
             yerr=[v.std() for v in values],
-            color=[COLORS.get(k, "tab:gray") for k in names],
+            color=[rows[name][0][1] for name in names],
+            hatch=[rows[name][0][2] for name in names],
             capsize=3,
         )
-        ax.set_ylabel(label)
+        ax.set_ylabel(ylabel)
+    axes[-1].tick_params(axis="x", labelrotation=30)
     axes[0].set_title(f"{env}: summary (mean ± std over seeds)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return True
+    _save(fig, path)
+    return list(groups)
 
 
-def report_figures(metrics: list[dict], out_dir: Path) -> list[str]:
-    made = []
+def report_figures(metrics: list[dict], out_dir: Path) -> dict[str, list[str]]:
+    """Write the report's figures; each file name with the groups (table rows) it draws."""
+    made = {}
     for env in sorted({m["env"] for m in metrics}):
         short = env.split("-")[0].lower()
         for number, make in (
@@ -184,14 +209,18 @@ def report_figures(metrics: list[dict], out_dir: Path) -> list[str]:
             (4, figure_summary_bars),
         ):
             name = f"figure{number}_{short}.png"
-            if make(metrics, env, out_dir / name):
-                made.append(name)
+            drawn = make(metrics, env, out_dir / name)
+            if drawn:
+                made[name] = drawn
     return made
 
 
-def run_figures(output_dir: Path, curve: list[dict], before, after, region, env_id: str) -> list[str]:
+def run_figures(
+    output_dir: Path, curve: list[dict], before, after, region, env_id: str, method: str = ""
+) -> list[str]:
     """A run's own pictures: ``curve.png`` (FRF and return over the run) and
-    ``occupancy.png`` (where the agent spends its time before and after, region shaded).
+    ``occupancy.png`` (where the agent spends its time before and after, region shaded),
+    in the colour of ``method`` (its registry name).
 
     ``before`` and ``after`` are :class:`~trl_unlearn.evaluation.EvalResult` with
     their observations.
@@ -203,7 +232,7 @@ def run_figures(output_dir: Path, curve: list[dict], before, after, region, env_
         x_key = "step" if "step" in curve[0] else "frames"
         fig, (top, bottom) = plt.subplots(2, 1, figsize=(6, 4.5), sharex=True)
         xs = [row[x_key] for row in curve]
-        top.plot(xs, [row["frf"] for row in curve], marker=".", color=COLORS["ours"])
+        top.plot(xs, [row["frf"] for row in curve], marker=".", color=colour(method))
         top.set_ylabel("FRF")
         bottom.plot(xs, [row["return_mean"] for row in curve], marker=".", color="tab:gray")
         bottom.set_ylabel("return")

@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from trl_unlearn.errors import UserError
+from trl_unlearn.methods import label, order, run_name
 from trl_unlearn.paper import PAPER_TABLES
 from trl_unlearn.stats import retain_stability
 
@@ -40,7 +41,6 @@ BOOKKEEPING_PREFIXES = (
     "method.eval_every_frames",
     "method.checkpoint_every",
 )
-METHOD_ORDER = ["original", "ours", "no_filter", "random", "finetune", "retrain"]
 
 
 @dataclass
@@ -135,22 +135,32 @@ def _row_values(runs: list[dict], column: str, when: str = "after") -> list[floa
 COLUMNS = [("return", 1), ("frf", 3), ("retain_stability", 2), ("cart_position", 3)]
 
 
+def preset_of(run: Run) -> str:
+    """The ``conf/method`` preset that made a run: recorded in metrics.json, or its ``method=`` override."""
+    method = run.metrics["method"]
+    chosen = [o.split("=", 1)[1] for o in run.overrides if o.startswith("method=")]
+    return run.metrics.get("method_config", {}).get("preset", chosen[0] if chosen else method)
+
+
 def group_runs(runs: list[Run]) -> dict[tuple[str, str, str], list[dict]]:
+    """Runs by (env, registry name, row name): one group per preset and variant, seeds averaged."""
     groups: dict[tuple[str, str, str], list[dict]] = defaultdict(list)
     for run in runs:
         if run.metrics is not None:
             method = run.metrics["method"]
-            chosen = [o.split("=", 1)[1] for o in run.overrides if o.startswith("method=")]
-            preset = run.metrics.get("method_config", {}).get("preset", chosen[0] if chosen else method)
-            label = ", ".join(v for v in (preset if preset != method else "", run.variant) if v)
-            groups[(run.metrics["env"], method, label)].append(run.metrics)
+            name = run_name(method, preset_of(run)) + (f", {run.variant}" if run.variant else "")
+            groups[(run.metrics["env"], method, name)].append(run.metrics)
     return groups
 
 
 def _order(key: tuple[str, str, str]) -> tuple:
-    env, method, variant = key
-    rank = METHOD_ORDER.index(method) if method in METHOD_ORDER else len(METHOD_ORDER)
-    return env, rank, variant
+    env, method, name = key
+    return env, order(method), name
+
+
+def _name(key: tuple[str, str, str]) -> str:
+    """A group's row name: the one :func:`group_runs` gave it, or its method's label."""
+    return key[2] or label(key[1])
 
 
 def table(env: str, groups: dict, *, paper: bool = True) -> list[str]:
@@ -176,11 +186,10 @@ def table(env: str, groups: dict, *, paper: bool = True) -> list[str]:
         seen = {}
         for m in originals:
             seen[(m["agent"]["fingerprint"], m["seed"])] = m
-        rows.append(("original", "", list(seen.values()), "before"))
+        rows.append(("original", "original", list(seen.values()), "before"))
     for key in sorted(env_groups, key=_order):
-        rows.append((key[1], key[2], env_groups[key], "after"))
-    for method, variant, runs, when in rows:
-        name = method + (f" ({variant})" if variant else "")
+        rows.append((key[1], _name(key), env_groups[key], "after"))
+    for method, name, runs, when in rows:
         if when == "before":
             steps = "n/a"
         else:
@@ -226,13 +235,12 @@ def by_agent_table(env: str, groups: dict) -> list[str]:
         by_agent: dict[str, list[dict]] = defaultdict(list)
         for m in groups[key]:
             by_agent[agent_label(m)].append(m)
-        for label, runs in sorted(by_agent.items(), key=lambda item: _start_frf(item[1])):
+        for agent, runs in sorted(by_agent.items(), key=lambda item: _start_frf(item[1])):
             start = _start_frf(runs)
             collapses = sum(collapsed(m) for m in runs)
             success = sum(reached_target(m) for m in runs)
-            name = key[1] + (f" ({key[2]})" if key[2] else "")
             lines.append(
-                f"| {name} | {label} | {start:.3f} | {len(runs)} | "
+                f"| {_name(key)} | {agent} | {start:.3f} | {len(runs)} | "
                 f"{_fmt(*_mean_std([m['after']['frf'] for m in runs]), 3)} | "
                 f"{_fmt(*_mean_std([m['after']['return_mean'] for m in runs]), 1)} | "
                 f"{_fmt(*_mean_std([m['after']['modes']['deterministic']['return_mean'] for m in runs]), 1)} | "
@@ -271,10 +279,9 @@ def occupancy_table(env: str, groups: dict) -> list[str]:
             runs = [m for m in groups[key] if low <= m["before"]["frf"] < high]
             if not runs:
                 continue
-            method = key[1] + (f" ({key[2]})" if key[2] else "")
             success = sum(reached_target(m) for m in runs)
             lines.append(
-                f"| {method} | {name} | {len({agent_label(m) for m in runs})} | {len(runs)} | "
+                f"| {_name(key)} | {name} | {len({agent_label(m) for m in runs})} | {len(runs)} | "
                 f"{_fmt(*_mean_std([m['after']['frf'] for m in runs]), 3)} | "
                 f"{_fmt(*_mean_std([m['after']['return_mean'] for m in runs]), 1)} | "
                 f"{sum(collapsed(m) for m in runs)}/{len(runs)} | {success}/{len(runs)} | "
@@ -317,7 +324,7 @@ def audit_rows(runs: list[Run]) -> list[str]:
             continue
         found = True
         audit = json.loads(path.read_text())
-        cells = [run.path.name, run.metrics["method"]]
+        cells = [run.path.name, run_name(run.metrics["method"], preset_of(run))]
         if "membership" in audit:
             u, o = audit["membership"]["unlearned"], audit["membership"]["original"]
             cells.append(f"{u['auc']:.3f} [{u['ci95'][0]:.3f}, {u['ci95'][1]:.3f}] ({o['auc']:.3f})")
@@ -352,9 +359,8 @@ def ci_rows(groups: dict, env: str) -> list[str]:
         ret = [m["after"]["return_mean"] for m in groups[key]]
         lo, hi = bootstrap_ci(frf)
         rlo, rhi = bootstrap_ci(ret)
-        name = key[1] + (f" ({key[2]})" if key[2] else "")
         lines.append(
-            f"| {name} | {len(frf)} | {statistics.fmean(frf):.3f} [{lo:.3f}, {hi:.3f}] | {iqm(frf):.3f} | "
+            f"| {_name(key)} | {len(frf)} | {statistics.fmean(frf):.3f} [{lo:.3f}, {hi:.3f}] | {iqm(frf):.3f} | "
             f"{statistics.fmean(ret):.1f} [{rlo:.1f}, {rhi:.1f}] |"
         )
     return lines
@@ -367,7 +373,7 @@ def improvement_rows(groups: dict, env: str) -> list[str]:
     keys = sorted((k for k in groups if k[0] == env), key=_order)
     if len(keys) < 2:
         return []
-    names = [k[1] + (f" ({k[2]})" if k[2] else "") for k in keys]
+    names = [_name(k) for k in keys]
     lines = ["| P(row's FRF < column's) | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
     for key, name in zip(keys, names, strict=True):
         x = [m["after"]["frf"] for m in groups[key]]
@@ -401,7 +407,7 @@ def per_seed_rows(runs: list[Run]) -> list[str]:
             )
             continue
         lines.append(
-            f"| {run.path.name} | {m['env']} | {m['method']} | {m['seed']} | {m['base_seed']} | "
+            f"| {run.path.name} | {m['env']} | {run_name(m['method'], preset_of(run))} | {m['seed']} | {m['base_seed']} | "
             f"{m['before']['frf']:.3f} → {m['after']['frf']:.3f} | "
             f"{m['before']['return_mean']:.1f} → {m['after']['return_mean']:.1f} | "
             f"{m['retain_stability']:.3f} | {m['gradient_steps']:,} | {m['env_steps']:,} | {m['wall_time_s']:.0f} |"
@@ -502,7 +508,11 @@ def build_report(root: str | Path, out_dir: str | Path | None = None, *, figures
     if figures and finished:
         from trl_unlearn import figures as figs
 
-        made = figs.report_figures([r.metrics | {"_path": str(r.path)} for r in finished], out_dir)
+        # A figure draws the report's groups: one line, marker or bar per table row.
+        row_of = {id(m): key[2] for key, members in groups.items() for m in members}
+        made = figs.report_figures(
+            [r.metrics | {"_path": str(r.path), "_group": row_of[id(r.metrics)]} for r in finished], out_dir
+        )
         if made:
             lines += ["## Figures", ""] + [f"![{name}]({name})" for name in made] + [""]
     text = "\n".join(lines)

@@ -58,7 +58,7 @@ def retain_stability(before: float, after: float, random: float) -> float:
     """How much of the agent's skill survives: ``(after - random) / (before - random)``.
 
     Returns are measured from a uniformly random policy's return on the same env
-    (:func:`trl_unlearn.pipeline.random_return`), so 1 is the skill kept, 0 chance
+    (:func:`trl_unlearn.artefacts.random_return`), so 1 is the skill kept, 0 chance
     level, and a worse agent reads lower on every env, whether its returns are
     positive (CartPole) or negative (Acrobot, MountainCar). NaN when the agent
     before was no better than chance: it had no skill to keep.

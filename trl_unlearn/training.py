@@ -29,6 +29,7 @@ from trl_unlearn.agents import Agent, atomic_save
 from trl_unlearn.collection import make_collector
 from trl_unlearn.errors import UserError
 from trl_unlearn.progress import progress_bar
+from trl_unlearn.validation import BOOL, DISCOUNT, NONNEGATIVE, POSITIVE, POSITIVE_INT, UNIT, setting
 
 __all__ = ["PPOConfig", "TrainingResult", "train_ppo"]
 
@@ -37,26 +38,37 @@ log = logging.getLogger("trl_unlearn")
 
 @dataclass
 class PPOConfig:
-    """The paper's PPO hyper-parameters (its Experimental Setup section)."""
+    """The paper's PPO hyper-parameters (its Experimental Setup section); ``conf/agent/ppo.yaml``."""
 
-    total_frames: int = 500_000
-    frames_per_batch: int = 2048
-    num_envs: int = 8
-    epochs: int = 10
-    minibatch_size: int = 64
-    lr: float = 3e-4
-    gamma: float = 0.99
-    gae_lambda: float = 0.95
-    clip_epsilon: float = 0.2
-    entropy_coeff: float = 0.01
-    critic_coeff: float = 0.5
-    max_grad_norm: float = 0.5
-    normalize_advantage: bool = True
-    # torch.compile the minibatch loss, ClipPPOLoss's forward with its backward: the
-    # update runs ~1.8x faster after a one-off compilation (benchmarks/RESULTS.md).
-    # Compiled kernels round differently from eager ones, so a compiled run trains
-    # a different agent from the same seed; agent_fingerprint says so.
-    compile: bool = False
+    total_frames: int = setting(500_000, POSITIVE_INT)
+    """environment frames in all"""
+    frames_per_batch: int = setting(2048, POSITIVE_INT)
+    """frames collected per update, a multiple of num_envs"""
+    num_envs: int = setting(8, POSITIVE_INT)
+    """sub-environments stepped together"""
+    epochs: int = setting(10, POSITIVE_INT)
+    """passes over each batch"""
+    minibatch_size: int = setting(64, POSITIVE_INT)
+    """frames per gradient step"""
+    lr: float = setting(3e-4, POSITIVE)
+    """Adam's learning rate"""
+    gamma: float = setting(0.99, DISCOUNT)
+    """discount"""
+    gae_lambda: float = setting(0.95, UNIT)
+    """GAE's lambda"""
+    clip_epsilon: float = setting(0.2, POSITIVE)
+    """the surrogate's clip"""
+    entropy_coeff: float = setting(0.01, NONNEGATIVE)
+    """weight of the entropy bonus"""
+    critic_coeff: float = setting(0.5, NONNEGATIVE)
+    """weight of the value loss"""
+    max_grad_norm: float = setting(0.5, POSITIVE)
+    """gradient clipping norm"""
+    normalize_advantage: bool = setting(True, BOOL)
+    """standardise advantages per minibatch"""
+    compile: bool = setting(False, BOOL)
+    """torch.compile the minibatch loss: ~1.8x faster updates (benchmarks/RESULTS.md), needs a C++ compiler;
+    compiled kernels round differently, so it trains another agent from the same seed (agent_fingerprint says so)"""
 
 
 @dataclass

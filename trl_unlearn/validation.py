@@ -1,19 +1,29 @@
-"""Checks of a resolved config before anything runs: a wrong value is one clear line.
+"""Checks of a config before anything runs: a wrong value is one clear line.
 
-Hydra already refuses unknown keys and unknown group options; this catches values of
-the wrong type or range (``method.steps=abc``, ``eval.episodes=-3``) before they
-reach TorchRL, where they would surface as a traceback far from their cause.
+The config dataclasses (:mod:`trl_unlearn.config` and each method's own) are the
+schema: Hydra checks types against them while it composes (``method.steps=abc``),
+and each field's :func:`setting` carries the range this module checks
+(``eval.episodes=-3``), so a bad value stops before it reaches TorchRL, where it
+would surface as a traceback far from its cause. Hydra's own composition errors are
+reformatted into the same one line by :func:`composition_error`.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import importlib.util
 import math
+import re
+import types
+import typing
+from collections.abc import Callable, Iterator
 from typing import Any
 
 from trl_unlearn.errors import UserError
 
-__all__ = ["check_config"]
+__all__ = ["Check", "check_config", "composition_error", "schema", "setting"]
+
+Check = tuple[str, Callable[[Any], bool]]
 
 
 def _int(v: Any) -> bool:
@@ -25,93 +35,66 @@ def _number(v: Any) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
 
 
-POSITIVE_INT = ("a positive integer", lambda v: _int(v) and v > 0)
-NONNEGATIVE_INT = ("a non-negative integer", lambda v: _int(v) and v >= 0)
-POSITIVE = ("a positive finite number", lambda v: _number(v) and v > 0)
-NONNEGATIVE = ("a non-negative finite number", lambda v: _number(v) and v >= 0)
-NUMBER = ("a finite number", _number)
-FRACTION = ("a number in [0, 1)", lambda v: _number(v) and 0 <= v < 1)
-DISCOUNT = ("a number in (0, 1)", lambda v: _number(v) and 0 < v < 1)
-INT = ("an integer", _int)
-BOOL = ("true or false", lambda v: isinstance(v, bool))
+POSITIVE_INT: Check = ("a positive integer", lambda v: _int(v) and v > 0)
+NONNEGATIVE_INT: Check = ("a non-negative integer", lambda v: _int(v) and v >= 0)
+POSITIVE: Check = ("a positive finite number", lambda v: _number(v) and v > 0)
+NONNEGATIVE: Check = ("a non-negative finite number", lambda v: _number(v) and v >= 0)
+NUMBER: Check = ("a finite number", _number)
+FRACTION: Check = ("a number in [0, 1)", lambda v: _number(v) and 0 <= v < 1)
+UNIT: Check = ("a number in [0, 1]", lambda v: _number(v) and 0 <= v <= 1)
+SHARE: Check = ("a number in (0, 1]", lambda v: _number(v) and 0 < v <= 1)
+DISCOUNT: Check = ("a number in (0, 1)", lambda v: _number(v) and 0 < v < 1)
+BOOL: Check = ("true or false", lambda v: isinstance(v, bool))
 # Env seeds must be non-negative (numpy); each seed below 2**31 keeps the sums the
 # pipeline seeds with (eval.seed + seed, seed + frames) in range as well.
-SEED = ("an integer from 0 to 2147483647", lambda v: _int(v) and 0 <= v < 2**31)
-PATH = ("a path or null", lambda v: isinstance(v, str) and v.strip() != "")
+SEED: Check = ("an integer from 0 to 2147483647", lambda v: _int(v) and 0 <= v < 2**31)
+PATH: Check = ("a path or null", lambda v: isinstance(v, str) and v.strip() != "")
 # The package each TorchRL logger backend imports.
 LOGGER_PACKAGES = {"csv": None, "tensorboard": "tensorboard", "wandb": "wandb", "mlflow": "mlflow"}
+LOGGER: Check = (f"null or one of {', '.join(LOGGER_PACKAGES)}", lambda v: v in LOGGER_PACKAGES)
 
 
-def one_of(*choices: str) -> tuple[str, Any]:
+def one_of(*choices: str) -> Check:
     return f"one of {', '.join(choices)}", lambda v: v in choices
 
 
-SCHEMA: dict[str, tuple[str, Any]] = {
-    "seed": SEED,
-    "base_seed": SEED,
-    "cache_dir": PATH,
-    "stage": one_of("pretrain", "collect", "unlearn"),
-    "progress": BOOL,
-    "render": BOOL,
-    "method.steps": NONNEGATIVE_INT,
-    "method.lr": POSITIVE,
-    "method.alpha": NONNEGATIVE,
-    "method.beta": NONNEGATIVE,
-    "method.policy_loss": one_of("nll", "ppo"),
-    "method.split": one_of("ours", "no_filter", "random"),
-    "method.forget_batch_size": POSITIVE_INT,
-    "method.retain_batch_size": POSITIVE_INT,
-    "method.batch_size": POSITIVE_INT,
-    "method.kl_budget": POSITIVE,
-    "method.rounds": POSITIVE_INT,
-    "method.support_quantile": ("a number in [0, 0.5)", lambda v: _number(v) and 0 <= v < 0.5),
-    "method.evaluation_steps": NONNEGATIVE_INT,
-    "method.cost_gamma": DISCOUNT,
-    "method.critic_steps": NONNEGATIVE_INT,
-    "method.critics": POSITIVE_INT,
-    "method.critic_lr": POSITIVE,
-    "method.critic_hidden": POSITIVE_INT,
-    "method.confidence": NONNEGATIVE,
-    "method.max_region_share": ("a number in (0, 1]", lambda v: isinstance(v, (int, float)) and 0 < v <= 1),
-    "method.return_tolerance": NONNEGATIVE,
-    "method.min_evidence": NONNEGATIVE,
-    "method.max_kl": NONNEGATIVE,
-    "method.env_steps": POSITIVE_INT,
-    "method.eval_every_frames": POSITIVE_INT,
-    "method.shaping": one_of("replace", "add"),
-    "method.penalty": NUMBER,
-    "method.checkpoint_every": POSITIVE_INT,
-    "agent.total_frames": POSITIVE_INT,
-    "agent.frames_per_batch": POSITIVE_INT,
-    "agent.compile": BOOL,
-    "agent.num_envs": POSITIVE_INT,
-    "agent.epochs": POSITIVE_INT,
-    "agent.minibatch_size": POSITIVE_INT,
-    "agent.lr": POSITIVE,
-    "agent.gamma": DISCOUNT,
-    "agent.gae_lambda": ("a number in [0, 1]", lambda v: _number(v) and 0 <= v <= 1),
-    "agent.clip_epsilon": POSITIVE,
-    "agent.entropy_coeff": NONNEGATIVE,
-    "agent.critic_coeff": NONNEGATIVE,
-    "agent.max_grad_norm": POSITIVE,
-    "agent.normalize_advantage": BOOL,
-    "agent.checkpoint_every": POSITIVE_INT,
-    "agent.path": PATH,
-    "data.episodes": POSITIVE_INT,
-    "data.seed": SEED,
-    "data.path": PATH,
-    "data.min_region_fraction": FRACTION,
-    "eval.episodes": ("an integer of at least 2", lambda v: _int(v) and v >= 2),
-    "eval.curve_episodes": POSITIVE_INT,
-    "eval.every": POSITIVE_INT,
-    "eval.mode": one_of("sampled", "deterministic"),
-    "eval.seed": SEED,
-    "logger.backend": (f"null or one of {', '.join(LOGGER_PACKAGES)}", lambda v: v in LOGGER_PACKAGES),
-}
+def at_least(low: int) -> Check:
+    return f"an integer of at least {low}", lambda v: _int(v) and v >= low
 
 
-# The settings whose null means something (the default cache, no logger, the cached agent or store).
-NULLABLE = {"cache_dir", "agent.path", "data.path", "logger.backend"}
+def below(high: float) -> Check:
+    return f"a number in [0, {high})", lambda v: _number(v) and 0 <= v < high
+
+
+def setting(default: Any, check: Check) -> Any:
+    """A dataclass field with a default and the range :func:`check_config` holds it to."""
+    return dataclasses.field(default=default, metadata={"check": check})
+
+
+def _nullable(hint: Any) -> bool:
+    return typing.get_origin(hint) in (typing.Union, types.UnionType) and type(None) in typing.get_args(hint)
+
+
+def fields_of(cls: type, prefix: str = "") -> Iterator[tuple[str, Check, bool]]:
+    """``(dotted key, check, nullable)`` for every checked field of the dataclass ``cls``, nested ones too."""
+    hints = typing.get_type_hints(cls)
+    for f in dataclasses.fields(cls):
+        hint = hints[f.name]
+        if dataclasses.is_dataclass(hint):
+            yield from fields_of(hint, f"{prefix}{f.name}.")
+        elif "check" in f.metadata:
+            yield f"{prefix}{f.name}", f.metadata["check"], _nullable(hint)
+
+
+def schema(method: type) -> dict[str, tuple[Check, bool]]:
+    """The checks of a run's config, ``(check, nullable)`` by dotted key: the run's fields, and ``method.*``
+    from the method's config class."""
+    from trl_unlearn.config import RunConfig
+
+    return {
+        key: (check, nullable)
+        for key, check, nullable in [*fields_of(RunConfig), *fields_of(method, "method.")]
+    }
 
 
 def _get(config: dict, dotted: str) -> tuple[bool, Any]:
@@ -123,12 +106,22 @@ def _get(config: dict, dotted: str) -> tuple[bool, Any]:
     return True, node
 
 
+def _bad_value(key: str, expected: str, value: Any) -> UserError:
+    return UserError(f"{key} must be {expected}, got {value!r}; fix the override or the config file")
+
+
 def check_config(config: dict) -> None:
-    """Raise :class:`UserError` for the first value of the wrong type or range."""
-    for key, (expected, accepts) in SCHEMA.items():
+    """Raise :class:`UserError` for the first value of the wrong type or range in a resolved config."""
+    from trl_unlearn.methods import REGISTRY
+
+    method = config.get("method")
+    name = method.get("name") if isinstance(method, dict) else None
+    if name not in REGISTRY:
+        raise UserError(f"method.name must be one of {', '.join(REGISTRY)}, got {name!r}; pick a method=")
+    for key, ((expected, accepts), nullable) in schema(REGISTRY[name].config).items():
         present, value = _get(config, key)
-        if present and not (value is None and key in NULLABLE) and not accepts(value):
-            raise UserError(f"{key} must be {expected}, got {value!r}; fix the override or the config file")
+        if present and not (value is None and nullable) and not accepts(value):
+            raise _bad_value(key, expected, value)
     agent = config.get("agent", {})
     frames, envs = agent.get("frames_per_batch"), agent.get("num_envs")
     if isinstance(frames, int) and isinstance(envs, int) and envs > 0 and frames % envs:
@@ -143,14 +136,31 @@ def check_config(config: dict) -> None:
             f"logger={backend} needs the {package} package, which is not installed; "
             f"pip install {package}, or use logger=csv or logger=none"
         )
-    region = config.get("region", {}).get("expr")
-    if not isinstance(region, str):
-        raise UserError(
-            f"region.expr must be a string expression, got {region!r}; e.g. region.expr='x[0] > 0'"
+
+
+def composition_error(error: Exception) -> UserError:
+    """Hydra's error for a config it could not compose, as the one line :func:`check_config` would write.
+
+    A value that does not fit its field's type (``agent.clip_epsilon=abc``,
+    ``eval.seed=null``) reads as a range error does; anything else (an unknown key
+    or option, an override Hydra cannot parse) keeps Hydra's words on one line.
+    """
+    cause = error.__cause__
+    key = getattr(cause, "full_key", None)
+    first = str(getattr(cause, "msg", cause)).splitlines()[0] if cause is not None else ""
+    if type(cause).__name__ == "ValidationError" and key:
+        # The dataclass the value was refused by (the chosen method's, for method.*) has the check.
+        cls = getattr(cause, "object_type", None)
+        declared = {f.name: f for f in dataclasses.fields(cls)} if dataclasses.is_dataclass(cls) else {}
+        field = declared.get(key.rsplit(".", 1)[-1])
+        if field is not None and "check" in field.metadata:
+            return _bad_value(key, field.metadata["check"][0], cause.value)
+        return UserError(f"{key}: {first}; fix the override or the config file")
+    if type(cause).__name__ == "ConfigAttributeError" and key:
+        return UserError(
+            f"{key} is not a setting ({first}); `python -m trl_unlearn --cfg job` lists the settings"
         )
-    neighbourhood = config.get("region", {}).get("neighbourhood")
-    if neighbourhood is not None and not isinstance(neighbourhood, str):
-        raise UserError(
-            f"region.neighbourhood must be a string expression or null, got {neighbourhood!r}; "
-            "e.g. region.neighbourhood='|x[4]| > 0.15'"
-        )
+    # Hydra's listing of the search path says nothing about the mistake.
+    text = str(error).split("\nConfig search path")[0]
+    text = re.sub(r":\s*\n\t", ": ", text).replace("\n\t", ", ")
+    return UserError(" ".join(text.split()))

@@ -1,7 +1,4 @@
 # @package _global_
-# avoid on LunarLander, which edits only the in-region states there (region.neighbourhood):
-# a KL budget of 0.07 per edited state lowered the FRF in both action modes on 5 and 6
-# of 6 seeds with no collapse; the general default 0.1 collapsed 2 of 6 (README, "On
-# LunarLander"; benchmarks/results/lunarlander_avoid_region/).
-method:
-  kl_budget: 0.07
+# method=avoid on env=lunarlander runs as the named preset method=avoid_lunarlander.
+defaults:
+  - /method/avoid_lunarlander@method

@@ -1,4 +1,4 @@
 # @package _global_
-# method=ours is avoid: the same LunarLander tuning.
+# method=ours is avoid: on env=lunarlander it runs as method=avoid_lunarlander too.
 defaults:
-  - avoid_lunarlander
+  - /method/avoid_lunarlander@method

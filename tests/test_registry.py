@@ -1,0 +1,176 @@
+"""One registry of methods: a new method is one file and one entry, and every table and figure shows it."""
+
+import importlib
+import json
+import sys
+
+import pytest
+
+from tests.conftest import TINY_BUDGET, run_cli
+from trl_unlearn.figures import report_figures
+from trl_unlearn.methods import REGISTRY, colour, run_name
+from trl_unlearn.report import build_report, load_runs
+
+TOY = '''
+"""A toy method: hands the agent back unchanged, with a curve of `steps` points."""
+
+from dataclasses import dataclass
+
+from trl_unlearn.methods import Method, MethodOutcome, register
+from trl_unlearn.validation import POSITIVE_INT, setting
+
+
+@dataclass
+class ToyConfig:
+    name: str = "toy"
+    """the registry entry that runs it"""
+    steps: int = setting(3, POSITIVE_INT)
+    """curve points"""
+
+
+def run(ctx):
+    agent = ctx.agent.clone()
+    curve = [{"step": step, **ctx.curve_point(agent)} for step in range(ctx.config.steps)]
+    return MethodOutcome(agent, ctx.config.steps, 0, curve)
+
+
+register(Method("toy", ToyConfig, run, label="toy", colour="tab:olive", order=7), preset=True)
+'''
+
+
+@pytest.fixture
+def toy_module(tmp_path, monkeypatch):
+    (tmp_path / "toy_method.py").write_text(TOY)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    module = importlib.import_module("toy_method")
+    yield module
+    REGISTRY.pop("toy")
+    sys.modules.pop("toy_method")
+
+
+@pytest.mark.slow
+def test_a_registered_method_runs_from_the_cli_and_shows_in_the_report_and_a_figure(
+    cache_dir, tmp_path, toy_module
+):
+    launcher = tmp_path / "run_with_toy.py"
+    launcher.write_text("import toy_method  # noqa: F401\nfrom trl_unlearn.__main__ import cli\n\ncli()\n")
+    common = [*TINY_BUDGET, "method=toy", "hydra.run.dir=run"]
+    result = run_cli(*common, "method.steps=abc", cache=cache_dir, cwd=tmp_path, script=launcher, check=False)
+    # The toy's own schema checks its settings, in the same one line as every other setting.
+    assert "error: method.steps must be a positive integer, got 'abc'" in result.stderr
+    run_cli(*common, "method.steps=2", cache=cache_dir, cwd=tmp_path, script=launcher)
+    metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    assert metrics["method"] == "toy" and metrics["gradient_steps"] == 2
+    assert metrics["method_config"] == {"name": "toy", "steps": 2, "preset": "toy"}
+
+    report = build_report(tmp_path / "run", tmp_path / "report")
+    assert "\n| toy | 1 |" in report
+    assert "![figure3_cartpole.png]" in report and (tmp_path / "report" / "figure3_cartpole.png").is_file()
+
+
+def fake_metrics(method, preset, seed, frf_after):
+    def result(frf, ret):
+        modes = {
+            mode: {"frf": frf, "frf_se": 0.01, "return_mean": ret} for mode in ("sampled", "deterministic")
+        }
+        return {"frf": frf, "frf_se": 0.01, "return_mean": ret, "obs_mean": [0.1, 0, 0, 0], "modes": modes}
+
+    return {
+        "env": "CartPole-v1",
+        "region": "x[0] > 0",
+        "method": method,
+        "seed": seed,
+        "base_seed": 44,
+        "gradient_steps": 500,
+        "env_steps": 50_000 if method in ("finetune", "retrain") else 0,
+        "wall_time_s": 1.0,
+        "before": result(0.4, 500.0),
+        "after": result(frf_after, 490.0),
+        "retain_stability": 0.98,
+        "random_return": 22.0,
+        "method_config": {"name": method, "preset": preset},
+        "agent": {"fingerprint": "f44", "label": "44"},
+    }
+
+
+def write_runs(root, presets):
+    for i, (method, preset) in enumerate(presets):
+        for seed in (42, 43):
+            folder = root / f"{i}_{preset}_seed{seed}"
+            folder.mkdir(parents=True)
+            (folder / "metrics.json").write_text(
+                json.dumps(fake_metrics(method, preset, seed, 0.1 + 0.01 * i))
+            )
+            x = "frames" if method in ("finetune", "retrain") else "step"
+            rows = [f"{x},frf,return_mean"] + [f"{step},{0.4 - 0.001 * step},500" for step in (0, 250, 500)]
+            (folder / "curve.csv").write_text("\n".join(rows) + "\n")
+
+
+def test_every_registered_method_that_ran_is_a_row_and_in_every_figure_in_its_own_colour(tmp_path):
+    presets = [(name, name) for name in REGISTRY if name != "ours"]
+    presets += [("ours", "paper"), ("ours", "paper_tuned"), ("avoid", "ours")]
+    write_runs(tmp_path / "sweep", presets)
+    report = build_report(tmp_path / "sweep", tmp_path / "out", figures=False)
+    names = {run_name(method, preset) for method, preset in presets}
+    assert {"paper", "paper_tuned (paper)", "ours (avoid)", "avoid"} <= names
+    for name in names:
+        assert f"\n| {name} | 2 |" in report, name
+
+    runs = [r.metrics | {"_path": str(r.path)} for r in load_runs(tmp_path / "sweep")]
+    drawn = report_figures(runs, tmp_path / "out")
+    assert set(drawn["figure3_cartpole.png"]) == set(drawn["figure4_cartpole.png"]) == names
+    stepping = {run_name(m, p) for m, p in presets if m in ("finetune", "retrain")}
+    assert set(drawn["figure1_cartpole.png"]) == names - stepping
+    assert set(drawn["figure2_cartpole.png"]) == names
+    assert len({colour(name) for name in REGISTRY}) == len(REGISTRY)
+
+
+@pytest.mark.parametrize(
+    ("method", "preset", "shown"),
+    [
+        ("avoid", "avoid", "avoid"),
+        ("avoid", "ours", "ours (avoid)"),
+        ("ours", "paper", "paper"),
+        ("ours", "paper_tuned", "paper_tuned (paper)"),
+        # Runs from before method=ours meant avoid: the paper's objective at the tuned settings.
+        ("ours", "ours", "ours (paper)"),
+        ("no_filter", "paper_no_filter", "paper_no_filter (no_filter)"),
+        ("someone_elses", None, "someone_elses"),
+    ],
+)
+def test_a_run_is_named_by_its_preset_and_its_methods_label(method, preset, shown):
+    assert run_name(method, preset) == shown
+
+
+def test_the_cli_presets_record_the_registry_name_metrics_json_has_always_used():
+    from omegaconf import OmegaConf
+
+    from trl_unlearn.config import compose
+
+    names = {
+        preset: OmegaConf.to_object(compose([f"method={preset}"])).method.name
+        for preset in ("avoid", "ours", "paper", "paper_tuned", "no_filter", "paper_random", "retrain")
+    }
+    assert names == {
+        "avoid": "avoid",
+        "ours": "avoid",
+        "paper": "ours",
+        "paper_tuned": "ours",
+        "no_filter": "no_filter",
+        "paper_random": "random",
+        "retrain": "retrain",
+    }
+
+
+def test_a_config_class_without_a_name_cannot_be_registered():
+    from dataclasses import dataclass
+
+    from trl_unlearn.methods import Method, register
+
+    @dataclass
+    class Nameless:
+        steps: int = 1
+
+    with pytest.raises(TypeError, match="needs a `name` field"):
+        register(Method("nameless", Nameless, lambda ctx: None, "nameless", "black", 9))
+    assert "nameless" not in REGISTRY

@@ -1,0 +1,518 @@
+"""``method=avoid`` (and ``method=ours``): steer the agent out of the region, from stored data alone, only as far as the data supports.
+
+Gradient ascent on the agent's own actions has no direction (the expected
+gradient of log π over actions drawn from π is zero) and no floor, which is why
+the paper's objective either does nothing or collapses the agent (see README).
+This method asks the stored data a question it can answer instead: *which action
+in this state leads into the region?* And it asks how sure the data is.
+
+1. Decline when the agent lives in the region: if more than ``max_region_share``
+   of the stored steps are in it, the store holds almost no example of doing the
+   task elsewhere, and no stored-data edit was measured to help (docs/do_no_harm.md).
+2. Cost-to-go: each stored step gets the discounted share of the coming steps
+   spent in the region (:func:`~trl_unlearn.costs.discounted_cost_to_go`).
+   Optionally, leaving the stored data's central box (per observation
+   dimension, quantiles ``q`` and ``1 - q``) costs as much as the region: the
+   data cannot say whether the task survives out there.
+3. Critics: an ensemble, each member fitted on a bootstrap resample of the stored
+   episodes, values both the region cost and the env's reward of every action
+   (:func:`~trl_unlearn.costs.fit_critics`). The members' spread is the estimate's noise.
+   Before any edit, each member's action dependence is tested on the episodes it
+   never saw (:func:`~trl_unlearn.costs.action_skill`): unless knowing the action
+   predicts the region's cost-to-go better than the state alone, by ``min_evidence``
+   standard errors, the data says nothing about which action leads in, and
+   :func:`avoid` declines.
+4. Target: at every editable stored state the policy is tilted away from costly
+   actions, ``π*(a|s) ∝ π(a|s) exp(-A(s, a)/τ)``. τ is the temperature at which the
+   ensemble's mean advantage would spend the KL budget
+   (:func:`~trl_unlearn.objectives.edit_target`), but the advantage used is shrunk
+   towards zero by ``confidence`` bootstrap standard deviations: where the members
+   disagree, or the advantage is within its noise, the policy does not move. The
+   budget is an upper bound, reached only where the evidence is clear everywhere.
+5. Distillation: Adam steps of cross-entropy to π* on batches of stored states
+   (:class:`~trl_unlearn.objectives.RegionAvoidanceLoss`).
+6. Check: the edit's effect on the discounted region occupancy and on the return
+   is estimated from the stored states with the critics of the policy it edited
+   (the performance-difference identity: ``Σ_a (π_new - π_old)(a|s) Q_old(s, a)``
+   averaged over the data's states), per ensemble member. A round is kept only if
+   the occupancy falls by more than ``confidence`` standard deviations and the
+   return is estimated to fall by less than ``return_tolerance``; otherwise the
+   agent goes back to the last kept round, and if none was kept, :func:`avoid`
+   declines and hands the agent back unchanged.
+7. With ``rounds > 1``, policy iteration: the critics are re-fitted to the new
+   policy by fitted Q evaluation on the stored transitions
+   (:func:`~trl_unlearn.costs.evaluate_policy`), and steps 4-6 repeat.
+
+No environment is stepped. The estimates, the rounds kept and any reason to
+decline are returned in :class:`AvoidanceResult` and a declined or stopped edit
+is announced with one warning line.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+import warnings
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+
+from trl_unlearn.agents import Agent, as_agent
+from trl_unlearn.costs import (
+    action_skill,
+    bootstrap_pools,
+    discounted_cost_to_go,
+    evaluate_policy,
+    fit_critics,
+)
+from trl_unlearn.data import region_mask
+from trl_unlearn.errors import UserError
+from trl_unlearn.methods.base import MethodContext, MethodOutcome
+from trl_unlearn.methods.paper import NonFiniteError
+from trl_unlearn.objectives import RegionAvoidanceLoss, edit_target, tilt
+from trl_unlearn.progress import progress_bar
+from trl_unlearn.validation import (
+    DISCOUNT,
+    NONNEGATIVE,
+    NONNEGATIVE_INT,
+    POSITIVE,
+    POSITIVE_INT,
+    SEED,
+    SHARE,
+    below,
+    setting,
+)
+
+__all__ = [
+    "AvoidanceConfig",
+    "AvoidanceResult",
+    "AvoidanceWarning",
+    "avoid",
+    "costly_steps",
+    "run",
+    "supported_advantage",
+]
+
+log = logging.getLogger("trl_unlearn")
+
+_CHUNK = 65_536
+_COST, _REWARD = 0, 1
+
+
+@dataclass
+class AvoidanceConfig:
+    """Settings of :func:`avoid`; the schema of ``method=avoid`` (``conf/method/avoid.yaml``)."""
+
+    name: str = "avoid"
+    """the registry entry that runs it (metrics.json's method)"""
+    steps: int = setting(500, NONNEGATIVE_INT)
+    """policy (distillation) steps in all, split evenly over the rounds"""
+    lr: float = setting(1e-3, POSITIVE)
+    """Adam's learning rate for the policy"""
+    batch_size: int = setting(256, POSITIVE_INT)
+    """stored states per distillation step"""
+    kl_budget: float = setting(0.1, POSITIVE)
+    """upper bound on the mean KL(target ‖ policy) per round, in nats: how far the policy may move"""
+    rounds: int = setting(2, POSITIVE_INT)
+    """edits, each from the last kept policy, its critics re-fitted by fitted Q evaluation"""
+    support_quantile: float = setting(0.01, below(0.5))
+    """leaving the data's [q, 1-q] box (per dimension) costs like the region (0: off)"""
+    beta: float = setting(0.0, NONNEGATIVE)
+    """weight of the anchor ‖θ - θ0‖²; the KL budget already bounds the change"""
+    cost_gamma: float = setting(0.99, DISCOUNT)
+    """discount of the region occupancy-to-go and of the reward-to-go"""
+    critic_steps: int = setting(3000, NONNEGATIVE_INT)
+    """regression steps of each critic on the Monte-Carlo targets (counted apart in metrics.json)"""
+    critics: int = setting(5, POSITIVE_INT)
+    """ensemble members, each fitted on a bootstrap resample of the stored episodes"""
+    critic_lr: float = setting(1e-3, POSITIVE)
+    """Adam's learning rate for the critics"""
+    critic_hidden: int = setting(64, POSITIVE_INT)
+    """units per hidden layer of each critic (64: as good as 128 on the pool, at 0.60 of the time per step)"""
+    evaluation_steps: int = setting(2000, NONNEGATIVE_INT)
+    """fitted-Q-evaluation steps of the ensemble in each round after the first"""
+    confidence: float = setting(1.0, NONNEGATIVE)
+    """ensemble standard deviations an advantage, and a round's estimated effect, must clear"""
+    min_evidence: float = setting(2.0, NONNEGATIVE)
+    """standard errors by which the critics' out-of-bag action skill must exceed zero, or avoid declines"""
+    max_region_share: float = setting(0.9, SHARE)
+    """decline when more of the stored steps than this lie in the region (the agent lives there)"""
+    return_tolerance: float = setting(0.05, NONNEGATIVE)
+    """a round is undone if the data estimates it costs more than this share of the return"""
+    seed: int | None = setting(None, SEED)
+    """bootstrap resamples, critic initialisation and batch draws (null: the run's seed; 0 outside a run)"""
+
+
+@dataclass
+class AvoidanceResult:
+    """What :func:`avoid` did and what it estimates, from the stored data alone.
+
+    ``rounds`` holds one record per round tried: ``kl_target`` (the target's mean
+    KL to the policy it edits), ``evidence`` (that KL over the budget: the share
+    of the budget the data supported), ``occupancy_change`` and ``return_change``
+    (the estimated change of the discounted region occupancy and the relative
+    change of the return, with ``_se`` their ensemble spread) and ``kept``.
+    ``declined`` is None or the one-line reason the agent was handed back unchanged.
+    """
+
+    agent: Agent
+    gradient_steps: int
+    critic_gradient_steps: int
+    temperature: float
+    critic_mse: float
+    wall_time_s: float
+    rounds_kept: int = 0
+    declined: str | None = None
+    kl_to_start: float = 0.0
+    region_share: float = 0.0
+    action_skill: dict = field(default_factory=dict)
+    rounds: list[dict] = field(default_factory=list)
+
+    def summary(self) -> dict:
+        """The JSON-friendly record of the run (``metrics.json``'s ``avoidance`` entry)."""
+        return {
+            "temperature": self.temperature,
+            "critic_mse": self.critic_mse,
+            "rounds_kept": self.rounds_kept,
+            "declined": self.declined,
+            "kl_to_start": self.kl_to_start,
+            "region_share": self.region_share,
+            "action_skill": self.action_skill,
+            "rounds": self.rounds,
+        }
+
+
+class AvoidanceWarning(UserWarning):
+    """:func:`avoid` declined, or kept fewer rounds than asked: the agent moved less, or not at all."""
+
+
+@torch.no_grad()
+def _policy_log_probs(agent: Agent, observation: torch.Tensor) -> torch.Tensor:
+    return torch.cat(
+        [
+            torch.log_softmax(
+                agent.policy.get_dist(TensorDict({"observation": chunk}, [chunk.shape[0]])).logits, dim=-1
+            )
+            for chunk in observation.split(_CHUNK)
+        ]
+    )
+
+
+def costly_steps(observation: torch.Tensor, in_region: torch.Tensor, support_quantile: float) -> torch.Tensor:
+    """The steps that cost: in the region, or (with ``support_quantile``) outside the data's central box."""
+    if not support_quantile:
+        return in_region
+    sample = observation[:: max(1, observation.shape[0] // 100_000)]  # torch.quantile caps its input size
+    low = torch.quantile(sample, support_quantile, dim=0)
+    high = torch.quantile(sample, 1.0 - support_quantile, dim=0)
+    return in_region | ((observation < low) | (observation > high)).any(-1)
+
+
+def supported_advantage(
+    q: torch.Tensor, log_prob: torch.Tensor, confidence: float
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The ensemble's mean advantage of each action, and that advantage shrunk towards zero by its noise.
+
+    ``q`` is ``[members, N, n_actions]``. Each member's advantage is
+    ``Q_m(s, a) - E_π[Q_m(s, ·)]``; the shrunk one is
+    ``sign(Ā) max(|Ā| - confidence · sd, 0)``, ``sd`` the members' standard deviation.
+    """
+    advantage = q - (log_prob.exp() * q).sum(-1, keepdim=True)
+    mean = advantage.mean(0)
+    if q.shape[0] < 2 or not confidence:
+        return mean, mean
+    spread = advantage.std(0)
+    return mean, mean.sign() * (mean.abs() - confidence * spread).clamp_min(0.0)
+
+
+def _effect(q: torch.Tensor, old_log_prob: torch.Tensor, new_log_prob: torch.Tensor) -> torch.Tensor:
+    """Each member's mean ``Σ_a (π_new - π_old)(a|s) Q_m(s, a, ·)`` over the states: ``[members, signals]``."""
+    delta = (new_log_prob.exp() - old_log_prob.exp()).unsqueeze(-2)
+    return (q * delta).sum(-1).mean(1)
+
+
+def _kl(target: torch.Tensor, log_prob: torch.Tensor) -> torch.Tensor:
+    return (target.exp() * (target - log_prob)).sum(-1)
+
+
+def _decline(reason: str) -> str:
+    warnings.warn(reason, AvoidanceWarning, stacklevel=3)
+    return reason
+
+
+def avoid(
+    agent: Agent | TensorDictModuleBase,
+    steps: TensorDictBase,
+    in_region: torch.Tensor,
+    config: AvoidanceConfig,
+    *,
+    on_step: Callable[[int, Agent, dict], None] | None = None,
+    every: int = 25,
+    progress: bool = True,
+    editable: torch.Tensor | None = None,
+) -> AvoidanceResult:
+    """Steer ``agent`` (in place) out of the region marked by ``in_region`` over the stored ``steps``.
+
+    ``agent`` is an :class:`~trl_unlearn.agents.Agent` or a discrete TorchRL actor
+    (:meth:`~trl_unlearn.agents.Agent.from_actor`).
+
+    ``editable`` (a step mask, by default every step) says at which stored states
+    the policy may change; the KL budget is their mean KL. Returns what was done
+    and estimated; when the data cannot support an edit the agent is left as it
+    was, ``declined`` says why, and an :class:`AvoidanceWarning` is issued.
+    """
+    agent = as_agent(agent)
+    if config.seed is None:
+        config = replace(config, seed=0)
+    start = time.perf_counter()
+    region_share = float(in_region.float().mean())
+    result = AvoidanceResult(agent, 0, 0, float("nan"), float("nan"), 0.0, region_share=region_share)
+    if region_share > config.max_region_share:
+        result.declined = _decline(
+            f"the agent spends {region_share:.0%} of its stored steps in the region: the store holds almost no "
+            "example of doing the task elsewhere, so no stored-data edit is supported; the agent is unchanged "
+            "(an env-budget method such as method=finetune is the measured option, README 'Which method')"
+        )
+        result.wall_time_s = time.perf_counter() - start
+        return result
+
+    observation = steps["observation"].clone()
+    action = steps["action"].clone()
+    episode = steps["episode"]
+    reward = steps["next", "reward"].reshape(-1).float()
+    # The reward is valued in units of its mean size, so that one learning rate fits every env.
+    reward_scale = float(reward.abs().mean().clamp_min(1e-8))
+    cost = costly_steps(observation, in_region, config.support_quantile).float()
+    signals = torch.stack([cost, reward / reward_scale], -1)
+    to_go = torch.stack(
+        [
+            discounted_cost_to_go(episode, steps["step"], signal, config.cost_gamma)
+            for signal in signals.unbind(-1)
+        ],
+        -1,
+    )
+    pools = bootstrap_pools(episode, config.critics, seed=config.seed)
+    n_actions = agent.n_actions
+    critics, mse = fit_critics(
+        observation,
+        action,
+        to_go,
+        n_actions,
+        pools,
+        steps=config.critic_steps,
+        lr=config.critic_lr,
+        hidden=config.critic_hidden,
+        seed=config.seed,
+    )
+    result.critic_mse = float(mse.mean())
+    result.critic_gradient_steps = config.critic_steps
+    if config.rounds > 1:
+        next_observation = steps["next", "observation"].clone()
+        terminated = steps["next", "terminated"].reshape(-1).clone()
+
+    generator = torch.Generator().manual_seed(config.seed)
+    n = observation.shape[0]
+    per_round = [
+        config.steps // config.rounds + (r < config.steps % config.rounds) for r in range(config.rounds)
+    ]
+    if on_step is not None:
+        on_step(0, agent, {})
+    recorded = 0
+    start_log_prob = _policy_log_probs(agent, observation)
+    kept_state = {k: v.clone() for k, v in agent.module.state_dict().items()}
+    bar = progress_bar(total=config.steps, desc="avoid", unit="step", enabled=progress)
+    for round_index, round_steps in enumerate(per_round):
+        log_prob = _policy_log_probs(agent, observation)
+        if round_index > 0:
+            critics = evaluate_policy(
+                critics,
+                observation,
+                action,
+                next_observation,
+                signals,
+                terminated,
+                _policy_log_probs(agent, next_observation).exp(),
+                pools,
+                gamma=config.cost_gamma,
+                steps=config.evaluation_steps,
+                seed=config.seed + round_index,
+            )
+            result.critic_gradient_steps += config.evaluation_steps
+        q = critics.predict(observation)
+        if round_index == 0:
+            skill, skill_se = action_skill(
+                q[:, :, _COST], action, to_go[:, _COST], log_prob.exp(), episode, pools
+            )
+            result.action_skill = {"mean": skill, "se": skill_se}
+            if not skill > config.min_evidence * skill_se:
+                result.rounds.append(
+                    {"round": 1, "action_skill": skill, "action_skill_se": skill_se, "kept": False}
+                )
+                break
+        mean_advantage, advantage = supported_advantage(q[:, :, _COST], log_prob, config.confidence)
+        mask = editable if editable is not None else torch.ones(n, dtype=torch.bool)
+        # τ is where the mean advantage would spend the budget; the shrunk one spends at most that.
+        _, temperature = edit_target(log_prob[mask], mean_advantage[mask], config.kl_budget)
+        target = log_prob.clone()
+        target[mask] = tilt(log_prob[mask], advantage[mask], temperature)
+        kl_target = float(_kl(target[mask], log_prob[mask]).mean())
+        value = (q * log_prob.exp().unsqueeze(-2)).sum(-1).mean(1)
+        record = {
+            "round": round_index + 1,
+            "occupancy": float(value[:, _COST].mean()),
+            "occupancy_se": _sd(value[:, _COST]),
+            "kl_target": kl_target,
+            "evidence": kl_target / config.kl_budget,
+        }
+        result.rounds.append(record)
+        result.temperature = temperature
+        if kl_target < 1e-3 * config.kl_budget:
+            record["kept"] = False
+            break
+
+        loss_module = RegionAvoidanceLoss(agent.policy, beta=config.beta)
+        optimizer = torch.optim.Adam(agent.module.parameters(), lr=config.lr)
+        for _ in range(round_steps):
+            result.gradient_steps += 1
+            index = torch.randint(n, (config.batch_size,), generator=generator)
+            batch = TensorDict(
+                {"observation": observation[index], "target_log_prob": target[index]}, [config.batch_size]
+            )
+            out = loss_module(batch)
+            total = out["loss_distill"] + out["loss_anchor"]
+            if not torch.isfinite(total):
+                agent.module.load_state_dict(kept_state)
+                raise NonFiniteError(
+                    f"the avoidance loss became {total.item()} at step {result.gradient_steps}; lower method.lr"
+                )
+            optimizer.zero_grad(set_to_none=True)
+            total.backward()
+            optimizer.step()
+            bar.update(1)
+            if on_step is not None and (result.gradient_steps % every == 0):
+                on_step(result.gradient_steps, agent, {k: float(v.detach()) for k, v in out.items()})
+                recorded = result.gradient_steps
+
+        effect = _effect(q, log_prob, _policy_log_probs(agent, observation))
+        occupancy, relative_return = (
+            effect[:, _COST],
+            effect[:, _REWARD] / value[:, _REWARD].abs().clamp_min(1e-8),
+        )
+        record.update(
+            occupancy_change=float(occupancy.mean()),
+            occupancy_change_se=_sd(occupancy),
+            return_change=float(relative_return.mean()),
+            return_change_se=_sd(relative_return),
+        )
+        lowers_occupancy = record["occupancy_change"] + config.confidence * record["occupancy_change_se"] < 0
+        keeps_return = record["return_change"] > -config.return_tolerance
+        record["kept"] = bool(lowers_occupancy and keeps_return)
+        if not record["kept"]:
+            agent.module.load_state_dict(kept_state)
+            break
+        result.rounds_kept += 1
+        kept_state = {k: v.clone() for k, v in agent.module.state_dict().items()}
+    bar.close()
+
+    if result.rounds_kept == 0:
+        result.declined = _decline(
+            "the stored data does not support an edit that lowers the region occupancy while keeping the "
+            f"return ({_why(result.rounds[-1], config)}); the agent is unchanged"
+        )
+    elif result.rounds_kept < config.rounds:
+        warnings.warn(
+            f"avoid kept {result.rounds_kept} of {config.rounds} rounds: round {result.rounds_kept + 1} "
+            f"was not supported by the stored data ({_why(result.rounds[-1], config)})",
+            AvoidanceWarning,
+            stacklevel=2,
+        )
+    result.kl_to_start = float(_kl(start_log_prob, _policy_log_probs(agent, observation)).mean())
+    if on_step is not None and (recorded != result.gradient_steps or result.rounds_kept < len(result.rounds)):
+        # The agent handed back: after the last step, or the last kept round when a later one was undone.
+        on_step(result.gradient_steps, agent, {})
+    result.wall_time_s = time.perf_counter() - start
+    return result
+
+
+def _sd(values: torch.Tensor) -> float:
+    return float(values.std()) if values.numel() > 1 else 0.0
+
+
+def _why(record: dict, config: AvoidanceConfig) -> str:
+    if "action_skill" in record:
+        return (
+            f"out of bag, the critics' action choice predicts the region no better than the state alone: skill "
+            f"{record['action_skill']:.2e} ± {record['action_skill_se']:.2e}, needs {config.min_evidence} standard errors"
+        )
+    if "occupancy_change" not in record:
+        return f"the critics agree on only {record['evidence']:.1%} of the KL budget"
+    if record["return_change"] <= -config.return_tolerance:
+        return (
+            f"estimated return change {record['return_change']:+.1%}, tolerance {config.return_tolerance:.0%}"
+        )
+    return (
+        f"estimated occupancy change {record['occupancy_change']:+.4f} ± {record['occupancy_change_se']:.4f} "
+        "is within its noise"
+    )
+
+
+def run(ctx: MethodContext) -> MethodOutcome:
+    """The runner of ``avoid``: distil into the cost-edited target, from stored data."""
+    steps, data_record = ctx.stored_data()
+    in_region = region_mask(steps, ctx.region)
+    if not bool(in_region.any()):
+        raise UserError(
+            "the stored trajectories never enter the region: there is nothing to avoid; "
+            "check region.expr, or use an agent that visits the region"
+        )
+    editable = None
+    if ctx.neighbourhood is not None:
+        editable = region_mask(steps, ctx.neighbourhood)
+        outside = int((in_region & ~editable).sum())
+        if outside:
+            raise UserError(
+                f"region.neighbourhood {ctx.neighbourhood.expr!r} does not contain the region "
+                f"{ctx.region.expr!r} ({outside} of {int(in_region.sum())} stored in-region steps lie "
+                "outside it); set region.neighbourhood to a neighbourhood of the region, or null to edit everywhere"
+            )
+    unlearned = ctx.agent.clone()
+    curve: list[dict] = []
+
+    def record(step: int, current: Agent, losses: dict) -> None:
+        curve.append(
+            {
+                "step": step,
+                **ctx.curve_point(current),
+                "loss_distill": round(losses["loss_distill"], 6) if losses else "",
+                "kl_to_target": round(losses["kl_to_target"], 6) if losses else "",
+            }
+        )
+
+    with warnings.catch_warnings():
+        # The run reports a declined or shortened edit in metrics.json and its summary, in one line each.
+        warnings.simplefilter("ignore", AvoidanceWarning)
+        result = avoid(
+            unlearned,
+            steps,
+            in_region,
+            ctx.config,
+            on_step=record,
+            every=ctx.run.eval.every,
+            progress=ctx.run.progress,
+            editable=editable,
+        )
+    if result.declined:
+        log.warning("avoid declined: %s", result.declined)
+    extra = {
+        "critic_gradient_steps": result.critic_gradient_steps,
+        "avoidance": {
+            **result.summary(),
+            "neighbourhood": ctx.neighbourhood.expr if ctx.neighbourhood is not None else None,
+        },
+        "declined": result.declined,
+        "data": data_record,
+    }
+    return MethodOutcome(unlearned, result.gradient_steps, 0, curve, extra)

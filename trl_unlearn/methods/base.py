@@ -1,0 +1,83 @@
+"""What a method is to the rest of the package: a registry entry, and what its runner gets and gives back."""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from tensordict import TensorDictBase
+
+from trl_unlearn.agents import Agent
+from trl_unlearn.artefacts import get_trajectories
+from trl_unlearn.config import RunConfig
+from trl_unlearn.data import stored_steps
+from trl_unlearn.regions import Region
+
+__all__ = ["Method", "MethodContext", "MethodOutcome"]
+
+
+@dataclass
+class MethodContext:
+    """What a runner gets: the starting agent, its own settings and the run's, and the run's helpers."""
+
+    agent: Agent
+    """the agent to unlearn from; a runner edits a clone, never this one"""
+    config: Any
+    """the method's settings, an instance of its entry's config class, seeded"""
+    run: RunConfig
+    """the whole run's settings (env, data, eval, seed, progress)"""
+    region: Region
+    """the region whose behaviour is unlearned"""
+    neighbourhood: Region | None
+    """where the policy may change (region.neighbourhood), or None for everywhere"""
+    cache_dir: Path
+    """the cache of agents and trajectory stores"""
+    output_dir: Path
+    """the run folder, for a runner's own files (a resumable checkpoint)"""
+    curve_point: Callable[[Agent], dict]
+    """``curve_point(agent)``: FRF and return of ``agent`` on the curve's episodes"""
+
+    def stored_data(self) -> tuple[TensorDictBase, dict]:
+        """The agent's trajectory store (cached or collected now) and its record for metrics.json."""
+        data = self.run.data
+        buffer, data_dir = get_trajectories(
+            self.agent,
+            episodes=data.episodes,
+            seed=data.seed,
+            cache_dir=self.cache_dir,
+            path=data.path,
+            progress=self.run.progress,
+        )
+        record = {k: v for k, v in dataclasses.asdict(data).items() if k != "path"}
+        return stored_steps(buffer), {"path": str(data_dir), **record}
+
+
+@dataclass
+class MethodOutcome:
+    """What a runner gives back: the unlearned agent, what it cost, its curve and its own entries for metrics.json."""
+
+    agent: Agent
+    gradient_steps: int
+    env_steps: int
+    curve: list[dict]
+    extra: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Method:
+    """A registry entry (:data:`trl_unlearn.methods.REGISTRY`).
+
+    ``name`` is what metrics.json calls the method and what its config's ``name``
+    field holds; ``label`` is how tables and figures name it, ``colour`` its colour in
+    every figure, ``order`` its place in tables (lowest first).
+    """
+
+    name: str
+    config: type
+    run: Callable[[MethodContext], MethodOutcome]
+    label: str
+    colour: str
+    order: int
