@@ -174,3 +174,14 @@ def test_a_config_class_without_a_name_cannot_be_registered():
     with pytest.raises(TypeError, match="needs a `name` field"):
         register(Method("nameless", Nameless, lambda ctx: None, "nameless", "black", 9))
     assert "nameless" not in REGISTRY
+
+
+def test_lunarlanders_measured_settings_are_a_named_preset_that_the_headline_command_gets():
+    from trl_unlearn.config import compose
+
+    for overrides in (["method=ours", "env=lunarlander"], ["env=lunarlander"], ["method=avoid_lunarlander"]):
+        assert compose(overrides).method.kl_budget == 0.07, overrides
+    assert compose(["method=ours"]).method.kl_budget == 0.1
+    assert compose(["method=ours", "env=lunarlander", "method.kl_budget=0.2"]).method.kl_budget == 0.2
+    # The paper's objective has no KL budget, and LunarLander gives it none.
+    assert "kl_budget" not in compose(["method=paper_tuned", "env=lunarlander"]).method

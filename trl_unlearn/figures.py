@@ -20,7 +20,7 @@ __all__ = ["read_curve", "report_figures"]
 ORIGINAL_COLOUR = "tab:gray"
 # A method's colour is its registry entry's; its second and later presets or variants
 # differ from its first by line style, marker and hatch.
-_LINESTYLES = ("-", "--", ":", "-.")
+_LINESTYLES = ("-", "--", ":", "-.", (0, (5, 1)), (0, (3, 1, 1, 1, 1, 1)))
 _MARKERS = ("o", "D", "^", "s", "P", "v")
 _HATCHES = ("", "//", "..", "xx")
 # A level drawn across a plot of curves is dashed, whatever its group's line style.
@@ -74,6 +74,11 @@ def _originals(groups: dict[str, list[dict]]) -> list[dict]:
     return list({(m["agent"]["fingerprint"], m["seed"]): m for v in groups.values() for m in v}.values())
 
 
+def _legend(ax) -> None:
+    # Beside the plot: a legend of many groups inside it would cover their lines.
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0)
+
+
 def _save(fig, path: Path) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -87,7 +92,9 @@ def figure_unlearning_curves(metrics: list[dict], env: str, path: Path) -> list[
     drawn = {name: curves for name, runs in groups.items() if (curves := _curves(runs, "step"))}
     if not drawn:
         return []
-    fig, ax = plt.subplots(figsize=(6.5, 3.8))
+    fig, ax = plt.subplots(figsize=(9, 3.8))
+    # Bands of many groups over one another would hide the lines.
+    band_alpha = max(0.04, 0.3 / len(drawn))
     for name, curves in drawn.items():
         length = min(len(c) for c in curves)
         steps = np.array([curves[0][i]["step"] for i in range(length)])
@@ -96,11 +103,11 @@ def figure_unlearning_curves(metrics: list[dict], env: str, path: Path) -> list[
         ax.plot(
             steps, frf.mean(0), label=f"{name} (n={len(curves)})", color=style["color"], ls=style["linestyle"]
         )
-        ax.fill_between(steps, frf.min(0), frf.max(0), alpha=0.15, color=style["color"])
+        ax.fill_between(steps, frf.min(0), frf.max(0), alpha=band_alpha, color=style["color"])
     ax.set_xlabel("unlearning step")
     ax.set_ylabel("forget-region fraction")
     ax.set_title(f"{env}: FRF during unlearning (band: min-max over seeds)")
-    ax.legend(fontsize=8)
+    _legend(ax)
     _save(fig, path)
     return list(drawn)
 
@@ -112,7 +119,7 @@ def figure_retraining(metrics: list[dict], env: str, path: Path) -> list[str]:
     stepping = {name: curves for name, runs in groups.items() if (curves := _curves(runs, "frames"))}
     if not stepping:
         return []
-    fig, (top, bottom) = plt.subplots(2, 1, figsize=(6.5, 5.5), sharex=True)
+    fig, (top, bottom) = plt.subplots(2, 1, figsize=(9, 5.5), sharex=True)
     for name, curves in stepping.items():
         style = styles[name]
         for i, curve in enumerate(curves):
@@ -126,7 +133,7 @@ def figure_retraining(metrics: list[dict], env: str, path: Path) -> list[str]:
         line = {"color": style["color"], "ls": style["level"], "lw": 1}
         top.axhline(np.mean([m["after"]["frf"] for m in runs]), label=f"{name}, after", **line)
         bottom.axhline(np.mean([m["after"]["return_mean"] for m in runs]), **line)
-    top.legend(fontsize=7)
+    _legend(top)
     top.set_ylabel("FRF")
     bottom.set_ylabel("return (shaping off)")
     bottom.set_xlabel("environment frames")
@@ -141,7 +148,7 @@ def figure_frf_vs_return(metrics: list[dict], env: str, path: Path) -> list[str]
     if not groups:
         return []
     styles = _styles(groups)
-    fig, ax = plt.subplots(figsize=(6, 4.2))
+    fig, ax = plt.subplots(figsize=(8.5, 4.2))
     originals = _originals(groups)
     ax.scatter(
         [m["before"]["frf"] for m in originals],
@@ -162,7 +169,7 @@ def figure_frf_vs_return(metrics: list[dict], env: str, path: Path) -> list[str]
     ax.set_xlabel("forget-region fraction (lower is better)")
     ax.set_ylabel("return")
     ax.set_title(f"{env}: per seed (ideal: upper left)")
-    ax.legend(fontsize=7)
+    _legend(ax)
     _save(fig, path)
     return list(groups)
 
