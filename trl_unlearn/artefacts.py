@@ -317,9 +317,10 @@ def load_shipped_agent(env_id: str, seed: int | None = None) -> Agent:
     shipped = ", ".join(sorted(p.name.rsplit("-", 1)[0] for p in SHIPPED_AGENTS.glob("*.pt")))
     if len(found) != 1:
         what = "no shipped agent" if not found else f"{len(found)} shipped agents"
+        seeds = ", ".join(p.name.split("-seed")[1].split("-")[0] for p in found)
         raise UserError(
             f"{what} for {env_id}{f' seed {seed}' if seed is not None else ''}; the package ships {shipped}"
-            + ("; pass seed=" if found else "")
+            + (f"; pass seed= one of {seeds}" if found else "")
         )
     return load_agent(found[0], env_id=env_id)
 

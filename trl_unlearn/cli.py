@@ -12,6 +12,7 @@ from omegaconf.errors import OmegaConfBaseException
 from trl_unlearn import artefacts, pipeline
 from trl_unlearn.config import RunConfig
 from trl_unlearn.errors import UserError
+from trl_unlearn.methods import run_name
 from trl_unlearn.validation import check_config
 
 log = logging.getLogger("trl_unlearn")
@@ -115,7 +116,8 @@ def summary(metrics: dict, output_dir: Path) -> str:
     """The one-screen summary printed at the end of a run."""
     before, after = metrics["before"], metrics["after"]
     lines = [
-        f"{metrics['method']} on {metrics['env']} (region {metrics['region']!r}), seed {metrics['seed']}, "
+        f"{run_name(metrics['method'], metrics['method_config'].get('preset'))} on {metrics['env']} "
+        f"(region {metrics['region']!r}), seed {metrics['seed']}, "
         f"{metrics['gradient_steps']} gradient steps, {metrics['env_steps']} env steps, "
         f"{metrics['wall_time_s']:.0f} s",
         f"  {'':22}{'before':>16}{'after':>16}",
