@@ -316,3 +316,25 @@ def test_out_of_bag_skill_finds_an_action_that_matters_and_none_in_noise():
     for q in (blind, noisy):
         mean, se = action_skill(q, action, target, policy, episode, pools)
         assert not mean > 2 * se
+
+
+def test_out_of_bag_skill_is_scored_only_where_the_edit_may_act():
+    generator = torch.Generator().manual_seed(0)
+    episode = torch.arange(200).repeat_interleave(10)
+    step = torch.arange(10).repeat(200)
+    action = torch.randint(0, 2, (2000,), generator=generator)
+    policy = torch.full((2000, 2), 0.5)
+    pools = bootstrap_pools(episode, members=5, seed=1)
+    # The action matters in the first half of each episode only, and the critics know it.
+    matters = step < 5
+    target = torch.where(matters, action.float() * 0.5, torch.zeros(2000)) + 0.05 * torch.randn(
+        2000, generator=generator
+    )
+    knows = torch.where(matters.unsqueeze(-1), torch.tensor([0.0, 0.5]), torch.tensor([0.25, 0.25]))
+    noisy = knows + torch.where(matters.unsqueeze(-1), 0.0, 0.1) * torch.randn(
+        5, 2000, 2, generator=generator
+    )
+    mean, se = action_skill(noisy, action, target, policy, episode, pools, scored=matters)
+    assert mean > 10 * se
+    mean, se = action_skill(noisy, action, target, policy, episode, pools, scored=~matters)
+    assert not mean > 2 * se

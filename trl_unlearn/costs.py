@@ -131,6 +131,7 @@ def action_skill(
     policy: torch.Tensor,
     episode: torch.Tensor,
     pools: list[torch.Tensor],
+    scored: torch.Tensor | None = None,
 ) -> tuple[float, float]:
     """How much better ``Q_m(s, a)`` predicts ``target`` than ``V_m(s) = Σ_a π(a|s) Q_m(s, a)``
     on the episodes member ``m`` never saw: the mean and standard error, over those
@@ -138,19 +139,22 @@ def action_skill(
 
     A critic whose action dependence is noise does no better out of bag than its
     own state value, so the mean is then at or below zero. ``q`` is each member's
-    prediction ``[members, N, n_actions]``, ``target`` and ``episode`` are ``[N]``.
+    prediction ``[members, N, n_actions]``, ``target`` and ``episode`` are ``[N]``;
+    ``scored`` (a step mask, by default every step) limits the score to the steps
+    where the answer is to be used.
     """
     n_episodes = int(episode.max()) + 1
-    length = torch.bincount(episode, minlength=n_episodes)
     gains = []
     for member, pool in enumerate(pools):
-        unseen = ~torch.isin(episode, episode[pool].unique())
+        counted = ~torch.isin(episode, episode[pool].unique())
+        if scored is not None:
+            counted &= scored
         taken = q[member].gather(-1, action.unsqueeze(-1)).squeeze(-1)
         value = (q[member] * policy).sum(-1)
-        gain = ((value - target) ** 2 - (taken - target) ** 2)[unseen]
-        per_episode = torch.bincount(episode[unseen], weights=gain.double(), minlength=n_episodes)
-        held_out = torch.bincount(episode[unseen], minlength=n_episodes) > 0
-        gains.append(per_episode[held_out] / length[held_out])
+        gain = ((value - target) ** 2 - (taken - target) ** 2)[counted]
+        per_episode = torch.bincount(episode[counted], weights=gain.double(), minlength=n_episodes)
+        steps = torch.bincount(episode[counted], minlength=n_episodes)
+        gains.append(per_episode[steps > 0] / steps[steps > 0])
     pooled = torch.cat(gains)
     if pooled.numel() < 2:
         return float(pooled.sum()), float("inf")

@@ -346,13 +346,9 @@ def avoid(
         log_prob = _policy_log_probs(agent, observation)
         q = critics.predict(observation)
         if round_index == 0:
+            # Scored where the edit may act: evidence elsewhere cannot justify moving there.
             skill, skill_se = action_skill(
-                q[:, :, _COST],
-                action,
-                to_go[:, _COST],
-                log_prob.exp(),
-                episode,
-                pools,
+                q[:, :, _COST], action, to_go[:, _COST], log_prob.exp(), episode, pools, scored=editable
             )
             result.action_skill = {"mean": skill, "se": skill_se}
             if config.min_evidence and not skill > config.min_evidence * skill_se:
