@@ -1,0 +1,5 @@
+- method=ours
+- env=lunarlander
+- eval.episodes=1000
+- eval.every=1000
+- progress=false
