@@ -7,7 +7,15 @@ spends near either wall; the wall it prefers lies in the region x > 0.5. The
 stored trajectories go into a TorchRL replay buffer whose RegionMask transform
 marks the forget steps, and RegionAvoidanceLoss (via trl_unlearn.avoid) steers the
 policy out of the region. The actor is a plain ProbabilisticActor of the user's.
+
+The stored episodes almost never reach the left wall, so the data cannot show that
+the task survives there: by default avoid() estimates a large loss of return and
+declines, leaving the actor as it was. A user who knows better (here: the left wall
+pays as well) says so with return_tolerance, and the edit goes through.
 """
+
+import warnings
+from dataclasses import replace
 
 import gymnasium as gym
 import numpy as np
@@ -19,7 +27,15 @@ from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.envs import GymWrapper
 from torchrl.modules import ProbabilisticActor
 
-from trl_unlearn import AvoidanceConfig, Region, RegionMask, avoid, collect_episodes, episode_statistics
+from trl_unlearn import (
+    AvoidanceConfig,
+    AvoidanceWarning,
+    Region,
+    RegionMask,
+    avoid,
+    collect_episodes,
+    episode_statistics,
+)
 
 
 class Corridor(gym.Env):
@@ -70,9 +86,13 @@ def main() -> None:
     before = episode_statistics(steps, region, "sampled")
     in_region = region(steps["observation"])
     # avoid() edits the actor in place; Agent.from_actor(actor) is the agent it wraps it in.
-    avoid(
-        actor, steps, in_region, AvoidanceConfig(steps=300, kl_budget=0.3, critic_steps=1000), progress=False
-    )
+    config = AvoidanceConfig(steps=300, kl_budget=0.3, critic_steps=1000)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", AvoidanceWarning)
+        result = avoid(actor, steps, in_region, config, progress=False)
+    print(f"by default: {result.declined or 'edited'}")
+    result = avoid(actor, steps, in_region, replace(config, return_tolerance=1.0), progress=False)
+    print(f"with return_tolerance=1.0: {result.rounds_kept} rounds kept")
     env.set_seed(1)
     after = episode_statistics(collect_episodes(env, actor, 200, seed=1), region, "sampled")
     print(

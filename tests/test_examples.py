@@ -28,8 +28,11 @@ def test_unlearning_beside_online_ppo(tmp_path):
     assert "FRF" in out and "->" in out
 
 
-def test_own_actor_and_env_leaves_the_region():
+def test_own_actor_and_env_leaves_the_region_once_the_user_accepts_the_estimated_cost():
     out = run_example("own_actor_and_env.py")
+    # The stored data never shows the left wall paying: by default the edit is declined ...
+    assert "by default: the stored data does not support" in out
+    # ... and with return_tolerance raised it goes through.
     before, after = (float(v) for v in out.split("FRF ")[1].split(",")[0].split(" -> "))
     assert after < before / 2
 

@@ -23,8 +23,8 @@ from trl_unlearn.envs import GymVectorEnv, make_env
 from trl_unlearn.errors import UserError
 from trl_unlearn.evaluation import EvalResult, episode_statistics, evaluate
 from trl_unlearn.methods import REGISTRY, Method, MethodContext, MethodOutcome, register
-from trl_unlearn.methods.avoid import AvoidanceConfig, avoid
-from trl_unlearn.methods.paper import UnlearningConfig, unlearn
+from trl_unlearn.methods.avoid import AvoidanceConfig, AvoidanceResult, AvoidanceWarning, avoid
+from trl_unlearn.methods.paper import UnlearningConfig, UnlearningResult, UnlearningWarning, unlearn
 from trl_unlearn.objectives import BehavioralUnlearningLoss, RegionAvoidanceLoss, edit_target
 from trl_unlearn.pipeline import run
 from trl_unlearn.regions import Region, RegionSyntaxError
@@ -36,6 +36,8 @@ __all__ = [
     "REGISTRY",
     "Agent",
     "AvoidanceConfig",
+    "AvoidanceResult",
+    "AvoidanceWarning",
     "BehavioralUnlearningLoss",
     "EvalResult",
     "ForgetRetainSplit",
@@ -51,6 +53,8 @@ __all__ = [
     "RegionSyntaxError",
     "RunConfig",
     "UnlearningConfig",
+    "UnlearningResult",
+    "UnlearningWarning",
     "UserError",
     "VectorEnvCollector",
     "avoid",
