@@ -245,7 +245,7 @@ def test_a_neighbourhood_confines_the_edit_to_the_states_near_the_region():
     x = steps["observation"][:, 0]
     in_region = x > 0
     probe = TensorDict({"observation": torch.tensor([[x, 0.0, 0.0, 0.0] for x in (-0.05, -0.3)])}, [2])
-    config = AvoidanceConfig(steps=500, critic_steps=600, kl_budget=0.1, rounds=1)
+    config = AvoidanceConfig(steps=500, critic_steps=600, evaluation_steps=300, kl_budget=0.1, rounds=1)
     moved = {}
     for name, editable in (("everywhere", None), ("near", x > -0.1)):
         torch.manual_seed(0)
