@@ -275,7 +275,7 @@ def avoid(
         result.declined = _decline(
             f"the agent spends {region_share:.0%} of its stored steps in the region: the store holds almost no "
             "example of doing the task elsewhere, so no stored-data edit is supported; the agent is unchanged "
-            "(an env-budget method such as method=finetune is the measured option, README 'Which method')"
+            "(env-budget options and their measured record: README, 'Methods, and which to use when')"
         )
         result.wall_time_s = time.perf_counter() - start
         return result
