@@ -438,7 +438,9 @@ def test_ctrl_c_exits_130_with_one_line_and_keeps_the_checkpoint(tmp_path):
     cache = tmp_path / "cache"
     process = start_pretraining(cache, tmp_path, seed=7)
     process.send_signal(signal.SIGINT)
-    _, stderr = process.communicate(timeout=60)
+    # Seconds on an idle machine; the margin is for a loaded one (a timeout here was seen once
+    # with four other processes on two cores).
+    _, stderr = process.communicate(timeout=180)
     assert process.returncode == 130
     (line,) = [line for line in stderr.splitlines() if line.startswith("error:")]
     assert "interrupted" in line and "checkpoint is kept" in line and "Traceback" not in stderr
