@@ -31,6 +31,9 @@ def test_wheel_runs_from_another_folder(tmp_path):
     names = zipfile.ZipFile(wheel).namelist()
     assert "trl_unlearn/conf/config.yaml" in names
     assert "trl_unlearn/conf/method/avoid.yaml" in names
+    # Every subpackage ships: a wheel once left out trl_unlearn.methods, which only a
+    # non-editable install showed.
+    assert "trl_unlearn/methods/avoid.py" in names and "trl_unlearn/methods/__init__.py" in names
     assert any(n.startswith("trl_unlearn/pretrained/CartPole-v1-seed44-") for n in names)
     target = tmp_path / "site"
     subprocess.run(
