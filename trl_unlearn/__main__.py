@@ -22,7 +22,7 @@ from omegaconf.errors import OmegaConfBaseException
 # Importing the config and the registry stores their schemas in Hydra's ConfigStore.
 import trl_unlearn.methods  # noqa: F401
 from trl_unlearn.config import CONFIG_DIR
-from trl_unlearn.errors import UserError
+from trl_unlearn.errors import UserError, request_interrupt
 from trl_unlearn.validation import composition_error
 
 __all__ = ["CONFIG_DIR", "cli", "main"]
@@ -112,10 +112,16 @@ def quote_region_overrides(argv: list[str]) -> list[str]:
     return quoted
 
 
+def _on_interrupt(signum, frame) -> None:
+    request_interrupt()
+    raise KeyboardInterrupt
+
+
 def cli() -> None:
     """The console entry point: ``python -m trl_unlearn`` and ``trl-unlearn``."""
     # Past a file-size limit, a write fails (EFBIG, one line above) instead of killing the process.
     signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+    signal.signal(signal.SIGINT, _on_interrupt)
     sys.argv = quote_region_overrides(sys.argv)
     asked_for_traceback = os.environ.get("HYDRA_FULL_ERROR") == "1"
     # Hydra prints a config it cannot compose over several lines and exits 1; raised

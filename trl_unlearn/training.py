@@ -27,7 +27,7 @@ from torchrl.objectives.value import GAE
 
 from trl_unlearn.agents import Agent, atomic_save
 from trl_unlearn.collection import make_collector
-from trl_unlearn.errors import UserError
+from trl_unlearn.errors import UserError, raise_if_interrupted
 from trl_unlearn.progress import progress_bar
 from trl_unlearn.validation import BOOL, DISCOUNT, NONNEGATIVE, POSITIVE, POSITIVE_INT, UNIT, setting
 
@@ -135,6 +135,7 @@ def train_ppo(
     )
     try:
         for batch in collector:
+            raise_if_interrupted()
             frames_done += batch.numel()
             gradient_steps += _update(batch, minibatch_loss, advantage_module, optimizer, parameters, config)
             collector.update_policy_weights_()
