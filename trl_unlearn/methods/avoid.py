@@ -36,7 +36,9 @@ in this state leads into the region?* And it asks how sure the data is.
    (the performance-difference identity: ``Σ_a (π_new - π_old)(a|s) Q_old(s, a)``
    averaged over the data's states), per ensemble member. A round is kept only if
    the occupancy falls by more than ``confidence`` standard deviations and the
-   return is estimated to fall by less than ``return_tolerance``; otherwise the
+   return, less ``confidence`` standard deviations, is estimated to fall by less
+   than ``return_tolerance`` (the data must show the return holds, not merely
+   fail to show that it falls); otherwise the
    agent goes back to the last kept round, and if none was kept, :func:`avoid`
    declines and hands the agent back unchanged.
 7. With ``rounds > 1``, policy iteration: the critics are re-fitted to the new
@@ -142,7 +144,7 @@ class AvoidanceConfig:
     max_region_share: float = setting(0.9, SHARE)
     """decline when more of the stored steps than this lie in the region (the agent lives there)"""
     return_tolerance: float = setting(0.05, NONNEGATIVE)
-    """a round is undone if the data estimates it costs more than this share of the return"""
+    """a round is undone unless the data shows, by ``confidence`` SDs, that it costs less than this share of the return"""
     seed: int | None = setting(None, SEED)
     """bootstrap resamples, critic initialisation and batch draws (null: the run's seed; 0 outside a run)"""
 
@@ -434,12 +436,12 @@ def avoid(
             return_change_se=_sd(relative_return),
         )
         lowers_occupancy = record["occupancy_change"] + config.confidence * record["occupancy_change_se"] < 0
-        keeps_return = record["return_change"] > -config.return_tolerance
+        keeps_return = _return_bound(record, "return_change", config) > -config.return_tolerance
         if config.evaluation_steps:
             lowers_occupancy &= (
                 record["fqe_occupancy_change"] - config.confidence * record["fqe_occupancy_change_se"] < 0
             )
-            keeps_return &= record["fqe_return_change"] > -config.return_tolerance
+            keeps_return &= _return_bound(record, "fqe_return_change", config) > -config.return_tolerance
         record["kept"] = bool(lowers_occupancy and keeps_return)
         if not record["kept"]:
             agent.module.load_state_dict(kept_state)
@@ -474,6 +476,11 @@ def _sd(values: torch.Tensor) -> float:
     return float(values.std()) if values.numel() > 1 else 0.0
 
 
+def _return_bound(record: dict, key: str, config: AvoidanceConfig) -> float:
+    """The estimated relative return change less ``confidence`` of its ensemble spreads."""
+    return record[key] - config.confidence * record[key + "_se"]
+
+
 def _why(record: dict, config: AvoidanceConfig) -> str:
     if "action_skill" in record:
         return (
@@ -483,10 +490,10 @@ def _why(record: dict, config: AvoidanceConfig) -> str:
     if "occupancy_change" not in record:
         return f"the critics agree on only {record['evidence']:.1%} of the KL budget"
     for key, estimate in (("fqe_return_change", "fitted-Q-evaluated"), ("return_change", "first-order")):
-        if key in record and record[key] <= -config.return_tolerance:
+        if key in record and _return_bound(record, key, config) <= -config.return_tolerance:
             return (
-                f"{estimate} return change {record[key]:+.1%} ± {record[key + '_se']:.1%}, "
-                f"tolerance {config.return_tolerance:.0%}"
+                f"{estimate} return change {record[key]:+.1%} ± {record[key + '_se']:.1%} may exceed "
+                f"the tolerance {config.return_tolerance:.0%} at {config.confidence:g} standard deviations"
             )
     first_order = record["occupancy_change"] + config.confidence * record["occupancy_change_se"]
     key, estimate = ("occupancy_change", "first-order")
