@@ -223,3 +223,11 @@ def test_lunarlander_runs_avoid_with_its_measured_settings(cache_dir, tmp_path):
         "env=lunarlander", "method.kl_budget=0.2", "--cfg", "job", cache=cache_dir, cwd=tmp_path
     )
     assert "kl_budget: 0.2" in overridden.stdout
+
+
+def test_method_ours_by_name_says_once_that_it_changed_meaning(cache_dir, tmp_path):
+    result = run_cli("method=ours", "data.path=missing", cache=cache_dir, cwd=tmp_path, check=False)
+    notes = [line for line in result.stderr.splitlines() if line.startswith("note:")]
+    assert len(notes) == 1 and "method=paper_tuned" in notes[0], result.stderr
+    unnamed = run_cli("data.path=missing", cache=cache_dir, cwd=tmp_path, check=False)
+    assert "note:" not in unnamed.stderr

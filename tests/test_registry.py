@@ -185,3 +185,11 @@ def test_lunarlanders_measured_settings_are_a_named_preset_that_the_headline_com
     assert compose(["method=ours", "env=lunarlander", "method.kl_budget=0.2"]).method.kl_budget == 0.2
     # The paper's objective has no KL budget, and LunarLander gives it none.
     assert "kl_budget" not in compose(["method=paper_tuned", "env=lunarlander"]).method
+
+
+@pytest.mark.parametrize(("old", "new"), [("avoidance", "methods.avoid"), ("unlearning", "methods.paper")])
+def test_the_old_module_names_still_import_with_one_notice(old, new):
+    sys.modules.pop(f"trl_unlearn.{old}", None)
+    with pytest.warns(DeprecationWarning, match=f"trl_unlearn.{new}"):
+        module = importlib.import_module(f"trl_unlearn.{old}")
+    assert module.__all__

@@ -5,7 +5,7 @@ The public API; the CLI (``python -m trl_unlearn``) is a thin layer over it:
 the config the CLI composes from the same overrides.
 """
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
 
 from trl_unlearn.agents import Agent, load_agent, make_agent, save_agent
 from trl_unlearn.artefacts import get_agent, get_trajectories, load_shipped_agent

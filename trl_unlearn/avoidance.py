@@ -1,4 +1,6 @@
-"""Moved to :mod:`trl_unlearn.methods.avoid`; this module keeps the old imports working."""
+"""Moved to :mod:`trl_unlearn.methods.avoid`; this module keeps the old imports working for one release."""
+
+import warnings
 
 from trl_unlearn.methods.avoid import (
     AvoidanceConfig,
@@ -17,3 +19,9 @@ __all__ = [
     "costly_steps",
     "supported_advantage",
 ]
+
+warnings.warn(
+    "trl_unlearn.avoidance is now trl_unlearn.methods.avoid (or import from trl_unlearn); the old name goes in the next release",
+    DeprecationWarning,
+    stacklevel=2,
+)

@@ -12,7 +12,7 @@ reward, so an edited policy's return can be estimated without stepping the env.
 The critics form an ensemble trained in one batched call, each member on its own
 bootstrap resample of the stored *episodes* (steps within an episode are not
 independent). Their spread is therefore the sampling noise of the estimate, which
-is what :mod:`trl_unlearn.avoidance` needs to move only as far as the evidence goes.
+is what :mod:`trl_unlearn.methods.avoid` needs to move only as far as the evidence goes.
 """
 
 from __future__ import annotations

@@ -33,6 +33,7 @@ from trl_unlearn.errors import UserError
 from trl_unlearn.progress import progress_bar
 from trl_unlearn.regions import Region
 from trl_unlearn.rollouts import collect_episodes
+from trl_unlearn.threads import library_entry_point
 
 __all__ = [
     "SPLIT_RULES",
@@ -50,6 +51,7 @@ _READ_CHUNK = 65_536
 _HASH_CHUNK = 1 << 20
 
 
+@library_entry_point
 def collect_trajectories(
     policy: TensorDictModuleBase,
     env_id: str,

@@ -21,6 +21,7 @@ from tensordict.nn import TensorDictModuleBase
 from trl_unlearn.envs import make_env
 from trl_unlearn.regions import Region
 from trl_unlearn.rollouts import collect_episodes
+from trl_unlearn.threads import library_entry_point
 
 __all__ = ["EvalResult", "episode_statistics", "evaluate"]
 
@@ -78,6 +79,7 @@ def episode_statistics(steps: TensorDictBase, region: Region, mode: str) -> Eval
     )
 
 
+@library_entry_point
 def evaluate(
     policy: TensorDictModuleBase,
     env_id: str,

@@ -268,7 +268,7 @@ class RegionAvoidanceLoss(_AnchoredActorLoss):
 
     where the target :math:`\pi^*` (the ``target_log_prob`` entry, one log-prob per
     action) is the starting policy tilted away from actions that lead into the
-    region (see :func:`edit_target` and :mod:`trl_unlearn.avoidance`). Unlike
+    region (see :func:`edit_target` and :mod:`trl_unlearn.methods.avoid`). Unlike
     gradient ascent, the objective has a minimum: the policy cannot run away.
 
     Args:

@@ -28,6 +28,7 @@ from trl_unlearn.evaluation import EvalResult, evaluate
 from trl_unlearn.methods import REGISTRY, MethodContext
 from trl_unlearn.regions import Region
 from trl_unlearn.stats import retain_stability
+from trl_unlearn.threads import library_entry_point
 from trl_unlearn.validation import check_config
 
 __all__ = ["agent_label", "evaluate_both_modes", "make_logger", "run"]
@@ -103,6 +104,7 @@ def build_region(expr: str, spec: EnvSpec) -> Region:
     return region
 
 
+@library_entry_point
 def run(config: RunConfig, output_dir: str | Path, *, preset: str | None = None, plots: bool = True) -> dict:
     """One run of ``config.method``; writes ``metrics.json``, ``curve.csv`` and the agent to ``output_dir``.
 

@@ -18,6 +18,7 @@ from torchrl.envs import EnvBase, ExplorationType, set_exploration_type
 
 from trl_unlearn.collection import VectorEnvCollector, policy_sampler
 from trl_unlearn.envs import GymVectorEnv
+from trl_unlearn.threads import library_entry_point
 
 __all__ = ["STEP_KEYS", "iter_episodes"]
 
@@ -114,6 +115,7 @@ def _iter_episodes(env, policy, n_episodes, deterministic, keys, chunk_steps):
                 pending[e].append(chunk[e, start:])
 
 
+@library_entry_point
 def collect_episodes(
     env: EnvBase,
     policy: TensorDictModuleBase,

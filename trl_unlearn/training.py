@@ -29,6 +29,7 @@ from trl_unlearn.agents import Agent, atomic_save
 from trl_unlearn.collection import make_collector
 from trl_unlearn.errors import UserError, raise_if_interrupted
 from trl_unlearn.progress import progress_bar
+from trl_unlearn.threads import library_entry_point
 from trl_unlearn.validation import BOOL, DISCOUNT, NONNEGATIVE, POSITIVE, POSITIVE_INT, UNIT, setting
 
 __all__ = ["PPOConfig", "TrainingResult", "train_ppo"]
@@ -83,6 +84,7 @@ class TrainingResult:
 BatchCallback = Callable[[int, Agent], "bool | None"]
 
 
+@library_entry_point
 def train_ppo(
     agent: Agent,
     env: EnvBase,

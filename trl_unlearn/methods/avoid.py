@@ -77,6 +77,7 @@ from trl_unlearn.methods.base import MethodContext, MethodOutcome
 from trl_unlearn.methods.paper import NonFiniteError
 from trl_unlearn.objectives import RegionAvoidanceLoss, edit_target, tilt
 from trl_unlearn.progress import progress_bar
+from trl_unlearn.threads import library_entry_point
 from trl_unlearn.validation import (
     DISCOUNT,
     NONNEGATIVE,
@@ -246,6 +247,7 @@ def _decline(reason: str) -> str:
     return reason
 
 
+@library_entry_point
 def avoid(
     agent: Agent | TensorDictModuleBase,
     steps: TensorDictBase,

@@ -36,6 +36,7 @@ from trl_unlearn.errors import UserError
 from trl_unlearn.methods.base import MethodContext, MethodOutcome
 from trl_unlearn.objectives import BehavioralUnlearningLoss
 from trl_unlearn.progress import progress_bar
+from trl_unlearn.threads import library_entry_point
 from trl_unlearn.validation import (
     DISCOUNT,
     NONNEGATIVE,
@@ -171,6 +172,7 @@ def compute_advantages(
     return advantages
 
 
+@library_entry_point
 def unlearn(
     agent: Agent | TensorDictModuleBase,
     steps: TensorDictBase,
