@@ -9,7 +9,7 @@
 # Writes benchmarks/results/do_no_harm/{pool_moderate,lunarlander}/ and table.md there.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-OUT=benchmarks/results/do_no_harm
+OUT=${OUT:-benchmarks/results/do_no_harm}
 POOL=benchmarks/results/pool/agents
 SHIPPED=trl_unlearn/pretrained
 MODERATE=$SHIPPED/CartPole-v1-seed44-047e372d25a7.pt,$POOL/CartPole-v1-seed52-501k.pt,$POOL/CartPole-v1-seed53-501k.pt,$POOL/CartPole-v1-seed50-450k.pt

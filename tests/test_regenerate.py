@@ -1,0 +1,63 @@
+"""benchmarks/regenerate.py: every headline has a rerun, and a moved number is reported."""
+
+import importlib.util
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+spec = importlib.util.spec_from_file_location("regenerate", ROOT / "benchmarks" / "regenerate.py")
+regenerate = importlib.util.module_from_spec(spec)
+sys.modules["regenerate"] = regenerate  # dataclasses look their module up there
+spec.loader.exec_module(regenerate)
+
+
+def metrics(frf_after: float, declined: str | None = None) -> dict:
+    mode = {"frf": 0.4, "return_mean": 500.0}
+    return {
+        "method": "avoid",
+        "method_config": {"preset": "ours"},
+        "seed": 42,
+        "agent": {"label": "44"},
+        "region": "x[0] > 0",
+        "before": {"modes": {"sampled": mode, "deterministic": mode}},
+        "after": {"modes": {"sampled": {**mode, "frf": frf_after}, "deterministic": mode}},
+        "declined": declined,
+    }
+
+
+def test_a_number_that_moves_at_the_shown_precision_is_reported(tmp_path):
+    committed = {regenerate.run_key(metrics(0.05)): regenerate.numbers(metrics(0.05))}
+    same = {regenerate.run_key(metrics(0.0501)): regenerate.numbers(metrics(0.0501))}
+    moved = {regenerate.run_key(metrics(0.06, "no evidence")): regenerate.numbers(metrics(0.06, "no evidence"))}
+    assert regenerate.moves(committed, same) == []
+    lines = regenerate.moves(committed, moved)
+    assert any("after FRF sampled 0.050 -> 0.060" in line for line in lines)
+    assert any("declined False -> True" in line for line in lines)
+    assert regenerate.moves(committed, {}) == [f"  {next(iter(committed))}: missing from the rerun"]
+
+
+def test_runs_reads_every_finished_job_and_skips_failed_ones(tmp_path):
+    for name, failed in (("0_job", False), ("1_job", True)):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "metrics.json").write_text(json.dumps(metrics(0.05)))
+        if failed:
+            (tmp_path / name / "error.txt").write_text("boom\n")
+    assert len(regenerate.runs(tmp_path)) == 1
+
+
+def test_every_headline_of_the_readme_has_a_rerun_and_a_measured_commit():
+    results = (ROOT / "README.md").read_text().split("## Results", 1)[1]
+    for name in regenerate.HEADLINES:
+        assert f"benchmarks/results/{name}" in results, name
+        assert regenerate.measured(name) is not None, name
+
+
+def test_stale_lists_every_headline():
+    result = subprocess.run(
+        [sys.executable, "benchmarks/regenerate.py", "--stale"], cwd=ROOT, capture_output=True, text=True
+    )
+    assert result.returncode in (0, 1), result.stderr
+    for name in regenerate.HEADLINES:
+        assert result.stdout.count(f"{name}: ") == 1, result.stdout
