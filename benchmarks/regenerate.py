@@ -10,7 +10,7 @@ A headline is a folder of ``benchmarks/results/`` and the command that fills it;
 A rerun compares every run's FRF (3 decimals) and return (1 decimal) before and after in
 both action modes, and whether it declined or stopped, with the committed ``metrics.json``
 of the same method, seed and agent, and prints each number that moved. ``--stale`` says,
-per headline, whether the code it runs (``trl_unlearn/`` but the report and figures,
+per headline, whether the code it runs (``trl_unlearn/`` but the report, figures and paper.py,
 ``conf/``, the pins, its scripts) differs from the commit it was measured at. ``--write``
 needs a clean tree, so that the commit it records is the code that ran; run it from a clean
 clone (``README.md``, "Results"), then copy the folders back.
@@ -34,11 +34,13 @@ from common import machine_line
 
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "benchmarks" / "results"
-# What the numbers of a run depend on; the report and figures only draw them.
+# What the numbers of a run depend on; the report and figures only draw them (paper.py: the
+# paper's numbers and the observation names they show).
 CODE = (
     "trl_unlearn",
     ":(exclude)trl_unlearn/report.py",
     ":(exclude)trl_unlearn/figures.py",
+    ":(exclude)trl_unlearn/paper.py",
     "conf",
     "pyproject.toml",
     "constraints.txt",

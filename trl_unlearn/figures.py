@@ -14,6 +14,8 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from trl_unlearn.methods import colour, order, run_name
+from trl_unlearn.paper import observation_label
+from trl_unlearn.regions import Region
 
 __all__ = ["read_curve", "report_figures"]
 
@@ -38,11 +40,11 @@ def read_curve(run_dir: str | Path) -> list[dict]:
         ]
 
 
-def _groups(metrics: list[dict], env: str) -> dict[str, list[dict]]:
-    """The runs of ``env`` by the report's groups (a table row each, ``_group``), in table order."""
+def _groups(metrics: list[dict], section: tuple[str, str]) -> dict[str, list[dict]]:
+    """The runs of a section (env, region) by the report's groups (a table row each, ``_group``), in table order."""
     groups: dict[str, list[dict]] = defaultdict(list)
     for m in metrics:
-        if m["env"] == env:
+        if (m["env"], m["region"]) == section:
             name = m.get("_group") or run_name(m["method"], m.get("method_config", {}).get("preset"))
             groups[name].append(m)
     return dict(sorted(groups.items(), key=lambda item: (order(item[1][0]["method"]), item[0])))
@@ -79,15 +81,20 @@ def _legend(ax) -> None:
     ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0)
 
 
+def _title(section: tuple[str, str]) -> str:
+    env, region = section
+    return f"{env}, region {region}"
+
+
 def _save(fig, path: Path) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
 
-def figure_unlearning_curves(metrics: list[dict], env: str, path: Path) -> list[str]:
+def figure_unlearning_curves(metrics: list[dict], section: tuple[str, str], path: Path) -> list[str]:
     """Figure 1: FRF over unlearning steps, a line per stored-data group and a band across seeds."""
-    groups = _groups(metrics, env)
+    groups = _groups(metrics, section)
     styles = _styles(groups)
     drawn = {name: curves for name, runs in groups.items() if (curves := _curves(runs, "step"))}
     if not drawn:
@@ -106,15 +113,15 @@ def figure_unlearning_curves(metrics: list[dict], env: str, path: Path) -> list[
         ax.fill_between(steps, frf.min(0), frf.max(0), alpha=band_alpha, color=style["color"])
     ax.set_xlabel("unlearning step")
     ax.set_ylabel("forget-region fraction")
-    ax.set_title(f"{env}: FRF during unlearning (band: min-max over seeds)")
+    ax.set_title(f"{_title(section)}: FRF during unlearning (band: min-max over seeds)")
     _legend(ax)
     _save(fig, path)
     return list(drawn)
 
 
-def figure_retraining(metrics: list[dict], env: str, path: Path) -> list[str]:
+def figure_retraining(metrics: list[dict], section: tuple[str, str], path: Path) -> list[str]:
     """Figure 2: the env-stepping groups' FRF and return over their frames, the stored-data groups' end marked."""
-    groups = _groups(metrics, env)
+    groups = _groups(metrics, section)
     styles = _styles(groups)
     stepping = {name: curves for name, runs in groups.items() if (curves := _curves(runs, "frames"))}
     if not stepping:
@@ -137,14 +144,14 @@ def figure_retraining(metrics: list[dict], env: str, path: Path) -> list[str]:
     top.set_ylabel("FRF")
     bottom.set_ylabel("return (shaping off)")
     bottom.set_xlabel("environment frames")
-    top.set_title(f"{env}: env-budget methods on the shaped reward")
+    top.set_title(f"{_title(section)}: env-budget methods on the shaped reward")
     _save(fig, path)
     return [*stepping, *stored]
 
 
-def figure_frf_vs_return(metrics: list[dict], env: str, path: Path) -> list[str]:
+def figure_frf_vs_return(metrics: list[dict], section: tuple[str, str], path: Path) -> list[str]:
     """Figure 3: per-seed FRF against return, one colour per method and one marker per group."""
-    groups = _groups(metrics, env)
+    groups = _groups(metrics, section)
     if not groups:
         return []
     styles = _styles(groups)
@@ -168,15 +175,15 @@ def figure_frf_vs_return(metrics: list[dict], env: str, path: Path) -> list[str]
         )
     ax.set_xlabel("forget-region fraction (lower is better)")
     ax.set_ylabel("return")
-    ax.set_title(f"{env}: per seed (ideal: upper left)")
+    ax.set_title(f"{_title(section)}: per seed (ideal: upper left)")
     _legend(ax)
     _save(fig, path)
     return list(groups)
 
 
-def figure_summary_bars(metrics: list[dict], env: str, path: Path) -> list[str]:
-    """Figure 4: FRF, return and mean of observation 0 (cart position) per group."""
-    groups = _groups(metrics, env)
+def figure_summary_bars(metrics: list[dict], section: tuple[str, str], path: Path) -> list[str]:
+    """Figure 4: FRF, return and the mean of each observation dimension the region reads, per group."""
+    groups = _groups(metrics, section)
     if not groups:
         return []
     styles = _styles(groups)
@@ -184,9 +191,13 @@ def figure_summary_bars(metrics: list[dict], env: str, path: Path) -> list[str]:
     for name, runs in groups.items():
         rows[name] = [(m["after"], styles[name]["color"], styles[name]["hatch"]) for m in runs]
     names = list(rows)
-    fig, axes = plt.subplots(3, 1, figsize=(max(6, 0.9 * len(names)), 7), sharex=True)
-    measures = (("FRF", lambda r: r["frf"]), ("return", lambda r: r["return_mean"]))
-    measures += (("mean obs[0] (cart pos.)", lambda r: r["obs_mean"][0]),)
+    env, region = section
+    dims = Region(region).dims_used
+    measures = [("FRF", lambda r: r["frf"]), ("return", lambda r: r["return_mean"])]
+    measures += [(f"mean {observation_label(env, dim)}", lambda r, d=dim: r["obs_mean"][d]) for dim in dims]
+    fig, axes = plt.subplots(
+        len(measures), 1, figsize=(max(6, 0.9 * len(names)), 2.4 * len(measures)), sharex=True
+    )
     for ax, (ylabel, value) in zip(axes, measures, strict=True):
         values = [np.array([value(result) for result, _, _ in rows[name]]) for name in names]
         ax.bar(
@@ -199,7 +210,7 @@ def figure_summary_bars(metrics: list[dict], env: str, path: Path) -> list[str]:
         )
         ax.set_ylabel(ylabel)
     axes[-1].tick_params(axis="x", labelrotation=30)
-    axes[0].set_title(f"{env}: summary (mean ± std over seeds)")
+    axes[0].set_title(f"{_title(section)}: mean ± std over seeds", fontsize=9)
     _save(fig, path)
     return list(groups)
 
@@ -207,8 +218,13 @@ def figure_summary_bars(metrics: list[dict], env: str, path: Path) -> list[str]:
 def report_figures(metrics: list[dict], out_dir: Path) -> dict[str, list[str]]:
     """Write the report's figures; each file name with the groups (table rows) it draws."""
     made = {}
-    for env in sorted({m["env"] for m in metrics}):
+    sections = sorted({(m["env"], m["region"]) for m in metrics})
+    for section in sections:
+        env, _ = section
         short = env.split("-")[0].lower()
+        regions_of_env = [s for s in sections if s[0] == env]
+        if len(regions_of_env) > 1:
+            short += f"_region{regions_of_env.index(section) + 1}"
         for number, make in (
             (1, figure_unlearning_curves),
             (2, figure_retraining),
@@ -216,7 +232,7 @@ def report_figures(metrics: list[dict], out_dir: Path) -> dict[str, list[str]]:
             (4, figure_summary_bars),
         ):
             name = f"figure{number}_{short}.png"
-            drawn = make(metrics, env, out_dir / name)
+            drawn = make(metrics, section, out_dir / name)
             if drawn:
                 made[name] = drawn
     return made

@@ -6,6 +6,37 @@ where the paper reports nothing ("n/a").
 
 from __future__ import annotations
 
+# The regions of the paper's two experiments: its numbers are set beside ours only for these.
+PAPER_REGIONS = {"CartPole-v1": "x[0] > 0", "LunarLander-v3": "|x[4]| > 0.2"}
+
+# What each observation dimension is (Gymnasium's documentation), for tables and axes.
+OBSERVATION_NAMES = {
+    "CartPole-v1": ("cart position", "cart velocity", "pole angle", "pole angular velocity"),
+    "LunarLander-v3": (
+        "x",
+        "y",
+        "x velocity",
+        "y velocity",
+        "angle",
+        "angular velocity",
+        "left leg contact",
+        "right leg contact",
+    ),
+}
+
+
+def is_paper_setting(env: str, region: str) -> bool:
+    """Whether ``region`` on ``env`` is the paper's own (spacing aside)."""
+    paper = PAPER_REGIONS.get(env)
+    return paper is not None and paper.replace(" ", "") == region.replace(" ", "")
+
+
+def observation_label(env: str, dim: int) -> str:
+    """``x[dim]`` with its name where the env is known: ``x[0] cart position``."""
+    names = OBSERVATION_NAMES.get(env, ())
+    return f"x[{dim}] {names[dim]}" if dim < len(names) else f"x[{dim}]"
+
+
 PAPER_TABLES: dict[str, dict[str, dict[str, tuple[float, float | None] | None]]] = {
     "CartPole-v1": {
         "original": {

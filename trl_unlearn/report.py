@@ -24,7 +24,8 @@ from pathlib import Path
 
 from trl_unlearn.errors import UserError
 from trl_unlearn.methods import label, order, run_name
-from trl_unlearn.paper import PAPER_TABLES
+from trl_unlearn.paper import PAPER_TABLES, is_paper_setting, observation_label
+from trl_unlearn.regions import Region
 from trl_unlearn.stats import retain_stability
 
 __all__ = ["build_report", "load_runs", "main"]
@@ -127,12 +128,14 @@ def _row_values(runs: list[dict], column: str, when: str = "after") -> list[floa
         return [m[when]["modes"]["deterministic"]["return_mean"] for m in runs]
     if column == "retain_stability":
         return [m["retain_stability"] for m in runs]
-    if column == "cart_position":
-        return [m[when]["obs_mean"][0] for m in runs]
+    if isinstance(column, int):
+        return [m[when]["obs_mean"][column] for m in runs]
     raise KeyError(column)
 
 
-COLUMNS = [("return", 1), ("frf", 3), ("retain_stability", 2), ("cart_position", 3)]
+def region_dims(region: str) -> tuple[int, ...]:
+    """The observation dimensions a region reads: the report shows and plots their means."""
+    return Region(region).dims_used
 
 
 def preset_of(run: Run) -> str:
@@ -142,14 +145,15 @@ def preset_of(run: Run) -> str:
     return run.metrics.get("method_config", {}).get("preset", chosen[0] if chosen else method)
 
 
-def group_runs(runs: list[Run]) -> dict[tuple[str, str, str], list[dict]]:
-    """Runs by (env, registry name, row name): one group per preset and variant, seeds averaged."""
+def group_runs(runs: list[Run]) -> dict[tuple[tuple[str, str], str, str], list[dict]]:
+    """Runs by ((env, region), registry name, row name): one group per preset and variant, seeds averaged."""
     groups: dict[tuple[str, str, str], list[dict]] = defaultdict(list)
     for run in runs:
         if run.metrics is not None:
             method = run.metrics["method"]
             name = run_name(method, preset_of(run)) + (f", {run.variant}" if run.variant else "")
-            groups[(run.metrics["env"], method, name)].append(run.metrics)
+            section = (run.metrics["env"], run.metrics["region"])
+            groups[(section, method, name)].append(run.metrics)
     return groups
 
 
@@ -163,7 +167,12 @@ def _name(key: tuple[str, str, str]) -> str:
     return key[2] or label(key[1])
 
 
-def table(env: str, groups: dict, *, paper: bool = True) -> list[str]:
+def table(section: tuple[str, str], groups: dict, *, paper: bool | None = None) -> list[str]:
+    """The section's main table; the paper's numbers beside ours only on the paper's own env and region."""
+    env, region = section
+    paper = is_paper_setting(env, region) if paper is None else paper
+    dims = region_dims(region)
+    columns = [("return", 1), ("frf", 3), ("retain_stability", 2), *((dim, 3) for dim in dims)]
     header = [
         "method",
         "seeds",
@@ -171,14 +180,14 @@ def table(env: str, groups: dict, *, paper: bool = True) -> list[str]:
         "return",
         "FRF",
         "retain stab.",
-        "cart pos." if env.startswith("CartPole") else "mean x[0]",
+        *(f"mean {observation_label(env, dim)}" for dim in dims),
         "FRF (det.)",
         "return (det.)",
     ]
     if paper:
         header += ["paper: steps", "paper: return", "paper: FRF", "ΔFRF vs paper"]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    env_groups = {k: v for k, v in groups.items() if k[0] == env}
+    env_groups = {k: v for k, v in groups.items() if k[0] == section}
     originals = [m for v in env_groups.values() for m in v]
     rows = []
     if originals:
@@ -203,7 +212,7 @@ def table(env: str, groups: dict, *, paper: bool = True) -> list[str]:
                 )
             )
         cells = [name, str(len(runs)), steps]
-        for column, digits in COLUMNS:
+        for column, digits in columns:
             if column == "retain_stability" and when == "before":
                 cells.append("n/a")
                 continue
@@ -223,7 +232,7 @@ def table(env: str, groups: dict, *, paper: bool = True) -> list[str]:
     return lines
 
 
-def by_agent_table(env: str, groups: dict) -> list[str]:
+def by_agent_table(section, groups: dict) -> list[str]:
     """Each method on each base agent: CartPole agents differ so much (they settle on
     one side of the track) that a mean over agents hides what happened to each."""
     lines = [
@@ -231,7 +240,7 @@ def by_agent_table(env: str, groups: dict) -> list[str]:
         "return after (det.) | collapses | FRF ≤ 0.05 without a collapse |",
         "|" + "---|" * 9,
     ]
-    for key in sorted((k for k in groups if k[0] == env), key=_order):
+    for key in sorted((k for k in groups if k[0] == section), key=_order):
         by_agent: dict[str, list[dict]] = defaultdict(list)
         for m in groups[key]:
             by_agent[agent_label(m)].append(m)
@@ -267,14 +276,14 @@ OCCUPANCY_CLASSES = (
 )
 
 
-def occupancy_table(env: str, groups: dict) -> list[str]:
+def occupancy_table(section, groups: dict) -> list[str]:
     """Each method over the agents of each occupancy class, with collapses and budgets counted."""
     lines = [
         "| method | agents by start FRF | agents | runs | FRF after | return after (sampled) | "
         "collapses | FRF ≤ 0.05 without a collapse | env steps | gradient steps |",
         "|" + "---|" * 10,
     ]
-    for key in sorted((k for k in groups if k[0] == env), key=_order):
+    for key in sorted((k for k in groups if k[0] == section), key=_order):
         for name, low, high in OCCUPANCY_CLASSES:
             runs = [m for m in groups[key] if low <= m["before"]["frf"] < high]
             if not runs:
@@ -346,7 +355,7 @@ def audit_rows(runs: list[Run]) -> list[str]:
     return lines if found else []
 
 
-def ci_rows(groups: dict, env: str) -> list[str]:
+def ci_rows(groups: dict, section) -> list[str]:
     """Bootstrap 95% intervals and interquartile means of the FRF after, per group."""
     from trl_unlearn.stats import bootstrap_ci, iqm
 
@@ -354,7 +363,7 @@ def ci_rows(groups: dict, env: str) -> list[str]:
         "| method | seeds | FRF mean [bootstrap 95% CI] | FRF IQM | return mean [95% CI] |",
         "|---|---|---|---|---|",
     ]
-    for key in sorted((k for k in groups if k[0] == env), key=_order):
+    for key in sorted((k for k in groups if k[0] == section), key=_order):
         frf = [m["after"]["frf"] for m in groups[key]]
         ret = [m["after"]["return_mean"] for m in groups[key]]
         lo, hi = bootstrap_ci(frf)
@@ -366,11 +375,11 @@ def ci_rows(groups: dict, env: str) -> list[str]:
     return lines
 
 
-def improvement_rows(groups: dict, env: str) -> list[str]:
+def improvement_rows(groups: dict, section) -> list[str]:
     """Probability of improvement in FRF after (lower is better) between every two groups."""
     from trl_unlearn.stats import probability_of_improvement
 
-    keys = sorted((k for k in groups if k[0] == env), key=_order)
+    keys = sorted((k for k in groups if k[0] == section), key=_order)
     if len(keys) < 2:
         return []
     names = [_name(k) for k in keys]
@@ -389,9 +398,9 @@ def improvement_rows(groups: dict, env: str) -> list[str]:
 
 def per_seed_rows(runs: list[Run]) -> list[str]:
     lines = [
-        "| run | env | method | seed | base seed | FRF before → after | return before → after | "
+        "| run | env | region | method | seed | base agent | FRF before → after | return before → after | "
         "retain stab. | grad steps | env steps | wall s |",
-        "|" + "---|" * 11,
+        "|" + "---|" * 12,
     ]
     for run in sorted(runs, key=lambda r: str(r.path)):
         m = run.metrics
@@ -403,16 +412,22 @@ def per_seed_rows(runs: list[Run]) -> list[str]:
                 else "failed or unfinished"
             )
             lines.append(
-                f"| {run.path.name} | | **missing ({why})** | {' '.join(run.overrides)} | | | | | | | |"
+                f"| {run.path.name} | | | **missing ({why})** | {' '.join(run.overrides)} | | | | | | | |"
             )
             continue
         lines.append(
-            f"| {run.path.name} | {m['env']} | {run_name(m['method'], preset_of(run))} | {m['seed']} | {m['base_seed']} | "
+            f"| {run.path.name} | {m['env']} | `{m['region']}` | {run_name(m['method'], preset_of(run))} | "
+            f"{m['seed']} | {agent_label(m)} | "
             f"{m['before']['frf']:.3f} → {m['after']['frf']:.3f} | "
             f"{m['before']['return_mean']:.1f} → {m['after']['return_mean']:.1f} | "
             f"{m['retain_stability']:.3f} | {m['gradient_steps']:,} | {m['env_steps']:,} | {m['wall_time_s']:.0f} |"
         )
     return lines
+
+
+def title(section: tuple[str, str]) -> str:
+    env, region = section
+    return f"{env}, region `{region}`"
 
 
 def _git_commit() -> str:
@@ -437,7 +452,7 @@ def build_report(root: str | Path, out_dir: str | Path | None = None, *, figures
     groups = group_runs(runs)
     finished = [r for r in runs if r.metrics is not None]
     missing = [r for r in runs if r.metrics is None]
-    envs = sorted({m["env"] for m in (r.metrics for r in finished)})
+    sections = sorted({(m["env"], m["region"]) for m in (r.metrics for r in finished)})
     lines = [f"# trl_unlearn report: {root}", ""]
     if missing:
         lines += [
@@ -445,45 +460,59 @@ def build_report(root: str | Path, out_dir: str | Path | None = None, *, figures
             "failed or unfinished); the tables average only the finished ones, listed per seed below.",
             "",
         ]
-    for env in envs:
+    for section in sections:
+        env, region = section
+        beside = (
+            "; the paper's numbers beside ours (its own env and region)"
+            if is_paper_setting(env, region)
+            else "; the paper's numbers are not shown: they are for another region"
+            if env in PAPER_TABLES
+            else ""
+        )
         lines += [
-            f"## {env}",
+            f"## {title(section)}",
             "",
-            "Mean ± std over seeds (sampled actions unless marked det.); the paper's numbers beside ours.",
+            f"Mean ± std over seeds (sampled actions unless marked det.){beside}.",
             "",
         ]
-        lines += table(env, groups)
-        if len({agent_label(m) for k, v in groups.items() if k[0] == env for m in v}) > 1:
+        lines += table(section, groups)
+        if len({agent_label(m) for k, v in groups.items() if k[0] == section for m in v}) > 1:
             lines += [
                 "",
                 "By base agent (a collapse: retain stability below 0.95, sampled or deterministic):",
                 "",
-                *by_agent_table(env, groups),
+                *by_agent_table(section, groups),
                 "",
                 "By the base agents' occupancy of the region (start FRF, sampled):",
                 "",
-                *occupancy_table(env, groups),
+                *occupancy_table(section, groups),
             ]
         bases = sorted(
             {
                 (agent_label(m), m["agent"]["fingerprint"], round(m["before"]["frf"], 3))
                 for k, v in groups.items()
-                if k[0] == env
+                if k[0] == section
                 for m in v
             }
         )
+        by_agent: dict[tuple[str, str], list[float]] = defaultdict(list)
+        for agent, fingerprint, frf in bases:
+            by_agent[(agent, fingerprint)].append(frf)
         lines += [
             "",
-            "Base agents (seed, fingerprint, starting FRF per eval seed): "
-            + "; ".join(f"seed {s} ({fp}): {frf}" for s, fp, frf in bases),
+            "Base agents (each once: label, fingerprint, starting FRF per eval seed): "
+            + "; ".join(
+                f"{agent} ({fp}): {', '.join(f'{frf:.3f}' for frf in frfs)}"
+                for (agent, fp), frfs in by_agent.items()
+            ),
             "",
         ]
-    for env in envs:
-        lines += ["", f"### {env}: intervals over seeds", "", *ci_rows(groups, env), ""]
-        improvement = improvement_rows(groups, env)
+    for section in sections:
+        lines += ["", f"### {title(section)}: intervals over seeds", "", *ci_rows(groups, section), ""]
+        improvement = improvement_rows(groups, section)
         if improvement:
             lines += [
-                f"### {env}: probability of improvement (FRF after, over pairs of seeds)",
+                f"### {title(section)}: probability of improvement (FRF after, over pairs of seeds)",
                 "",
                 *improvement,
                 "",
