@@ -10,8 +10,9 @@ A headline is a folder of ``benchmarks/results/`` and the command that fills it;
 A rerun compares every run's FRF (3 decimals) and return (1 decimal) before and after in
 both action modes, and whether it declined or stopped, with the committed ``metrics.json``
 of the same method, seed and agent, and prints each number that moved. ``--stale`` says,
-per headline, whether the code it runs (``trl_unlearn/`` but the report, figures and paper.py,
-``conf/``, the pins, its scripts) differs from the commit it was measured at. ``--write``
+per headline, whether the code it runs (every ``trl_unlearn`` module a run can import but the
+report, figures and paper.py; ``conf/``; the pins; its scripts) differs from the commit it was
+measured at. ``--write``
 needs a clean tree, so that the commit it records is the code that ran; run it from a clean
 clone (``README.md``, "Results"), then copy the folders back.
 """
@@ -19,8 +20,10 @@ clone (``README.md``, "Results"), then copy the folders back.
 from __future__ import annotations
 
 import argparse
+import ast
 import datetime
 import json
+import re
 import shutil
 import subprocess
 import sys
@@ -34,17 +37,10 @@ from common import machine_line
 
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "benchmarks" / "results"
-# What the numbers of a run depend on; the report and figures only draw them (paper.py: the
-# paper's numbers and the observation names they show).
-CODE = (
-    "trl_unlearn",
-    ":(exclude)trl_unlearn/report.py",
-    ":(exclude)trl_unlearn/figures.py",
-    ":(exclude)trl_unlearn/paper.py",
-    "conf",
-    "pyproject.toml",
-    "constraints.txt",
-)
+# The report and figures only draw a run's numbers (paper.py: the paper's numbers and the
+# observation names they show); the rest of what a run loads, its configs and pins make them.
+DRAWING = ("trl_unlearn/report.py", "trl_unlearn/figures.py", "trl_unlearn/paper.py")
+SETTINGS = ("conf", "pyproject.toml", "constraints.txt", "trl_unlearn/pretrained")
 HELDOUT = ("benchmarks/heldout.sh", "benchmarks/heldout_table.py", "benchmarks/make_pool.py")
 # Per-run copies no result needs (the .gitignore rules of benchmarks/results).
 NOT_KEPT = shutil.ignore_patterns("agent.pt", "config.yaml", "hydra.yaml", "logs", "*.log")
@@ -55,7 +51,7 @@ class Headline:
     command: str
     """shell command, run at the repository root; ``{out}`` is the folder it writes"""
     scripts: tuple[str, ...]
-    """files besides ``CODE`` whose change makes the result stale"""
+    """files besides the code a run loads whose change makes the result stale"""
     minutes: int
     """about how long it takes on the machine of the README (2 cores)"""
 
@@ -70,7 +66,7 @@ HEADLINES = {
     ),
     "do_no_harm": Headline(
         "OUT={out} bash benchmarks/do_no_harm.sh",
-        ("benchmarks/do_no_harm.sh", "benchmarks/heldout_table.py"),
+        ("benchmarks/do_no_harm.sh", "benchmarks/heldout_table.py", "benchmarks/results/pool/agents"),
         25,
     ),
     "paper_cartpole": Headline(
@@ -89,9 +85,48 @@ def measured(name: str) -> dict | None:
     return json.loads(path.read_text()) if path.is_file() else None
 
 
+def _module_file(name: str) -> Path | None:
+    path = ROOT / Path(*name.split("."))
+    for candidate in (path / "__init__.py", path.with_suffix(".py")):
+        if candidate.is_file():
+            return candidate
+    return None
+
+
+def run_code() -> list[str]:
+    """The package's files a run can load: every ``trl_unlearn`` import, at any depth of any
+    function, reached from ``python -m trl_unlearn`` and from the configs' ``_target_``s.
+
+    A module nothing in a run imports (a new one, say) cannot change its numbers."""
+    targets = re.findall(
+        r"_target_:\s*(trl_unlearn[\w.]*)", " ".join(p.read_text() for p in ROOT.glob("conf/**/*.yaml"))
+    )
+    pending = ["trl_unlearn.__main__", *(t.rsplit(".", 1)[0] for t in targets)]
+    seen: dict[str, Path] = {}
+    while pending:
+        name = pending.pop()
+        parts = name.split(".")
+        # Importing a.b.c runs a/__init__ and a/b/__init__ first.
+        for depth in range(1, len(parts) + 1):
+            module = ".".join(parts[:depth])
+            path = _module_file(module)
+            if path is None or module in seen:
+                continue
+            seen[module] = path
+            for node in ast.walk(ast.parse(path.read_text())):
+                if isinstance(node, ast.Import):
+                    pending += [a.name for a in node.names if a.name.startswith("trl_unlearn")]
+                elif (
+                    isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("trl_unlearn")
+                ):
+                    pending += [node.module, *(f"{node.module}.{a.name}" for a in node.names)]
+    files = {str(path.relative_to(ROOT)) for path in seen.values()}
+    return sorted(files - set(DRAWING))
+
+
 def changed_since(commit: str, headline: Headline) -> list[str]:
     """The files of the code a headline runs that differ between ``commit`` and the working tree."""
-    diff = git("diff", "--name-only", commit, "--", *CODE, *headline.scripts)
+    diff = git("diff", "--name-only", commit, "--", *run_code(), *SETTINGS, *headline.scripts)
     if diff.returncode != 0:
         return [f"(commit {commit} is not in this clone's history)"]
     return diff.stdout.split()
@@ -189,7 +224,9 @@ def main() -> int:
         print(f"{name}: {where}; {state}")
     if args.stale:
         return 1 if stale else 0
-    dirty = git("status", "--porcelain", "--untracked-files=no", "--", *CODE, "benchmarks").stdout.strip()
+    dirty = git(
+        "status", "--porcelain", "--untracked-files=no", "--", "trl_unlearn", *SETTINGS, "benchmarks"
+    ).stdout.strip()
     if args.write and dirty:
         print(
             "error: --write records the commit as the code that ran; commit first, or run from a clean clone"

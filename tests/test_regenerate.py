@@ -61,3 +61,13 @@ def test_stale_lists_every_headline():
     assert result.returncode in (0, 1), result.stderr
     for name in regenerate.HEADLINES:
         assert result.stdout.count(f"{name}: ") == 1, result.stdout
+
+
+def test_the_code_of_a_run_is_what_it_can_import_less_what_only_draws_it():
+    code = regenerate.run_code()
+    for loaded in ("trl_unlearn/methods/avoid.py", "trl_unlearn/regions.py", "trl_unlearn/__main__.py"):
+        assert loaded in code
+    for drawing in regenerate.DRAWING:
+        assert drawing not in code
+    # The old-name shims are imported by nothing a run loads.
+    assert "trl_unlearn/avoidance.py" not in code
