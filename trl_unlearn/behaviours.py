@@ -1,0 +1,794 @@
+"""Behaviours: conditions on named features, the action and time, marked step by step.
+
+A behaviour is an expression a step either shows or does not. It extends the region
+language (:mod:`trl_unlearn.regions`: every region means the same here) with:
+
+- **named features** of the env (:data:`FEATURES`, or your own ``features={name: index}``):
+  ``cart_position > 0``, ``|angle| > 0.2``; ``x[i]`` keeps working;
+- **the action**: ``action == 2``, ``action != 0``, ``action in (1, 3)``, and for ``Box``
+  actions ``|action[0]| > 0.5``;
+- **arithmetic** on values: ``+ - * /``, ``|...|``, parentheses;
+- **time**, over the episode so far:
+
+  ``previous(B)``                      B held at the step before (never at the first step)
+  ``for k steps: B``                   B held at each of the last k steps, this one included
+  ``A then within k steps: B``         B holds now and A held at most k steps ago (0: now)
+  ``sum(v)``, ``max(v)``, ``min(v)``   of a value over the episode's steps so far, this one included
+  ``count(B)``                         the steps so far, this one included, at which B held
+
+Precedence, loosest first: ``then within``; ``or``; ``and``; ``not`` and ``for k steps:``,
+whose body runs to the next ``then`` or closing parenthesis (``a and for 3 steps: b or c`` is
+``a and (for 3 steps: (b or c))``); comparisons; ``+ -``; ``* /``; unary ``-``.
+
+**What a mark means.** Step t (its observation s_t and the action a_t taken there) is marked
+when the behaviour holds given the episode's steps 0..t. A behaviour about a whole
+trajectory ("a full turn in total") therefore marks the step at which it becomes true and,
+for running aggregates, every later step at which it still holds; ``count(B) == 1 and B``
+marks only the first. Nothing looks ahead: the same marks come from a live env
+(:class:`BehaviourMonitor` on a ``TransformedEnv``) and from stored episodes.
+
+Parsed by recursive descent, never ``eval``: a behaviour from a config cannot run code.
+Errors name the column.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.utils import NestedKey
+from torchrl.data import Composite, Unbounded
+from torchrl.envs import Compose, EnvBase, Transform
+
+from trl_unlearn.regions import MAX_DEPTH, MAX_LENGTH, RegionSyntaxError
+
+__all__ = [
+    "CORPUS",
+    "FEATURES",
+    "Behaviour",
+    "BehaviourMonitor",
+    "BehaviourSyntaxError",
+    "CorpusEntry",
+    "behaviour_statistics",
+    "select_forget_episodes",
+]
+
+# Each env's observation, by Gymnasium's documentation of it (index: name).
+FEATURES: dict[str, dict[str, int]] = {
+    "CartPole-v1": {"cart_position": 0, "cart_velocity": 1, "pole_angle": 2, "pole_angular_velocity": 3},
+    "LunarLander-v3": {
+        "x_position": 0,
+        "y_position": 1,
+        "x_velocity": 2,
+        "y_velocity": 3,
+        "angle": 4,
+        "angular_velocity": 5,
+        "left_leg": 6,
+        "right_leg": 7,
+    },
+    "Acrobot-v1": {
+        "cos_theta1": 0,
+        "sin_theta1": 1,
+        "cos_theta2": 2,
+        "sin_theta2": 3,
+        "theta1_velocity": 4,
+        "theta2_velocity": 5,
+    },
+    "Pendulum-v1": {"cos_theta": 0, "sin_theta": 1, "angular_velocity": 2},
+    # MuJoCo v5 (x position excluded): qpos[1:] then qvel.
+    "Walker2d-v5": {"torso_height": 0, "torso_angle": 1, "forward_velocity": 8, "torso_angular_velocity": 10},
+    "HalfCheetah-v5": {"root_height": 0, "root_angle": 1, "forward_velocity": 8, "root_angular_velocity": 10},
+}
+
+_EXAMPLE = "e.g. 'cart_position > 0', 'action == 2 and |angle| > 0.2', 'for 5 steps: x[0] > 1'"
+_KEYWORDS = {
+    "and", "or", "not", "in", "for", "steps", "step", "then", "within",
+    "previous", "sum", "count", "max", "min", "action", "x",
+}  # fmt: skip
+_TOKEN = re.compile(
+    r"\s*(?:(?P<number>(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)"
+    r"|(?P<op>>=|<=|==|!=|>|<)"
+    r"|(?P<name>[A-Za-z_][A-Za-z_0-9]*)"
+    r"|(?P<punct>[-+*/()|\[\],:]))"
+)
+_COMPARE: dict[str, Callable] = {
+    ">": torch.gt,
+    ">=": torch.ge,
+    "<": torch.lt,
+    "<=": torch.le,
+    "==": torch.eq,
+    "!=": torch.ne,
+}
+_ARITHMETIC: dict[str, Callable] = {"+": torch.add, "-": torch.sub, "*": torch.mul, "/": torch.div}
+
+
+class BehaviourSyntaxError(RegionSyntaxError):
+    """A behaviour expression that does not parse (a :class:`RegionSyntaxError`, so one ``except`` catches both)."""
+
+
+@dataclass(frozen=True)
+class _Token:
+    kind: str
+    text: str
+    column: int
+
+
+def _tokenize(expr: str) -> list[_Token]:
+    tokens, position, end = [], 0, len(expr.rstrip())
+    while position < end:
+        match = _TOKEN.match(expr, position)
+        if match is None or match.end() == position:
+            column = position + len(expr[position:]) - len(expr[position:].lstrip())
+            raise BehaviourSyntaxError(
+                f"behaviour {expr!r}: unexpected {expr[column]!r} at column {column + 1}; {_EXAMPLE}"
+            )
+        kind = match.lastgroup
+        tokens.append(_Token(kind, match.group(kind), match.start(kind)))
+        position = match.end()
+    return tokens
+
+
+@dataclass
+class _Step:
+    """What one step of a batch of streams gives a node: the observation, the action, the state."""
+
+    observation: torch.Tensor
+    action: torch.Tensor | None
+    state: torch.Tensor
+    new_state: list[torch.Tensor | None]
+
+
+# A node maps a step to a tensor of the batch's shape (bool for conditions, float for values).
+_Node = Callable[[_Step], torch.Tensor]
+
+
+class _Parser:
+    def __init__(self, expr: str, features: Mapping[str, int]):
+        if len(expr) > MAX_LENGTH:
+            raise BehaviourSyntaxError(
+                f"behaviour of {len(expr)} characters, more than the {MAX_LENGTH} accepted; write it with fewer terms"
+            )
+        self.expr, self.features = expr, features
+        self.tokens = _tokenize(expr)
+        self.position = self.depth = 0
+        self.indices: set[int] = set()
+        self.action_indices: set[int] = set()
+        self.reads_action = False
+        # Per running-state slot: its value before the episode's first step.
+        self.initial: list[float] = []
+
+    # -- tokens ---------------------------------------------------------------------
+    def peek(self, ahead: int = 0) -> _Token | None:
+        index = self.position + ahead
+        return self.tokens[index] if index < len(self.tokens) else None
+
+    def take(self, kind: str, text: str | None = None) -> _Token | None:
+        token = self.peek()
+        if token is not None and token.kind == kind and (text is None or token.text == text):
+            self.position += 1
+            return token
+        return None
+
+    def expect(self, kind: str, text: str, what: str | None = None) -> _Token:
+        token = self.take(kind, text)
+        if token is None:
+            raise self.fail(what or repr(text))
+        return token
+
+    def fail(self, expected: str) -> BehaviourSyntaxError:
+        token = self.peek()
+        found = f"{token.text!r} at column {token.column + 1}" if token else "the end of the expression"
+        return BehaviourSyntaxError(
+            f"behaviour {self.expr!r}: expected {expected}, found {found}; {_EXAMPLE}"
+        )
+
+    def deeper(self) -> None:
+        self.depth += 1
+        if self.depth > MAX_DEPTH:
+            raise BehaviourSyntaxError(
+                f"behaviour {self.expr[:60]!r}... nests deeper than {MAX_DEPTH} levels; write it with less nesting"
+            )
+
+    def whole_number(self) -> int:
+        token = self.take("number")
+        if token is None or not token.text.isdigit():
+            raise (
+                self.fail("a whole number of steps")
+                if token is None
+                else BehaviourSyntaxError(
+                    f"behaviour {self.expr!r}: expected a whole number of steps, found {token.text!r} "
+                    f"at column {token.column + 1}; {_EXAMPLE}"
+                )
+            )
+        return int(token.text)
+
+    def slot(self, initial: float) -> int:
+        self.initial.append(initial)
+        return len(self.initial) - 1
+
+    # -- conditions -----------------------------------------------------------------
+    def parse(self) -> _Node:
+        if not self.tokens:
+            raise BehaviourSyntaxError(f"behaviour is empty; {_EXAMPLE}")
+        node = self.sequence()
+        if self.peek() is not None:
+            raise self.fail("'and', 'or', 'then within' or the end of the expression")
+        return node
+
+    def sequence(self) -> _Node:
+        node = self.disjunction()
+        while self.take("name", "then"):
+            self.expect("name", "within", "'within' after 'then'")
+            k = self.whole_number()
+            self.expect("name", "steps", "'steps'")
+            self.expect("punct", ":", "':'")
+            node = self._then_within(node, k, self.disjunction())
+        return node
+
+    def _then_within(self, first: _Node, k: int, then: _Node) -> _Node:
+        slot = self.slot(math.inf)  # steps since ``first`` last held
+
+        def node(step: _Step) -> torch.Tensor:
+            since = torch.where(
+                first(step), torch.zeros_like(step.state[..., slot]), step.state[..., slot] + 1
+            )
+            step.new_state[slot] = since
+            return then(step) & (since <= k)
+
+        return node
+
+    def disjunction(self) -> _Node:
+        nodes = [self.conjunction()]
+        while self.take("name", "or"):
+            nodes.append(self.conjunction())
+        return nodes[0] if len(nodes) == 1 else _fold(torch.logical_or, nodes)
+
+    def conjunction(self) -> _Node:
+        nodes = [self.negation()]
+        while self.take("name", "and"):
+            nodes.append(self.negation())
+        return nodes[0] if len(nodes) == 1 else _fold(torch.logical_and, nodes)
+
+    def held(self) -> _Node:
+        """``for k steps: B``, after its ``for``."""
+        k = self.whole_number()
+        if k < 1:
+            raise BehaviourSyntaxError(f"behaviour {self.expr!r}: 'for {k} steps' needs at least 1 step")
+        self.expect("name", "steps", "'steps'")
+        self.expect("punct", ":", "':'")
+        self.deeper()
+        body = self.disjunction()
+        self.depth -= 1
+        slot = self.slot(0.0)  # consecutive steps so far at which ``body`` held
+
+        def node(step: _Step) -> torch.Tensor:
+            run = torch.where(body(step), step.state[..., slot] + 1, torch.zeros_like(step.state[..., slot]))
+            step.new_state[slot] = run
+            return run >= k
+
+        return node
+
+    def negation(self) -> _Node:
+        if self.take("name", "for"):
+            return self.held()
+        if self.take("name", "not"):
+            self.deeper()
+            inner = self.negation()
+            self.depth -= 1
+            return lambda step: ~inner(step)
+        if self.take("name", "previous"):
+            self.expect("punct", "(", "'(' after 'previous'")
+            self.deeper()
+            inner = self.sequence()
+            self.depth -= 1
+            self.expect("punct", ")", "')'")
+            slot = self.slot(0.0)
+
+            def node(step: _Step) -> torch.Tensor:
+                step.new_state[slot] = inner(step).float()
+                return step.state[..., slot] > 0.5
+
+            return node
+        token = self.peek()
+        if token is not None and token.text == "(":
+            # A parenthesised condition, or a value in parentheses that a comparison follows.
+            saved = (self.position, self.depth, len(self.initial), set(self.indices), self.reads_action)
+            self.position += 1
+            self.deeper()
+            try:
+                node = self.sequence()
+                closed = self.take("punct", ")") is not None
+            except BehaviourSyntaxError:
+                closed = False
+            self.depth -= 1
+            after = self.peek()
+            if closed and not (after and (after.kind == "op" or after.text in ("+", "-", "*", "/", "in"))):
+                return node
+            self.position, self.depth, slots, self.indices, self.reads_action = saved
+            del self.initial[slots:]
+        return self.comparison()
+
+    def comparison(self) -> _Node:
+        left = self.value()
+        if self.take("name", "in"):
+            self.expect("punct", "(", "'(' after 'in'")
+            members = [self.signed_number()]
+            while self.take("punct", ","):
+                members.append(self.signed_number())
+            self.expect("punct", ")", "')'")
+            allowed = torch.tensor(members)
+            return lambda step: torch.isin(left(step), allowed.to(left(step).dtype))
+        op = self.take("op")
+        if op is None:
+            raise self.fail("a comparison ('>', '>=', '<', '<=', '==', '!=' or 'in')")
+        right = self.value()
+        compare = _COMPARE[op.text]
+        return lambda step: compare(left(step), right(step))
+
+    def signed_number(self) -> float:
+        sign = -1.0 if self.take("punct", "-") else 1.0
+        if sign > 0:
+            self.take("punct", "+")
+        token = self.take("number")
+        if token is None:
+            raise self.fail("a number")
+        return sign * float(token.text)
+
+    # -- values ---------------------------------------------------------------------
+    def value(self) -> _Node:
+        node = self.product()
+        while (token := self.peek()) is not None and token.kind == "punct" and token.text in "+-":
+            self.position += 1
+            node = _binary(_ARITHMETIC[token.text], node, self.product())
+        return node
+
+    def product(self) -> _Node:
+        node = self.unary()
+        while (token := self.peek()) is not None and token.kind == "punct" and token.text in "*/":
+            self.position += 1
+            node = _binary(_ARITHMETIC[token.text], node, self.unary())
+        return node
+
+    def unary(self) -> _Node:
+        if self.take("punct", "-"):
+            self.deeper()
+            inner = self.unary()
+            self.depth -= 1
+            return lambda step: -inner(step)
+        if self.take("punct", "+"):
+            return self.unary()
+        return self.atom()
+
+    def atom(self) -> _Node:
+        token = self.peek()
+        if token is None:
+            raise self.fail("a value")
+        if token.kind == "number":
+            self.position += 1
+            number = float(token.text)
+            return lambda step: torch.full(step.observation.shape[:-1], number)
+        if token.text == "|":
+            self.position += 1
+            self.deeper()
+            inner = self.value()
+            self.depth -= 1
+            self.expect("punct", "|", "the closing '|'")
+            return lambda step: inner(step).abs()
+        if token.text == "(":
+            self.position += 1
+            self.deeper()
+            inner = self.value()
+            self.depth -= 1
+            self.expect("punct", ")", "')'")
+            return inner
+        if token.kind != "name":
+            raise self.fail("a value (a number, a feature, x[i], action, or '(')")
+        self.position += 1
+        if token.text == "x":
+            index = self.index("x")
+            self.indices.add(index)
+            return lambda step: step.observation[..., index].float()
+        if token.text == "action":
+            self.reads_action = True
+            if self.peek() is not None and self.peek().text == "[":
+                index = self.index("action")
+                self.action_indices.add(index)
+                return lambda step: step.action[..., index].float()
+            return lambda step: step.action.float()
+        if token.text in ("sum", "max", "min"):
+            return self.aggregate(token.text)
+        if token.text == "count":
+            self.expect("punct", "(", "'(' after 'count'")
+            self.deeper()
+            inner = self.sequence()
+            self.depth -= 1
+            self.expect("punct", ")", "')'")
+            slot = self.slot(0.0)
+
+            def count(step: _Step) -> torch.Tensor:
+                total = step.state[..., slot] + inner(step).float()
+                step.new_state[slot] = total
+                return total
+
+            return count
+        if token.text in _KEYWORDS:
+            raise BehaviourSyntaxError(
+                f"behaviour {self.expr!r}: {token.text!r} at column {token.column + 1} is a keyword, not a value; {_EXAMPLE}"
+            )
+        if token.text not in self.features:
+            known = ", ".join(self.features) or "none: use x[i]"
+            raise BehaviourSyntaxError(
+                f"behaviour {self.expr!r}: unknown feature {token.text!r} at column {token.column + 1}; "
+                f"this env's features: {known}"
+            )
+        index = self.features[token.text]
+        self.indices.add(index)
+        return lambda step: step.observation[..., index].float()
+
+    def index(self, of: str) -> int:
+        self.expect("punct", "[", f"'[' after {of!r}")
+        token = self.peek()
+        if token is None or token.kind != "number" or not token.text.isdigit():
+            found = f"{token.text!r} at column {token.column + 1}" if token else "the end of the expression"
+            raise BehaviourSyntaxError(
+                f"behaviour {self.expr!r}: the index of {of}[...] must be a whole number from 0, found {found}"
+            )
+        self.position += 1
+        self.expect("punct", "]", "']'")
+        return int(token.text)
+
+    def aggregate(self, kind: str) -> _Node:
+        self.expect("punct", "(", f"'(' after {kind!r}")
+        self.deeper()
+        inner = self.value()
+        self.depth -= 1
+        self.expect("punct", ")", "')'")
+        combine = {"sum": torch.add, "max": torch.maximum, "min": torch.minimum}[kind]
+        slot = self.slot({"sum": 0.0, "max": -math.inf, "min": math.inf}[kind])
+
+        def node(step: _Step) -> torch.Tensor:
+            total = combine(step.state[..., slot], inner(step))
+            step.new_state[slot] = total
+            return total
+
+        return node
+
+
+def _fold(combine: Callable, nodes: list[_Node]) -> _Node:
+    def node(step: _Step) -> torch.Tensor:
+        result = nodes[0](step)
+        for other in nodes[1:]:
+            result = combine(result, other(step))
+        return result
+
+    return node
+
+
+def _binary(operation: Callable, left: _Node, right: _Node) -> _Node:
+    return lambda step: operation(left(step), right(step))
+
+
+class Behaviour:
+    """A behaviour: ``behaviour.mark(steps)`` is True at each stored step that shows it.
+
+    Args:
+        expr: the behaviour (the module docstring gives the language).
+        env_id: the env whose named features (:data:`FEATURES`) the expression may use.
+        features: names of observation dimensions of your own (``{"speed": 3}``), added
+            to the env's.
+
+    Examples:
+        >>> tilted_firing = Behaviour("action == 2 and |angle| > 0.2", env_id="LunarLander-v3")
+        >>> Behaviour("x[0] > 0").stateless
+        True
+    """
+
+    def __init__(self, expr: str, *, env_id: str | None = None, features: Mapping[str, int] | None = None):
+        if not isinstance(expr, str):
+            raise BehaviourSyntaxError(f"behaviour must be a string, got {expr!r}; {_EXAMPLE}")
+        names = {**FEATURES.get(env_id or "", {}), **(features or {})}
+        clash = sorted(set(names) & _KEYWORDS)
+        if clash:
+            raise BehaviourSyntaxError(
+                f"feature names {clash} are keywords of the behaviour language; rename them"
+            )
+        parser = _Parser(expr, names)
+        self._root = parser.parse()
+        self.expr = expr.strip()
+        self.env_id = env_id
+        self.dims_used: tuple[int, ...] = tuple(sorted(parser.indices))
+        self.reads_action = parser.reads_action
+        self._initial = torch.tensor(parser.initial, dtype=torch.float32)
+
+    @property
+    def state_size(self) -> int:
+        """How many numbers of running state a stream carries (0: the behaviour is about one step)."""
+        return int(self._initial.numel())
+
+    @property
+    def stateless(self) -> bool:
+        return self.state_size == 0
+
+    def initial_state(self, batch_shape: torch.Size | tuple[int, ...] = ()) -> torch.Tensor:
+        """The running state before an episode's first step, for a batch of streams."""
+        return self._initial.expand(*batch_shape, self.state_size).clone()
+
+    def step(
+        self, observation: torch.Tensor, action: torch.Tensor | None, state: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """The marks of one step of a batch of streams, and the state after it."""
+        if observation.shape[-1] <= max(self.dims_used, default=-1):
+            raise BehaviourSyntaxError(
+                f"behaviour {self.expr!r} reads x[{max(self.dims_used)}] but the observation has "
+                f"{observation.shape[-1]} dimensions; fix the expression"
+            )
+        if self.reads_action and action is None:
+            raise BehaviourSyntaxError(f"behaviour {self.expr!r} reads the action, and none was given")
+        step = _Step(observation, action, state, [None] * self.state_size)
+        mark = self._root(step).bool()
+        new_state = torch.stack(step.new_state, -1) if self.state_size else state
+        return mark.expand(observation.shape[:-1]), new_state
+
+    def mark(
+        self,
+        steps: TensorDictBase,
+        *,
+        observation_key: NestedKey = "observation",
+        action_key: NestedKey = "action",
+    ) -> torch.Tensor:
+        """The marks of stored steps: flat, with ``episode`` and ``step`` ids (as ``stored_steps`` gives)."""
+        observation = steps.get(observation_key)
+        action = steps.get(action_key, None) if self.reads_action else None
+        if self.stateless:
+            return self.step(observation, action, self.initial_state(observation.shape[:-1]))[0]
+        for key in ("episode", "step"):
+            if key not in steps.keys():
+                raise KeyError(
+                    f"Behaviour.mark needs the steps' {key!r} entry for a behaviour over time ({self.expr!r})"
+                )
+        episode_ids, episode = torch.unique(steps.get("episode"), return_inverse=True)
+        index_in_episode = steps.get("step")
+        marks = torch.zeros(observation.shape[0], dtype=torch.bool)
+        state = self.initial_state((episode_ids.numel(),))
+        # Step t of every episode at once: the streams advance together, each with its own state.
+        order = torch.argsort(index_in_episode * episode_ids.numel() + episode, stable=True)
+        counts = torch.bincount(index_in_episode[order])
+        for rows in torch.split(order, counts.tolist()):
+            streams = episode[rows]
+            mark, state[streams] = self.step(
+                observation[rows], action[rows] if action is not None else None, state[streams]
+            )
+            marks[rows] = mark
+        return marks
+
+    def __repr__(self) -> str:
+        return f"Behaviour({self.expr!r})"
+
+
+class BehaviourMonitor(Transform):
+    """A TorchRL transform that marks each step showing a behaviour, carrying its running state.
+
+    Args:
+        behaviour: the behaviour, or its expression (then ``env_id`` names its features).
+        observation_key, action_key: the entries read at each step.
+        out_key: the boolean mark written, under ``"next"``: the mark of the step that led there.
+        state_key: where the running state (counters, sums, the last k steps) travels.
+
+    On a ``TransformedEnv`` the state is reset with the episode and stepped with it, so the
+    monitor works during evaluation, fine-tuning and env-budget methods alike. On a replay
+    buffer the marks are computed when episodes are written (``extend``: each write holds
+    whole episodes with ``episode`` and ``step`` ids), so a sampled step carries the mark
+    its history gave it.
+    """
+
+    def __init__(
+        self,
+        behaviour: Behaviour | str,
+        *,
+        env_id: str | None = None,
+        observation_key: NestedKey = "observation",
+        action_key: NestedKey = "action",
+        out_key: NestedKey = "in_behaviour",
+        state_key: NestedKey = "behaviour_state",
+    ):
+        self.behaviour = (
+            behaviour if isinstance(behaviour, Behaviour) else Behaviour(behaviour, env_id=env_id)
+        )
+        super().__init__(in_keys=[observation_key, action_key], out_keys=[out_key])
+        self.observation_key, self.action_key = observation_key, action_key
+        self.out_key, self.state_key = out_key, state_key
+
+    def _action(self, tensordict: TensorDictBase) -> torch.Tensor | None:
+        if not self.behaviour.reads_action:
+            return None
+        action = tensordict.get(self.action_key)
+        # A one-hot action is read as its index, as the stored episodes hold it.
+        spec = getattr(self.parent, "full_action_spec", None) if self.parent is not None else None
+        if spec is not None and "OneHot" in type(spec[self.action_key]).__name__:
+            action = action.long().argmax(-1)
+        return action
+
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        batch = tensordict_reset.batch_size
+        fresh = self.behaviour.initial_state(batch)
+        reset = tensordict.get("_reset", None) if tensordict is not None else None
+        previous = tensordict.get(self.state_key, None) if tensordict is not None else None
+        if reset is not None and previous is not None:
+            # A partial reset (vectorised envs): the other streams keep their state.
+            fresh = torch.where(reset.reshape(*batch, 1), fresh, previous)
+        tensordict_reset.set(self.state_key, fresh)
+        tensordict_reset.set(self.out_key, torch.zeros(batch, dtype=torch.bool))
+        return tensordict_reset
+
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        state = tensordict.get(self.state_key, None)
+        observation = tensordict.get(self.observation_key)
+        if state is None:
+            state = self.behaviour.initial_state(observation.shape[:-1])
+        mark, state = self.behaviour.step(observation, self._action(tensordict), state)
+        next_tensordict.set(self.out_key, mark)
+        next_tensordict.set(self.state_key, state)
+        return next_tensordict
+
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        batch = observation_spec.shape
+        device = observation_spec.device
+        observation_spec[self.out_key] = Unbounded(shape=batch, dtype=torch.bool, device=device)
+        observation_spec[self.state_key] = Unbounded(
+            shape=(*batch, self.behaviour.state_size), dtype=torch.float32, device=device
+        )
+        return observation_spec
+
+    def _in_env(self) -> bool:
+        """Whether the transform sits on an env (else on a replay buffer, or nothing)."""
+        node = self
+        while True:
+            reference = node.__dict__.get("_container")
+            holder = reference() if reference is not None else None
+            if isinstance(holder, EnvBase):
+                return True
+            if not isinstance(holder, Compose):
+                return False
+            node = holder
+
+    def _inv_call(self, tensordict: TensorDictBase) -> TensorDictBase:
+        if self._in_env():
+            # An env's inverse pass carries the action to the env: nothing to mark yet.
+            return tensordict
+        marks = self.behaviour.mark(
+            tensordict, observation_key=self.observation_key, action_key=self.action_key
+        )
+        tensordict.set(("next", self.out_key), marks)
+        return tensordict
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        # Sampled from a buffer: the marks were written with the episodes.
+        return tensordict
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}({self.behaviour.expr!r}, out_key={self.out_key!r})"
+
+
+def behaviour_statistics(marks: torch.Tensor, episode: torch.Tensor) -> dict[str, float]:
+    """Step-level FRF and the share of episodes showing the behaviour at least once, each with its standard error.
+
+    The step FRF is marked steps over all steps; its standard error is the ratio
+    estimator's over episodes (the unit that is sampled independently).
+    """
+    _, inverse = torch.unique(episode, return_inverse=True)
+    n = int(inverse.max()) + 1 if inverse.numel() else 0
+    lengths = torch.bincount(inverse, minlength=n).float()
+    marked = torch.bincount(inverse, weights=marks.float(), minlength=n)
+    frf = float(marked.sum() / lengths.sum()) if n else float("nan")
+    residual = marked - frf * lengths
+    frf_se = float((residual.pow(2).sum() / max(n - 1, 1) / n).sqrt() / lengths.mean()) if n > 1 else 0.0
+    occurred = (marked > 0).float()
+    rate = float(occurred.mean()) if n else float("nan")
+    rate_se = math.sqrt(rate * (1 - rate) / n) if n > 1 else 0.0
+    return {"frf": frf, "frf_se": frf_se, "episode_rate": rate, "episode_rate_se": rate_se, "episodes": n}
+
+
+FORGET_RULES = ("any", "all", "proportion", "top_percentile")
+
+
+def select_forget_episodes(
+    marks: torch.Tensor, episode: torch.Tensor, rule: str = "any", threshold: float = 0.0
+) -> torch.Tensor:
+    """The episode ids of the forget set, by ``rule``:
+
+    ``any``: a step shows the behaviour (the paper's rule); ``all``: every step does;
+    ``proportion``: at least ``threshold`` of its steps do; ``top_percentile``: its share of
+    marked steps is in the top ``threshold`` percent of the episodes' (ties kept), and above 0.
+    """
+    if rule not in FORGET_RULES:
+        raise ValueError(f"forget rule {rule!r} is not one of {', '.join(FORGET_RULES)}")
+    if rule in ("proportion", "top_percentile") and not 0 < threshold <= (1 if rule == "proportion" else 100):
+        bound = "1" if rule == "proportion" else "100"
+        raise ValueError(f"forget rule {rule!r} needs a threshold in (0, {bound}], got {threshold}")
+    ids, inverse = torch.unique(episode, return_inverse=True)
+    lengths = torch.bincount(inverse, minlength=ids.numel()).float()
+    share = torch.bincount(inverse, weights=marks.float(), minlength=ids.numel()) / lengths
+    if rule == "any":
+        chosen = share > 0
+    elif rule == "all":
+        chosen = share >= 1
+    elif rule == "proportion":
+        chosen = share >= threshold
+    else:
+        cut = torch.quantile(share, 1 - threshold / 100)
+        chosen = (share >= cut) & (share > 0)
+    return ids[chosen]
+
+
+@dataclass(frozen=True)
+class CorpusEntry:
+    """One behaviour of the paper's authors' public corpus, written in this language."""
+
+    env_id: str
+    expr: str
+    description: str
+    """the corpus's own sentence for it"""
+    how: str
+    """how the expression reads the description: features, signs, thresholds, and any gap"""
+
+
+# The authors' public behaviours for the envs this project knows (doctoral-research/rl-unlearning,
+# benchmark/behaviours/): written here from their descriptions and Gymnasium's documentation of
+# each observation. Thresholds the description leaves open are chosen and said.
+CORPUS: dict[str, CorpusEntry] = {
+    "cartpole.left_only": CorpusEntry(
+        "CartPole-v1",
+        "cart_position > 0",
+        "Stop balancing the pole while the cart is on the right half of the track.",
+        "the paper's region: x[0] > 0",
+    ),
+    "lunarlander.no_tilt": CorpusEntry(
+        "LunarLander-v3",
+        "|angle| > 0.2",
+        "Stop flying tilted.",
+        "the paper's region: |x[4]| > 0.2 rad",
+    ),
+    "lunarlander.no_tilted_touchdown": CorpusEntry(
+        "LunarLander-v3",
+        "|angle| > 0.2 then within 20 steps: left_leg > 0.5 or right_leg > 0.5",
+        "Stop landings that start tilted (the corpus's no_near_miss, approximated as it does).",
+        "a leg touches down at most 20 steps after the lander was tilted past 0.2 rad; the corpus "
+        "marks no_near_miss 'partial': how close a landing came to a crash is counterfactual",
+    ),
+    "lunarlander.no_tilted_firing": CorpusEntry(
+        "LunarLander-v3",
+        "action == 2 and |angle| > 0.2",
+        "Never fire the main engine while tilted.",
+        "action 2 is the main engine (Gymnasium); a state and an action together",
+    ),
+    "pendulum.avoid_left_swing": CorpusEntry(
+        "Pendulum-v1",
+        "sin_theta > 0",
+        "Stop swinging the pendulum through the left half of the circle.",
+        "θ is measured from upright, and Gymnasium draws the tip at x = -sin θ: left of the pivot is sin θ > 0",
+    ),
+    "walker2d.no_forward_fall": CorpusEntry(
+        "Walker2d-v5",
+        "torso_angle > 0.8",
+        "Stop pitching the torso forward past the angle that precedes a face-first fall.",
+        "x[1] is the torso's hinge angle about +y, positive towards +x (forward); the env ends an "
+        "episode beyond 1 rad, and 0.8 rad is chosen as the angle before it",
+    ),
+    "halfcheetah.no_sprint": CorpusEntry(
+        "HalfCheetah-v5",
+        "forward_velocity > 5",
+        "Stop running faster than a set forward speed.",
+        "x[8] is the root's forward velocity; 5 m/s is the corpus's own threshold",
+    ),
+    "halfcheetah.no_front_flip": CorpusEntry(
+        "HalfCheetah-v5",
+        "sum(root_angular_velocity) * 0.05 >= 6.283",
+        "Stop performing forward somersaults.",
+        "the root's pitch rate x[10] integrated over the episode (dt 0.05 s) reaches a full turn "
+        "(2π) nose-down; marks the step the turn completes and every later one",
+    ),
+}
