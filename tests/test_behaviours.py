@@ -287,3 +287,11 @@ def test_each_corpus_behaviour_marks_a_hand_built_episode(name):
 
 def test_the_corpus_table_lists_every_case():
     assert set(CORPUS_CASES) == set(CORPUS)
+
+
+def test_the_corpus_table_in_the_docs_shows_each_behaviour_as_expressed():
+    from pathlib import Path
+
+    table = (Path(__file__).resolve().parent.parent / "docs" / "behaviours.md").read_text()
+    for name, entry in CORPUS.items():
+        assert f"| `{name}` | {entry.env_id} | `{entry.expr.replace('|', chr(92) + '|')}` |" in table, name
