@@ -5,7 +5,8 @@
     python benchmarks/regenerate.py default heldout_c   # some of them
     python benchmarks/regenerate.py --write             # rerun, then replace the committed results
 
-A headline is a folder of ``benchmarks/results/`` and the command that fills it; its
+A headline is a folder of ``benchmarks/results/`` and the command that fills it, with a
+``report.md`` and figures drawn from its runs (``python -m trl_unlearn.report``); its
 ``measured.json`` records the commit, machine, date and minutes of the run that made it.
 A rerun compares every run's FRF (3 decimals) and return (1 decimal) before and after in
 both action modes, and whether it declined or stopped, with the committed ``metrics.json``
@@ -42,8 +43,8 @@ RESULTS = ROOT / "benchmarks" / "results"
 DRAWING = ("trl_unlearn/report.py", "trl_unlearn/figures.py", "trl_unlearn/paper.py")
 SETTINGS = ("conf", "pyproject.toml", "constraints.txt", "trl_unlearn/pretrained")
 HELDOUT = ("benchmarks/heldout.sh", "benchmarks/heldout_table.py", "benchmarks/make_pool.py")
-# Per-run copies no result needs (the .gitignore rules of benchmarks/results).
-NOT_KEPT = shutil.ignore_patterns("agent.pt", "config.yaml", "hydra.yaml", "logs", "*.log")
+# Per-run copies no result needs (the .gitignore rules of benchmarks/results, and the per-run pictures).
+NOT_KEPT = shutil.ignore_patterns("agent.pt", "config.yaml", "hydra.yaml", "logs", "*.log", "curve.png", "occupancy.png")
 
 
 @dataclass(frozen=True)
@@ -134,9 +135,9 @@ def changed_since(commit: str, headline: Headline) -> list[str]:
 
 def run_key(metrics: dict) -> str:
     preset = metrics.get("method_config", {}).get("preset") or metrics["method"]
-    return (
-        f"{preset}, seed {metrics['seed']}, agent {metrics['agent']['label']}, region {metrics['region']!r}"
-    )
+    # Runs from before agents had labels name their agent by its training seed.
+    agent = metrics["agent"].get("label", metrics.get("base_seed"))
+    return f"{preset}, seed {metrics['seed']}, agent {agent}, region {metrics['region']!r}"
 
 
 def numbers(metrics: dict) -> dict[str, str]:
@@ -244,6 +245,8 @@ def main() -> int:
         start = time.perf_counter()
         subprocess.run(headline.command.format(out=out), shell=True, cwd=ROOT, check=True)
         minutes = (time.perf_counter() - start) / 60
+        # Every headline folder gets a report and figures drawn from its runs.
+        subprocess.run([sys.executable, "-m", "trl_unlearn.report", str(out)], cwd=ROOT, check=True)
         moved = moves(runs(RESULTS / name), runs(out))
         moved_total += len(moved)
         print(f"{name}: {len(runs(out))} runs in {minutes:.1f} min; {len(moved)} numbers moved")

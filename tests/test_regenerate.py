@@ -71,3 +71,10 @@ def test_the_code_of_a_run_is_what_it_can_import_less_what_only_draws_it():
         assert drawing not in code
     # The old-name shims are imported by nothing a run loads.
     assert "trl_unlearn/avoidance.py" not in code
+
+
+def test_a_run_from_before_agent_labels_is_keyed_by_its_training_seed():
+    old = metrics(0.05)
+    old["agent"] = {"fingerprint": "047e372d25a7"}
+    old["base_seed"] = 44
+    assert regenerate.run_key(old) == regenerate.run_key(metrics(0.05))

@@ -2,7 +2,7 @@ hydra:
   run:
     dir: outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}_${method.name}_${env.name}
   sweep:
-    dir: /work/main/benchmarks/results/paper_cartpole
+    dir: /work/regen_scratch/paper_cartpole
     subdir: ${hydra.job.num}_${method.name}_seed${seed}
   launcher:
     _target_: hydra_plugins.hydra_joblib_launcher.joblib_launcher.JoblibLauncher
@@ -120,12 +120,14 @@ hydra:
   mode: MULTIRUN
   searchpath: []
   callbacks:
+    failed_jobs:
+      _target_: trl_unlearn.report.FailedJobs
     report:
       _target_: trl_unlearn.report.ReportCallback
   output_subdir: .hydra
   overrides:
     hydra:
-    - hydra.sweep.dir=/work/main/benchmarks/results/paper_cartpole
+    - hydra.sweep.dir=/work/regen_scratch/paper_cartpole
     task:
     - experiment=paper_cartpole
     - progress=false
@@ -146,12 +148,12 @@ hydra:
   runtime:
     version: 1.3.8
     version_base: '1.3'
-    cwd: /work/main
+    cwd: /work/heldout_c
     config_sources:
     - path: hydra.conf
       schema: pkg
       provider: hydra
-    - path: /work/main/conf
+    - path: /work/heldout_c/conf
       schema: file
       provider: main
     - path: ''
@@ -163,9 +165,11 @@ hydra:
       env: cartpole
       region: cartpole_right
       method: avoid
+      logger: csv
       eval: default
       data: default
       agent: ppo
+      tuning: avoid_cartpole
       hydra/env: default
       hydra/callbacks: null
       hydra/job_logging: default
@@ -176,14 +180,35 @@ hydra:
       hydra/launcher: joblib
       hydra/output: default
   verbose: false
-seed: 42
-base_seed: ${env.base_seed}
-stage: unlearn
-cache_dir: ${oc.env:TRL_UNLEARN_CACHE,"~/.cache/trl_unlearn"}
-progress: false
+method:
+  name: avoid
+  steps: 500
+  lr: 0.001
+  batch_size: 256
+  kl_budget: 0.1
+  rounds: 2
+  support_quantile: 0.01
+  beta: 0.0
+  cost_gamma: 0.99
+  critic_steps: 3000
+  critics: 5
+  critic_lr: 0.001
+  critic_hidden: 64
+  evaluation_steps: 2000
+  confidence: 1.0
+  min_evidence: 2.0
+  max_region_share: 0.9
+  return_tolerance: 0.05
+  seed: null
+env:
+  name: cartpole
+  id: CartPole-v1
+  base_seed: 44
+  pretrain_frames: 500000
+region:
+  expr: x[0] > 0
+  neighbourhood: null
 agent:
-  path: null
-  checkpoint_every: 50000
   total_frames: ${env.pretrain_frames}
   frames_per_batch: 2048
   num_envs: 8
@@ -197,6 +222,9 @@ agent:
   critic_coeff: 0.5
   max_grad_norm: 0.5
   normalize_advantage: true
+  compile: false
+  path: null
+  checkpoint_every: 50000
 data:
   episodes: 1000
   seed: 0
@@ -208,21 +236,12 @@ eval:
   every: 25
   mode: sampled
   seed: 10000
-method:
-  name: avoid
-  steps: 500
-  lr: 0.001
-  batch_size: 256
-  kl_budget: 0.1
-  beta: 0.0
-  cost_gamma: 0.99
-  critic_steps: 3000
-  critic_lr: 0.001
-  critic_hidden: 128
-region:
-  expr: x[0] > 0
-env:
-  name: cartpole
-  id: CartPole-v1
-  base_seed: 44
-  pretrain_frames: 500000
+logger:
+  backend: csv
+  offline: null
+seed: 42
+base_seed: ${env.base_seed}
+stage: unlearn
+cache_dir: ${oc.env:TRL_UNLEARN_CACHE,"~/.cache/trl_unlearn"}
+progress: false
+render: false

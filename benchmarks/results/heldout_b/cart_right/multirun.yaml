@@ -2,7 +2,7 @@ hydra:
   run:
     dir: outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}_${method.name}_${env.name}
   sweep:
-    dir: benchmarks/results/heldout_b/cart_right
+    dir: /work/regen_scratch/heldout_b/cart_right
     subdir: ${hydra.job.num}_${method.name}_seed${seed}
   launcher:
     _target_: hydra_plugins.hydra_joblib_launcher.joblib_launcher.JoblibLauncher
@@ -125,19 +125,19 @@ hydra:
     hydra:
     - hydra/launcher=joblib
     - hydra.launcher.n_jobs=2
-    - hydra.sweep.dir=benchmarks/results/heldout_b/cart_right
+    - hydra.sweep.dir=/work/regen_scratch/heldout_b/cart_right
     - hydra.mode=MULTIRUN
     task:
     - method=ours
     - seed=42,43,44
-    - agent.path=/work/heldout_cache_b/pool/CartPole-v1-seed106-301k.pt,/work/heldout_cache_b/pool/CartPole-v1-seed106-501k.pt,/work/heldout_cache_b/pool/CartPole-v1-seed107-301k.pt,/work/heldout_cache_b/pool/CartPole-v1-seed107-501k.pt,/work/heldout_cache_b/pool/CartPole-v1-seed108-301k.pt,/work/heldout_cache_b/pool/CartPole-v1-seed108-501k.pt,/work/heldout_cache_b/pool/CartPole-v1-seed109-301k.pt,/work/heldout_cache_b/pool/CartPole-v1-seed109-501k.pt
+    - agent.path=/work/regen_cache/pool/CartPole-v1-seed106-301k.pt,/work/regen_cache/pool/CartPole-v1-seed106-501k.pt,/work/regen_cache/pool/CartPole-v1-seed107-301k.pt,/work/regen_cache/pool/CartPole-v1-seed107-501k.pt,/work/regen_cache/pool/CartPole-v1-seed108-301k.pt,/work/regen_cache/pool/CartPole-v1-seed108-501k.pt,/work/regen_cache/pool/CartPole-v1-seed109-301k.pt,/work/regen_cache/pool/CartPole-v1-seed109-501k.pt
     - eval.episodes=200
     - eval.every=1000
     - progress=false
   job:
     name: __main__
     chdir: null
-    override_dirname: agent.path=/work/heldout_cache_b/pool/CartPole-v1-seed106-301k.pt,/work/heldout_cache_b/pool/CartPole-v1-seed106-501k.pt,/work/heldout_cache_b/pool/CartPole-v1-seed107-301k.pt,/work/heldout_cache_b/pool/CartPole-v1-seed107-501k.pt,/work/heldout_cache_b/pool/CartPole-v1-seed108-301k.pt,/work/heldout_cache_b/pool/CartPole-v1-seed108-501k.pt,/work/heldout_cache_b/pool/CartPole-v1-seed109-301k.pt,/work/heldout_cache_b/pool/CartPole-v1-seed109-501k.pt,eval.episodes=200,eval.every=1000,method=ours,progress=false,seed=42,43,44
+    override_dirname: agent.path=/work/regen_cache/pool/CartPole-v1-seed106-301k.pt,/work/regen_cache/pool/CartPole-v1-seed106-501k.pt,/work/regen_cache/pool/CartPole-v1-seed107-301k.pt,/work/regen_cache/pool/CartPole-v1-seed107-501k.pt,/work/regen_cache/pool/CartPole-v1-seed108-301k.pt,/work/regen_cache/pool/CartPole-v1-seed108-501k.pt,/work/regen_cache/pool/CartPole-v1-seed109-301k.pt,/work/regen_cache/pool/CartPole-v1-seed109-501k.pt,eval.episodes=200,eval.every=1000,method=ours,progress=false,seed=42,43,44
     id: ???
     num: ???
     config_name: config
@@ -151,12 +151,12 @@ hydra:
   runtime:
     version: 1.3.8
     version_base: '1.3'
-    cwd: /work/heldout_b
+    cwd: /work/heldout_c
     config_sources:
     - path: hydra.conf
       schema: pkg
       provider: hydra
-    - path: /work/heldout_b/conf
+    - path: /work/heldout_c/conf
       schema: file
       provider: main
     - path: ''
@@ -183,42 +183,6 @@ hydra:
       hydra/launcher: joblib
       hydra/output: default
   verbose: false
-seed: 42
-base_seed: ${env.base_seed}
-stage: unlearn
-cache_dir: ${oc.env:TRL_UNLEARN_CACHE,"~/.cache/trl_unlearn"}
-progress: false
-render: false
-agent:
-  path: null
-  checkpoint_every: 50000
-  total_frames: ${env.pretrain_frames}
-  frames_per_batch: 2048
-  num_envs: 8
-  epochs: 10
-  minibatch_size: 64
-  lr: 0.0003
-  gamma: 0.99
-  gae_lambda: 0.95
-  clip_epsilon: 0.2
-  entropy_coeff: 0.01
-  critic_coeff: 0.5
-  max_grad_norm: 0.5
-  normalize_advantage: true
-  compile: false
-data:
-  episodes: 1000
-  seed: 0
-  min_region_fraction: 0.0
-  path: null
-eval:
-  episodes: 200
-  curve_episodes: 20
-  every: 1000
-  mode: sampled
-  seed: 10000
-logger:
-  backend: csv
 method:
   name: avoid
   steps: 500
@@ -235,14 +199,52 @@ method:
   critic_hidden: 64
   evaluation_steps: 2000
   confidence: 1.0
+  min_evidence: 2.0
   max_region_share: 0.9
   return_tolerance: 0.05
-  min_evidence: 2.0
-region:
-  expr: x[0] > 0
-  neighbourhood: null
+  seed: null
 env:
   name: cartpole
   id: CartPole-v1
   base_seed: 44
   pretrain_frames: 500000
+region:
+  expr: x[0] > 0
+  neighbourhood: null
+agent:
+  total_frames: ${env.pretrain_frames}
+  frames_per_batch: 2048
+  num_envs: 8
+  epochs: 10
+  minibatch_size: 64
+  lr: 0.0003
+  gamma: 0.99
+  gae_lambda: 0.95
+  clip_epsilon: 0.2
+  entropy_coeff: 0.01
+  critic_coeff: 0.5
+  max_grad_norm: 0.5
+  normalize_advantage: true
+  compile: false
+  path: null
+  checkpoint_every: 50000
+data:
+  episodes: 1000
+  seed: 0
+  min_region_fraction: 0.0
+  path: null
+eval:
+  episodes: 200
+  curve_episodes: 20
+  every: 1000
+  mode: sampled
+  seed: 10000
+logger:
+  backend: csv
+  offline: null
+seed: 42
+base_seed: ${env.base_seed}
+stage: unlearn
+cache_dir: ${oc.env:TRL_UNLEARN_CACHE,"~/.cache/trl_unlearn"}
+progress: false
+render: false

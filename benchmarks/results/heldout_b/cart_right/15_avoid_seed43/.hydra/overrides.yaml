@@ -1,6 +1,6 @@
 - method=ours
 - seed=43
-- agent.path=/work/heldout_cache_b/pool/CartPole-v1-seed109-501k.pt
+- agent.path=/work/regen_cache/pool/CartPole-v1-seed109-501k.pt
 - eval.episodes=200
 - eval.every=1000
 - progress=False
