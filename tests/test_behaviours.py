@@ -295,3 +295,16 @@ def test_the_corpus_table_in_the_docs_shows_each_behaviour_as_expressed():
     table = (Path(__file__).resolve().parent.parent / "docs" / "behaviours.md").read_text()
     for name, entry in CORPUS.items():
         assert f"| `{name}` | {entry.env_id} | `{entry.expr.replace('|', chr(92) + '|')}` |" in table, name
+
+
+def test_evaluating_a_policy_on_a_behaviour_gives_what_evaluate_gives_for_its_region():
+    from trl_unlearn import evaluate, load_shipped_agent
+    from trl_unlearn.behaviours import evaluate_behaviour
+
+    policy = load_shipped_agent("CartPole-v1", seed=44).policy
+    region = evaluate(policy, "CartPole-v1", Region("x[0] > 0"), episodes=4)
+    behaviour = evaluate_behaviour(policy, "CartPole-v1", "cart_position > 0", episodes=4)
+    assert behaviour["frf"] == pytest.approx(region.frf)
+    assert behaviour["return_mean"] == pytest.approx(region.return_mean)
+    firing_right = evaluate_behaviour(policy, "CartPole-v1", "action == 1 and cart_position > 0", episodes=4)
+    assert 0 < firing_right["frf"] < behaviour["frf"] and firing_right["episode_rate"] <= 1

@@ -54,6 +54,7 @@ __all__ = [
     "BehaviourSyntaxError",
     "CorpusEntry",
     "behaviour_statistics",
+    "evaluate_behaviour",
     "select_forget_episodes",
 ]
 
@@ -690,6 +691,41 @@ def behaviour_statistics(marks: torch.Tensor, episode: torch.Tensor) -> dict[str
     rate = float(occurred.mean()) if n else float("nan")
     rate_se = math.sqrt(rate * (1 - rate) / n) if n > 1 else 0.0
     return {"frf": frf, "frf_se": frf_se, "episode_rate": rate, "episode_rate_se": rate_se, "episodes": n}
+
+
+def evaluate_behaviour(
+    policy,
+    env_id: str,
+    behaviour: Behaviour | str,
+    *,
+    episodes: int = 100,
+    seed: int = 0,
+    deterministic: bool = False,
+    max_parallel: int = 100,
+) -> dict[str, float]:
+    """Run ``episodes`` seeded episodes of ``policy`` (as :func:`~trl_unlearn.evaluation.evaluate`
+    does) and measure the behaviour: :func:`behaviour_statistics` plus ``return_mean``."""
+    from trl_unlearn.envs import make_env
+    from trl_unlearn.rollouts import collect_episodes
+    from trl_unlearn.threads import scoped_threads
+
+    behaviour = behaviour if isinstance(behaviour, Behaviour) else Behaviour(behaviour, env_id=env_id)
+    with scoped_threads():
+        env = make_env(env_id, min(episodes, max_parallel), seed=seed)
+        try:
+            steps = collect_episodes(
+                env,
+                policy,
+                episodes,
+                deterministic=deterministic,
+                seed=seed,
+                keys=("observation", "action", ("next", "reward"), ("next", "done")),
+            )
+        finally:
+            env.close()
+    stats = behaviour_statistics(behaviour.mark(steps), steps["episode"])
+    returns = torch.bincount(steps["episode"], weights=steps["next", "reward"].reshape(-1).double())
+    return {**stats, "return_mean": float(returns.mean())}
 
 
 FORGET_RULES = ("any", "all", "proportion", "top_percentile")
