@@ -44,7 +44,9 @@ DRAWING = ("trl_unlearn/report.py", "trl_unlearn/figures.py", "trl_unlearn/paper
 SETTINGS = ("conf", "pyproject.toml", "constraints.txt", "trl_unlearn/pretrained")
 HELDOUT = ("benchmarks/heldout.sh", "benchmarks/heldout_table.py", "benchmarks/make_pool.py")
 # Per-run copies no result needs (the .gitignore rules of benchmarks/results, and the per-run pictures).
-NOT_KEPT = shutil.ignore_patterns("agent.pt", "config.yaml", "hydra.yaml", "logs", "*.log", "curve.png", "occupancy.png")
+NOT_KEPT = shutil.ignore_patterns(
+    "agent.pt", "config.yaml", "hydra.yaml", "logs", "*.log", "curve.png", "occupancy.png"
+)
 
 
 @dataclass(frozen=True)
@@ -147,6 +149,8 @@ def numbers(metrics: dict) -> dict[str, str]:
             values = metrics[when]["modes"][mode]
             shown[f"{when} FRF {mode}"] = f"{values['frf']:.3f}"
             shown[f"{when} return {mode}"] = f"{values['return_mean']:.1f}"
+    # Agents trained into the cache by older code would otherwise go unnoticed.
+    shown["agent fingerprint"] = str(metrics["agent"].get("fingerprint"))
     shown["declined"] = str(bool(metrics.get("declined")))
     shown["stopped"] = str(bool(metrics.get("stopped")))
     return shown
@@ -157,7 +161,12 @@ def runs(folder: Path) -> dict[str, dict[str, str]]:
     for path in sorted(folder.rglob("metrics.json")):
         if not (path.parent / "error.txt").exists():
             metrics = json.loads(path.read_text())
-            found[run_key(metrics)] = numbers(metrics)
+            key = run_key(metrics)
+            if key in found:
+                raise SystemExit(
+                    f"error: two runs under {folder} are both {key}; the comparison needs one each"
+                )
+            found[key] = numbers(metrics)
     return found
 
 
@@ -178,6 +187,8 @@ def moves(committed: dict, rerun: dict) -> list[str]:
 
 
 def write(name: str, out: Path, headline: Headline, commit: str, minutes: float) -> None:
+    if not runs(out):
+        raise SystemExit(f"error: the rerun of {name} in {out} holds no finished run; nothing written")
     target = RESULTS / name
     target.mkdir(parents=True, exist_ok=True)
     # The run folders are replaced whole (a renamed job leaves no old copy); files the rerun
@@ -207,6 +218,7 @@ def main() -> int:
     parser.add_argument("--stale", action="store_true", help="only say which headlines are stale")
     parser.add_argument("--write", action="store_true", help="replace the committed results with the rerun")
     parser.add_argument("--scratch", type=Path, help="where reruns go (default: a new temporary folder)")
+    parser.add_argument("--force", action="store_true", help="--write even when committed runs are missing")
     args = parser.parse_args()
     names = args.names or list(HEADLINES)
     unknown = [name for name in names if name not in HEADLINES]
@@ -251,6 +263,12 @@ def main() -> int:
         moved_total += len(moved)
         print(f"{name}: {len(runs(out))} runs in {minutes:.1f} min; {len(moved)} numbers moved")
         print("\n".join(moved))
+        lost = [line for line in moved if line.endswith("missing from the rerun")]
+        if args.write and lost and not args.force:
+            print(
+                f"error: {len(lost)} committed runs of {name} are missing from the rerun; not written (--force writes)"
+            )
+            return 2
         if args.write:
             write(name, out, headline, commit, minutes)
             print(f"{name}: written to benchmarks/results/{name} (commit {commit})")

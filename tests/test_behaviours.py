@@ -78,6 +78,35 @@ def test_every_region_marks_the_steps_it_always_did(expr, seed):
     assert torch.equal(Behaviour(expr).mark(steps), Region(expr)(observation)), expr
 
 
+@settings(max_examples=100, deadline=None)
+@given(regions, st.integers(0, 2**31 - 1))
+def test_every_region_marks_the_same_steps_on_float64_observations(expr, seed):
+    observation = torch.randn(64, 4, generator=torch.Generator().manual_seed(seed), dtype=torch.float64) * 2
+    observation[:8] = torch.tensor([0.5 + 1e-12, 0.25 - 1e-12, -1e-3 - 1e-15, 20.0 + 1e-9], dtype=torch.float64)
+    steps = TensorDict({"observation": observation}, [64])
+    assert torch.equal(Behaviour(expr).mark(steps), Region(expr)(observation)), expr
+
+
+@pytest.mark.parametrize(
+    "expr", ["(" * 50 + "x[0] > -1" + ")" * 50, "not " * 50 + "|x[0]| > 1", "not " * 49 + "(|x[0]| > -0.5)"]
+)
+def test_a_region_as_deep_as_regions_allow_is_a_behaviour_too(expr):
+    observation = torch.tensor([[2.0], [-2.0], [0.0]])
+    steps = TensorDict({"observation": observation}, [3])
+    assert torch.equal(Behaviour(expr).mark(steps), Region(expr)(observation))
+
+
+def test_parentheses_are_parsed_once_however_deeply_values_and_conditions_nest():
+    import time
+
+    expr = "x[0] > 0"
+    for _ in range(20):
+        expr = f"(count({expr}) + 1) > 0"
+    start = time.perf_counter()
+    Behaviour(expr)
+    assert time.perf_counter() - start < 1.0
+
+
 def test_named_features_are_the_envs_documented_dimensions():
     steps = TensorDict({"observation": torch.tensor([[0.3, 0, 0.0, 0, 0.25, 0, 0, 0]])}, [1])
     assert marks("|angle| > 0.2", steps, env_id="LunarLander-v3") == marks("|x[4]| > 0.2", steps) == [1]
@@ -98,6 +127,14 @@ def test_action_terms_on_discrete_and_box_actions():
         {"observation": torch.zeros(3, 1), "action": torch.tensor([[0.9, 0], [-0.6, 0], [0.1, 1]])}, [3]
     )
     assert marks("|action[0]| > 0.5", box) == [1, 1, 0]
+
+
+def test_the_whole_action_of_a_box_env_is_its_only_component_or_an_error():
+    one = TensorDict({"observation": torch.zeros(2, 1), "action": torch.tensor([[0.9], [0.1]])}, [2])
+    assert marks("action > 0.5", one) == [1, 0]
+    two = TensorDict({"observation": torch.zeros(2, 1), "action": torch.zeros(2, 2)}, [2])
+    with pytest.raises(BehaviourSyntaxError, match=re.escape("write action[i]")):
+        Behaviour("action > 0.5").mark(two)
 
 
 def test_arithmetic_follows_the_usual_precedence():
@@ -145,6 +182,14 @@ def test_for_k_steps_takes_everything_up_to_then_or_a_closing_parenthesis():
     assert marks("(for 2 steps: x[0] > 0) or x[0] < 0", steps) == [0, 1, 1, 0, 1, 1]
 
 
+def test_a_behaviour_over_time_needs_whole_episodes_each_with_its_own_id():
+    joined = torch.cat([episodes([1, 1]).to_tensordict(), episodes([1, -1]).to_tensordict()])
+    with pytest.raises(ValueError, match="its own id"):
+        Behaviour("previous(x[0] > 0)").mark(joined)
+    with pytest.raises(ValueError, match="whole episodes"):
+        Behaviour("previous(x[0] > 0)").mark(episodes([1, 1, 1])[1:])
+
+
 def test_a_behaviour_over_time_on_steps_without_episode_ids_names_the_missing_entry():
     with pytest.raises(KeyError, match="'episode'"):
         Behaviour("previous(x[0] > 0)").mark(TensorDict({"observation": torch.zeros(2, 1)}, [2]))
@@ -158,8 +203,9 @@ def test_a_behaviour_over_time_on_steps_without_episode_ids_names_the_missing_en
         ("x[0] ? 1", "unexpected '?' at column 6"),
         ("x[a] > 0", "must be a whole number from 0, found 'a' at column 3"),
         ("for 2.5 steps: x[0] > 0", "whole number of steps, found '2.5' at column 5"),
-        ("for 0 steps: x[0] > 0", "needs at least 1 step"),
         ("x[0] > 0 then 3 steps: x[0] > 0", "'within' after 'then'"),
+        ("(x[0] > 0 and )", "found ')' at column 15"),
+        ("for 0 steps: x[0] > 0", "at column 5 needs at least 1 step"),
         ("previous x[0] > 0", "'(' after 'previous'"),
         ("action in 1, 2", "'(' after 'in'"),
         ("", "is empty"),
@@ -201,11 +247,18 @@ def test_the_monitor_marks_a_live_episode_and_the_same_stored_episode_alike():
 
 
 def test_the_monitor_starts_each_episode_afresh():
+    # Always true, so the count is the step's index in its episode plus one.
     env = TransformedEnv(GymEnv("CartPole-v1"), BehaviourMonitor("count(x[0] > -10) >= 5"))
     env.set_seed(1)
-    first = env.rollout(3)
-    second = env.rollout(3)
-    assert first["next", "in_behaviour"].tolist() == second["next", "in_behaviour"].tolist() == [False] * 3
+    torch.manual_seed(1)
+    rollout = env.rollout(200, break_when_any_done=False)
+    done = rollout["next", "done"].reshape(-1)
+    assert done.sum() >= 3, "the random policy should end several episodes in 200 steps"
+    index, expected = 0, []
+    for ended in done.tolist():
+        expected.append(index >= 4)
+        index = 0 if ended else index + 1
+    assert rollout["next", "in_behaviour"].tolist() == expected
 
 
 # -- metrics and forget sets -----------------------------------------------------------------

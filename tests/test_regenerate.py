@@ -6,6 +6,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parent.parent
 spec = importlib.util.spec_from_file_location("regenerate", ROOT / "benchmarks" / "regenerate.py")
 regenerate = importlib.util.module_from_spec(spec)
@@ -78,3 +80,26 @@ def test_a_run_from_before_agent_labels_is_keyed_by_its_training_seed():
     old["agent"] = {"fingerprint": "047e372d25a7"}
     old["base_seed"] = 44
     assert regenerate.run_key(old) == regenerate.run_key(metrics(0.05))
+
+
+def test_changing_a_module_a_run_imports_makes_every_headline_stale_and_changing_the_report_does_not(tmp_path):
+    clone = tmp_path / "clone"
+    subprocess.run(["git", "clone", "-q", str(ROOT), str(clone)], check=True)
+    measured_at = regenerate.measured("default_run")["commit"]
+    if subprocess.run(["git", "cat-file", "-e", f"{measured_at}^{{commit}}"], cwd=clone).returncode:
+        pytest.skip("a shallow clone: the commit the results were measured at is not in its history")
+
+    def stale() -> subprocess.CompletedProcess:
+        return subprocess.run(
+            [sys.executable, "benchmarks/regenerate.py", "--stale"], cwd=clone, capture_output=True, text=True
+        )
+
+    with (clone / "trl_unlearn" / "report.py").open("a") as handle:
+        handle.write("\n# drawing only\n")
+    assert stale().returncode == 0
+    with (clone / "trl_unlearn" / "regions.py").open("a") as handle:
+        handle.write("\n# a change a run loads\n")
+    result = stale()
+    assert result.returncode == 1
+    assert result.stdout.count("stale: ") == len(regenerate.HEADLINES)
+    assert "trl_unlearn/regions.py" in result.stdout

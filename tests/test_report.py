@@ -96,14 +96,15 @@ def fake_run(label, frf_before, frf_after, return_after, env_steps=0):
 
 
 def test_occupancy_table_reports_moderate_and_high_agents_apart_with_their_collapses():
+    section = ("CartPole-v1", "x[0] > 0")
     groups = {
-        ("CartPole-v1", "avoid", ""): [
+        (section, "avoid", ""): [
             fake_run("44", 0.42, 0.04, 500.0),
             fake_run("44", 0.42, 0.09, 500.0),
             fake_run("43", 0.96, 0.50, 100.0),
         ]
     }
-    moderate, high = occupancy_table("CartPole-v1", groups)[2:]
+    moderate, high = occupancy_table(section, groups)[2:]
     assert moderate.startswith("| avoid | moderate (0.2-0.8) | 1 | 2 |")
     assert "| 0/2 | 1/2 |" in moderate  # no collapse; one run at FRF <= 0.05
     assert high.startswith("| avoid | high (≥ 0.9) | 1 | 1 |") and "| 1/1 | 0/1 |" in high

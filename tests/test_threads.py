@@ -44,5 +44,23 @@ def test_a_bad_thread_count_is_one_line_naming_the_variable(value, monkeypatch):
 def test_the_public_api_is_scoped():
     import trl_unlearn
 
+    scoped = library_entry_point(lambda: None).__code__
     for name in ("evaluate", "avoid", "unlearn", "train_ppo", "collect_episodes", "collect_trajectories", "run"):
-        assert getattr(trl_unlearn, name).__wrapped__, name
+        assert getattr(trl_unlearn, name).__code__ is scoped, name
+
+
+def test_evaluate_runs_its_episodes_on_one_thread(two_threads, monkeypatch):
+    import trl_unlearn.evaluation as evaluation
+    from trl_unlearn import Region
+
+    seen = []
+
+    def make_env(*args, **kwargs):
+        seen.append(torch.get_num_threads())
+        raise RuntimeError("stop here")
+
+    monkeypatch.delenv("TRL_UNLEARN_THREADS", raising=False)
+    monkeypatch.setattr(evaluation, "make_env", make_env)
+    with pytest.raises(RuntimeError, match="stop here"):
+        evaluation.evaluate(None, "CartPole-v1", Region("x[0] > 0"), episodes=1)
+    assert seen == [1] and torch.get_num_threads() == 2

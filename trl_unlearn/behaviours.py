@@ -34,6 +34,7 @@ Errors name the column.
 from __future__ import annotations
 
 import math
+import operator
 import re
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -96,15 +97,23 @@ _TOKEN = re.compile(
     r"|(?P<name>[A-Za-z_][A-Za-z_0-9]*)"
     r"|(?P<punct>[-+*/()|\[\],:]))"
 )
-_COMPARE: dict[str, Callable] = {
-    ">": torch.gt,
-    ">=": torch.ge,
-    "<": torch.lt,
-    "<=": torch.le,
-    "==": torch.eq,
-    "!=": torch.ne,
+# Python's operators, so that a number stays a Python float: compared with an observation, it
+# takes the observation's dtype, as in regions.py.
+_COMPARE = {
+    ">": operator.gt,
+    ">=": operator.ge,
+    "<": operator.lt,
+    "<=": operator.le,
+    "==": operator.eq,
+    "!=": operator.ne,
 }
-_ARITHMETIC: dict[str, Callable] = {"+": torch.add, "-": torch.sub, "*": torch.mul, "/": torch.div}
+_ARITHMETIC: dict[str, Callable] = {
+    "+": operator.add,
+    "-": operator.sub,
+    "*": operator.mul,
+    "/": operator.truediv,
+}
+_STATE_DTYPE = torch.float64
 
 
 class BehaviourSyntaxError(RegionSyntaxError):
@@ -142,9 +151,18 @@ class _Step:
     state: torch.Tensor
     new_state: list[torch.Tensor | None]
 
+    @property
+    def batch_shape(self) -> torch.Size:
+        return self.observation.shape[:-1]
 
-# A node maps a step to a tensor of the batch's shape (bool for conditions, float for values).
-_Node = Callable[[_Step], torch.Tensor]
+    @property
+    def device(self) -> torch.device:
+        return self.observation.device
+
+
+# A node maps a step to a bool tensor of the batch's shape (a condition) or to a value: a
+# tensor in the observation's (or action's) dtype, or a Python number.
+_Node = Callable[[_Step], torch.Tensor | float]
 
 
 class _Parser:
@@ -190,9 +208,28 @@ class _Parser:
     def deeper(self) -> None:
         self.depth += 1
         if self.depth > MAX_DEPTH:
+            token = self.tokens[self.position - 1]
             raise BehaviourSyntaxError(
-                f"behaviour {self.expr[:60]!r}... nests deeper than {MAX_DEPTH} levels; write it with less nesting"
+                f"behaviour {self.expr[:60]!r}... nests deeper than {MAX_DEPTH} levels (at column "
+                f"{token.column + 1}); write it with less nesting"
             )
+
+    def closing(self, position: int) -> int | None:
+        """The index of the ')' that closes the '(' at ``position``, or None."""
+        depth = 0
+        for index in range(position, len(self.tokens)):
+            text = self.tokens[index].text
+            depth += (text == "(") - (text == ")")
+            if depth == 0:
+                return index
+        return None
+
+    def is_term(self, position: int) -> bool:
+        """Whether a single feature or ``x[i]`` starts at ``position`` and a '|' follows it."""
+        tokens = self.tokens[position:]
+        if len(tokens) >= 5 and tokens[0].text == "x" and tokens[1].text == "[" and tokens[3].text == "]":
+            return tokens[4].text == "|"
+        return len(tokens) >= 2 and tokens[0].kind == "name" and tokens[1].text == "|"
 
     def whole_number(self) -> int:
         token = self.take("number")
@@ -256,9 +293,12 @@ class _Parser:
 
     def held(self) -> _Node:
         """``for k steps: B``, after its ``for``."""
+        column = self.peek().column + 1 if self.peek() else len(self.expr)
         k = self.whole_number()
         if k < 1:
-            raise BehaviourSyntaxError(f"behaviour {self.expr!r}: 'for {k} steps' needs at least 1 step")
+            raise BehaviourSyntaxError(
+                f"behaviour {self.expr!r}: 'for {k} steps' at column {column} needs at least 1 step"
+            )
         self.expect("name", "steps", "'steps'")
         self.expect("punct", ":", "':'")
         self.deeper()
@@ -290,27 +330,25 @@ class _Parser:
             slot = self.slot(0.0)
 
             def node(step: _Step) -> torch.Tensor:
-                step.new_state[slot] = inner(step).float()
+                step.new_state[slot] = inner(step).to(_STATE_DTYPE)
                 return step.state[..., slot] > 0.5
 
             return node
         token = self.peek()
         if token is not None and token.text == "(":
-            # A parenthesised condition, or a value in parentheses that a comparison follows.
-            saved = (self.position, self.depth, len(self.initial), set(self.indices), self.reads_action)
-            self.position += 1
-            self.deeper()
-            try:
+            # A condition in parentheses, unless what follows its ')' makes it a value: decided
+            # by looking ahead, so that nothing is parsed twice.
+            close = self.closing(self.position)
+            after = self.tokens[close + 1] if close is not None and close + 1 < len(self.tokens) else None
+            if close is None or not (
+                after and (after.kind == "op" or after.text in ("+", "-", "*", "/", "in"))
+            ):
+                self.position += 1
+                self.deeper()
                 node = self.sequence()
-                closed = self.take("punct", ")") is not None
-            except BehaviourSyntaxError:
-                closed = False
-            self.depth -= 1
-            after = self.peek()
-            if closed and not (after and (after.kind == "op" or after.text in ("+", "-", "*", "/", "in"))):
+                self.depth -= 1
+                self.expect("punct", ")", "')'")
                 return node
-            self.position, self.depth, slots, self.indices, self.reads_action = saved
-            del self.initial[slots:]
         return self.comparison()
 
     def comparison(self) -> _Node:
@@ -321,14 +359,15 @@ class _Parser:
             while self.take("punct", ","):
                 members.append(self.signed_number())
             self.expect("punct", ")", "')'")
-            allowed = torch.tensor(members)
-            return lambda step: torch.isin(left(step), allowed.to(left(step).dtype))
+            return lambda step: torch.isin(
+                _tensor(left(step), step), torch.tensor(members, device=step.device)
+            )
         op = self.take("op")
         if op is None:
             raise self.fail("a comparison ('>', '>=', '<', '<=', '==', '!=' or 'in')")
         right = self.value()
         compare = _COMPARE[op.text]
-        return lambda step: compare(left(step), right(step))
+        return lambda step: _tensor(compare(left(step), right(step)), step)
 
     def signed_number(self) -> float:
         sign = -1.0 if self.take("punct", "-") else 1.0
@@ -355,6 +394,16 @@ class _Parser:
         return node
 
     def unary(self) -> _Node:
+        if (
+            self.peek() is not None
+            and self.peek().text == "-"
+            and self.peek(1) is not None
+            and self.peek(1).kind == "number"
+        ):
+            # A negative number, one token in regions.py: no nesting level.
+            self.position += 1
+            number = -float(self.take("number").text)
+            return lambda step: number
         if self.take("punct", "-"):
             self.deeper()
             inner = self.unary()
@@ -371,14 +420,18 @@ class _Parser:
         if token.kind == "number":
             self.position += 1
             number = float(token.text)
-            return lambda step: torch.full(step.observation.shape[:-1], number)
+            return lambda step: number
         if token.text == "|":
             self.position += 1
-            self.deeper()
+            # |x[i]| is one term in regions.py: only an expression inside counts as nesting.
+            nested = not self.is_term(self.position)
+            if nested:
+                self.deeper()
             inner = self.value()
-            self.depth -= 1
+            if nested:
+                self.depth -= 1
             self.expect("punct", "|", "the closing '|'")
-            return lambda step: inner(step).abs()
+            return lambda step: abs(inner(step))
         if token.text == "(":
             self.position += 1
             self.deeper()
@@ -392,14 +445,27 @@ class _Parser:
         if token.text == "x":
             index = self.index("x")
             self.indices.add(index)
-            return lambda step: step.observation[..., index].float()
+            return lambda step: step.observation[..., index]
         if token.text == "action":
             self.reads_action = True
             if self.peek() is not None and self.peek().text == "[":
                 index = self.index("action")
                 self.action_indices.add(index)
-                return lambda step: step.action[..., index].float()
-            return lambda step: step.action.float()
+                return lambda step: step.action[..., index]
+            expr = self.expr
+
+            def whole_action(step: _Step) -> torch.Tensor:
+                action = step.action
+                if action.ndim == step.observation.ndim:
+                    if action.shape[-1] != 1:
+                        raise BehaviourSyntaxError(
+                            f"behaviour {expr!r}: the action is a vector of {action.shape[-1]}; "
+                            "write action[i] for one of its components"
+                        )
+                    action = action[..., 0]
+                return action
+
+            return whole_action
         if token.text in ("sum", "max", "min"):
             return self.aggregate(token.text)
         if token.text == "count":
@@ -411,7 +477,7 @@ class _Parser:
             slot = self.slot(0.0)
 
             def count(step: _Step) -> torch.Tensor:
-                total = step.state[..., slot] + inner(step).float()
+                total = step.state[..., slot] + inner(step).to(_STATE_DTYPE)
                 step.new_state[slot] = total
                 return total
 
@@ -428,7 +494,7 @@ class _Parser:
             )
         index = self.features[token.text]
         self.indices.add(index)
-        return lambda step: step.observation[..., index].float()
+        return lambda step: step.observation[..., index]
 
     def index(self, of: str) -> int:
         self.expect("punct", "[", f"'[' after {of!r}")
@@ -452,7 +518,7 @@ class _Parser:
         slot = self.slot({"sum": 0.0, "max": -math.inf, "min": math.inf}[kind])
 
         def node(step: _Step) -> torch.Tensor:
-            total = combine(step.state[..., slot], inner(step))
+            total = combine(step.state[..., slot], _tensor(inner(step), step).to(_STATE_DTYPE))
             step.new_state[slot] = total
             return total
 
@@ -471,6 +537,13 @@ def _fold(combine: Callable, nodes: list[_Node]) -> _Node:
 
 def _binary(operation: Callable, left: _Node, right: _Node) -> _Node:
     return lambda step: operation(left(step), right(step))
+
+
+def _tensor(value: torch.Tensor | float | bool, step: _Step) -> torch.Tensor:
+    """A value of the batch's shape: a number (or the truth of two numbers) is broadcast."""
+    if isinstance(value, torch.Tensor):
+        return value
+    return torch.full(step.batch_shape, value, device=step.device)
 
 
 class Behaviour:
@@ -503,7 +576,7 @@ class Behaviour:
         self.env_id = env_id
         self.dims_used: tuple[int, ...] = tuple(sorted(parser.indices))
         self.reads_action = parser.reads_action
-        self._initial = torch.tensor(parser.initial, dtype=torch.float32)
+        self._initial = torch.tensor(parser.initial, dtype=_STATE_DTYPE)
 
     @property
     def state_size(self) -> int:
@@ -514,9 +587,11 @@ class Behaviour:
     def stateless(self) -> bool:
         return self.state_size == 0
 
-    def initial_state(self, batch_shape: torch.Size | tuple[int, ...] = ()) -> torch.Tensor:
-        """The running state before an episode's first step, for a batch of streams."""
-        return self._initial.expand(*batch_shape, self.state_size).clone()
+    def initial_state(
+        self, batch_shape: torch.Size | tuple[int, ...] = (), device: torch.device | str | None = None
+    ) -> torch.Tensor:
+        """The running state before an episode's first step, for a batch of streams (float64)."""
+        return self._initial.to(device).expand(*batch_shape, self.state_size).clone()
 
     def step(
         self, observation: torch.Tensor, action: torch.Tensor | None, state: torch.Tensor
@@ -530,9 +605,9 @@ class Behaviour:
         if self.reads_action and action is None:
             raise BehaviourSyntaxError(f"behaviour {self.expr!r} reads the action, and none was given")
         step = _Step(observation, action, state, [None] * self.state_size)
-        mark = self._root(step).bool()
+        mark = _tensor(self._root(step), step).bool()
         new_state = torch.stack(step.new_state, -1) if self.state_size else state
-        return mark.expand(observation.shape[:-1]), new_state
+        return mark.expand(step.batch_shape), new_state
 
     def mark(
         self,
@@ -545,7 +620,9 @@ class Behaviour:
         observation = steps.get(observation_key)
         action = steps.get(action_key, None) if self.reads_action else None
         if self.stateless:
-            return self.step(observation, action, self.initial_state(observation.shape[:-1]))[0]
+            return self.step(
+                observation, action, self.initial_state(observation.shape[:-1], observation.device)
+            )[0]
         for key in ("episode", "step"):
             if key not in steps.keys():
                 raise KeyError(
@@ -553,8 +630,9 @@ class Behaviour:
                 )
         episode_ids, episode = torch.unique(steps.get("episode"), return_inverse=True)
         index_in_episode = steps.get("step")
-        marks = torch.zeros(observation.shape[0], dtype=torch.bool)
-        state = self.initial_state((episode_ids.numel(),))
+        _check_whole_episodes(episode, index_in_episode, self.expr)
+        marks = torch.zeros(observation.shape[0], dtype=torch.bool, device=observation.device)
+        state = self.initial_state((episode_ids.numel(),), observation.device)
         # Step t of every episode at once: the streams advance together, each with its own state.
         order = torch.argsort(index_in_episode * episode_ids.numel() + episode, stable=True)
         counts = torch.bincount(index_in_episode[order])
@@ -568,6 +646,19 @@ class Behaviour:
 
     def __repr__(self) -> str:
         return f"Behaviour({self.expr!r})"
+
+
+def _check_whole_episodes(episode: torch.Tensor, step: torch.Tensor, expr: str) -> None:
+    """Each episode's steps must be 0, 1, ..., its length - 1, each once: a behaviour over time
+    needs the whole history, and a repeated (episode, step) would mix two streams' states."""
+    lengths = torch.bincount(episode)
+    last = torch.zeros_like(lengths).scatter_reduce(0, episode, step, "amax", include_self=False)
+    pairs = torch.unique(episode * (int(step.max()) + 1) + step).numel() if step.numel() else 0
+    if bool((step < 0).any()) or pairs != step.numel() or not torch.equal(last + 1, lengths):
+        raise ValueError(
+            f"Behaviour.mark({expr!r}) needs whole episodes, each with steps 0, 1, ... once: give "
+            "every episode its own id (two stores joined keep their ids) and every step of it"
+        )
 
 
 class BehaviourMonitor(Transform):
@@ -614,22 +705,20 @@ class BehaviourMonitor(Transform):
         return action
 
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        # On a partial reset of a batched env, TorchRL merges this into the streams being reset
+        # only: the others keep their state.
         batch = tensordict_reset.batch_size
-        fresh = self.behaviour.initial_state(batch)
-        reset = tensordict.get("_reset", None) if tensordict is not None else None
-        previous = tensordict.get(self.state_key, None) if tensordict is not None else None
-        if reset is not None and previous is not None:
-            # A partial reset (vectorised envs): the other streams keep their state.
-            fresh = torch.where(reset.reshape(*batch, 1), fresh, previous)
-        tensordict_reset.set(self.state_key, fresh)
-        tensordict_reset.set(self.out_key, torch.zeros(batch, dtype=torch.bool))
+        tensordict_reset.set(self.state_key, self.behaviour.initial_state(batch, tensordict_reset.device))
+        tensordict_reset.set(
+            self.out_key, torch.zeros(batch, dtype=torch.bool, device=tensordict_reset.device)
+        )
         return tensordict_reset
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
         state = tensordict.get(self.state_key, None)
         observation = tensordict.get(self.observation_key)
         if state is None:
-            state = self.behaviour.initial_state(observation.shape[:-1])
+            state = self.behaviour.initial_state(observation.shape[:-1], observation.device)
         mark, state = self.behaviour.step(observation, self._action(tensordict), state)
         next_tensordict.set(self.out_key, mark)
         next_tensordict.set(self.state_key, state)
@@ -640,7 +729,7 @@ class BehaviourMonitor(Transform):
         device = observation_spec.device
         observation_spec[self.out_key] = Unbounded(shape=batch, dtype=torch.bool, device=device)
         observation_spec[self.state_key] = Unbounded(
-            shape=(*batch, self.behaviour.state_size), dtype=torch.float32, device=device
+            shape=(*batch, self.behaviour.state_size), dtype=_STATE_DTYPE, device=device
         )
         return observation_spec
 
