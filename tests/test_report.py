@@ -126,3 +126,16 @@ def test_the_report_follows_each_runs_region(tmp_path):
     for number in (3, 4):
         for region in (1, 2):
             assert (tmp_path / f"figure{number}_cartpole_region{region}.png").is_file()
+
+
+def test_one_region_spelled_two_ways_is_one_section(tmp_path):
+    results = Path(__file__).resolve().parent.parent / "benchmarks" / "results"
+    first, second = sorted((results / "do_no_harm" / "pool_moderate").rglob("metrics.json"))[:2]
+    for name, source, spelling in (("a", first, "x[0]>0"), ("b", second, "x [ 0 ] > 0")):
+        metrics = json.loads(source.read_text())
+        metrics["region"] = spelling
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "metrics.json").write_text(json.dumps(metrics))
+    text = build_report(tmp_path, figures=False)
+    sections = [line for line in text.splitlines() if line.startswith("## CartPole-v1, region")]
+    assert sections == ["## CartPole-v1, region `x[0] > 0`"]

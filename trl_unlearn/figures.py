@@ -14,7 +14,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from trl_unlearn.methods import colour, order, run_name
-from trl_unlearn.paper import observation_label
+from trl_unlearn.paper import observation_label, section_of
 from trl_unlearn.regions import Region
 
 __all__ = ["read_curve", "report_figures"]
@@ -44,7 +44,7 @@ def _groups(metrics: list[dict], section: tuple[str, str]) -> dict[str, list[dic
     """The runs of a section (env, region) by the report's groups (a table row each, ``_group``), in table order."""
     groups: dict[str, list[dict]] = defaultdict(list)
     for m in metrics:
-        if (m["env"], m["region"]) == section:
+        if section_of(m) == section:
             name = m.get("_group") or run_name(m["method"], m.get("method_config", {}).get("preset"))
             groups[name].append(m)
     return dict(sorted(groups.items(), key=lambda item: (order(item[1][0]["method"]), item[0])))
@@ -218,7 +218,7 @@ def figure_summary_bars(metrics: list[dict], section: tuple[str, str], path: Pat
 def report_figures(metrics: list[dict], out_dir: Path) -> dict[str, list[str]]:
     """Write the report's figures; each file name with the groups (table rows) it draws."""
     made = {}
-    sections = sorted({(m["env"], m["region"]) for m in metrics})
+    sections = sorted({section_of(m) for m in metrics})
     for section in sections:
         env, _ = section
         short = env.split("-")[0].lower()

@@ -6,6 +6,8 @@ where the paper reports nothing ("n/a").
 
 from __future__ import annotations
 
+import re
+
 # The regions of the paper's two experiments: its numbers are set beside ours only for these.
 PAPER_REGIONS = {"CartPole-v1": "x[0] > 0", "LunarLander-v3": "|x[4]| > 0.2"}
 
@@ -23,6 +25,18 @@ OBSERVATION_NAMES = {
         "right leg contact",
     ),
 }
+
+
+def spelled_alike(region: str) -> str:
+    """One spelling of a region for grouping: ``x[0]>0`` and ``x [ 0 ] > 0`` read ``x[0] > 0``."""
+    text = re.sub(r"\s*\[\s*(\d+)\s*\]", r"[\1]", region.strip())
+    text = re.sub(r"\s*(>=|<=|==|!=|>|<)\s*", r" \1 ", text)
+    return re.sub(r"\s+", " ", text).strip()
+
+
+def section_of(metrics: dict) -> tuple[str, str]:
+    """A run's section of the report and its figures: its env and its region, spelled alike."""
+    return metrics["env"], spelled_alike(metrics["region"])
 
 
 def is_paper_setting(env: str, region: str) -> bool:

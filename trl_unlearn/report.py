@@ -24,7 +24,7 @@ from pathlib import Path
 
 from trl_unlearn.errors import UserError
 from trl_unlearn.methods import label, order, run_name
-from trl_unlearn.paper import PAPER_TABLES, is_paper_setting, observation_label
+from trl_unlearn.paper import PAPER_TABLES, is_paper_setting, observation_label, section_of
 from trl_unlearn.regions import Region
 from trl_unlearn.stats import retain_stability
 
@@ -152,7 +152,7 @@ def group_runs(runs: list[Run]) -> dict[tuple[tuple[str, str], str, str], list[d
         if run.metrics is not None:
             method = run.metrics["method"]
             name = run_name(method, preset_of(run)) + (f", {run.variant}" if run.variant else "")
-            section = (run.metrics["env"], run.metrics["region"])
+            section = section_of(run.metrics)
             groups[(section, method, name)].append(run.metrics)
     return groups
 
@@ -452,7 +452,7 @@ def build_report(root: str | Path, out_dir: str | Path | None = None, *, figures
     groups = group_runs(runs)
     finished = [r for r in runs if r.metrics is not None]
     missing = [r for r in runs if r.metrics is None]
-    sections = sorted({(m["env"], m["region"]) for m in (r.metrics for r in finished)})
+    sections = sorted({section_of(r.metrics) for r in finished})
     lines = [f"# trl_unlearn report: {root}", ""]
     if missing:
         lines += [
