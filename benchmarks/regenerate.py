@@ -187,8 +187,6 @@ def moves(committed: dict, rerun: dict) -> list[str]:
 
 
 def write(name: str, out: Path, headline: Headline, commit: str, minutes: float) -> None:
-    if not runs(out):
-        raise SystemExit(f"error: the rerun of {name} in {out} holds no finished run; nothing written")
     target = RESULTS / name
     target.mkdir(parents=True, exist_ok=True)
     # The run folders are replaced whole (a renamed job leaves no old copy); files the rerun
@@ -259,11 +257,14 @@ def main() -> int:
         minutes = (time.perf_counter() - start) / 60
         # Every headline folder gets a report and figures drawn from its runs.
         subprocess.run([sys.executable, "-m", "trl_unlearn.report", str(out)], cwd=ROOT, check=True)
-        moved = moves(runs(RESULTS / name), runs(out))
+        rerun = runs(out)
+        moved = moves(runs(RESULTS / name), rerun)
         moved_total += len(moved)
-        print(f"{name}: {len(runs(out))} runs in {minutes:.1f} min; {len(moved)} numbers moved")
+        print(f"{name}: {len(rerun)} runs in {minutes:.1f} min; {len(moved)} numbers moved")
         print("\n".join(moved))
         lost = [line for line in moved if line.endswith("missing from the rerun")]
+        if args.write and not rerun:
+            raise SystemExit(f"error: the rerun of {name} in {out} holds no finished run; nothing written")
         if args.write and lost and not args.force:
             print(
                 f"error: {len(lost)} committed runs of {name} are missing from the rerun; not written (--force writes)"

@@ -175,7 +175,6 @@ class _Parser:
         self.tokens = _tokenize(expr)
         self.position = self.depth = 0
         self.indices: set[int] = set()
-        self.action_indices: set[int] = set()
         self.reads_action = False
         # Per running-state slot: its value before the episode's first step.
         self.initial: list[float] = []
@@ -450,7 +449,6 @@ class _Parser:
             self.reads_action = True
             if self.peek() is not None and self.peek().text == "[":
                 index = self.index("action")
-                self.action_indices.add(index)
                 return lambda step: step.action[..., index]
             expr = self.expr
 
