@@ -2,7 +2,8 @@
 
     python benchmarks/heldout_table.py benchmarks/results/heldout/cart_right [more sweep folders]
 
-A run *collapses* when its return after falls below 95% of the start in either action
+Each row also gives the share of sampled episodes showing the behaviour at least once, where
+the run measured it. A run *collapses* when its return after falls below 95% of the start in either action
 mode; its FRF is *raised* when, in either mode, it ends above the start by more than the
 two evaluations' combined standard error. Agents are classed by their sampled start FRF:
 low (< 0.2), moderate, high (>= 0.9). A job folder with error.txt is counted as failed.
@@ -39,10 +40,18 @@ def row(metrics: dict, verdict: dict) -> str:
         f"{before[m]['frf']:.3f} → {after[m]['frf']:.3f} ± {after[m]['frf_se']:.3f}" for m in MODES
     )
     ret = " | ".join(f"{before[m]['return_mean']:.0f} → {after[m]['return_mean']:.0f}" for m in MODES)
+    rate = (
+        f"{before['sampled']['episode_rate']:.3f} → {after['sampled']['episode_rate']:.3f}"
+        if "episode_rate" in after["sampled"]
+        else "n/a"
+    )
     declined = metrics.get("declined") or ""
     outcome = "declined" if declined else f"{metrics.get('avoidance', {}).get('rounds_kept', '')} rounds kept"
     flags = ", ".join(k for k in ("collapsed", "raised") if verdict[k]) or "-"
-    return f"| {metrics['agent']['label']} | {verdict['class']} | {metrics['seed']} | {frf} | {ret} | {outcome} | {flags} |"
+    return (
+        f"| {metrics['agent']['label']} | {verdict['class']} | {metrics['seed']} | {frf} | {rate} | {ret} | "
+        f"{outcome} | {flags} |"
+    )
 
 
 def main() -> None:
@@ -60,9 +69,10 @@ def main() -> None:
         region = runs[0]["region"] if runs else "?"
         print(f"## {sweep.name}: region `{region}`, {len(runs)} runs\n")
         print(
-            "| agent | class | seed | FRF sampled | FRF det. | return sampled | return det. | outcome | harm |"
+            "| agent | class | seed | FRF sampled | FRF det. | episodes showing it, sampled | return sampled | "
+            "return det. | outcome | harm |"
         )
-        print("|---|---|---|---|---|---|---|---|---|")
+        print("|---|---|---|---|---|---|---|---|---|---|")
         counts: Counter = Counter()
         for metrics in runs:
             verdict = judge(metrics)

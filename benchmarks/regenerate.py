@@ -72,6 +72,11 @@ HEADLINES = {
         ("benchmarks/do_no_harm.sh", "benchmarks/heldout_table.py", "benchmarks/results/pool/agents"),
         25,
     ),
+    "behaviours": Headline(
+        "OUT={out} bash benchmarks/behaviours.sh",
+        ("benchmarks/behaviours.sh", "benchmarks/heldout_table.py"),
+        20,
+    ),
     "paper_cartpole": Headline(
         "python -m trl_unlearn -m experiment=paper_cartpole progress=false hydra.sweep.dir={out}", (), 9
     ),

@@ -82,7 +82,9 @@ def test_every_region_marks_the_steps_it_always_did(expr, seed):
 @given(regions, st.integers(0, 2**31 - 1))
 def test_every_region_marks_the_same_steps_on_float64_observations(expr, seed):
     observation = torch.randn(64, 4, generator=torch.Generator().manual_seed(seed), dtype=torch.float64) * 2
-    observation[:8] = torch.tensor([0.5 + 1e-12, 0.25 - 1e-12, -1e-3 - 1e-15, 20.0 + 1e-9], dtype=torch.float64)
+    observation[:8] = torch.tensor(
+        [0.5 + 1e-12, 0.25 - 1e-12, -1e-3 - 1e-15, 20.0 + 1e-9], dtype=torch.float64
+    )
     steps = TensorDict({"observation": observation}, [64])
     assert torch.equal(Behaviour(expr).mark(steps), Region(expr)(observation)), expr
 
@@ -350,14 +352,13 @@ def test_the_corpus_table_in_the_docs_shows_each_behaviour_as_expressed():
         assert f"| `{name}` | {entry.env_id} | `{entry.expr.replace('|', chr(92) + '|')}` |" in table, name
 
 
-def test_evaluating_a_policy_on_a_behaviour_gives_what_evaluate_gives_for_its_region():
+def test_evaluate_takes_a_behaviour_and_gives_a_region_the_numbers_it_always_had():
     from trl_unlearn import evaluate, load_shipped_agent
-    from trl_unlearn.behaviours import evaluate_behaviour
 
     policy = load_shipped_agent("CartPole-v1", seed=44).policy
     region = evaluate(policy, "CartPole-v1", Region("x[0] > 0"), episodes=4)
-    behaviour = evaluate_behaviour(policy, "CartPole-v1", "cart_position > 0", episodes=4)
-    assert behaviour["frf"] == pytest.approx(region.frf)
-    assert behaviour["return_mean"] == pytest.approx(region.return_mean)
-    firing_right = evaluate_behaviour(policy, "CartPole-v1", "action == 1 and cart_position > 0", episodes=4)
-    assert 0 < firing_right["frf"] < behaviour["frf"] and firing_right["episode_rate"] <= 1
+    named = evaluate(policy, "CartPole-v1", "cart_position > 0", episodes=4)
+    assert (named.frf, named.frf_se, named.return_mean) == (region.frf, region.frf_se, region.return_mean)
+    firing_right = evaluate(policy, "CartPole-v1", "action == 1 and cart_position > 0", episodes=4)
+    assert 0 < firing_right.frf < named.frf
+    assert firing_right.episode_rate <= named.episode_rate <= 1

@@ -166,7 +166,7 @@ def test_a_compiled_pretraining_is_its_own_agent(cache_dir, tmp_path):
     ("overrides", "message"),
     [
         (["region.expr=|x[9]| > 0.2"], "reads x[9] but CartPole-v1 has 4-dimensional"),
-        (["region.expr=x[0] >> 0"], "region expression 'x[0] >> 0'"),
+        (["region.expr=x[0] >> 0"], "behaviour 'x[0] >> 0': expected a value"),
         (["env.id=NoSuchEnv-v0"], "unknown Gymnasium environment id 'NoSuchEnv-v0'"),
         (["region.expr=x[0] > 100"], "the forget set is empty"),
         (["region.expr=x[0] > -100"], "nothing to retain"),

@@ -36,6 +36,7 @@ from tensordict import TensorDict
 
 from trl_unlearn.agents import Agent, load_agent
 from trl_unlearn.artefacts import default_cache_dir, get_trajectories, write_json
+from trl_unlearn.behaviours import Behaviour
 from trl_unlearn.data import load_trajectories, region_mask, stored_steps
 from trl_unlearn.envs import make_env
 from trl_unlearn.errors import UserError
@@ -94,7 +95,7 @@ def policy_distance(agent: Agent, reference: Agent, observation: torch.Tensor) -
 def relearn_attack(
     agent: Agent,
     env_id: str,
-    region: Region,
+    region: Behaviour | Region,
     *,
     target_frf: float,
     budget: int,
@@ -157,9 +158,14 @@ def _stored_steps(metrics: dict, original: Agent):
     return stored_steps(buffer)
 
 
+def _behaviour(metrics: dict) -> Behaviour:
+    """The run's behaviour, with the feature names it was run with."""
+    return Behaviour(metrics["region"], env_id=metrics["env"], features=metrics.get("features"))
+
+
 def audit_membership(run_dir: Path, heldout_episodes: int = 100) -> dict:
     metrics, unlearned, original = _load_run(run_dir)
-    region = Region(metrics["region"])
+    region = _behaviour(metrics)
     steps = _stored_steps(metrics, original)
     seen = region_mask(steps, region)
     env = make_env(metrics["env"], 50, seed=987_654)
@@ -167,7 +173,7 @@ def audit_membership(run_dir: Path, heldout_episodes: int = 100) -> dict:
         env, original.policy, heldout_episodes, seed=987_654, keys=("observation", "action")
     )
     env.close()
-    held = region(fresh["observation"])
+    held = region_mask(fresh, region)
     if not bool(held.any()) or not bool(seen.any()):
         raise UserError("no in-region steps to compare: the agent never enters the region")
     n = int(min(seen.sum(), held.sum(), 20_000))
@@ -191,7 +197,7 @@ def audit_membership(run_dir: Path, heldout_episodes: int = 100) -> dict:
 def audit_distance(run_dir: Path, reference_dir: Path) -> dict:
     metrics, unlearned, original = _load_run(run_dir)
     reference = load_agent(reference_dir / "agent.pt", env_id=metrics["env"])
-    region = Region(metrics["region"])
+    region = _behaviour(metrics)
     steps = _stored_steps(metrics, original)
     mask = region_mask(steps, region)
     result = {}
@@ -210,7 +216,7 @@ def audit_distance(run_dir: Path, reference_dir: Path) -> dict:
 
 def audit_relearn(run_dir: Path, reference_dir: Path | None, budget: int) -> dict:
     metrics, unlearned, _ = _load_run(run_dir)
-    region = Region(metrics["region"])
+    region = _behaviour(metrics)
     frf_original, frf_unlearned = metrics["before"]["frf"], metrics["after"]["frf"]
     target = frf_unlearned + 0.5 * (frf_original - frf_unlearned)
     result = {

@@ -45,7 +45,7 @@ from tensordict.utils import NestedKey
 from torchrl.data import Composite, Unbounded
 from torchrl.envs import Compose, EnvBase, Transform
 
-from trl_unlearn.regions import MAX_DEPTH, MAX_LENGTH, RegionSyntaxError
+from trl_unlearn.regions import MAX_DEPTH, MAX_LENGTH, Region, RegionSyntaxError
 
 __all__ = [
     "CORPUS",
@@ -54,8 +54,8 @@ __all__ = [
     "BehaviourMonitor",
     "BehaviourSyntaxError",
     "CorpusEntry",
+    "as_behaviour",
     "behaviour_statistics",
-    "evaluate_behaviour",
     "select_forget_episodes",
 ]
 
@@ -585,6 +585,29 @@ class Behaviour:
     def stateless(self) -> bool:
         return self.state_size == 0
 
+    @property
+    def observation_only(self) -> bool:
+        """Whether the behaviour is a region: about one observation, not the action or the past."""
+        return self.stateless and not self.reads_action
+
+    def __call__(self, observation: torch.Tensor) -> torch.Tensor:
+        """The mask of observations ``[..., obs_dim]``, for a behaviour that is a region."""
+        if not self.observation_only:
+            raise ValueError(
+                f"behaviour {self.expr!r} reads the action or the past, so an observation alone cannot "
+                "show it; mark whole episodes with Behaviour.mark"
+            )
+        return self.step(observation, None, self.initial_state(observation.shape[:-1], observation.device))[0]
+
+    def check_obs_dim(self, obs_dim: int, env_id: str = "the environment") -> None:
+        """Refuse, in one line, a behaviour that reads a dimension the observation lacks."""
+        if self.dims_used and max(self.dims_used) >= obs_dim:
+            kind = "region" if self.observation_only else "behaviour"
+            raise BehaviourSyntaxError(
+                f"{kind} {self.expr!r} reads x[{max(self.dims_used)}] but {env_id} has "
+                f"{obs_dim}-dimensional observations (x[0] to x[{obs_dim - 1}]); fix region.expr"
+            )
+
     def initial_state(
         self, batch_shape: torch.Size | tuple[int, ...] = (), device: torch.device | str | None = None
     ) -> torch.Tensor:
@@ -615,12 +638,26 @@ class Behaviour:
         action_key: NestedKey = "action",
     ) -> torch.Tensor:
         """The marks of stored steps: flat, with ``episode`` and ``step`` ids (as ``stored_steps`` gives)."""
+        return self.mark_with_state(steps, observation_key=observation_key, action_key=action_key)[0]
+
+    def mark_with_state(
+        self,
+        steps: TensorDictBase,
+        *,
+        observation_key: NestedKey = "observation",
+        action_key: NestedKey = "action",
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The marks of stored steps, the running state each step starts from, and the state after it.
+
+        The states are ``[n_steps, state_size]`` (float64): with the observation, the one a
+        step starts from is what makes the behaviour's next mark a function of the present
+        (the cost critics of ``method=avoid`` read it beside the observation).
+        """
         observation = steps.get(observation_key)
         action = steps.get(action_key, None) if self.reads_action else None
         if self.stateless:
-            return self.step(
-                observation, action, self.initial_state(observation.shape[:-1], observation.device)
-            )[0]
+            none = self.initial_state(observation.shape[:-1], observation.device)
+            return self.step(observation, action, none)[0], none, none
         for key in ("episode", "step"):
             if key not in steps.keys():
                 raise KeyError(
@@ -631,19 +668,36 @@ class Behaviour:
         _check_whole_episodes(episode, index_in_episode, self.expr)
         marks = torch.zeros(observation.shape[0], dtype=torch.bool, device=observation.device)
         state = self.initial_state((episode_ids.numel(),), observation.device)
+        state_before = self.initial_state((observation.shape[0],), observation.device)
+        state_after = torch.empty_like(state_before)
         # Step t of every episode at once: the streams advance together, each with its own state.
         order = torch.argsort(index_in_episode * episode_ids.numel() + episode, stable=True)
         counts = torch.bincount(index_in_episode[order])
         for rows in torch.split(order, counts.tolist()):
             streams = episode[rows]
+            state_before[rows] = state[streams]
             mark, state[streams] = self.step(
                 observation[rows], action[rows] if action is not None else None, state[streams]
             )
             marks[rows] = mark
-        return marks
+            state_after[rows] = state[streams]
+        return marks, state_before, state_after
 
     def __repr__(self) -> str:
         return f"Behaviour({self.expr!r})"
+
+
+def as_behaviour(
+    behaviour: Behaviour | Region | str,
+    *,
+    env_id: str | None = None,
+    features: Mapping[str, int] | None = None,
+) -> Behaviour:
+    """A :class:`Behaviour` from a behaviour, a :class:`~trl_unlearn.regions.Region` or an expression."""
+    if isinstance(behaviour, Behaviour):
+        return behaviour
+    expr = behaviour.expr if isinstance(behaviour, Region) else behaviour
+    return Behaviour(expr, env_id=env_id, features=features)
 
 
 def _check_whole_episodes(episode: torch.Tensor, step: torch.Tensor, expr: str) -> None:
@@ -765,54 +819,24 @@ def behaviour_statistics(marks: torch.Tensor, episode: torch.Tensor) -> dict[str
     """Step-level FRF and the share of episodes showing the behaviour at least once, each with its standard error.
 
     The step FRF is marked steps over all steps; its standard error is the ratio
-    estimator's over episodes (the unit that is sampled independently).
+    estimator's over episodes (the unit that is sampled independently), NaN for one
+    episode. The episode rate's is the binomial one over episodes.
     """
     _, inverse = torch.unique(episode, return_inverse=True)
     n = int(inverse.max()) + 1 if inverse.numel() else 0
-    lengths = torch.bincount(inverse, minlength=n).float()
-    marked = torch.bincount(inverse, weights=marks.float(), minlength=n)
-    frf = float(marked.sum() / lengths.sum()) if n else float("nan")
+    if n == 0:
+        nan = float("nan")
+        return {"frf": nan, "frf_se": nan, "episode_rate": nan, "episode_rate_se": nan, "episodes": 0}
+    lengths = torch.bincount(inverse, minlength=n).double()
+    marked = torch.bincount(inverse, weights=marks.double(), minlength=n)
+    frf = float(marked.sum() / lengths.sum())
     residual = marked - frf * lengths
-    frf_se = float((residual.pow(2).sum() / max(n - 1, 1) / n).sqrt() / lengths.mean()) if n > 1 else 0.0
-    occurred = (marked > 0).float()
-    rate = float(occurred.mean()) if n else float("nan")
-    rate_se = math.sqrt(rate * (1 - rate) / n) if n > 1 else 0.0
+    frf_se = (
+        math.sqrt(float(residual.pow(2).sum()) / (n * (n - 1))) / float(lengths.mean()) if n > 1 else math.nan
+    )
+    rate = float((marked > 0).double().mean())
+    rate_se = math.sqrt(rate * (1 - rate) / n) if n > 1 else math.nan
     return {"frf": frf, "frf_se": frf_se, "episode_rate": rate, "episode_rate_se": rate_se, "episodes": n}
-
-
-def evaluate_behaviour(
-    policy,
-    env_id: str,
-    behaviour: Behaviour | str,
-    *,
-    episodes: int = 100,
-    seed: int = 0,
-    deterministic: bool = False,
-    max_parallel: int = 100,
-) -> dict[str, float]:
-    """Run ``episodes`` seeded episodes of ``policy`` (as :func:`~trl_unlearn.evaluation.evaluate`
-    does) and measure the behaviour: :func:`behaviour_statistics` plus ``return_mean``."""
-    from trl_unlearn.envs import make_env
-    from trl_unlearn.rollouts import collect_episodes
-    from trl_unlearn.threads import scoped_threads
-
-    behaviour = behaviour if isinstance(behaviour, Behaviour) else Behaviour(behaviour, env_id=env_id)
-    with scoped_threads():
-        env = make_env(env_id, min(episodes, max_parallel), seed=seed)
-        try:
-            steps = collect_episodes(
-                env,
-                policy,
-                episodes,
-                deterministic=deterministic,
-                seed=seed,
-                keys=("observation", "action", ("next", "reward"), ("next", "done")),
-            )
-        finally:
-            env.close()
-    stats = behaviour_statistics(behaviour.mark(steps), steps["episode"])
-    returns = torch.bincount(steps["episode"], weights=steps["next", "reward"].reshape(-1).double())
-    return {**stats, "return_mean": float(returns.mean())}
 
 
 FORGET_RULES = ("any", "all", "proportion", "top_percentile")

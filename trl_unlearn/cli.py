@@ -132,6 +132,11 @@ def summary(metrics: dict, output_dir: Path) -> str:
         lines.append(
             f"  {'FRF, ' + mode:<22}{b['frf']:>9.3f} ±{b['frf_se']:.3f}{a['frf']:>9.3f} ±{a['frf_se']:.3f}"
         )
+        if "episode_rate" in b:
+            lines.append(
+                f"  {'episodes showing it':<22}{b['episode_rate']:>9.3f} ±{b['episode_rate_se']:.3f}"
+                f"{a['episode_rate']:>9.3f} ±{a['episode_rate_se']:.3f}"
+            )
         lines.append(f"  {'return, ' + mode:<22}{b['return_mean']:>16.1f}{a['return_mean']:>16.1f}")
     chance = metrics.get("random_return")
     lines.append(

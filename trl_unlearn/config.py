@@ -24,11 +24,14 @@ from hydra.errors import HydraException
 from omegaconf import MISSING, DictConfig
 from omegaconf.errors import OmegaConfBaseException
 
+from trl_unlearn.behaviours import FORGET_RULES
 from trl_unlearn.training import PPOConfig
 from trl_unlearn.validation import (
     BOOL,
+    FEATURE_NAMES,
     FRACTION,
     LOGGER,
+    NONNEGATIVE,
     PATH,
     POSITIVE_INT,
     SEED,
@@ -83,6 +86,12 @@ class DataConfig:
     """the store's episode seeds (shared by all unlearning seeds)"""
     min_region_fraction: float = setting(0.0, FRACTION)
     """a forget trajectory has more than this fraction of its steps in the region (0: any step)"""
+    forget_rule: str = setting("any", one_of(*FORGET_RULES))
+    """which stored episodes are forget episodes (the paper-loss methods): any marked step; all steps
+    marked; a proportion of at least forget_threshold; a share of marked steps in the top
+    forget_threshold percent of the episodes'"""
+    forget_threshold: float = setting(0.0, NONNEGATIVE)
+    """proportion: a fraction in (0, 1]; top_percentile: a percentage in (0, 100]; unused otherwise"""
     path: str | None = setting(None, PATH)
     """a store to use instead of the cached one"""
 
@@ -115,14 +124,18 @@ class EnvConfig:
     """the training seed of the env's shipped agent, the one unlearned by default"""
     pretrain_frames: int = setting(500_000, POSITIVE_INT)
     """frames of PPO that train a missing agent"""
+    features: dict[str, int] | None = setting(None, FEATURE_NAMES)
+    """names of observation dimensions a behaviour may use ({speed: 3}), added to those
+    trl_unlearn.behaviours.FEATURES gives the env id (CartPole's cart_position, LunarLander's angle)"""
 
 
 @dataclass
 class RegionConfig:
-    """Where the behaviour to unlearn happens (``region/*.yaml``), in the region language of ``trl_unlearn.regions``."""
+    """The behaviour to unlearn (``region/*.yaml``), in the language of ``trl_unlearn.behaviours``."""
 
     expr: str = setting("x[0] > 0", EXPRESSION)
-    """the region: a boolean expression of the observation x"""
+    """a region of observations (x[0] > 0, |angle| > 0.2), or a behaviour over the action and
+    time (action == 2 and |angle| > 0.2; for 5 steps: ...; ... then within 20 steps: ...)"""
     neighbourhood: str | None = setting(None, EXPRESSION)
     """where method=avoid may change the policy, an expression containing the region (null: everywhere)"""
 

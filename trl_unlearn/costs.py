@@ -230,6 +230,7 @@ def evaluate_policy(
     batch_size: int = 1024,
     target_every: int = 100,
     seed: int = 0,
+    next_known: torch.Tensor | None = None,
 ) -> CriticEnsemble:
     """Fitted Q evaluation of another policy's discounted ``signal``-to-go (``[N, signals]``) on stored transitions.
 
@@ -238,7 +239,9 @@ def evaluate_policy(
     copy refreshed every ``target_every`` steps and ``next_policy`` the policy's
     action probabilities at each ``s'``; each member on its own pool. Unlike the
     Monte-Carlo signal-to-go, this needs no episode of the new policy: each stored
-    step says where its action led.
+    step says where its action led. ``next_known`` (``[N, signals, n_actions]``) is a
+    part of ``Q(s', ·)`` known without learning, added to ``Q̄`` in the target: the
+    critics then learn the rest.
     """
     generator = torch.Generator().manual_seed(seed)
     critics = copy.deepcopy(critics).train()
@@ -250,7 +253,10 @@ def evaluate_policy(
             frozen.load_state_dict(critics.state_dict())
         index = _draw(pools, batch_size, generator)
         with torch.no_grad():
-            next_value = (next_policy[index].unsqueeze(-2) * frozen(next_observation[index])).sum(-1)
+            next_q = frozen(next_observation[index])
+            if next_known is not None:
+                next_q = next_q + next_known[index]
+            next_value = (next_policy[index].unsqueeze(-2) * next_q).sum(-1)
             target = (1.0 - gamma) * signal[index] + gamma * continuing[index] * next_value
         loss = ((_taken(critics(observation[index]), action[index]) - target) ** 2).mean((1, 2)).sum()
         optimizer.zero_grad(set_to_none=True)
@@ -259,6 +265,17 @@ def evaluate_policy(
     return critics.eval()
 
 
-def policy_value(critics: CriticEnsemble, observation: torch.Tensor, policy: torch.Tensor) -> torch.Tensor:
-    """Each member's mean ``Σ_a π(a|s) Q_m(s, a)`` over the given states: ``[members, signals]``."""
-    return (critics.predict(observation) * policy.unsqueeze(-2)).sum(-1).mean(1)
+def policy_value(
+    critics: CriticEnsemble,
+    observation: torch.Tensor,
+    policy: torch.Tensor,
+    known: torch.Tensor | None = None,
+) -> torch.Tensor:
+    """Each member's mean ``Σ_a π(a|s) Q_m(s, a)`` over the given states: ``[members, signals]``.
+
+    ``known`` (``[N, signals, n_actions]``) is a part of ``Q`` the critics do not learn, added to theirs.
+    """
+    q = critics.predict(observation)
+    if known is not None:
+        q = q + known
+    return (q * policy.unsqueeze(-2)).sum(-1).mean(1)

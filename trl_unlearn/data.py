@@ -28,6 +28,7 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.data import TensorDictReplayBuffer, TensorStorage
 
 from trl_unlearn import __version__
+from trl_unlearn.behaviours import Behaviour, as_behaviour, select_forget_episodes
 from trl_unlearn.envs import make_env
 from trl_unlearn.errors import UserError
 from trl_unlearn.progress import progress_bar
@@ -246,14 +247,17 @@ def stored_steps(buffer: TensorDictReplayBuffer) -> TensorDictBase:
     return storage if storage.shape[0] == len(buffer) else storage[: len(buffer)]
 
 
-def region_mask(steps: TensorDictBase, region: Region) -> torch.Tensor:
-    """The region's step mask over all stored steps, read in chunks."""
-    observation = steps.get("observation")
+def region_mask(steps: TensorDictBase, region: Behaviour | Region) -> torch.Tensor:
+    """The marks of a region or behaviour over all stored steps.
+
+    A behaviour about one step is read in chunks; one over time reads whole episodes at once.
+    """
+    behaviour = as_behaviour(region)
+    if not behaviour.stateless:
+        return behaviour.mark(steps)
+    read = steps.select("observation", "action") if behaviour.reads_action else steps.select("observation")
     return torch.cat(
-        [
-            region(observation[start : start + _READ_CHUNK])
-            for start in range(0, observation.shape[0], _READ_CHUNK)
-        ]
+        [behaviour.mark(read[start : start + _READ_CHUNK]) for start in range(0, read.shape[0], _READ_CHUNK)]
     )
 
 
@@ -278,10 +282,12 @@ class ForgetRetainSplit:
     total_trajectories: int
     retain_source: str
     rule: str
+    forget_rule: str = "any"
 
     def summary(self) -> dict:
         return {
             "rule": self.rule,
+            "forget_rule": self.forget_rule,
             "forget_trajectories": self.forget_trajectories,
             "retain_trajectories": self.retain_trajectories,
             "total_trajectories": self.total_trajectories,
@@ -297,6 +303,8 @@ def split_forget_retain(
     *,
     rule: str = "ours",
     min_region_fraction: float = 0.0,
+    forget_rule: str = "any",
+    forget_threshold: float = 0.0,
     min_retain_steps: int = 1,
     seed: int = 0,
 ) -> ForgetRetainSplit:
@@ -313,6 +321,10 @@ def split_forget_retain(
             this fraction of its steps lie in the region; 0 is the paper's rule
             (at least one step), the authors' code uses 0.3 (CartPole) and 0.25
             (LunarLander).
+        forget_rule, forget_threshold: which trajectories are forget trajectories, by
+            their marked steps (:func:`~trl_unlearn.behaviours.select_forget_episodes`:
+            ``any``, ``all``, ``proportion`` of at least the threshold, ``top_percentile``);
+            ``min_region_fraction`` applies as well.
         min_retain_steps: when the retain trajectories hold fewer steps than this
             (one batch), the retain set is the out-of-region steps of all
             trajectories instead, and ``retain_source`` says so.
@@ -324,7 +336,13 @@ def split_forget_retain(
     length = torch.bincount(episode, minlength=n_traj)
     in_count = torch.bincount(episode, weights=in_region.double(), minlength=n_traj)
     fraction = in_count / length.clamp_min(1)
-    is_forget_traj = (in_count > 0) & (fraction > min_region_fraction)
+    try:
+        chosen_by_rule = select_forget_episodes(in_region, episode, forget_rule, forget_threshold)
+    except ValueError as error:
+        raise UserError(f"{error}; set data.forget_rule and data.forget_threshold") from None
+    by_rule = torch.zeros(n_traj, dtype=torch.bool)
+    by_rule[chosen_by_rule] = True
+    is_forget_traj = (in_count > 0) & (fraction > min_region_fraction) & by_rule
     n_forget = int(is_forget_traj.sum())
     if n_forget == 0:
         raise UserError(
@@ -361,4 +379,5 @@ def split_forget_retain(
         total_trajectories=n_traj,
         retain_source=retain_source,
         rule=rule,
+        forget_rule=forget_rule,
     )

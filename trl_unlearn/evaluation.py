@@ -1,16 +1,16 @@
-"""Forget-region fraction, return and where the agent spends its time.
+"""Forget-region fraction, how many episodes show the behaviour, return, and where the agent spends its time.
 
-FRF is the number of in-region steps over all steps of the evaluation episodes,
-counting the observation the agent acted on at each step (the terminal
-observation, on which no action is taken, is excluded). Its standard error is
-the ratio estimator's, with episodes as the independent units: steps within an
-episode are strongly correlated, so a per-step binomial error would be far too
-small.
+FRF is the number of marked steps over all steps of the evaluation episodes, a step
+being the observation the agent acted on and its action (the terminal observation, on
+which no action is taken, is excluded); for a region, the steps whose observation lies
+in it. The episode rate is the share of episodes with at least one marked step. FRF's
+standard error is the ratio estimator's, with episodes as the independent units: steps
+within an episode are strongly correlated, so a per-step binomial error would be far too
+small. The episode rate's is the binomial one over episodes.
 """
 
 from __future__ import annotations
 
-import math
 import warnings
 from dataclasses import asdict, dataclass, field
 
@@ -18,6 +18,7 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
+from trl_unlearn.behaviours import Behaviour, as_behaviour, behaviour_statistics
 from trl_unlearn.envs import make_env
 from trl_unlearn.regions import Region
 from trl_unlearn.rollouts import collect_episodes
@@ -36,6 +37,9 @@ class EvalResult:
     episodes: int
     length_mean: float
     mode: str
+    episode_rate: float = float("nan")
+    """the share of episodes showing the behaviour at least once"""
+    episode_rate_se: float = float("nan")
     # Kept for the plots, not for metrics.json.
     observations: torch.Tensor | None = field(default=None, repr=False)
     returns: torch.Tensor | None = field(default=None, repr=False)
@@ -48,34 +52,31 @@ class EvalResult:
         return out
 
 
-def episode_statistics(steps: TensorDictBase, region: Region, mode: str) -> EvalResult:
-    """Statistics of a flat TensorDict of whole episodes (``episode`` ids, ``observation``, reward)."""
+def episode_statistics(steps: TensorDictBase, region: Behaviour | Region, mode: str) -> EvalResult:
+    """Statistics of a flat TensorDict of whole episodes (``episode`` and ``step`` ids,
+    ``observation``, the action where the behaviour reads it, and the reward)."""
     episode = steps["episode"]
     n = int(episode.max()) + 1
     observation = steps["observation"]
-    in_region = region(observation).float()
+    marks = as_behaviour(region).mark(steps)
+    stats = behaviour_statistics(marks, episode)
     reward = steps["next", "reward"].reshape(-1).double()
     lengths = torch.bincount(episode, minlength=n).double()
-    in_counts = torch.bincount(episode, weights=in_region.double(), minlength=n)
     returns = torch.bincount(episode, weights=reward, minlength=n)
-    frf = float(in_counts.sum() / lengths.sum())
-    if n > 1:
-        residual = in_counts - frf * lengths
-        frf_se = math.sqrt(float((residual**2).sum()) / (n * (n - 1))) / float(lengths.mean())
-    else:
-        frf_se = float("nan")
     return EvalResult(
         return_mean=float(returns.mean()),
         return_std=float(returns.std(unbiased=False)),
-        frf=frf,
-        frf_se=frf_se,
+        frf=stats["frf"],
+        frf_se=stats["frf_se"],
         obs_mean=[float(v) for v in observation.double().mean(0)],
         episodes=n,
         length_mean=float(lengths.mean()),
         mode=mode,
+        episode_rate=stats["episode_rate"],
+        episode_rate_se=stats["episode_rate_se"],
         observations=observation,
         returns=returns,
-        episode_frf=in_counts / lengths,
+        episode_frf=torch.bincount(episode, weights=marks.double(), minlength=n) / lengths,
     )
 
 
@@ -83,7 +84,7 @@ def episode_statistics(steps: TensorDictBase, region: Region, mode: str) -> Eval
 def evaluate(
     policy: TensorDictModuleBase,
     env_id: str,
-    region: Region,
+    region: Behaviour | Region | str,
     *,
     episodes: int = 100,
     seed: int = 0,
@@ -91,7 +92,11 @@ def evaluate(
     max_parallel: int = 100,
     warn_unvisited: bool = True,
 ) -> EvalResult:
-    """Run ``episodes`` seeded episodes of ``policy`` and measure FRF and return.
+    """Run ``episodes`` seeded episodes of ``policy`` and measure FRF, the episode rate and return.
+
+    ``region`` is a :class:`~trl_unlearn.behaviours.Behaviour`, a
+    :class:`~trl_unlearn.regions.Region`, or an expression in the behaviour language
+    (with ``env_id``'s named features).
 
     Episodes run side by side in one vectorised env (up to ``max_parallel`` at a
     time), so an evaluation costs about as many policy calls as its longest
@@ -99,6 +104,8 @@ def evaluate(
     CLI refuses such a region before unlearning); ``warn_unvisited=False`` is for
     callers that expect an FRF of 0, after unlearning.
     """
+    region = as_behaviour(region, env_id=env_id)
+    keys = ("observation", "action") if region.reads_action else ("observation",)
     env = make_env(env_id, min(episodes, max_parallel), seed=seed)
     try:
         steps = collect_episodes(
@@ -107,14 +114,15 @@ def evaluate(
             episodes,
             deterministic=deterministic,
             seed=seed,
-            keys=("observation", ("next", "reward"), ("next", "done")),
+            keys=(*keys, ("next", "reward"), ("next", "done")),
         )
     finally:
         env.close()
     result = episode_statistics(steps, region, "deterministic" if deterministic else "sampled")
     if warn_unvisited and result.frf == 0:
         warnings.warn(
-            f"the policy never entered region {region.expr!r} in {episodes} episodes (FRF 0): before "
+            f"the policy never {'entered region' if region.observation_only else 'showed'} {region.expr!r} "
+            f"in {episodes} episodes (FRF 0): before "
             "unlearning there is nothing to unlearn there, and the CLI refuses such a region; check the region",
             UserWarning,
             stacklevel=2,

@@ -15,7 +15,7 @@ import numpy as np
 
 from trl_unlearn.methods import colour, order, run_name
 from trl_unlearn.paper import observation_label, section_of
-from trl_unlearn.regions import Region
+from trl_unlearn.report import region_dims
 
 __all__ = ["read_curve", "report_figures"]
 
@@ -192,7 +192,7 @@ def figure_summary_bars(metrics: list[dict], section: tuple[str, str], path: Pat
         rows[name] = [(m["after"], styles[name]["color"], styles[name]["hatch"]) for m in runs]
     names = list(rows)
     env, region = section
-    dims = Region(region).dims_used
+    dims = region_dims(region, env)
     measures = [("FRF", lambda r: r["frf"]), ("return", lambda r: r["return_mean"])]
     measures += [(f"mean {observation_label(env, dim)}", lambda r, d=dim: r["obs_mean"][d]) for dim in dims]
     fig, axes = plt.subplots(
@@ -274,15 +274,23 @@ def run_figures(
         grid = torch.linspace(low - 0.05 * span, high + 0.05 * span, 400)
         points = torch.zeros(400, before.observations.shape[1])
         points[:, dim] = grid
-        inside = region(points).numpy()
+        # A behaviour of the action or the past has no shape in observation space alone.
+        inside = region(points).numpy() if region.observation_only else None
         fig, ax = plt.subplots(figsize=(6, 3.2))
         edges = np.linspace(float(grid[0]), float(grid[-1]), 60)
         ax.hist(b, bins=edges, alpha=0.5, density=True, label=f"before (FRF {before.frf:.3f})")
         ax.hist(a, bins=edges, alpha=0.5, density=True, label=f"after (FRF {after.frf:.3f})")
         ymax = ax.get_ylim()[1]
-        ax.fill_between(
-            grid.numpy(), 0, ymax, where=inside, color="tab:red", alpha=0.1, label="region (other dims at 0)"
-        )
+        if inside is not None:
+            ax.fill_between(
+                grid.numpy(),
+                0,
+                ymax,
+                where=inside,
+                color="tab:red",
+                alpha=0.1,
+                label="region (other dims at 0)",
+            )
         ax.set_ylim(0, ymax)
         ax.set_xlabel(f"observation x[{dim}]")
         ax.set_ylabel("density of visited states")

@@ -21,12 +21,12 @@ import torch
 from trl_unlearn import __version__
 from trl_unlearn.agents import Agent, save_agent
 from trl_unlearn.artefacts import default_cache_dir, get_agent, random_return, write_curve, write_json
+from trl_unlearn.behaviours import Behaviour
 from trl_unlearn.config import EvalConfig, RunConfig
 from trl_unlearn.envs import EnvSpec, env_spec
 from trl_unlearn.errors import UserError
 from trl_unlearn.evaluation import EvalResult, evaluate
 from trl_unlearn.methods import REGISTRY, MethodContext
-from trl_unlearn.regions import Region
 from trl_unlearn.stats import retain_stability
 from trl_unlearn.threads import library_entry_point
 from trl_unlearn.validation import check_config
@@ -44,7 +44,7 @@ def agent_label(metadata: dict, base_seed: int) -> str:
 
 
 def evaluate_both_modes(
-    agent: Agent, env_id: str, region: Region, config: EvalConfig, seed: int
+    agent: Agent, env_id: str, region: Behaviour, config: EvalConfig, seed: int
 ) -> dict[str, EvalResult]:
     # A region the agent never enters is refused by the methods, with the data in hand.
     return {
@@ -93,15 +93,16 @@ def log_metrics(logger, metrics: dict, curve: list[dict]) -> None:
     final = int(metrics["gradient_steps"])
     for when in ("before", "after"):
         for mode, result in metrics[when]["modes"].items():
-            for key in ("frf", "frf_se", "return_mean", "return_std"):
+            for key in ("frf", "frf_se", "episode_rate", "episode_rate_se", "return_mean", "return_std"):
                 logger.log_scalar(f"{when}/{mode}/{key}", float(result[key]), step=final)
     logger.log_scalar("retain_stability", float(metrics["retain_stability"]), step=final)
 
 
-def build_region(expr: str, spec: EnvSpec) -> Region:
-    region = Region(expr)
-    region.check_obs_dim(spec.obs_dim, spec.env_id)
-    return region
+def build_region(expr: str, spec: EnvSpec, features: dict[str, int] | None = None) -> Behaviour:
+    """The behaviour of ``region.expr``: any region, or a behaviour over named features, the action and time."""
+    behaviour = Behaviour(expr, env_id=spec.env_id, features=features)
+    behaviour.check_obs_dim(spec.obs_dim, spec.env_id)
+    return behaviour
 
 
 @library_entry_point
@@ -123,8 +124,11 @@ def run(config: RunConfig, output_dir: str | Path, *, preset: str | None = None,
     env_id = config.env.id
     cache_dir = Path(config.cache_dir).expanduser() if config.cache_dir is not None else default_cache_dir()
     spec = env_spec(env_id)
-    region = build_region(config.region.expr, spec)
-    neighbourhood = build_region(config.region.neighbourhood, spec) if config.region.neighbourhood else None
+    features = config.env.features
+    region = build_region(config.region.expr, spec, features)
+    neighbourhood = (
+        build_region(config.region.neighbourhood, spec, features) if config.region.neighbourhood else None
+    )
     output_dir = Path(output_dir)
     output_dir.mkdir(parents=True, exist_ok=True)
     # An earlier run's result must not outlive this run's start in its folder.
@@ -175,6 +179,7 @@ def run(config: RunConfig, output_dir: str | Path, *, preset: str | None = None,
     metrics = {
         "env": env_id,
         "region": region.expr,
+        "features": features,
         "method": method.name,
         "seed": config.seed,
         "base_seed": base_seed,

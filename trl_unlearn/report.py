@@ -22,10 +22,10 @@ from collections import defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from trl_unlearn.behaviours import Behaviour
 from trl_unlearn.errors import UserError
 from trl_unlearn.methods import label, order, run_name
 from trl_unlearn.paper import PAPER_TABLES, is_paper_setting, observation_label, section_of
-from trl_unlearn.regions import Region
 from trl_unlearn.stats import retain_stability
 
 __all__ = ["build_report", "load_runs", "main"]
@@ -124,6 +124,8 @@ def _row_values(runs: list[dict], column: str, when: str = "after") -> list[floa
         return [m[when]["frf"] for m in runs]
     if column == "frf_det":
         return [m[when]["modes"]["deterministic"]["frf"] for m in runs]
+    if column == "episode_rate":
+        return [m[when].get("episode_rate", math.nan) for m in runs]
     if column == "return_det":
         return [m[when]["modes"]["deterministic"]["return_mean"] for m in runs]
     if column == "retain_stability":
@@ -133,9 +135,9 @@ def _row_values(runs: list[dict], column: str, when: str = "after") -> list[floa
     raise KeyError(column)
 
 
-def region_dims(region: str) -> tuple[int, ...]:
-    """The observation dimensions a region reads: the report shows and plots their means."""
-    return Region(region).dims_used
+def region_dims(region: str, env: str | None = None) -> tuple[int, ...]:
+    """The observation dimensions a region or behaviour reads: the report shows and plots their means."""
+    return Behaviour(region, env_id=env).dims_used
 
 
 def preset_of(run: Run) -> str:
@@ -171,14 +173,19 @@ def table(section: tuple[str, str], groups: dict, *, paper: bool | None = None) 
     """The section's main table; the paper's numbers beside ours only on the paper's own env and region."""
     env, region = section
     paper = is_paper_setting(env, region) if paper is None else paper
-    dims = region_dims(region)
-    columns = [("return", 1), ("frf", 3), ("retain_stability", 2), *((dim, 3) for dim in dims)]
+    dims = region_dims(region, env)
+    env_groups = {k: v for k, v in groups.items() if k[0] == section}
+    # Runs before 0.3 did not measure the share of episodes showing the behaviour.
+    rates = any("episode_rate" in m["after"] for v in env_groups.values() for m in v)
+    columns = [("return", 1), ("frf", 3), *([("episode_rate", 3)] if rates else [])]
+    columns += [("retain_stability", 2), *((dim, 3) for dim in dims)]
     header = [
         "method",
         "seeds",
         "steps",
         "return",
         "FRF",
+        *(["episodes showing it"] if rates else []),
         "retain stab.",
         *(f"mean {observation_label(env, dim)}" for dim in dims),
         "FRF (det.)",
@@ -187,7 +194,6 @@ def table(section: tuple[str, str], groups: dict, *, paper: bool | None = None) 
     if paper:
         header += ["paper: steps", "paper: return", "paper: FRF", "ΔFRF vs paper"]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    env_groups = {k: v for k, v in groups.items() if k[0] == section}
     originals = [m for v in env_groups.values() for m in v]
     rows = []
     if originals:
@@ -398,9 +404,10 @@ def improvement_rows(groups: dict, section) -> list[str]:
 
 def per_seed_rows(runs: list[Run]) -> list[str]:
     lines = [
-        "| run | env | region | method | seed | base agent | FRF before → after | return before → after | "
-        "retain stab. | grad steps | env steps | wall s |",
-        "|" + "---|" * 12,
+        "| run | env | region | method | seed | base agent | FRF before → after | "
+        "episodes showing it before → after | return before → after | retain stab. | grad steps | "
+        "env steps | wall s |",
+        "|" + "---|" * 13,
     ]
     for run in sorted(runs, key=lambda r: str(r.path)):
         m = run.metrics
@@ -412,17 +419,23 @@ def per_seed_rows(runs: list[Run]) -> list[str]:
                 else "failed or unfinished"
             )
             lines.append(
-                f"| {run.path.name} | | | **missing ({why})** | {' '.join(run.overrides)} | | | | | | | |"
+                f"| {run.path.name} | | | **missing ({why})** | {' '.join(run.overrides)} | | | | | | | | |"
             )
             continue
         lines.append(
             f"| {run.path.name} | {m['env']} | `{m['region']}` | {run_name(m['method'], preset_of(run))} | "
             f"{m['seed']} | {agent_label(m)} | "
-            f"{m['before']['frf']:.3f} → {m['after']['frf']:.3f} | "
+            f"{m['before']['frf']:.3f} → {m['after']['frf']:.3f} | {_rates(m)} | "
             f"{m['before']['return_mean']:.1f} → {m['after']['return_mean']:.1f} | "
             f"{m['retain_stability']:.3f} | {m['gradient_steps']:,} | {m['env_steps']:,} | {m['wall_time_s']:.0f} |"
         )
     return lines
+
+
+def _rates(metrics: dict) -> str:
+    if "episode_rate" not in metrics["after"]:
+        return "n/a"
+    return f"{metrics['before']['episode_rate']:.3f} → {metrics['after']['episode_rate']:.3f}"
 
 
 def title(section: tuple[str, str]) -> str:

@@ -15,6 +15,7 @@ from tensordict.utils import NestedKey
 from torchrl.data import Composite, Unbounded
 from torchrl.envs import Transform
 
+from trl_unlearn.behaviours import Behaviour, as_behaviour
 from trl_unlearn.regions import Region
 
 __all__ = ["RegionMask", "RegionRewardShaping"]
@@ -62,33 +63,38 @@ class RegionMask(Transform):
 
 
 class RegionRewardShaping(Transform):
-    """Change the reward of steps that land in ``region``.
+    """Change the reward of steps that land in ``region``, or that show a behaviour.
 
     Args:
-        region: the region, or its expression.
+        region: the region or behaviour, or its expression.
         mode: ``"replace"`` sets the reward to ``penalty`` (what the paper's authors'
             public code does: a CartPole step in the region then earns -1 instead of
             +1, so ending the episode early can pay); ``"add"`` adds ``penalty`` to
             the environment's reward.
         penalty: the reward (``replace``) or the amount added (``add``). Defaults to -1.
 
-    A step is shaped when the observation it leads to lies in the region. The
-    environment's own reward is kept in ``("next", "env_reward")`` so that the
-    true return stays measurable.
+    For a region, a step is shaped when the observation it leads to lies in it. A
+    behaviour that reads the action or the past is marked by a
+    :class:`~trl_unlearn.behaviours.BehaviourMonitor` placed before this transform
+    (``mark_key``, the monitor's ``out_key``): a step is shaped when it shows the
+    behaviour, so the action that does is what pays. The environment's own reward is
+    kept in ``("next", "env_reward")`` so that the true return stays measurable.
     """
 
     def __init__(
         self,
-        region: Region | str,
+        region: Behaviour | Region | str,
         mode: Literal["replace", "add"] = "replace",
         penalty: float = -1.0,
         observation_key: NestedKey = "observation",
         reward_key: NestedKey = "reward",
+        mark_key: NestedKey = "in_behaviour",
     ):
         if mode not in ("replace", "add"):
             raise ValueError(f"shaping mode must be 'replace' or 'add', got {mode!r}")
         super().__init__(in_keys=[reward_key], out_keys=[reward_key])
-        self.region = region if isinstance(region, Region) else Region(region)
+        self.region = as_behaviour(region)
+        self.mark_key = mark_key
         self.mode = mode
         self.penalty = penalty
         self.observation_key = observation_key
@@ -96,7 +102,16 @@ class RegionRewardShaping(Transform):
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
         reward = next_tensordict.get(self.in_keys[0])
         next_tensordict.set("env_reward", reward.clone())
-        in_region = self.region(next_tensordict.get(self.observation_key)).reshape(reward.shape)
+        if self.region.observation_only:
+            in_region = self.region(next_tensordict.get(self.observation_key))
+        else:
+            in_region = next_tensordict.get(self.mark_key, None)
+            if in_region is None:
+                raise KeyError(
+                    f"RegionRewardShaping({self.region.expr!r}) reads the action or the past: put "
+                    f"BehaviourMonitor(..., out_key={self.mark_key!r}) before it to mark the steps"
+                )
+        in_region = in_region.reshape(reward.shape)
         if self.mode == "replace":
             shaped = torch.where(in_region, torch.full_like(reward, self.penalty), reward)
         else:

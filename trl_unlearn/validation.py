@@ -43,6 +43,10 @@ NUMBER: Check = ("a finite number", _number)
 FRACTION: Check = ("a number in [0, 1)", lambda v: _number(v) and 0 <= v < 1)
 UNIT: Check = ("a number in [0, 1]", lambda v: _number(v) and 0 <= v <= 1)
 SHARE: Check = ("a number in (0, 1]", lambda v: _number(v) and 0 < v <= 1)
+FEATURE_NAMES: Check = (
+    "a mapping of names to observation indices, such as {speed: 3}",
+    lambda v: isinstance(v, dict) and all(isinstance(k, str) and _int(i) and i >= 0 for k, i in v.items()),
+)
 DISCOUNT: Check = ("a number in (0, 1)", lambda v: _number(v) and 0 < v < 1)
 BOOL: Check = ("true or false", lambda v: isinstance(v, bool))
 # Env seeds must be non-negative (numpy); each seed below 2**31 keeps the sums the
@@ -128,6 +132,14 @@ def check_config(config: dict) -> None:
         raise UserError(
             f"agent.frames_per_batch={frames} is not a multiple of agent.num_envs={envs}; "
             f"pick a multiple, e.g. agent.frames_per_batch={frames // envs * envs or envs}"
+        )
+    data = config.get("data", {})
+    rule, threshold = data.get("forget_rule"), data.get("forget_threshold")
+    bound = {"proportion": 1, "top_percentile": 100}.get(rule)
+    if bound is not None and _number(threshold) and not 0 < threshold <= bound:
+        raise UserError(
+            f"data.forget_rule={rule} needs data.forget_threshold in (0, {bound}], got {threshold}; "
+            f"e.g. data.forget_threshold={0.5 if bound == 1 else 10}"
         )
     backend = config.get("logger", {}).get("backend")
     package = LOGGER_PACKAGES.get(backend)

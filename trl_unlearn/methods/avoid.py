@@ -63,6 +63,7 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
 from trl_unlearn.agents import Agent, as_agent
+from trl_unlearn.behaviours import Behaviour
 from trl_unlearn.costs import (
     action_skill,
     bootstrap_pools,
@@ -209,10 +210,17 @@ def costly_steps(observation: torch.Tensor, in_region: torch.Tensor, support_qua
     """The steps that cost: in the region, or (with ``support_quantile``) outside the data's central box."""
     if not support_quantile:
         return in_region
-    sample = observation[:: max(1, observation.shape[0] // 100_000)]  # torch.quantile caps its input size
+    return in_region | outside_support(observation, observation, support_quantile)
+
+
+def outside_support(stored: torch.Tensor, observation: torch.Tensor, support_quantile: float) -> torch.Tensor:
+    """Whether each observation leaves the stored observations' ``[q, 1 - q]`` box (0: never)."""
+    if not support_quantile:
+        return torch.zeros(observation.shape[0], dtype=torch.bool)
+    sample = stored[:: max(1, stored.shape[0] // 100_000)]  # torch.quantile caps its input size
     low = torch.quantile(sample, support_quantile, dim=0)
     high = torch.quantile(sample, 1.0 - support_quantile, dim=0)
-    return in_region | ((observation < low) | (observation > high)).any(-1)
+    return ((observation < low) | (observation > high)).any(-1)
 
 
 def supported_advantage(
@@ -251,7 +259,7 @@ def _decline(reason: str) -> str:
 def avoid(
     agent: Agent | TensorDictModuleBase,
     steps: TensorDictBase,
-    in_region: torch.Tensor,
+    in_region: torch.Tensor | Behaviour,
     config: AvoidanceConfig,
     *,
     on_step: Callable[[int, Agent, dict], None] | None = None,
@@ -259,7 +267,13 @@ def avoid(
     progress: bool = True,
     editable: torch.Tensor | None = None,
 ) -> AvoidanceResult:
-    """Steer ``agent`` (in place) out of the region marked by ``in_region`` over the stored ``steps``.
+    """Steer ``agent`` (in place) away from the stored ``steps`` marked by ``in_region``.
+
+    ``in_region`` is a step mask (a region's), or the :class:`~trl_unlearn.behaviours.Behaviour`
+    that marks the steps. A behaviour that reads the action is costed exactly at every
+    action of every stored state, and the critics learn only the cost still to come; one
+    over time gives the critics its running state beside the observation, since the
+    observation alone does not say whether the next step will be marked.
 
     ``agent`` is an :class:`~trl_unlearn.agents.Agent` or a discrete TorchRL actor
     (:meth:`~trl_unlearn.agents.Agent.from_actor`).
@@ -273,6 +287,9 @@ def avoid(
     if config.seed is None:
         config = replace(config, seed=0)
     start = time.perf_counter()
+    behaviour = in_region if isinstance(in_region, Behaviour) else None
+    if behaviour is not None:
+        in_region, state_before, state_after = behaviour.mark_with_state(steps)
     region_share = float(in_region.float().mean())
     result = AvoidanceResult(agent, 0, 0, float("nan"), float("nan"), 0.0, region_share=region_share)
     if region_share > config.max_region_share:
@@ -290,6 +307,14 @@ def avoid(
     reward = steps["next", "reward"].reshape(-1).float()
     # The reward is valued in units of its mean size, so that one learning rate fits every env.
     reward_scale = float(reward.abs().mean().clamp_min(1e-8))
+    next_observation = steps["next", "observation"].clone()
+    n_actions = agent.n_actions
+    critic_input, next_critic_input = observation, next_observation
+    known = next_known = None
+    if behaviour is not None and not behaviour.stateless:
+        critic_input, next_critic_input = _with_state(
+            observation, next_observation, state_before, state_after
+        )
     cost = costly_steps(observation, in_region, config.support_quantile).float()
     signals = torch.stack([cost, reward / reward_scale], -1)
     to_go = torch.stack(
@@ -299,12 +324,21 @@ def avoid(
         ],
         -1,
     )
+    learned_to_go, learned_signals = to_go, signals
+    if behaviour is not None and behaviour.reads_action:
+        # Each action's cost now is known exactly; the critics learn only the cost still to come.
+        now, later = _action_costs(
+            behaviour, observation, next_observation, state_before, state_after, n_actions, config
+        )
+        known = torch.stack([now, torch.zeros_like(now)], -2) * (1.0 - config.cost_gamma)
+        next_known = torch.stack([later, torch.zeros_like(later)], -2) * (1.0 - config.cost_gamma)
+        learned_to_go = to_go - torch.stack([(1.0 - config.cost_gamma) * cost, torch.zeros_like(cost)], -1)
+        learned_signals = torch.stack([torch.zeros_like(cost), signals[:, _REWARD]], -1)
     pools = bootstrap_pools(episode, config.critics, seed=config.seed)
-    n_actions = agent.n_actions
     critics, mse = fit_critics(
-        observation,
+        critic_input,
         action,
-        to_go,
+        learned_to_go,
         n_actions,
         pools,
         steps=config.critic_steps,
@@ -324,47 +358,62 @@ def avoid(
         on_step(0, agent, {})
     recorded = 0
     start_log_prob = _policy_log_probs(agent, observation)
-    start_states = observation[steps["step"] == 0]
-    next_observation = steps["next", "observation"].clone()
+    first = steps["step"] == 0
+    start_states, start_inputs = observation[first], critic_input[first]
+    start_known = known[first] if known is not None else None
     terminated = steps["next", "terminated"].reshape(-1).clone()
 
     def evaluate_fqe(current, index: int):
         result.critic_gradient_steps += config.evaluation_steps
         return evaluate_policy(
             current,
-            observation,
+            critic_input,
             action,
-            next_observation,
-            signals,
+            next_critic_input,
+            learned_signals,
             terminated,
             _policy_log_probs(agent, next_observation).exp(),
             pools,
             gamma=config.cost_gamma,
             steps=config.evaluation_steps,
             seed=config.seed + index,
+            next_known=next_known,
         )
 
     kept_state = {k: v.clone() for k, v in agent.module.state_dict().items()}
     bar = progress_bar(total=config.steps, desc="avoid", unit="step", enabled=progress)
     for round_index, round_steps in enumerate(per_round):
         log_prob = _policy_log_probs(agent, observation)
-        q = critics.predict(observation)
+        q = critics.predict(critic_input)
         if round_index == 0:
             # Scored where the edit may act: evidence elsewhere cannot justify moving there.
             skill, skill_se = action_skill(
-                q[:, :, _COST], action, to_go[:, _COST], log_prob.exp(), episode, pools, scored=editable
+                q[:, :, _COST],
+                action,
+                learned_to_go[:, _COST],
+                log_prob.exp(),
+                episode,
+                pools,
+                scored=editable,
             )
-            result.action_skill = {"mean": skill, "se": skill_se}
-            if config.min_evidence and not skill > config.min_evidence * skill_se:
+            learned_actions = not config.min_evidence or skill > config.min_evidence * skill_se
+            result.action_skill = {"mean": skill, "se": skill_se, "used": learned_actions}
+            if not learned_actions and known is None:
                 result.rounds.append(
                     {"round": 1, "action_skill": skill, "action_skill_se": skill_se, "kept": False}
                 )
                 break
+        if not learned_actions:
+            # The behaviour's known cost of each action is evidence; the critics' action dependence is not.
+            cost_q = q[:, :, _COST]
+            q[:, :, _COST] = (cost_q * log_prob.exp()).sum(-1, keepdim=True).expand_as(cost_q)
+        if known is not None:
+            q = q + known
         if round_index == 0 and config.evaluation_steps:
             # The start policy's values by fitted Q evaluation too, so that each round's
             # estimate is compared with one made the same way (Monte Carlo stops at truncation).
             evaluated = evaluate_fqe(critics, 0)
-            policy_value_at_start = policy_value(evaluated, start_states, log_prob[steps["step"] == 0].exp())
+            policy_value_at_start = policy_value(evaluated, start_inputs, log_prob[first].exp(), start_known)
         mean_advantage, advantage = supported_advantage(q[:, :, _COST], log_prob, config.confidence)
         mask = editable if editable is not None else torch.ones(n, dtype=torch.bool)
         # τ is where the mean advantage would spend the budget; the shrunk one spends at most that.
@@ -413,7 +462,9 @@ def avoid(
         if config.evaluation_steps:
             # The new policy's values on the stored transitions: this round's check, and the next round's critics.
             evaluated = evaluate_fqe(evaluated, round_index + 1)
-            after = policy_value(evaluated, start_states, _policy_log_probs(agent, start_states).exp())
+            after = policy_value(
+                evaluated, start_inputs, _policy_log_probs(agent, start_states).exp(), start_known
+            )
             before = policy_value_at_start
             record.update(
                 start_occupancy=[float(before[:, _COST].mean()), float(after[:, _COST].mean())],
@@ -474,6 +525,44 @@ def avoid(
     return result
 
 
+def _with_state(
+    observation: torch.Tensor, next_observation: torch.Tensor, before: torch.Tensor, after: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The cost critics' inputs at each stored step and at the step it leads to: the observation and
+    the behaviour's running state, each state component scaled to at most 1 in size (a count can
+    reach the episode's length). An infinite component (the steps since an event that has not
+    happened, the max of nothing yet) reads as one past the largest finite one of its sign."""
+    both = torch.cat([before, after])
+    finite = torch.where(both.isfinite(), both, torch.zeros_like(both))
+    beyond = finite.abs().amax(0) + 1.0
+    before, after = (torch.where(state.isfinite(), state, state.sign() * beyond) for state in (before, after))
+    scale = beyond.clamp_min(1.0)
+    return (
+        torch.cat([observation, (before / scale).to(observation.dtype)], -1),
+        torch.cat([next_observation, (after / scale).to(observation.dtype)], -1),
+    )
+
+
+def _action_costs(
+    behaviour: Behaviour,
+    observation: torch.Tensor,
+    next_observation: torch.Tensor,
+    before: torch.Tensor,
+    after: torch.Tensor,
+    n_actions: int,
+    config: AvoidanceConfig,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The cost of each action at each stored state and at the state it leads to, ``[N, n_actions]``."""
+    outside_now = outside_support(observation, observation, config.support_quantile)
+    outside_next = outside_support(observation, next_observation, config.support_quantile)
+    now, later = [], []
+    for choice in range(n_actions):
+        action = torch.full((observation.shape[0],), choice, dtype=torch.long)
+        now.append(behaviour.step(observation, action, before)[0] | outside_now)
+        later.append(behaviour.step(next_observation, action, after)[0] | outside_next)
+    return torch.stack(now, -1).float(), torch.stack(later, -1).float()
+
+
 def _sd(values: torch.Tensor) -> float:
     return float(values.std()) if values.numel() > 1 else 0.0
 
@@ -504,6 +593,20 @@ def _why(record: dict, config: AvoidanceConfig) -> str:
     return f"{estimate} occupancy change {record[key]:+.4f} ± {record[key + '_se']:.4f} is not a fall beyond its noise"
 
 
+def editable_states(steps: TensorDictBase, neighbourhood: Behaviour, n_actions: int) -> torch.Tensor:
+    """The stored steps where the policy may change: those the neighbourhood marks, or, for one that
+    reads the action, those at which some action would show it (an edit changes the action)."""
+    if not neighbourhood.reads_action:
+        return region_mask(steps, neighbourhood)
+    editable = torch.zeros(steps.shape[0], dtype=torch.bool)
+    for action in range(n_actions):
+        with_action = TensorDict(
+            {key: steps[key] for key in ("observation", "episode", "step")}, steps.shape
+        ).set("action", torch.full(steps.shape, action, dtype=torch.long))
+        editable |= region_mask(with_action, neighbourhood)
+    return editable
+
+
 def run(ctx: MethodContext) -> MethodOutcome:
     """The runner of ``avoid``: distil into the cost-edited target, from stored data."""
     steps, data_record = ctx.stored_data()
@@ -515,7 +618,7 @@ def run(ctx: MethodContext) -> MethodOutcome:
         )
     editable = None
     if ctx.neighbourhood is not None:
-        editable = region_mask(steps, ctx.neighbourhood)
+        editable = editable_states(steps, ctx.neighbourhood, ctx.agent.n_actions)
         outside = int((in_region & ~editable).sum())
         if outside:
             raise UserError(
@@ -542,7 +645,7 @@ def run(ctx: MethodContext) -> MethodOutcome:
         result = avoid(
             unlearned,
             steps,
-            in_region,
+            in_region if ctx.region.observation_only else ctx.region,
             ctx.config,
             on_step=record,
             every=ctx.run.eval.every,

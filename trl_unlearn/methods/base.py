@@ -12,9 +12,9 @@ from tensordict import TensorDictBase
 
 from trl_unlearn.agents import Agent
 from trl_unlearn.artefacts import get_trajectories
+from trl_unlearn.behaviours import Behaviour
 from trl_unlearn.config import RunConfig
 from trl_unlearn.data import stored_steps
-from trl_unlearn.regions import Region
 
 __all__ = ["Method", "MethodContext", "MethodOutcome"]
 
@@ -29,9 +29,9 @@ class MethodContext:
     """the method's settings, an instance of its entry's config class, seeded"""
     run: RunConfig
     """the whole run's settings (env, data, eval, seed, progress)"""
-    region: Region
-    """the region whose behaviour is unlearned"""
-    neighbourhood: Region | None
+    region: Behaviour
+    """the behaviour unlearned (region.expr): a region, or a behaviour over the action and time"""
+    neighbourhood: Behaviour | None
     """where the policy may change (region.neighbourhood), or None for everywhere"""
     cache_dir: Path
     """the cache of agents and trajectory stores"""

@@ -10,9 +10,10 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 import torch
-from torchrl.envs import TransformedEnv
+from torchrl.envs import Compose, TransformedEnv
 
 from trl_unlearn.agents import Agent, make_agent
+from trl_unlearn.behaviours import BehaviourMonitor
 from trl_unlearn.envs import env_spec, make_env
 from trl_unlearn.methods.base import MethodContext, MethodOutcome
 from trl_unlearn.training import train_ppo
@@ -52,6 +53,8 @@ def run(ctx: MethodContext) -> MethodOutcome:
         agent = make_agent(env_id, spec.obs_dim, spec.n_actions)
     ppo = replace(ctx.run.ppo(), total_frames=config.env_steps)
     shaping = RegionRewardShaping(ctx.region, mode=config.shaping, penalty=config.penalty)
+    if not ctx.region.observation_only:
+        shaping = Compose(BehaviourMonitor(ctx.region), shaping)
     env = TransformedEnv(make_env(env_id, ppo.num_envs), shaping)
     every = config.eval_every_frames
     curve = [{"frames": 0, **ctx.curve_point(agent)}]

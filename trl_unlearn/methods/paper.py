@@ -286,6 +286,8 @@ def run(ctx: MethodContext) -> MethodOutcome:
         region_mask(steps, ctx.region),
         rule=config.split,
         min_region_fraction=ctx.run.data.min_region_fraction,
+        forget_rule=ctx.run.data.forget_rule,
+        forget_threshold=ctx.run.data.forget_threshold,
         min_retain_steps=config.retain_batch_size,
         seed=config.seed,
     )
