@@ -163,3 +163,47 @@ def test_feature_names_an_env_config_declares_are_read_beside_the_envs_own():
 
     behaviour = build_region("speed > 0 and cart_position > 0", env_spec("CartPole-v1"), {"speed": 1})
     assert behaviour.dims_used == (0, 1)
+
+
+def test_feature_names_from_the_command_line_are_checked_in_one_line():
+    import dataclasses
+
+    from omegaconf import OmegaConf
+
+    from trl_unlearn.config import compose
+
+    config = OmegaConf.to_object(compose(["+env.features={speed: 1}", "region.expr='speed > 0'"]))
+    assert config.env.features == {"speed": 1}
+    for bad, message in (
+        ("+env.features.speed=abc", "env.features.speed: Value 'abc'"),
+        ("+env.features.speed=-1", "env.features must be a mapping of names to observation indices"),
+    ):
+        with pytest.raises(UserError, match=message):
+            check_config(dataclasses.asdict(OmegaConf.to_object(compose([bad]))))
+
+
+def test_a_component_of_a_discrete_action_is_refused_in_one_line():
+    from trl_unlearn.envs import env_spec
+    from trl_unlearn.pipeline import build_region
+
+    with pytest.raises(UserError, match=r"reads action\[0\], but CartPole-v1's action is one index of 2"):
+        build_region("action[0] > 0.5", env_spec("CartPole-v1"))
+    with pytest.raises(ValueError, match="the action is one index"):
+        Behaviour("action[0] > 0.5").mark(walk_store(episodes=2, length=3))
+
+
+def test_a_neighbourhood_of_the_action_and_the_past_keeps_the_episodes_own_history():
+    # Actions 1, 1, 0, 1: with the history as it was, some action at steps 1-3 follows an action 1.
+    steps = TensorDict(
+        {
+            "observation": torch.zeros(4, 4),
+            "action": torch.tensor([1, 1, 0, 1]),
+            "episode": torch.zeros(4, dtype=torch.long),
+            "step": torch.arange(4),
+        },
+        [4],
+    )
+    behaviour = Behaviour("previous(action == 1) and action == 0")
+    assert behaviour.mark(steps).tolist() == [False, False, True, False]
+    editable = avoid_module.editable_states(steps, behaviour, n_actions=2)
+    assert editable.tolist() == [False, True, True, False]

@@ -175,6 +175,7 @@ class _Parser:
         self.tokens = _tokenize(expr)
         self.position = self.depth = 0
         self.indices: set[int] = set()
+        self.action_indices: set[int] = set()
         self.reads_action = False
         # Per running-state slot: its value before the episode's first step.
         self.initial: list[float] = []
@@ -447,10 +448,20 @@ class _Parser:
             return lambda step: step.observation[..., index]
         if token.text == "action":
             self.reads_action = True
+            expr = self.expr
             if self.peek() is not None and self.peek().text == "[":
                 index = self.index("action")
-                return lambda step: step.action[..., index]
-            expr = self.expr
+                self.action_indices.add(index)
+
+                def component(step: _Step) -> torch.Tensor:
+                    if step.action.ndim < step.observation.ndim:
+                        raise BehaviourSyntaxError(
+                            f"behaviour {expr!r} reads action[{index}], but the action is one index "
+                            "(a Discrete env); write action == k or action in (j, k)"
+                        )
+                    return step.action[..., index]
+
+                return component
 
             def whole_action(step: _Step) -> torch.Tensor:
                 action = step.action
@@ -573,6 +584,7 @@ class Behaviour:
         self.expr = expr.strip()
         self.env_id = env_id
         self.dims_used: tuple[int, ...] = tuple(sorted(parser.indices))
+        self.action_dims_used: tuple[int, ...] = tuple(sorted(parser.action_indices))
         self.reads_action = parser.reads_action
         self._initial = torch.tensor(parser.initial, dtype=_STATE_DTYPE)
 
@@ -627,8 +639,13 @@ class Behaviour:
             raise BehaviourSyntaxError(f"behaviour {self.expr!r} reads the action, and none was given")
         step = _Step(observation, action, state, [None] * self.state_size)
         mark = _tensor(self._root(step), step).bool()
+        if mark.shape != step.batch_shape:
+            raise ValueError(
+                f"behaviour {self.expr!r} gave marks of shape {tuple(mark.shape)} for steps of shape "
+                f"{tuple(step.batch_shape)}: give the observation and the action one batch shape"
+            )
         new_state = torch.stack(step.new_state, -1) if self.state_size else state
-        return mark.expand(step.batch_shape), new_state
+        return mark, new_state
 
     def mark(
         self,

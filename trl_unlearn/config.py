@@ -124,7 +124,7 @@ class EnvConfig:
     """the training seed of the env's shipped agent, the one unlearned by default"""
     pretrain_frames: int = setting(500_000, POSITIVE_INT)
     """frames of PPO that train a missing agent"""
-    features: dict[str, int] | None = setting(None, FEATURE_NAMES)
+    features: dict[str, int] = setting({}, FEATURE_NAMES)
     """names of observation dimensions a behaviour may use ({speed: 3}), added to those
     trl_unlearn.behaviours.FEATURES gives the env id (CartPole's cart_position, LunarLander's angle)"""
 

@@ -192,7 +192,7 @@ def figure_summary_bars(metrics: list[dict], section: tuple[str, str], path: Pat
         rows[name] = [(m["after"], styles[name]["color"], styles[name]["hatch"]) for m in runs]
     names = list(rows)
     env, region = section
-    dims = region_dims(region, env)
+    dims = region_dims(region, env, [m for runs in groups.values() for m in runs])
     measures = [("FRF", lambda r: r["frf"]), ("return", lambda r: r["return_mean"])]
     measures += [(f"mean {observation_label(env, dim)}", lambda r, d=dim: r["obs_mean"][d]) for dim in dims]
     fig, axes = plt.subplots(

@@ -23,6 +23,7 @@ from trl_unlearn.agents import Agent, save_agent
 from trl_unlearn.artefacts import default_cache_dir, get_agent, random_return, write_curve, write_json
 from trl_unlearn.behaviours import Behaviour
 from trl_unlearn.config import EvalConfig, RunConfig
+from trl_unlearn.data import SPLIT_RULES
 from trl_unlearn.envs import EnvSpec, env_spec
 from trl_unlearn.errors import UserError
 from trl_unlearn.evaluation import EvalResult, evaluate
@@ -102,6 +103,11 @@ def build_region(expr: str, spec: EnvSpec, features: dict[str, int] | None = Non
     """The behaviour of ``region.expr``: any region, or a behaviour over named features, the action and time."""
     behaviour = Behaviour(expr, env_id=spec.env_id, features=features)
     behaviour.check_obs_dim(spec.obs_dim, spec.env_id)
+    if behaviour.action_dims_used:
+        raise UserError(
+            f"behaviour {expr!r} reads action[{behaviour.action_dims_used[0]}], but {spec.env_id}'s action "
+            f"is one index of {spec.n_actions}; write action == k or action in (j, k) in region.expr"
+        )
     return behaviour
 
 
@@ -124,7 +130,14 @@ def run(config: RunConfig, output_dir: str | Path, *, preset: str | None = None,
     env_id = config.env.id
     cache_dir = Path(config.cache_dir).expanduser() if config.cache_dir is not None else default_cache_dir()
     spec = env_spec(env_id)
-    features = config.env.features
+    features = dict(config.env.features) or None
+    if config.data.forget_rule != "any" and method.name not in SPLIT_RULES:
+        log.warning(
+            "data.forget_rule=%s chooses the forget trajectories of the paper-loss methods; method=%s "
+            "has no forget set and does not read it",
+            config.data.forget_rule,
+            method.name,
+        )
     region = build_region(config.region.expr, spec, features)
     neighbourhood = (
         build_region(config.region.neighbourhood, spec, features) if config.region.neighbourhood else None

@@ -135,9 +135,13 @@ def _row_values(runs: list[dict], column: str, when: str = "after") -> list[floa
     raise KeyError(column)
 
 
-def region_dims(region: str, env: str | None = None) -> tuple[int, ...]:
-    """The observation dimensions a region or behaviour reads: the report shows and plots their means."""
-    return Behaviour(region, env_id=env).dims_used
+def region_dims(region: str, env: str | None = None, runs: list[dict] = ()) -> tuple[int, ...]:
+    """The observation dimensions a region or behaviour reads: the report shows and plots their means.
+
+    Feature names of the runs' own (``env.features``, kept in metrics.json) are read as they were.
+    """
+    features = next((m["features"] for m in runs if m.get("features")), None)
+    return Behaviour(region, env_id=env, features=features).dims_used
 
 
 def preset_of(run: Run) -> str:
@@ -173,8 +177,8 @@ def table(section: tuple[str, str], groups: dict, *, paper: bool | None = None) 
     """The section's main table; the paper's numbers beside ours only on the paper's own env and region."""
     env, region = section
     paper = is_paper_setting(env, region) if paper is None else paper
-    dims = region_dims(region, env)
     env_groups = {k: v for k, v in groups.items() if k[0] == section}
+    dims = region_dims(region, env, [m for v in env_groups.values() for m in v])
     # Runs before 0.3 did not measure the share of episodes showing the behaviour.
     rates = any("episode_rate" in m["after"] for v in env_groups.values() for m in v)
     columns = [("return", 1), ("frf", 3), *([("episode_rate", 3)] if rates else [])]

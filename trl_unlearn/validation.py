@@ -71,7 +71,12 @@ def below(high: float) -> Check:
 
 
 def setting(default: Any, check: Check) -> Any:
-    """A dataclass field with a default and the range :func:`check_config` holds it to."""
+    """A dataclass field with a default and the range :func:`check_config` holds it to.
+
+    A mutable default (a dict) is copied for each instance.
+    """
+    if isinstance(default, dict):
+        return dataclasses.field(default_factory=lambda: dict(default), metadata={"check": check})
     return dataclasses.field(default=default, metadata={"check": check})
 
 

@@ -595,15 +595,16 @@ def _why(record: dict, config: AvoidanceConfig) -> str:
 
 def editable_states(steps: TensorDictBase, neighbourhood: Behaviour, n_actions: int) -> torch.Tensor:
     """The stored steps where the policy may change: those the neighbourhood marks, or, for one that
-    reads the action, those at which some action would show it (an edit changes the action)."""
+    reads the action, those at which some action, after the episode's own history, would show it
+    (an edit changes the action)."""
     if not neighbourhood.reads_action:
         return region_mask(steps, neighbourhood)
-    editable = torch.zeros(steps.shape[0], dtype=torch.bool)
-    for action in range(n_actions):
-        with_action = TensorDict(
-            {key: steps[key] for key in ("observation", "episode", "step")}, steps.shape
-        ).set("action", torch.full(steps.shape, action, dtype=torch.long))
-        editable |= region_mask(with_action, neighbourhood)
+    observation = steps["observation"]
+    _, state_before, _ = neighbourhood.mark_with_state(steps)
+    editable = torch.zeros(observation.shape[0], dtype=torch.bool)
+    for choice in range(n_actions):
+        action = torch.full((observation.shape[0],), choice, dtype=torch.long)
+        editable |= neighbourhood.step(observation, action, state_before)[0]
     return editable
 
 
