@@ -77,6 +77,11 @@ HEADLINES = {
         ("benchmarks/behaviours.sh", "benchmarks/heldout_table.py"),
         20,
     ),
+    "behaviours_heldout": Headline(
+        "OUT={out} bash benchmarks/behaviours_heldout.sh",
+        ("benchmarks/behaviours_heldout.sh", "benchmarks/heldout_table.py", "benchmarks/make_pool.py"),
+        15,
+    ),
     "paper_cartpole": Headline(
         "python -m trl_unlearn -m experiment=paper_cartpole progress=false hydra.sweep.dir={out}", (), 9
     ),

@@ -20,6 +20,15 @@ TINY_BUDGET = [
     "progress=false",
 ]
 TINY = [*TINY_BUDGET, "method.steps=10"]
+# Twelve stored episodes of a barely trained agent are too little evidence for an avoid edit;
+# with its checks off a run goes through every stage (tests/test_do_no_harm.py tests the checks).
+AVOID_CHECKS_OFF = [
+    "method.critic_steps=50",
+    "method.evaluation_steps=20",
+    "method.min_evidence=0",
+    "method.confidence=0",
+    "method.return_tolerance=1e9",
+]
 
 
 def run_cli(

@@ -9,7 +9,7 @@ from tensordict import TensorDict
 from torchrl.envs import Compose, TransformedEnv
 
 import trl_unlearn.methods.avoid as avoid_module
-from tests.conftest import TINY, run_cli
+from tests.conftest import AVOID_CHECKS_OFF, TINY, run_cli
 from tests.test_avoidance import walk_store
 from trl_unlearn.__main__ import quote_region_overrides
 from trl_unlearn.agents import make_agent
@@ -137,11 +137,7 @@ def test_a_behaviour_with_an_action_term_is_unlearned_through_the_cli_and_both_f
     result = run_cli(
         *TINY,
         "region.expr=action == 1 and cart_position > 0",
-        "method.critic_steps=50",
-        "method.evaluation_steps=20",
-        "method.min_evidence=0",
-        "method.confidence=0",
-        "method.return_tolerance=1e9",
+        *AVOID_CHECKS_OFF,
         "hydra.run.dir=run",
         cache=cache_dir,
         cwd=tmp_path,

@@ -5,7 +5,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.conftest import TINY, run_cli
+from tests.conftest import AVOID_CHECKS_OFF, TINY, run_cli
 from trl_unlearn.agents import load_agent
 
 pytestmark = pytest.mark.slow
@@ -19,13 +19,7 @@ def read_metrics(root):
 def test_default_run_writes_every_output(cache_dir, tmp_path):
     result = run_cli(
         *TINY,
-        "method.critic_steps=50",
-        "method.evaluation_steps=20",
-        # Twelve stored episodes of a barely trained agent are too little evidence for an edit;
-        # with the checks off the run goes through every stage (tests/test_do_no_harm.py tests them).
-        "method.min_evidence=0",
-        "method.confidence=0",
-        "method.return_tolerance=1e9",
+        *AVOID_CHECKS_OFF,
         "hydra.run.dir=run",
         cache=cache_dir,
         cwd=tmp_path,
