@@ -2,7 +2,7 @@ hydra:
   run:
     dir: outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}_${method.name}_${env.name}
   sweep:
-    dir: /work/regen_scratch/heldout_c/cart_right
+    dir: /work/regen_s7_scratch/heldout_c/cart_right
     subdir: ${hydra.job.num}_${method.name}_seed${seed}
   launcher:
     _target_: hydra_plugins.hydra_joblib_launcher.joblib_launcher.JoblibLauncher
@@ -125,7 +125,7 @@ hydra:
     hydra:
     - hydra/launcher=joblib
     - hydra.launcher.n_jobs=2
-    - hydra.sweep.dir=/work/regen_scratch/heldout_c/cart_right
+    - hydra.sweep.dir=/work/regen_s7_scratch/heldout_c/cart_right
     - hydra.mode=MULTIRUN
     task:
     - method=ours
@@ -151,12 +151,12 @@ hydra:
   runtime:
     version: 1.3.8
     version_base: '1.3'
-    cwd: /work/heldout_c
+    cwd: /work/regen_s7
     config_sources:
     - path: hydra.conf
       schema: pkg
       provider: hydra
-    - path: /work/heldout_c/conf
+    - path: /work/regen_s7/conf
       schema: file
       provider: main
     - path: ''
@@ -208,6 +208,7 @@ env:
   id: CartPole-v1
   base_seed: 44
   pretrain_frames: 500000
+  features: {}
 region:
   expr: x[0] > 0
   neighbourhood: null
@@ -232,6 +233,8 @@ data:
   episodes: 1000
   seed: 0
   min_region_fraction: 0.0
+  forget_rule: any
+  forget_threshold: 0.0
   path: null
 eval:
   episodes: 200
