@@ -179,7 +179,7 @@ def table(section: tuple[str, str], groups: dict, *, paper: bool | None = None) 
     paper = is_paper_setting(env, region) if paper is None else paper
     env_groups = {k: v for k, v in groups.items() if k[0] == section}
     dims = region_dims(region, env, [m for v in env_groups.values() for m in v])
-    # Runs before 0.3 did not measure the share of episodes showing the behaviour.
+    # Runs made before the episode rate was measured have no such column.
     rates = any("episode_rate" in m["after"] for v in env_groups.values() for m in v)
     columns = [("return", 1), ("frf", 3), *([("episode_rate", 3)] if rates else [])]
     columns += [("retain_stability", 2), *((dim, 3) for dim in dims)]
