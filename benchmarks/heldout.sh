@@ -4,11 +4,12 @@
 #
 #   bash benchmarks/heldout.sh          # about 45 min on 2 cores (+12 min to train the agents)
 #   SEEDS="106 107 108 109" OUT=benchmarks/results/heldout_b bash benchmarks/heldout.sh   # a fresh set
+#   METHOD=avoid_checked SEEDS=... OUT=... bash benchmarks/heldout.sh                      # another method
 #
 # The held-out set is, by a fixed rule, every seed's final agent (501,760 frames) and its
 # 301,056-frame snapshot: 12 agents from low (< 0.2) to high (>= 0.9) occupancy
 # (benchmarks/results/heldout/seed*.json, from make_pool.py). They are trained into the
-# cache, not committed. Each is unlearned with method=ours (= avoid, the default) on the
+# cache, not committed. Each is unlearned with method=$METHOD (ours, the default) on the
 # paper's region (cart right, x[0] > 0) at three seeds and on a second region (pole leaning
 # right, x[2] > 0.01) at two (POLE_SEEDS), evaluated on 200 episodes per action mode.
 # Writes benchmarks/results/heldout/{cart_right,pole_right}/ (metrics.json only) and
@@ -16,6 +17,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT=${OUT:-benchmarks/results/heldout}
+METHOD=${METHOD:-ours}
 CACHE=${TRL_UNLEARN_CACHE:-$HOME/.cache/trl_unlearn}
 read -r -a SEEDS <<< "${SEEDS:-100 101 102 103 104 105}"
 missing=()
@@ -28,6 +30,6 @@ fi
 AGENTS=$(for seed in "${SEEDS[@]}"; do for k in 301k 501k; do printf '%s,' "$CACHE/pool/CartPole-v1-seed$seed-$k.pt"; done; done)
 AGENTS=${AGENTS%,}
 COMMON=("agent.path=$AGENTS" eval.episodes=200 eval.every=1000 progress=false hydra/launcher=joblib hydra.launcher.n_jobs=2)
-python -m trl_unlearn -m method=ours seed=42,43,44 "${COMMON[@]}" hydra.sweep.dir=$OUT/cart_right
-python -m trl_unlearn -m method=ours seed=${POLE_SEEDS:-42,43} "region.expr='x[2] > 0.01'" "${COMMON[@]}" hydra.sweep.dir=$OUT/pole_right
+python -m trl_unlearn -m method=$METHOD seed=42,43,44 "${COMMON[@]}" hydra.sweep.dir=$OUT/cart_right
+python -m trl_unlearn -m method=$METHOD seed=${POLE_SEEDS:-42,43} "region.expr='x[2] > 0.01'" "${COMMON[@]}" hydra.sweep.dir=$OUT/pole_right
 python benchmarks/heldout_table.py $OUT/cart_right $OUT/pole_right > $OUT/table.md

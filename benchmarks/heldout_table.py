@@ -47,6 +47,9 @@ def row(metrics: dict, verdict: dict) -> str:
     )
     declined = metrics.get("declined") or ""
     outcome = "declined" if declined else f"{metrics.get('avoidance', {}).get('rounds_kept', '')} rounds kept"
+    check = metrics.get("avoidance", {}).get("env_check")
+    if check:
+        outcome += f", env check {'passed' if check['passed'] else 'failed'} ({check['env_steps']:,} env steps)"
     flags = ", ".join(k for k in ("collapsed", "raised") if verdict[k]) or "-"
     return (
         f"| {metrics['agent']['label']} | {verdict['class']} | {metrics['seed']} | {frf} | {rate} | {ret} | "

@@ -19,6 +19,7 @@ from trl_unlearn.data import (
     split_forget_retain,
     stored_steps,
 )
+from trl_unlearn.env_check import EnvCheck, stored_statistics
 from trl_unlearn.envs import GymVectorEnv, make_env
 from trl_unlearn.errors import UserError
 from trl_unlearn.evaluation import EvalResult, episode_statistics, evaluate
@@ -39,6 +40,7 @@ __all__ = [
     "AvoidanceResult",
     "AvoidanceWarning",
     "BehavioralUnlearningLoss",
+    "EnvCheck",
     "EvalResult",
     "ForgetRetainSplit",
     "GymVectorEnv",
@@ -77,6 +79,7 @@ __all__ = [
     "run",
     "save_agent",
     "split_forget_retain",
+    "stored_statistics",
     "stored_steps",
     "train_ppo",
     "unlearn",

@@ -45,7 +45,12 @@ in this state leads into the region?* And it asks how sure the data is.
    policy by fitted Q evaluation on the stored transitions
    (:func:`~trl_unlearn.costs.evaluate_policy`), and steps 4-6 repeat.
 
-No environment is stepped. The estimates, the rounds kept and any reason to
+8. With ``env_steps`` (``method=avoid_checked``), the one step that touches the env: fresh
+   episodes of the edited agent, counted (:class:`~trl_unlearn.env_check.EnvCheck`), must
+   show its return kept and its FRF lowered against the stored episodes of the start
+   agent, or it is handed back unchanged. Stored data cannot see every fall of the return.
+
+Otherwise no environment is stepped. The estimates, the rounds kept and any reason to
 decline are returned in :class:`AvoidanceResult` and a declined or stopped edit
 is announced with one warning line.
 """
@@ -73,6 +78,7 @@ from trl_unlearn.costs import (
     policy_value,
 )
 from trl_unlearn.data import region_mask
+from trl_unlearn.env_check import EnvCheck, stored_statistics
 from trl_unlearn.errors import UserError
 from trl_unlearn.methods.base import MethodContext, MethodOutcome
 from trl_unlearn.methods.paper import NonFiniteError
@@ -147,6 +153,10 @@ class AvoidanceConfig:
     """decline when more of the stored steps than this lie in the region (the agent lives there)"""
     return_tolerance: float = setting(0.05, NONNEGATIVE)
     """a round is undone unless the data shows, by ``confidence`` SDs, that it costs less than this share of the return"""
+    env_steps: int = setting(0, NONNEGATIVE_INT)
+    """env steps (counted, never exceeded) for fresh episodes of the edited agent, sampled actions, that
+    must show its return kept within return_tolerance and its FRF lowered, each by ``confidence``
+    standard errors, or the agent is handed back unchanged (0: stored data alone)"""
     seed: int | None = setting(None, SEED)
     """bootstrap resamples, critic initialisation and batch draws (null: the run's seed; 0 outside a run)"""
 
@@ -175,6 +185,12 @@ class AvoidanceResult:
     region_share: float = 0.0
     action_skill: dict = field(default_factory=dict)
     rounds: list[dict] = field(default_factory=list)
+    env_check: dict | None = None
+    """the counted env check of the edited agent (``env_steps``, ``passed``, the fresh episodes' figures)"""
+
+    @property
+    def env_steps(self) -> int:
+        return self.env_check["env_steps"] if self.env_check else 0
 
     def summary(self) -> dict:
         """The JSON-friendly record of the run (``metrics.json``'s ``avoidance`` entry)."""
@@ -187,6 +203,7 @@ class AvoidanceResult:
             "region_share": self.region_share,
             "action_skill": self.action_skill,
             "rounds": self.rounds,
+            "env_check": self.env_check,
         }
 
 
@@ -266,6 +283,7 @@ def avoid(
     every: int = 25,
     progress: bool = True,
     editable: torch.Tensor | None = None,
+    env_check: Callable[[TensorDictModuleBase], dict] | None = None,
 ) -> AvoidanceResult:
     """Steer ``agent`` (in place) away from the stored ``steps`` marked by ``in_region``.
 
@@ -282,6 +300,10 @@ def avoid(
     the policy may change; the KL budget is their mean KL. Returns what was done
     and estimated; when the data cannot support an edit the agent is left as it
     was, ``declined`` says why, and an :class:`AvoidanceWarning` is issued.
+
+    ``env_check`` (an :class:`~trl_unlearn.env_check.EnvCheck`) is called on the edited
+    policy once the stored data has kept a round; unless its record says ``passed``, the
+    agent is handed back unchanged and declined.
     """
     agent = as_agent(agent)
     if config.seed is None:
@@ -381,6 +403,7 @@ def avoid(
         )
 
     kept_state = {k: v.clone() for k, v in agent.module.state_dict().items()}
+    start_state = kept_state
     bar = progress_bar(total=config.steps, desc="avoid", unit="step", enabled=progress)
     for round_index, round_steps in enumerate(per_round):
         log_prob = _policy_log_probs(agent, observation)
@@ -505,7 +528,15 @@ def avoid(
             critics, policy_value_at_start = evaluated, after
     bar.close()
 
-    if result.rounds_kept == 0:
+    if result.rounds_kept and env_check is not None:
+        result.env_check = env_check(agent.policy)
+    if result.env_check is not None and not result.env_check["passed"]:
+        agent.module.load_state_dict(start_state)
+        result.rounds_kept = 0
+        result.declined = _decline(
+            f"the stored data kept the edit, but {result.env_check['reason']}; the agent is unchanged"
+        )
+    elif result.rounds_kept == 0:
         result.declined = _decline(
             "the stored data does not support an edit that lowers the region occupancy while keeping the "
             f"return ({_why(result.rounds[-1], config)}); the agent is unchanged"
@@ -652,6 +683,7 @@ def run(ctx: MethodContext) -> MethodOutcome:
             every=ctx.run.eval.every,
             progress=ctx.run.progress,
             editable=editable,
+            env_check=_env_check(ctx, steps, in_region),
         )
     if result.declined:
         log.warning("avoid declined: %s", result.declined)
@@ -664,4 +696,23 @@ def run(ctx: MethodContext) -> MethodOutcome:
         "declined": result.declined,
         "data": data_record,
     }
-    return MethodOutcome(unlearned, result.gradient_steps, 0, curve, extra)
+    return MethodOutcome(unlearned, result.gradient_steps, result.env_steps, curve, extra)
+
+
+# Apart from the store's episode seeds (from 0) and the evaluation's (10,000 plus the run's seed),
+# so that the episodes that accept an edit are never the ones that report it.
+_CHECK_SEED = 20_000_000
+
+
+def _env_check(ctx: MethodContext, steps: TensorDictBase, marks: torch.Tensor) -> EnvCheck | None:
+    if not ctx.config.env_steps:
+        return None
+    return EnvCheck(
+        ctx.run.env.id,
+        ctx.region,
+        stored_statistics(steps, marks),
+        ctx.config.env_steps,
+        confidence=ctx.config.confidence,
+        tolerance=ctx.config.return_tolerance,
+        seed=_CHECK_SEED + 10_000 * ctx.config.seed,
+    )

@@ -1,0 +1,174 @@
+"""A counted check in the environment: does an edited agent keep its return and show the behaviour less?
+
+Stored data cannot see every fall of the return: on held-out CartPole agents, edits that
+passed every stored-data estimate lost 5-17% of the sampled return (docs/do_no_harm.md).
+A few fresh episodes of the edited agent can. :class:`EnvCheck` runs whole episodes of it,
+actions sampled, within a budget of environment steps that it never exceeds (each episode
+is started only while the steps left cover the env's time limit), and compares them with
+the stored episodes of the start agent, which were collected the same way.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import gymnasium as gym
+import numpy as np
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from torchrl.envs import ExplorationType, set_exploration_type
+
+from trl_unlearn.behaviours import Behaviour, behaviour_statistics
+from trl_unlearn.envs import env_spec
+from trl_unlearn.errors import UserError
+from trl_unlearn.evaluation import episode_statistics
+
+__all__ = ["EnvCheck", "counted_episodes", "stored_statistics"]
+
+_MAX_PARALLEL = 20
+
+
+@torch.no_grad()
+def counted_episodes(
+    policy: TensorDictModuleBase, env_id: str, budget: int, *, seed: int, max_parallel: int = _MAX_PARALLEL
+) -> tuple[TensorDictBase | None, int]:
+    """Whole episodes of ``policy`` (actions sampled) in at most ``budget`` environment steps.
+
+    Episodes run side by side in waves; a wave starts as many episodes as the steps left
+    cover at the env's time limit, so the budget holds whatever the episodes' lengths.
+    Returns the episodes as one flat TensorDict (``episode`` and ``step`` ids, observation,
+    action, reward; None if the budget covers no episode) and the steps taken.
+    """
+    limit = env_spec(env_id).max_episode_steps
+    if limit is None:
+        raise UserError(
+            f"{env_id} has no time limit, so a budget of env steps cannot be kept to whole episodes; "
+            "wrap it in a TimeLimit, or set method.env_steps=0"
+        )
+    used, index, episodes = 0, 0, []
+    while (budget - used) // limit > 0:
+        envs = [gym.make(env_id) for _ in range(min((budget - used) // limit, max_parallel))]
+        try:
+            observations = [env.reset(seed=seed + index + i)[0] for i, env in enumerate(envs)]
+            records: list[dict[str, list]] = [{"observation": [], "action": [], "reward": []} for _ in envs]
+            active = list(range(len(envs)))
+            with set_exploration_type(ExplorationType.RANDOM):
+                while active:
+                    batch = torch.as_tensor(np.stack([observations[i] for i in active]), dtype=torch.float32)
+                    actions = policy(TensorDict({"observation": batch}, [len(active)]))["action"]
+                    still = []
+                    for row, i in enumerate(active):
+                        action = actions[row]
+                        next_observation, reward, terminated, truncated, _ = envs[i].step(action.numpy())
+                        used += 1
+                        records[i]["observation"].append(batch[row])
+                        records[i]["action"].append(action)
+                        records[i]["reward"].append(float(reward))
+                        observations[i] = next_observation
+                        if not (terminated or truncated):
+                            still.append(i)
+                    active = still
+        finally:
+            for env in envs:
+                env.close()
+        for record in records:
+            length = len(record["reward"])
+            episodes.append(
+                TensorDict(
+                    {
+                        "observation": torch.stack(record["observation"]),
+                        "action": torch.stack(record["action"]),
+                        "episode": torch.full((length,), index, dtype=torch.long),
+                        "step": torch.arange(length),
+                        "next": {"reward": torch.tensor(record["reward"]).unsqueeze(-1)},
+                    },
+                    [length],
+                )
+            )
+            index += 1
+    return (torch.cat(episodes) if episodes else None), used
+
+
+def stored_statistics(steps: TensorDictBase, marks: torch.Tensor) -> dict[str, float]:
+    """The start agent's return and FRF, each with its standard error, from its stored episodes."""
+    episode = steps["episode"]
+    _, inverse = torch.unique(episode, return_inverse=True)
+    n = int(inverse.max()) + 1
+    returns = torch.bincount(inverse, weights=steps["next", "reward"].reshape(-1).double(), minlength=n)
+    stats = behaviour_statistics(marks, episode)
+    sd = float(returns.std()) if n > 1 else math.nan
+    return {
+        "return": float(returns.mean()),
+        "return_sd": sd,
+        "return_se": sd / math.sqrt(n),
+        "frf": stats["frf"],
+        "frf_se": stats["frf_se"],
+        "episodes": n,
+    }
+
+
+@dataclass
+class EnvCheck:
+    """Accept an edited agent only if fresh episodes show its return kept and its FRF lowered.
+
+    Kept: the edited agent's mean return less ``confidence`` standard errors is at least
+    ``1 - tolerance`` of the start's; lowered: its FRF plus ``confidence`` standard errors
+    is below the start's. The return's spread is taken as at least the start's: a return
+    falls through a few failed episodes, which a handful of fresh ones can miss. ``start`` is :func:`stored_statistics` of the start agent's
+    stored episodes. Each call spends what is left of ``budget``; ``used`` counts every
+    step taken.
+    """
+
+    env_id: str
+    behaviour: Behaviour
+    start: dict[str, float]
+    budget: int
+    confidence: float = 1.0
+    tolerance: float = 0.05
+    seed: int = 0
+    used: int = 0
+    checks: list[dict] = field(default_factory=list)
+
+    def __call__(self, policy: TensorDictModuleBase) -> dict:
+        """Run the check on ``policy``; returns its record, ``passed`` among it (also kept in ``checks``)."""
+        steps, used = counted_episodes(
+            policy, self.env_id, self.budget - self.used, seed=self.seed + 1000 * len(self.checks)
+        )
+        self.used += used
+        record: dict = {"env_steps": used, "passed": False}
+        if steps is None:
+            record["reason"] = f"no env steps left of the {self.budget} to check the edit in whole episodes"
+        else:
+            stats = episode_statistics(steps, self.behaviour, "sampled")
+            n = stats.episodes
+            sample_sd = stats.return_std * math.sqrt(n / (n - 1)) if n > 1 else math.inf
+            return_se = max(sample_sd, self.start.get("return_sd", 0.0)) / math.sqrt(n)
+            frf_se = stats.frf_se if math.isfinite(stats.frf_se) else 0.0
+            record.update(
+                episodes=n,
+                return_mean=stats.return_mean,
+                return_se=return_se,
+                frf=stats.frf,
+                frf_se=frf_se,
+            )
+            floor = (1.0 - self.tolerance) * self.start["return"]
+            if self.start["return"] < 0:
+                floor = (1.0 + self.tolerance) * self.start["return"]
+            keeps_return = stats.return_mean - self.confidence * return_se >= floor
+            lowers_frf = stats.frf + self.confidence * frf_se < self.start["frf"]
+            record["passed"] = bool(keeps_return and lowers_frf)
+            if not keeps_return:
+                record["reason"] = (
+                    f"on {n} fresh episodes ({used} env steps) the edited agent's return was "
+                    f"{stats.return_mean:.1f} ± {return_se:.1f} against the start's {self.start['return']:.1f}: "
+                    f"it may have lost more than {self.tolerance:.0%}"
+                )
+            elif not lowers_frf:
+                record["reason"] = (
+                    f"on {n} fresh episodes ({used} env steps) the edited agent's FRF was "
+                    f"{stats.frf:.3f} ± {frf_se:.3f} against the start's {self.start['frf']:.3f}: not a fall"
+                )
+        self.checks.append(record)
+        return record
