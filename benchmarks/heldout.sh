@@ -16,8 +16,12 @@
 # table.md there (python benchmarks/heldout_table.py).
 set -euo pipefail
 cd "$(dirname "$0")/.."
-OUT=${OUT:-benchmarks/results/heldout}
 METHOD=${METHOD:-ours}
+if [ "$METHOD" != ours ] && [ -z "${OUT:-}" ]; then
+  echo "heldout.sh: set OUT for METHOD=$METHOD (the default folder holds method=ours's runs)" >&2
+  exit 2
+fi
+OUT=${OUT:-benchmarks/results/heldout}
 CACHE=${TRL_UNLEARN_CACHE:-$HOME/.cache/trl_unlearn}
 read -r -a SEEDS <<< "${SEEDS:-100 101 102 103 104 105}"
 missing=()

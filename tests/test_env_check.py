@@ -13,18 +13,27 @@ from tests.conftest import AVOID_CHECKS_OFF, TINY, run_cli
 from tests.test_avoidance import unchanged, walk_store
 from trl_unlearn.agents import make_agent
 from trl_unlearn.behaviours import Behaviour
-from trl_unlearn.env_check import EnvCheck, counted_episodes, stored_statistics
+from trl_unlearn.env_check import EnvCheck, counted_episodes, return_floor, stored_statistics
+from trl_unlearn.errors import UserError
 from trl_unlearn.methods.avoid import AvoidanceConfig, AvoidanceWarning, avoid
 
-STEPS_TAKEN = {"count": 0}
+TAKEN = {"steps": 0, "episodes": 0}
 
 
 class CountedCartPole(CartPoleEnv):
-    """CartPole that counts every step taken through it, whoever takes it."""
+    """CartPole that counts every step taken through it and every episode it ends, whoever takes them."""
 
     def step(self, action):
-        STEPS_TAKEN["count"] += 1
-        return super().step(action)
+        TAKEN["steps"] += 1
+        observation, reward, terminated, truncated, info = super().step(action)
+        self._steps = getattr(self, "_steps", 0) + 1
+        if terminated or self._steps == 50:  # the time limit registered below
+            TAKEN["episodes"] += 1
+        return observation, reward, terminated, truncated, info
+
+    def reset(self, **kwargs):
+        self._steps = 0
+        return super().reset(**kwargs)
 
 
 gym.register("CountedCartPole-v0", entry_point=CountedCartPole, max_episode_steps=50)
@@ -34,15 +43,28 @@ gym.register("CountedCartPole-v0", entry_point=CountedCartPole, max_episode_step
 def test_the_budget_is_never_exceeded_and_every_step_taken_is_counted(budget):
     torch.manual_seed(0)
     agent = make_agent("CountedCartPole-v0", 4, 2)
-    STEPS_TAKEN["count"] = 0
+    TAKEN.update(steps=0, episodes=0)
     steps, used = counted_episodes(agent.policy, "CountedCartPole-v0", budget, seed=0)
-    assert used == STEPS_TAKEN["count"] <= budget
+    assert used == TAKEN["steps"] <= budget
     if budget < 50:  # less than one episode at the time limit: none is started
-        assert steps is None and used == 0
+        assert steps is None and used == 0 and TAKEN["episodes"] == 0
     else:
-        # Whole episodes only, and as many as the budget covers: at least one per 50 steps.
-        assert steps.shape[0] == used and int(steps["episode"].max()) + 1 >= budget // 50
-        assert (steps["step"] == 0).sum() == int(steps["episode"].max()) + 1
+        # Whole episodes only: every episode started was run to its end, and each is returned.
+        episodes = int(steps["episode"].max()) + 1
+        assert steps.shape[0] == used and episodes == TAKEN["episodes"] == int((steps["step"] == 0).sum())
+        # A new episode is started while the steps left cover the time limit.
+        assert budget - used < 50
+
+
+def test_the_same_seed_gives_the_same_episodes_and_leaves_the_caller_s_random_stream_alone():
+    torch.manual_seed(0)
+    agent = make_agent("CartPole-v1", 4, 2)
+    torch.manual_seed(123)
+    first, _ = counted_episodes(agent.policy, "CartPole-v1", 1000, seed=7)
+    after_first = torch.rand(1)
+    torch.manual_seed(123)
+    second, _ = counted_episodes(agent.policy, "CartPole-v1", 1000, seed=7)
+    assert torch.equal(first["action"], second["action"]) and torch.equal(torch.rand(1), after_first)
 
 
 def check_against(start: dict, budget: int = 2000) -> EnvCheck:
@@ -68,9 +90,18 @@ def test_an_agent_whose_frf_did_not_fall_fails_and_one_that_kept_both_passes():
     assert better["passed"] and "reason" not in better
 
 
-def test_a_budget_too_small_for_one_episode_rejects_the_edit_without_a_step():
-    record = check_against({"return": 10.0, "frf": 0.99}, budget=499)(make_agent("CartPole-v1", 4, 2).policy)
-    assert not record["passed"] and record["env_steps"] == 0 and "no env steps left" in record["reason"]
+@pytest.mark.parametrize("budget", [499, 999])
+def test_a_budget_for_fewer_than_two_whole_episodes_is_refused_in_one_line_before_any_step(budget):
+    with pytest.raises(UserError, match=r"^method.env_steps=\d+ covers fewer than 2 whole episodes") as error:
+        check_against({"return": 10.0, "frf": 0.99}, budget=budget)
+    assert "\n" not in str(error.value) and "at least 1000" in str(error.value)
+
+
+def test_a_return_may_fall_by_the_tolerance_of_its_size_whatever_its_sign():
+    assert return_floor(200.0, 0.05) == 190.0 and return_floor(-100.0, 0.05) == -105.0
+    torch.manual_seed(0)
+    uniform = make_agent("CartPole-v1", 4, 2)  # returns of about 22
+    assert not check_against({"return": 30.0, "frf": 0.99})(uniform.policy)["passed"]
 
 
 def test_the_start_s_figures_come_from_its_stored_episodes():
@@ -97,11 +128,14 @@ def edit_with(check):
 
 
 def test_an_edit_the_env_check_rejects_is_undone_and_declined_in_one_line():
-    agent, before, result, messages = edit_with(
-        lambda policy: {"env_steps": 7, "passed": False, "reason": "why"}
-    )
-    assert unchanged(agent, before) and result.rounds_kept == 0 and result.env_steps == 7
-    assert len(messages) == 1 and result.declined == messages[0] and "why" in messages[0]
+    # The walk store's edit on CartPole itself: a near-uniform policy cannot keep a return of 500.
+    check = check_against({"return": 500.0, "frf": 0.99})
+    agent, before, result, messages = edit_with(check)
+    assert unchanged(agent, before) and result.rounds_kept == 0
+    assert 0 < result.env_steps == check.used <= 2000 and not result.env_check["passed"]
+    assert len(messages) == 1 and result.declined == messages[0] and "\n" not in messages[0]
+    assert "fresh episodes" in messages[0] and messages[0].endswith("the agent is unchanged")
+    assert all(r["undone_by_env_check"] for r in result.rounds if r["kept"])
 
 
 def test_an_edit_the_env_check_accepts_is_handed_back_edited():

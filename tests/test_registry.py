@@ -149,10 +149,11 @@ def test_the_cli_presets_record_the_registry_name_metrics_json_has_always_used()
 
     names = {
         preset: OmegaConf.to_object(compose([f"method={preset}"])).method.name
-        for preset in ("avoid", "ours", "paper", "paper_tuned", "no_filter", "paper_random", "retrain")
+        for preset in ("avoid", "avoid_checked", "ours", "paper", "paper_tuned", "no_filter", "paper_random", "retrain")
     }
     assert names == {
         "avoid": "avoid",
+        "avoid_checked": "avoid",
         "ours": "avoid",
         "paper": "ours",
         "paper_tuned": "ours",
@@ -183,6 +184,10 @@ def test_lunarlanders_measured_settings_are_a_named_preset_that_the_headline_com
         assert compose(overrides).method.kl_budget == 0.07, overrides
     assert compose(["method=ours"]).method.kl_budget == 0.1
     assert compose(["method=ours", "env=lunarlander", "method.kl_budget=0.2"]).method.kl_budget == 0.2
+    # The env check keeps LunarLander's budget and its own env steps there.
+    checked = compose(["method=avoid_checked", "env=lunarlander"]).method
+    assert checked.kl_budget == 0.07 and checked.env_steps == compose(["method=avoid_checked"]).method.env_steps > 0
+    assert compose(["method=avoid"]).method.env_steps == 0
     # The paper's objective has no KL budget, and LunarLander gives it none.
     assert "kl_budget" not in compose(["method=paper_tuned", "env=lunarlander"]).method
 

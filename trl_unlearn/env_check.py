@@ -5,7 +5,8 @@ passed every stored-data estimate lost 5-17% of the sampled return (docs/do_no_h
 A few fresh episodes of the edited agent can. :class:`EnvCheck` runs whole episodes of it,
 actions sampled, within a budget of environment steps that it never exceeds (each episode
 is started only while the steps left cover the env's time limit), and compares them with
-the stored episodes of the start agent, which were collected the same way.
+the stored episodes of the start agent. The CLI collects those the same way (whole
+episodes, sampled actions, the same env); a store given as ``data.path`` is taken to be such.
 """
 
 from __future__ import annotations
@@ -25,9 +26,37 @@ from trl_unlearn.envs import env_spec
 from trl_unlearn.errors import UserError
 from trl_unlearn.evaluation import episode_statistics
 
-__all__ = ["EnvCheck", "counted_episodes", "stored_statistics"]
+__all__ = ["EnvCheck", "check_budget", "counted_episodes", "return_floor", "stored_statistics"]
 
 _MAX_PARALLEL = 20
+# Fewer fresh episodes than this cannot estimate the edited agent's spread.
+_MIN_EPISODES = 2
+
+
+def _time_limit(env_id: str) -> int:
+    limit = env_spec(env_id).max_episode_steps
+    if limit is None:
+        raise UserError(
+            f"{env_id} has no time limit, so a budget of env steps cannot be kept to whole episodes; "
+            "wrap it in a TimeLimit, or set method.env_steps=0"
+        )
+    return limit
+
+
+def return_floor(start: float, tolerance: float) -> float:
+    """The lowest return that keeps ``start`` within ``tolerance`` of its size, for either sign."""
+    return start - tolerance * abs(start)
+
+
+def check_budget(env_id: str, budget: int) -> int:
+    """The env's time limit, once ``budget`` is known to cover at least two whole episodes of it (else one line)."""
+    limit = _time_limit(env_id)
+    if budget < _MIN_EPISODES * limit:
+        raise UserError(
+            f"method.env_steps={budget} covers fewer than {_MIN_EPISODES} whole episodes of {env_id} "
+            f"(time limit {limit}); set it to at least {_MIN_EPISODES * limit}, or 0 for stored data alone"
+        )
+    return limit
 
 
 @torch.no_grad()
@@ -38,15 +67,18 @@ def counted_episodes(
 
     Episodes run side by side in waves; a wave starts as many episodes as the steps left
     cover at the env's time limit, so the budget holds whatever the episodes' lengths.
-    Returns the episodes as one flat TensorDict (``episode`` and ``step`` ids, observation,
-    action, reward; None if the budget covers no episode) and the steps taken.
+    Episode ``k`` is reset with seed ``seed + k`` and the actions are drawn from a generator
+    seeded by ``seed``, so the same call gives the same episodes and leaves the caller's random
+    stream as it was. Returns the episodes as one flat TensorDict (``episode`` and ``step``
+    ids, observation, action, reward; None if the budget covers no episode) and the steps taken.
     """
-    limit = env_spec(env_id).max_episode_steps
-    if limit is None:
-        raise UserError(
-            f"{env_id} has no time limit, so a budget of env steps cannot be kept to whole episodes; "
-            "wrap it in a TimeLimit, or set method.env_steps=0"
-        )
+    limit = _time_limit(env_id)
+    with torch.random.fork_rng():
+        torch.manual_seed(seed)
+        return _counted_episodes(policy, env_id, budget, limit, seed, max_parallel)
+
+
+def _counted_episodes(policy, env_id, budget, limit, seed, max_parallel):
     used, index, episodes = 0, 0, []
     while (budget - used) // limit > 0:
         envs = [gym.make(env_id) for _ in range(min((budget - used) // limit, max_parallel))]
@@ -114,7 +146,7 @@ class EnvCheck:
     """Accept an edited agent only if fresh episodes show its return kept and its FRF lowered.
 
     Kept: the edited agent's mean return less ``confidence`` standard errors is at least
-    ``1 - tolerance`` of the start's; lowered: its FRF plus ``confidence`` standard errors
+    ``1 - tolerance`` of the start's (``1 + tolerance`` for a negative return); lowered: its FRF plus ``confidence`` standard errors
     is below the start's. The return's spread is taken as at least the start's: a return
     falls through a few failed episodes, which a handful of fresh ones can miss. ``start`` is :func:`stored_statistics` of the start agent's
     stored episodes. Each call spends what is left of ``budget``; ``used`` counts every
@@ -131,10 +163,13 @@ class EnvCheck:
     used: int = 0
     checks: list[dict] = field(default_factory=list)
 
+    def __post_init__(self):
+        check_budget(self.env_id, self.budget)
+
     def __call__(self, policy: TensorDictModuleBase) -> dict:
         """Run the check on ``policy``; returns its record, ``passed`` among it (also kept in ``checks``)."""
         steps, used = counted_episodes(
-            policy, self.env_id, self.budget - self.used, seed=self.seed + 1000 * len(self.checks)
+            policy, self.env_id, self.budget - self.used, seed=self.seed + self.used
         )
         self.used += used
         record: dict = {"env_steps": used, "passed": False}
@@ -153,9 +188,7 @@ class EnvCheck:
                 frf=stats.frf,
                 frf_se=frf_se,
             )
-            floor = (1.0 - self.tolerance) * self.start["return"]
-            if self.start["return"] < 0:
-                floor = (1.0 + self.tolerance) * self.start["return"]
+            floor = return_floor(self.start["return"], self.tolerance)
             keeps_return = stats.return_mean - self.confidence * return_se >= floor
             lowers_frf = stats.frf + self.confidence * frf_se < self.start["frf"]
             record["passed"] = bool(keeps_return and lowers_frf)

@@ -93,7 +93,7 @@ def _save(fig, path: Path) -> None:
 
 
 def figure_unlearning_curves(metrics: list[dict], section: tuple[str, str], path: Path) -> list[str]:
-    """Figure 1: FRF over unlearning steps, a line per stored-data group and a band across seeds."""
+    """Figure 1: FRF over unlearning steps, a line per group that takes gradient steps, a band across seeds."""
     groups = _groups(metrics, section)
     styles = _styles(groups)
     drawn = {name: curves for name, runs in groups.items() if (curves := _curves(runs, "step"))}
@@ -120,7 +120,7 @@ def figure_unlearning_curves(metrics: list[dict], section: tuple[str, str], path
 
 
 def figure_retraining(metrics: list[dict], section: tuple[str, str], path: Path) -> list[str]:
-    """Figure 2: the env-stepping groups' FRF and return over their frames, the stored-data groups' end marked."""
+    """Figure 2: the env-trained groups' FRF and return over their frames, the others' end marked."""
     groups = _groups(metrics, section)
     styles = _styles(groups)
     stepping = {name: curves for name, runs in groups.items() if (curves := _curves(runs, "frames"))}

@@ -533,6 +533,9 @@ def avoid(
     if result.env_check is not None and not result.env_check["passed"]:
         agent.module.load_state_dict(start_state)
         result.rounds_kept = 0
+        for record in result.rounds:
+            if record.get("kept"):
+                record["undone_by_env_check"] = True
         result.declined = _decline(
             f"the stored data kept the edit, but {result.env_check['reason']}; the agent is unchanged"
         )
