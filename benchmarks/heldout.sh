@@ -4,7 +4,7 @@
 #
 #   bash benchmarks/heldout.sh          # about 45 min on 2 cores (+12 min to train the agents)
 #   SEEDS="106 107 108 109" OUT=benchmarks/results/heldout_b bash benchmarks/heldout.sh   # a fresh set
-#   METHOD=avoid_checked SEEDS=... OUT=... bash benchmarks/heldout.sh                      # another method
+#   METHOD=avoid_offline SEEDS=... OUT=... bash benchmarks/heldout.sh                      # another method
 #
 # The held-out set is, by a fixed rule, every seed's final agent (501,760 frames) and its
 # 301,056-frame snapshot: 12 agents from low (< 0.2) to high (>= 0.9) occupancy

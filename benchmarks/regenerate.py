@@ -67,6 +67,14 @@ HEADLINES = {
     "heldout_c": Headline(
         'SEEDS="110 111 112 113" POLE_SEEDS=42 OUT={out} bash benchmarks/heldout.sh', HELDOUT, 25
     ),
+    "heldout_d": Headline(
+        'SEEDS="114 115 116 117" POLE_SEEDS=42 OUT={out} bash benchmarks/heldout.sh', HELDOUT, 15
+    ),
+    "heldout_d_offline": Headline(
+        'METHOD=avoid_offline SEEDS="114 115 116 117" POLE_SEEDS=42 OUT={out} bash benchmarks/heldout.sh',
+        HELDOUT,
+        15,
+    ),
     "do_no_harm": Headline(
         "OUT={out} bash benchmarks/do_no_harm.sh",
         ("benchmarks/do_no_harm.sh", "benchmarks/heldout_table.py", "benchmarks/results/pool/agents"),

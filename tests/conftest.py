@@ -21,8 +21,10 @@ TINY_BUDGET = [
 ]
 TINY = [*TINY_BUDGET, "method.steps=10"]
 # Twelve stored episodes of a barely trained agent are too little evidence for an avoid edit;
-# with its checks off a run goes through every stage (tests/test_do_no_harm.py tests the checks).
+# with its checks off a run goes through every stage (tests/test_do_no_harm.py and
+# tests/test_env_check.py test the checks).
 AVOID_CHECKS_OFF = [
+    "method.env_steps=0",
     "method.critic_steps=50",
     "method.evaluation_steps=20",
     "method.min_evidence=0",

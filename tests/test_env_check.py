@@ -1,4 +1,4 @@
-"""The counted env check of method=avoid_checked: it never exceeds its budget, runs whole
+"""The counted env check of method=avoid (on by default, off in method=avoid_offline): it never exceeds its budget, runs whole
 episodes, rejects an edit whose return or FRF did not hold, and then avoid hands back the start agent."""
 
 import json
@@ -144,19 +144,18 @@ def test_an_edit_the_env_check_accepts_is_handed_back_edited():
     assert result.summary()["env_check"] == {"env_steps": 7, "passed": True}
 
 
-def test_avoid_checked_through_the_cli_counts_its_env_steps(cache_dir, tmp_path):
+def test_avoid_through_the_cli_counts_its_env_steps(cache_dir, tmp_path):
     run_cli(
-        "method=avoid_checked",
-        "method.env_steps=1500",
         *TINY,
         *AVOID_CHECKS_OFF,
+        "method.env_steps=1500",
         f"hydra.run.dir={tmp_path}",
         cache=cache_dir,
         cwd=tmp_path,
     )
     metrics = json.loads((tmp_path / "metrics.json").read_text())
     check = metrics["avoidance"]["env_check"]
-    assert metrics["method_config"]["preset"] == "avoid_checked"
+    assert metrics["method_config"]["preset"] == "avoid"
     assert 0 < metrics["env_steps"] == check["env_steps"] <= 1500 and check["episodes"] >= 3
 
 

@@ -149,11 +149,11 @@ def test_the_cli_presets_record_the_registry_name_metrics_json_has_always_used()
 
     names = {
         preset: OmegaConf.to_object(compose([f"method={preset}"])).method.name
-        for preset in ("avoid", "avoid_checked", "ours", "paper", "paper_tuned", "no_filter", "paper_random", "retrain")
+        for preset in ("avoid", "avoid_offline", "ours", "paper", "paper_tuned", "no_filter", "paper_random", "retrain")
     }
     assert names == {
         "avoid": "avoid",
-        "avoid_checked": "avoid",
+        "avoid_offline": "avoid",
         "ours": "avoid",
         "paper": "ours",
         "paper_tuned": "ours",
@@ -185,9 +185,10 @@ def test_lunarlanders_measured_settings_are_a_named_preset_that_the_headline_com
     assert compose(["method=ours"]).method.kl_budget == 0.1
     assert compose(["method=ours", "env=lunarlander", "method.kl_budget=0.2"]).method.kl_budget == 0.2
     # The env check keeps LunarLander's budget and its own env steps there.
-    checked = compose(["method=avoid_checked", "env=lunarlander"]).method
-    assert checked.kl_budget == 0.07 and checked.env_steps == compose(["method=avoid_checked"]).method.env_steps > 0
-    assert compose(["method=avoid"]).method.env_steps == 0
+    # The env check is on by default, there too; avoid_offline keeps LunarLander's budget without it.
+    assert compose(["env=lunarlander"]).method.env_steps == compose([]).method.env_steps == 20_000
+    offline = compose(["method=avoid_offline", "env=lunarlander"]).method
+    assert offline.kl_budget == 0.07 and offline.env_steps == 0 == compose(["method=avoid_offline"]).method.env_steps
     # The paper's objective has no KL budget, and LunarLander gives it none.
     assert "kl_budget" not in compose(["method=paper_tuned", "env=lunarlander"]).method
 

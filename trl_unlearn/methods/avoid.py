@@ -45,9 +45,9 @@ in this state leads into the region?* And it asks how sure the data is.
    policy by fitted Q evaluation on the stored transitions
    (:func:`~trl_unlearn.costs.evaluate_policy`), and steps 4-6 repeat.
 
-8. With ``env_steps`` (``method=avoid_checked``), the one step that touches the env: fresh
-   episodes of the edited agent, counted (:class:`~trl_unlearn.env_check.EnvCheck`), must
-   show its return kept and its FRF lowered against the stored episodes of the start
+8. The one step that touches the env (``env_steps``; none with ``method=avoid_offline``):
+   fresh episodes of the edited agent, counted (:class:`~trl_unlearn.env_check.EnvCheck`),
+   must show its return kept and its FRF lowered against the stored episodes of the start
    agent, or it is handed back unchanged. Stored data cannot see every fall of the return.
 
 Otherwise no environment is stepped. The estimates, the rounds kept and any reason to
@@ -153,10 +153,12 @@ class AvoidanceConfig:
     """decline when more of the stored steps than this lie in the region (the agent lives there)"""
     return_tolerance: float = setting(0.05, NONNEGATIVE)
     """a round is undone unless the data shows, by ``confidence`` SDs, that it costs less than this share of the return"""
-    env_steps: int = setting(0, NONNEGATIVE_INT)
-    """env steps (counted, never exceeded) for fresh episodes of the edited agent, sampled actions, that
+    env_steps: int = setting(20_000, NONNEGATIVE_INT)
+    """env steps (counted, never exceeded) of fresh episodes of the edited agent, sampled actions, that
     must show its return kept within return_tolerance and its FRF lowered, each by ``confidence``
-    standard errors, or the agent is handed back unchanged (0: stored data alone)"""
+    standard errors, or it is handed back unchanged; at least two episodes at the env's time limit
+    (0: stored data alone, ``method=avoid_offline``). Read by the runner; from Python, pass
+    ``avoid(env_check=EnvCheck(...))``"""
     seed: int | None = setting(None, SEED)
     """bootstrap resamples, critic initialisation and batch draws (null: the run's seed; 0 outside a run)"""
 
