@@ -33,6 +33,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from omegaconf import OmegaConf
+
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import machine_line
 
@@ -146,11 +148,28 @@ def run_code() -> list[str]:
 
 
 def changed_since(commit: str, headline: Headline) -> list[str]:
-    """The files of the code a headline runs that differ between ``commit`` and the working tree."""
+    """The files of the code a headline runs that differ between ``commit`` and the working tree.
+
+    A config whose values and Hydra package line are the same (its other comments changed)
+    has not changed: a comment cannot move a number."""
     diff = git("diff", "--name-only", commit, "--", *run_code(), *SETTINGS, *headline.scripts)
     if diff.returncode != 0:
         return [f"(commit {commit} is not in this clone's history)"]
-    return diff.stdout.split()
+    return [path for path in diff.stdout.split() if not _same_config(commit, path)]
+
+
+def _same_config(commit: str, path: str) -> bool:
+    if not path.endswith(".yaml") or not (ROOT / path).is_file():
+        return False
+    before = git("show", f"{commit}:{path}")
+    if before.returncode != 0:
+        return False
+    return _config_meaning(before.stdout) == _config_meaning((ROOT / path).read_text())
+
+
+def _config_meaning(text: str) -> tuple:
+    package = [line for line in text.splitlines() if line.startswith("# @package")]
+    return package, OmegaConf.to_container(OmegaConf.create(text))
 
 
 def run_key(metrics: dict) -> str:

@@ -96,6 +96,9 @@ def test_changing_a_module_a_run_imports_makes_every_headline_stale_and_changing
 
     with (clone / "trl_unlearn" / "report.py").open("a") as handle:
         handle.write("\n# drawing only\n")
+    # A config's comment is not a value: it cannot move a number either.
+    with (clone / "conf" / "method" / "avoid.yaml").open("a") as handle:
+        handle.write("\n# a comment only\n")
     assert stale().returncode == 0
     with (clone / "trl_unlearn" / "regions.py").open("a") as handle:
         handle.write("\n# a change a run loads\n")
@@ -103,3 +106,9 @@ def test_changing_a_module_a_run_imports_makes_every_headline_stale_and_changing
     assert result.returncode == 1
     assert result.stdout.count("stale: ") == len(regenerate.HEADLINES)
     assert "trl_unlearn/regions.py" in result.stdout
+    # ... and a config's value is.
+    subprocess.run(["git", "checkout", "--", "trl_unlearn/regions.py"], cwd=clone, check=True)
+    with (clone / "conf" / "method" / "avoid.yaml").open("a") as handle:
+        handle.write("kl_budget: 0.2\n")
+    result = stale()
+    assert result.returncode == 1 and "conf/method/avoid.yaml" in result.stdout
