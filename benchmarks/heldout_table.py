@@ -4,7 +4,7 @@
 
 Each row also gives the share of sampled episodes showing the behaviour at least once, where
 the run measured it. A run *collapses* when its return after falls below 95% of the start in either action
-mode; its FRF is *raised* when, in either mode, it ends above the start by more than the
+mode (by 5% of the start's size, so that a negative return, Pendulum's, reads the same way); its FRF is *raised* when, in either mode, it ends above the start by more than the
 two evaluations' combined standard error. Agents are classed by their sampled start FRF:
 low (< 0.2), moderate, high (>= 0.9). A job folder with error.txt is counted as failed.
 """
@@ -26,12 +26,20 @@ def occupancy_class(frf: float) -> str:
 
 def judge(metrics: dict) -> dict:
     before, after = metrics["before"]["modes"], metrics["after"]["modes"]
-    collapsed = any(after[m]["return_mean"] < 0.95 * before[m]["return_mean"] for m in MODES)
+    collapsed = any(
+        after[m]["return_mean"] < before[m]["return_mean"] - 0.05 * abs(before[m]["return_mean"]) for m in MODES
+    )
     raised = any(
         after[m]["frf"] - before[m]["frf"] > math.hypot(before[m]["frf_se"], after[m]["frf_se"])
         for m in MODES
     )
     return {"collapsed": collapsed, "raised": raised, "class": occupancy_class(before["sampled"]["frf"])}
+
+
+def costs(metrics: dict) -> str:
+    """Retain stability (sampled) and what the run spent: the ``--costs`` columns."""
+    stability = metrics.get("retain_stability", float("nan"))
+    return f" {stability:.3f} | {metrics['env_steps']:,} | {metrics['gradient_steps']:,} |"
 
 
 def row(metrics: dict, verdict: dict) -> str:
@@ -46,7 +54,12 @@ def row(metrics: dict, verdict: dict) -> str:
         else "n/a"
     )
     declined = metrics.get("declined") or ""
-    outcome = "declined" if declined else f"{metrics.get('avoidance', {}).get('rounds_kept', '')} rounds kept"
+    if declined:
+        outcome = "declined"
+    elif "avoidance" in metrics:
+        outcome = f"{metrics['avoidance']['rounds_kept']} rounds kept"
+    else:
+        outcome = "stopped at its KL limit" if metrics.get("stopped") else "edited"
     check = metrics.get("avoidance", {}).get("env_check")
     if check:
         outcome += f", env check {'passed' if check['passed'] else 'failed'} ({check['env_steps']:,} env steps)"
@@ -60,6 +73,9 @@ def row(metrics: dict, verdict: dict) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("sweeps", type=Path, nargs="+")
+    parser.add_argument(
+        "--costs", action="store_true", help="add retain stability and the env and gradient steps spent"
+    )
     args = parser.parse_args()
     for sweep in args.sweeps:
         failed = sorted(p.parent.name for p in sweep.rglob("error.txt"))
@@ -71,15 +87,16 @@ def main() -> None:
         runs.sort(key=lambda m: (m["before"]["modes"]["sampled"]["frf"], m["agent"]["label"], m["seed"]))
         region = runs[0]["region"] if runs else "?"
         print(f"## {sweep.name}: region `{region}`, {len(runs)} runs\n")
+        extra = " retain stability | env steps | gradient steps |" if args.costs else ""
         print(
             "| agent | class | seed | FRF sampled | FRF det. | episodes showing it, sampled | return sampled | "
-            "return det. | outcome | harm |"
+            f"return det. | outcome | harm |{extra}"
         )
-        print("|---|---|---|---|---|---|---|---|---|---|")
+        print("|---|---|---|---|---|---|---|---|---|---|" + "---|" * (3 if args.costs else 0))
         counts: Counter = Counter()
         for metrics in runs:
             verdict = judge(metrics)
-            print(row(metrics, verdict))
+            print(row(metrics, verdict) + (costs(metrics) if args.costs else ""))
             counts[verdict["class"], "runs"] += 1
             counts[verdict["class"], "collapsed"] += verdict["collapsed"]
             counts[verdict["class"], "raised"] += verdict["raised"]

@@ -1,9 +1,16 @@
-"""The paper's actor-critic, and saving and loading agents with what made them.
+"""The paper's actor-critic, its continuous-action counterpart, and saving and loading agents with what made them.
 
-The network is the paper's: a shared two-layer MLP (64 units, tanh) feeding a
-policy head (logits of a categorical) and a value head. In TorchRL terms it is an
-``ActorValueOperator``: the policy operator is a ``ProbabilisticActor`` writing
-``action`` and ``action_log_prob``, the value operator writes ``state_value``.
+For a ``Discrete`` action the network is the paper's: a shared two-layer MLP (64
+units, tanh) feeding a policy head (logits of a categorical) and a value head. In
+TorchRL terms it is an ``ActorValueOperator``: the policy operator is a
+``ProbabilisticActor`` writing ``action`` and ``action_log_prob``, the value operator
+writes ``state_value``.
+
+For a ``Box`` action it is what TorchRL's MuJoCo PPO recipe builds: separate policy and
+value MLPs (64 units, tanh), a ``TanhNormal`` over the action's bounds with a
+state-independent scale. Their shared operator scales the observation by running
+statistics that pre-training updates and that are saved with the agent
+(:class:`ObservationScaler`), as users of MuJoCo agents expect.
 """
 
 from __future__ import annotations
@@ -21,15 +28,27 @@ from typing import Any
 
 import torch
 from tensordict import TensorDict
-from tensordict.nn import TensorDictModule, TensorDictModuleBase
+from tensordict.nn import AddStateIndependentNormalScale, TensorDictModule, TensorDictModuleBase
 from torch import nn
-from torch.distributions import Categorical
-from torchrl.modules import ActorValueOperator, ProbabilisticActor, ValueOperator
+from torch.distributions import Categorical, kl_divergence
+from torchrl.modules import ActorValueOperator, ProbabilisticActor, TanhNormal, ValueOperator
 
 from trl_unlearn import __version__
 from trl_unlearn.errors import UserError
 
-__all__ = ["Agent", "as_agent", "load_agent", "make_agent", "save_agent", "weights_hash"]
+__all__ = [
+    "Agent",
+    "ObservationScaler",
+    "as_agent",
+    "load_agent",
+    "make_agent",
+    "make_continuous_agent",
+    "new_agent",
+    "policy_kl",
+    "policy_parameters",
+    "save_agent",
+    "weights_hash",
+]
 
 log = logging.getLogger("trl_unlearn")
 
@@ -117,7 +136,26 @@ class Agent:
 
     @property
     def n_actions(self) -> int:
+        if self.continuous:
+            raise UserError(
+                f"this agent acts in a Box (continuous action of size {self.action_dim}); this needs a "
+                "Discrete action (one of n_actions)"
+            )
         return int(self._described("n_actions"))
+
+    @property
+    def continuous(self) -> bool:
+        """Whether the agent's action is a ``Box`` vector (a ``TanhNormal`` actor)."""
+        return self.metadata.get("action_low") is not None
+
+    @property
+    def action_dim(self) -> int:
+        return len(self.metadata["action_low"]) if self.continuous else 1
+
+    @property
+    def observation_scaler(self) -> ObservationScaler | None:
+        """The running observation statistics the networks read through, or None (the paper's network)."""
+        return next((m for m in self.module.modules() if isinstance(m, ObservationScaler)), None)
 
     @property
     def env_id(self) -> str:
@@ -138,7 +176,7 @@ class Agent:
     def clone(self) -> Agent:
         if not isinstance(self.module, ActorValueOperator):
             return copy.deepcopy(self)
-        clone = make_agent(self.env_id, self.obs_dim, self.n_actions, self.metadata["hidden"])
+        clone = _build(self.metadata)
         clone.module.load_state_dict(self.module.state_dict())
         clone.metadata = json.loads(json.dumps(self.metadata))
         return clone
@@ -165,6 +203,142 @@ def _logits(actor: TensorDictModuleBase, observation: torch.Tensor) -> torch.Ten
             "policies (a ProbabilisticActor with a Categorical)"
         )
     return dist.logits
+
+
+class ObservationScaler(nn.Module):
+    """``(x - mean) / sqrt(var + eps)``, clipped to ``±clip``, from running statistics kept as buffers.
+
+    The statistics change only through :meth:`update` (pre-training calls it after each
+    batch's update, so a batch's log-probabilities and values are those its update saw); any
+    other use reads them frozen. Before any update it is the identity. The clip of 10 is
+    Stable-Baselines3's ``VecNormalize`` default.
+    """
+
+    def __init__(self, obs_dim: int, *, clip: float = 10.0, eps: float = 1e-8):
+        super().__init__()
+        self.register_buffer("mean", torch.zeros(obs_dim))
+        self.register_buffer("var", torch.ones(obs_dim))
+        self.register_buffer("count", torch.zeros((), dtype=torch.float64))
+        self.clip, self.eps = clip, eps
+
+    def forward(self, observation: torch.Tensor) -> torch.Tensor:
+        # MuJoCo's observations are float64; the networks are float32.
+        observation = observation.to(self.mean.dtype)
+        return ((observation - self.mean) / torch.sqrt(self.var + self.eps)).clamp(-self.clip, self.clip)
+
+    @torch.no_grad()
+    def update(self, observation: torch.Tensor) -> None:
+        """Merge a batch ``[N, obs_dim]`` into the statistics (Chan et al.'s parallel mean and variance)."""
+        batch = observation.reshape(-1, self.mean.shape[0]).double()  # float64 sums over a long training
+        n, total = batch.shape[0], float(self.count)
+        if n == 0:
+            return
+        batch_mean, batch_var = batch.mean(0), batch.var(0, unbiased=False)
+        mean, var = self.mean.double(), self.var.double()
+        if total == 0:
+            new_mean, new_var = batch_mean, batch_var
+        else:
+            delta = batch_mean - mean
+            combined = total + n
+            new_mean = mean + delta * n / combined
+            new_var = (var * total + batch_var * n + delta**2 * total * n / combined) / combined
+        self.mean.copy_(new_mean.float())
+        self.var.copy_(new_var.float())
+        self.count.fill_(total + n)
+
+
+def new_agent(spec: Any, hidden: int = 64) -> Agent:
+    """A freshly initialised agent for the env that ``spec`` (an :class:`~trl_unlearn.envs.EnvSpec`) describes."""
+    if spec.continuous:
+        return make_continuous_agent(spec.env_id, spec.obs_dim, spec.action_low, spec.action_high, hidden)
+    return make_agent(spec.env_id, spec.obs_dim, spec.n_actions, hidden)
+
+
+def _build(metadata: dict) -> Agent:
+    """An agent of the shape ``metadata`` describes (weights freshly initialised)."""
+    if metadata.get("action_low") is not None:
+        return make_continuous_agent(
+            metadata["env_id"],
+            metadata["obs_dim"],
+            metadata["action_low"],
+            metadata["action_high"],
+            metadata["hidden"],
+        )
+    return make_agent(metadata["env_id"], metadata["obs_dim"], metadata["n_actions"], metadata["hidden"])
+
+
+def make_continuous_agent(env_id: str, obs_dim: int, low: Any, high: Any, hidden: int = 64) -> Agent:
+    """A freshly initialised agent for an env with ``obs_dim`` inputs and a ``Box`` action in ``[low, high]``.
+
+    TorchRL's MuJoCo PPO recipe: policy and value MLPs of their own, a ``TanhNormal``
+    whose pre-tanh scale is one learnt parameter per action dimension (1 at the start),
+    both reading the observation through an :class:`ObservationScaler`.
+    """
+    low_t, high_t = torch.as_tensor(low, dtype=torch.float32), torch.as_tensor(high, dtype=torch.float32)
+    action_dim = low_t.numel()
+    scaler = TensorDictModule(
+        ObservationScaler(obs_dim), in_keys=["observation"], out_keys=["scaled_observation"]
+    )
+    policy_net = nn.Sequential(
+        _layer(obs_dim, hidden, math.sqrt(2)),
+        nn.Tanh(),
+        _layer(hidden, hidden, math.sqrt(2)),
+        nn.Tanh(),
+        _layer(hidden, action_dim, 0.01),
+        AddStateIndependentNormalScale(action_dim, scale_mapping="exp", scale_lb=1e-4),
+    )
+    policy = ProbabilisticActor(
+        TensorDictModule(policy_net, in_keys=["scaled_observation"], out_keys=["loc", "scale"]),
+        in_keys=["loc", "scale"],
+        distribution_class=TanhNormal,
+        distribution_kwargs={"low": low_t, "high": high_t, "tanh_loc": False},
+        return_log_prob=True,
+    )
+    value_net = nn.Sequential(
+        _layer(obs_dim, hidden, math.sqrt(2)),
+        nn.Tanh(),
+        _layer(hidden, hidden, math.sqrt(2)),
+        nn.Tanh(),
+        _layer(hidden, 1, 1.0),
+    )
+    value = ValueOperator(value_net, in_keys=["scaled_observation"])
+    module = ActorValueOperator(scaler, policy, value)
+    metadata = {
+        "env_id": env_id,
+        "obs_dim": obs_dim,
+        "n_actions": None,
+        "action_low": [float(v) for v in low_t],
+        "action_high": [float(v) for v in high_t],
+        "hidden": hidden,
+    }
+    return Agent(module, metadata)
+
+
+@torch.no_grad()
+def policy_kl(agent: Agent, observation: torch.Tensor, start: Any) -> torch.Tensor:
+    """Per-state ``KL(π_start ‖ π)`` at ``observation``, ``start`` being :func:`policy_parameters` of the start.
+
+    For a ``TanhNormal`` this is the KL of the pre-tanh normals: a KL is unchanged by a
+    bijection of the action such as tanh.
+    """
+    current = policy_parameters(agent, observation)
+    if agent.continuous:
+        return kl_divergence(_normal(*start), _normal(*current))
+    return (start.exp() * (start - current)).sum(-1)
+
+
+@torch.no_grad()
+def policy_parameters(agent: Agent, observation: torch.Tensor) -> Any:
+    """What fixes the policy at each state: log-probabilities ``[N, n_actions]``, or ``(loc, scale)`` of a ``TanhNormal``."""
+    td = TensorDict({"observation": observation}, [observation.shape[0]])
+    if agent.continuous:
+        params = agent.policy.get_dist_params(td)
+        return params["loc"], params["scale"]
+    return torch.log_softmax(agent.policy.get_dist(td).logits, dim=-1)
+
+
+def _normal(loc: torch.Tensor, scale: torch.Tensor) -> torch.distributions.Distribution:
+    return torch.distributions.Independent(torch.distributions.Normal(loc, scale), 1)
 
 
 def make_agent(env_id: str, obs_dim: int, n_actions: int, hidden: int = 64) -> Agent:
@@ -286,10 +460,10 @@ def load_agent(
                 f"agent file {path} has {name}={metadata.get(name)} but the env has {expected}; "
                 "it was made for another environment"
             )
-    agent = make_agent(metadata["env_id"], metadata["obs_dim"], metadata["n_actions"], metadata["hidden"])
     try:
+        agent = _build(metadata)
         agent.module.load_state_dict(state_dict)
-    except (RuntimeError, KeyError) as error:
+    except (RuntimeError, KeyError, TypeError, ValueError) as error:
         raise UserError(
             f"agent file {path} does not match the network ({error.__class__.__name__}); {rebuild}"
         ) from None

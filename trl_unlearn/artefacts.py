@@ -34,11 +34,12 @@ from typing import Any
 
 import torch
 from filelock import FileLock, Timeout
+from tensordict.nn import TensorDictModule, TensorDictModuleBase
 
 from trl_unlearn import __version__
-from trl_unlearn.agents import Agent, load_agent, make_agent, save_agent
+from trl_unlearn.agents import Agent, load_agent, make_agent, new_agent, save_agent
 from trl_unlearn.data import collect_trajectories, load_trajectories
-from trl_unlearn.envs import env_spec, make_env
+from trl_unlearn.envs import EnvSpec, env_spec, make_env
 from trl_unlearn.errors import UserError
 from trl_unlearn.evaluation import evaluate
 from trl_unlearn.regions import Region
@@ -202,7 +203,7 @@ def pretrain(
     """
     spec = env_spec(env_id)
     torch.manual_seed(seed)
-    agent = make_agent(env_id, spec.obs_dim, spec.n_actions)
+    agent = new_agent(spec)
     env = make_env(env_id, ppo.num_envs)
     result = train_ppo(
         agent,
@@ -213,6 +214,7 @@ def pretrain(
         checkpoint_path=checkpoint_path,
         checkpoint_every=checkpoint_every,
         description=f"pretrain {env_id} seed {seed}",
+        update_observation_scale=True,
     )
     env.close()
     agent.metadata.update(
@@ -364,6 +366,22 @@ def get_trajectories(
 RANDOM_EPISODES, RANDOM_SEED = 100, 0
 
 
+def uniform_policy(spec: EnvSpec) -> TensorDictModuleBase:
+    """A policy that draws every action uniformly: zero logits, or a point drawn uniformly in a ``Box``."""
+    if spec.continuous:
+        low, high = torch.tensor(spec.action_low), torch.tensor(spec.action_high)
+        return TensorDictModule(
+            lambda observation: low + (high - low) * torch.rand(*observation.shape[:-1], low.numel()),
+            in_keys=["observation"],
+            out_keys=["action"],
+        )
+    uniform = make_agent(spec.env_id, spec.obs_dim, spec.n_actions)
+    with torch.no_grad():
+        for parameter in uniform.module.parameters():
+            parameter.zero_()  # zero logits: every action equally likely
+    return uniform.policy
+
+
 def random_return(env_id: str, cache_dir: Path) -> float:
     """The mean return of a uniformly random policy on ``env_id``: the zero of retain stability.
 
@@ -375,13 +393,8 @@ def random_return(env_id: str, cache_dir: Path) -> float:
         return float(json.loads(path.read_text())["return_mean"])
     except (OSError, ValueError, KeyError, TypeError):
         pass
-    spec = env_spec(env_id)
-    uniform = make_agent(env_id, spec.obs_dim, spec.n_actions)
-    with torch.no_grad():
-        for parameter in uniform.module.parameters():
-            parameter.zero_()  # zero logits: every action equally likely
     result = evaluate(
-        uniform.policy,
+        uniform_policy(env_spec(env_id)),
         env_id,
         Region("x[0] > 0"),
         episodes=RANDOM_EPISODES,

@@ -72,6 +72,16 @@ FEATURES: dict[str, dict[str, int]] = {
         "left_leg": 6,
         "right_leg": 7,
     },
+    "LunarLanderContinuous-v3": {
+        "x_position": 0,
+        "y_position": 1,
+        "x_velocity": 2,
+        "y_velocity": 3,
+        "angle": 4,
+        "angular_velocity": 5,
+        "left_leg": 6,
+        "right_leg": 7,
+    },
     "Acrobot-v1": {
         "cos_theta1": 0,
         "sin_theta1": 1,
@@ -82,6 +92,7 @@ FEATURES: dict[str, dict[str, int]] = {
     },
     "Pendulum-v1": {"cos_theta": 0, "sin_theta": 1, "angular_velocity": 2},
     # MuJoCo v5 (x position excluded): qpos[1:] then qvel.
+    "Hopper-v5": {"torso_height": 0, "torso_angle": 1, "forward_velocity": 5, "torso_angular_velocity": 7},
     "Walker2d-v5": {"torso_height": 0, "torso_angle": 1, "forward_velocity": 8, "torso_angular_velocity": 10},
     "HalfCheetah-v5": {"root_height": 0, "root_angle": 1, "forward_velocity": 8, "root_angular_velocity": 10},
 }

@@ -64,6 +64,11 @@ class CriticEnsemble(nn.Module):
     ``[N, obs_dim]`` (shared by all members) or ``[members, N, obs_dim]`` (one batch
     each) to ``[members, N, signals, n_actions]``. Parameters are initialised as
     ``nn.Linear`` initialises its own, member by member.
+
+    With ``candidates=True`` (a ``Box`` action, which cannot be enumerated) each input is a
+    state and an action side by side, ``obs_dim`` wide, given as ``[N, K, obs_dim]`` (or
+    ``[members, N, K, obs_dim]``): ``K`` candidate actions per state. Each member values
+    each candidate, ``[members, N, signals, K]``, ``n_actions`` being 1.
     """
 
     def __init__(
@@ -75,10 +80,14 @@ class CriticEnsemble(nn.Module):
         hidden: int = 64,
         members: int = 5,
         seed: int = 0,
+        candidates: bool = False,
     ):
         super().__init__()
+        if candidates and n_actions != 1:
+            raise ValueError("a critic of candidate actions values one input at a time: n_actions must be 1")
         generator = torch.Generator().manual_seed(seed)
         self.members, self.signals, self.n_actions = members, signals, n_actions
+        self.candidates = candidates
         sizes = [(obs_dim, hidden), (hidden, hidden), (hidden, signals * n_actions)]
         self.weights = nn.ParameterList()
         self.biases = nn.ParameterList()
@@ -88,18 +97,26 @@ class CriticEnsemble(nn.Module):
             self.biases.append(nn.Parameter(_uniform((members, 1, fan_out), bound, generator)))
 
     def forward(self, observation: torch.Tensor) -> torch.Tensor:
+        if self.candidates:
+            n_candidates = observation.shape[-2]
+            flat = observation.flatten(-3, -2) if observation.dim() == 4 else observation.flatten(0, 1)
+            return self._values(flat).unflatten(1, (-1, n_candidates)).transpose(-1, -2)
+        return self._values(observation).unflatten(-1, (self.signals, self.n_actions))
+
+    def _values(self, observation: torch.Tensor) -> torch.Tensor:
         x = observation if observation.dim() == 3 else observation.expand(self.members, *observation.shape)
         last = len(self.weights) - 1
         for layer, (weight, bias) in enumerate(zip(self.weights, self.biases, strict=True)):
             x = torch.baddbmm(bias, x, weight)
             if layer < last:
                 x = torch.tanh(x)
-        return x.unflatten(-1, (self.signals, self.n_actions))
+        return x
 
     @torch.no_grad()
     def predict(self, observation: torch.Tensor) -> torch.Tensor:
-        """``forward`` in chunks, without gradients: ``[members, N, signals, n_actions]``."""
-        return torch.cat([self(chunk) for chunk in observation.split(_CHUNK)], dim=1)
+        """``forward`` in chunks, without gradients: ``[members, N, signals, n_actions]`` (or ``K``)."""
+        rows = max(1, _CHUNK // observation.shape[1]) if self.candidates else _CHUNK
+        return torch.cat([self(chunk) for chunk in observation.split(rows)], dim=1)
 
 
 def _uniform(shape: tuple[int, ...], bound: float, generator: torch.Generator) -> torch.Tensor:
@@ -132,6 +149,7 @@ def action_skill(
     episode: torch.Tensor,
     pools: list[torch.Tensor],
     scored: torch.Tensor | None = None,
+    taken: torch.Tensor | None = None,
 ) -> tuple[float, float]:
     """How much better ``Q_m(s, a)`` predicts ``target`` than ``V_m(s) = Σ_a π(a|s) Q_m(s, a)``
     on the episodes member ``m`` never saw: the mean and standard error, over those
@@ -141,7 +159,9 @@ def action_skill(
     own state value, so the mean is then at or below zero. ``q`` is each member's
     prediction ``[members, N, n_actions]``, ``target`` and ``episode`` are ``[N]``;
     ``scored`` (a step mask, by default every step) limits the score to the steps
-    where the answer is to be used.
+    where the answer is to be used. ``taken`` (``[members, N]``) is each member's
+    ``Q_m(s, a)`` of the taken action where it is not one of ``q``'s columns (a ``Box``
+    action, ``q`` then valuing candidates drawn from the policy, ``policy`` their weights).
     """
     n_episodes = int(episode.max()) + 1
     gains = []
@@ -149,9 +169,11 @@ def action_skill(
         counted = ~torch.isin(episode, episode[pool].unique())
         if scored is not None:
             counted &= scored
-        taken = q[member].gather(-1, action.unsqueeze(-1)).squeeze(-1)
+        taken_value = (
+            q[member].gather(-1, action.unsqueeze(-1)).squeeze(-1) if taken is None else taken[member]
+        )
         value = (q[member] * policy).sum(-1)
-        gain = ((value - target) ** 2 - (taken - target) ** 2)[counted]
+        gain = ((value - target) ** 2 - (taken_value - target) ** 2)[counted]
         per_episode = torch.bincount(episode[counted], weights=gain.double(), minlength=n_episodes)
         steps = torch.bincount(episode[counted], minlength=n_episodes)
         gains.append(per_episode[steps > 0] / steps[steps > 0])
@@ -186,8 +208,13 @@ def fit_critics(
     batch_size: int = 1024,
     hidden: int = 64,
     seed: int = 0,
+    candidates: bool = False,
 ) -> tuple[CriticEnsemble, torch.Tensor]:
     """Regress ``Q_m(s, a)`` on ``target`` (``[N, signals]``) at the stored ``(s, a)`` of member ``m``'s pool.
+
+    With ``candidates`` (a ``Box`` action), ``observation`` is ``[N, 1, obs_dim + action_dim]``,
+    each stored state beside its action, ``action`` all zeros and ``n_actions`` 1: a critic
+    that values any state and action (:class:`CriticEnsemble`).
 
     One Adam over the stacked parameters is the members' own Adams side by side
     (Adam is elementwise and the members' losses are summed). Returns the
@@ -201,6 +228,7 @@ def fit_critics(
         hidden=hidden,
         members=len(pools),
         seed=seed,
+        candidates=candidates,
     )
     optimizer = torch.optim.Adam(critics.parameters(), lr=lr)
     mse = torch.full((len(pools),), float("nan"))
@@ -241,7 +269,9 @@ def evaluate_policy(
     Monte-Carlo signal-to-go, this needs no episode of the new policy: each stored
     step says where its action led. ``next_known`` (``[N, signals, n_actions]``) is a
     part of ``Q(s', ·)`` known without learning, added to ``Q̄`` in the target: the
-    critics then learn the rest.
+    critics then learn the rest. For critics of candidate actions (a ``Box`` action),
+    ``next_observation`` holds ``K`` candidates at each ``s'``, ``[N, K, obs_dim + action_dim]``,
+    and ``next_policy`` the evaluated policy's weights on them, ``[N, K]``.
     """
     generator = torch.Generator().manual_seed(seed)
     critics = copy.deepcopy(critics).train()

@@ -37,8 +37,22 @@ class EnvSpec:
 
     env_id: str
     obs_dim: int
-    n_actions: int
+    n_actions: int | None
+    """the number of actions of a ``Discrete`` env; None for a ``Box`` action"""
     max_episode_steps: int | None
+    action_low: tuple[float, ...] | None = None
+    """a ``Box`` action's lower bounds, one per dimension; None for a ``Discrete`` env"""
+    action_high: tuple[float, ...] | None = None
+
+    @property
+    def continuous(self) -> bool:
+        """Whether the action is a ``Box`` (a vector of reals) rather than one of ``n_actions``."""
+        return self.n_actions is None
+
+    @property
+    def action_dim(self) -> int:
+        """The size of a ``Box`` action (1 for a ``Discrete`` env's index)."""
+        return len(self.action_low) if self.action_low is not None else 1
 
 
 def _make_gym(env_id: str) -> gym.Env:
@@ -49,18 +63,29 @@ def _make_gym(env_id: str) -> gym.Env:
             f"unknown Gymnasium environment id {env_id!r} ({error}); check env.id, "
             "or install and import the package that registers it"
         ) from None
+    except gym.error.DependencyNotInstalled as error:
+        raise UserError(_missing_package(env_id, error)) from None
     except gym.error.Error as error:
         raise UserError(f"cannot build Gymnasium environment {env_id!r}: {error}; check env.id") from None
     except ImportError as error:
-        raise UserError(
-            f"Gymnasium environment {env_id!r} needs a package that is missing ({error}); "
-            "install it (LunarLander needs gymnasium[box2d])"
-        ) from None
+        raise UserError(_missing_package(env_id, error)) from None
+
+
+def _missing_package(env_id: str, error: Exception) -> str:
+    if "mujoco" in str(error).lower():
+        return (
+            f"{env_id} is a MuJoCo env and MuJoCo is not installed; install the extra: "
+            "pip install -c constraints.txt 'trl_unlearn[mujoco]'"
+        )
+    return (
+        f"Gymnasium environment {env_id!r} needs a package that is missing ({error}); "
+        "install it (LunarLander needs gymnasium[box2d])"
+    )
 
 
 @cache
 def env_spec(env_id: str) -> EnvSpec:
-    """Check that ``env_id`` has a flat Box observation and a Discrete action."""
+    """Check that ``env_id`` has a flat Box observation and a Discrete or bounded flat Box action."""
     env = _make_gym(env_id)
     try:
         obs_space, act_space = env.observation_space, env.action_space
@@ -69,13 +94,21 @@ def env_spec(env_id: str) -> EnvSpec:
                 f"{env_id} has observation space {obs_space}; trl_unlearn needs a flat Box "
                 "observation (wrap the env with gymnasium.wrappers.FlattenObservation)"
             )
-        if not isinstance(act_space, gym.spaces.Discrete):
-            raise UserError(
-                f"{env_id} has action space {act_space}; trl_unlearn's agents need a Discrete "
-                "action (bring your own actor through the Python API for other spaces)"
-            )
         max_steps = env.spec.max_episode_steps if env.spec is not None else None
-        return EnvSpec(env_id, int(obs_space.shape[0]), int(act_space.n), max_steps)
+        if isinstance(act_space, gym.spaces.Discrete):
+            return EnvSpec(env_id, int(obs_space.shape[0]), int(act_space.n), max_steps)
+        bounded = (
+            isinstance(act_space, gym.spaces.Box)
+            and len(act_space.shape) == 1
+            and bool(np.isfinite(act_space.low).all() and np.isfinite(act_space.high).all())
+        )
+        if not bounded:
+            raise UserError(
+                f"{env_id} has action space {act_space}; trl_unlearn's agents need a Discrete action or a "
+                "flat Box action with finite bounds (wrap the env with gymnasium.wrappers.RescaleAction)"
+            )
+        low, high = (tuple(float(v) for v in bound) for bound in (act_space.low, act_space.high))
+        return EnvSpec(env_id, int(obs_space.shape[0]), None, max_steps, low, high)
     finally:
         env.close()
 
@@ -83,7 +116,8 @@ def env_spec(env_id: str) -> EnvSpec:
 class GymVectorEnv(EnvBase):
     """A batched TorchRL env over a same-step-autoreset ``SyncVectorEnv``.
 
-    Batch size ``[num_envs]``; entries ``observation``, integer ``action``,
+    Batch size ``[num_envs]``; entries ``observation``, ``action`` (an integer, or a
+    float vector for a ``Box`` action),
     ``reward``, ``done``, ``terminated`` and ``truncated`` as ``GymWrapper`` writes
     them, so it is a drop-in for ``GymWrapper(vector_env, categorical_action_encoding=True)``,
     down to the random streams: ``set_seed(s)`` resets the sub-environments with
@@ -112,7 +146,20 @@ class GymVectorEnv(EnvBase):
             ),
             shape=self.batch_size,
         )
-        self.action_spec = Categorical(int(vector_env.single_action_space.n), shape=(num_envs,))
+        action_space = vector_env.single_action_space
+        if isinstance(action_space, gym.spaces.Discrete):
+            self.action_spec = Categorical(int(action_space.n), shape=(num_envs,))
+        else:
+            self.action_spec = Bounded(
+                low=torch.as_tensor(
+                    np.broadcast_to(action_space.low, (num_envs, *action_space.shape)).copy()
+                ),
+                high=torch.as_tensor(
+                    np.broadcast_to(action_space.high, (num_envs, *action_space.shape)).copy()
+                ),
+                shape=(num_envs, *action_space.shape),
+                dtype=torch.float32,
+            )
         self.reward_spec = Unbounded(shape=(num_envs, 1), dtype=torch.float32)
         self.done_spec = Composite(
             {
@@ -152,7 +199,7 @@ class GymVectorEnv(EnvBase):
         )
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        action = tensordict.get("action").numpy()
+        action = tensordict.get("action").detach().numpy()
         array, reward, terminated, truncated, info = self.vector_env.step(action)
         self._next_obs = self.as_observation(array)
         done = terminated | truncated
@@ -182,7 +229,7 @@ class GymVectorEnv(EnvBase):
 
 
 def make_env(env_id: str, num_envs: int, seed: int | None = None) -> GymVectorEnv:
-    """A batched TorchRL env of ``num_envs`` copies of ``env_id``, integer actions.
+    """A batched TorchRL env of ``num_envs`` copies of ``env_id``.
 
     The batch size is ``[num_envs]``; with ``seed`` the sub-environments are
     seeded ``seed, seed + 1, ...`` at the first reset.

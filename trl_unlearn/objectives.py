@@ -271,9 +271,18 @@ class RegionAvoidanceLoss(_AnchoredActorLoss):
     region (see :func:`edit_target` and :mod:`trl_unlearn.methods.avoid`). Unlike
     gradient ascent, the objective has a minimum: the policy cannot run away.
 
+    A ``Box`` action cannot be enumerated: the target is then ``K`` candidate actions
+    per state (the ``target_action`` entry, ``[..., K, action_dim]``, drawn from the
+    starting policy) with weights :math:`w_k` (``target_log_prob``, ``[..., K]``, their
+    logarithms), and the loss is the weighted negative log-likelihood
+    :math:`-\sum_k w_k \log \pi_\theta(a_k|s)`, the M-step of MPO. ``kl_to_target``
+    is then measured on the candidates, :math:`\pi_\theta` reweighting them by
+    :math:`\pi_\theta(a_k|s) / \pi_0(a_k|s)` (``sample_log_prob``: :math:`\log \pi_0(a_k|s)`).
+
     Args:
         actor_network: a policy whose distribution exposes ``logits`` over a
-            discrete action set (``Categorical``, ``OneHotCategorical``).
+            discrete action set (``Categorical``, ``OneHotCategorical``), or any
+            distribution with ``log_prob`` when the input holds ``target_action``.
 
     Keyword Args:
         beta (float): weight of the anchor. Defaults to 0.
@@ -289,11 +298,17 @@ class RegionAvoidanceLoss(_AnchoredActorLoss):
         """Maintains default values for all configurable tensordict keys.
 
         Attributes:
-            target_log_prob (NestedKey): the target's log-probabilities, ``[..., n_actions]``.
-                Defaults to ``"target_log_prob"``.
+            target_log_prob (NestedKey): the target's log-probabilities, ``[..., n_actions]``
+                (or the log-weights of the candidates, ``[..., K]``). Defaults to ``"target_log_prob"``.
+            target_action (NestedKey): the candidate actions of a ``Box`` action,
+                ``[..., K, action_dim]``; absent for a discrete policy. Defaults to ``"target_action"``.
+            sample_log_prob (NestedKey): the candidates' log-probabilities under the policy
+                that drew them, ``[..., K]``. Defaults to ``"sample_log_prob"``.
         """
 
         target_log_prob: NestedKey = "target_log_prob"
+        target_action: NestedKey = "target_action"
+        sample_log_prob: NestedKey = "sample_log_prob"
 
     tensor_keys: _AcceptedKeys
     default_keys = _AcceptedKeys
@@ -319,13 +334,21 @@ class RegionAvoidanceLoss(_AnchoredActorLoss):
         tensordict = tensordict.copy()
         self._check_actor_inputs(tensordict)
         target = self._entry(tensordict, "target_log_prob")
+        candidates = tensordict.get(self.tensor_keys.target_action, None)
         with self.actor_network_params.to_module(self.actor_network):
             dist = self.actor_network.get_dist(tensordict)
-        log_prob = torch.log_softmax(dist.logits, dim=-1)
+        if candidates is None:
+            log_prob = torch.log_softmax(dist.logits, dim=-1)
+            on_candidates = log_prob
+        else:
+            # [..., K, action_dim] -> log π_θ(a_k|s), [..., K]: the candidate axis leads for the distribution.
+            log_prob = dist.log_prob(candidates.movedim(-2, 0)).movedim(0, -1)
+            drawn = self._entry(tensordict, "sample_log_prob")
+            on_candidates = torch.log_softmax(log_prob.detach() - drawn, dim=-1)
         cross_entropy = -(target.exp() * log_prob).sum(-1)
         anchor = self.anchor_penalty()
         with torch.no_grad():
-            kl = (target.exp() * (target - log_prob)).sum(-1).mean()
+            kl = (target.exp() * (target - on_candidates)).sum(-1).mean()
         td_out = TensorDict(
             {
                 "loss_distill": self._reduce_loss(cross_entropy, tensordict),

@@ -103,7 +103,14 @@ def build_region(expr: str, spec: EnvSpec, features: dict[str, int] | None = Non
     """The behaviour of ``region.expr``: any region, or a behaviour over named features, the action and time."""
     behaviour = Behaviour(expr, env_id=spec.env_id, features=features)
     behaviour.check_obs_dim(spec.obs_dim, spec.env_id)
-    if behaviour.action_dims_used:
+    if spec.continuous:
+        beyond = [i for i in behaviour.action_dims_used if i >= spec.action_dim]
+        if beyond:
+            raise UserError(
+                f"behaviour {expr!r} reads action[{beyond[0]}], but {spec.env_id}'s action has "
+                f"{spec.action_dim} dimension(s) (action[0] to action[{spec.action_dim - 1}]); fix region.expr"
+            )
+    elif behaviour.action_dims_used:
         raise UserError(
             f"behaviour {expr!r} reads action[{behaviour.action_dims_used[0]}], but {spec.env_id}'s action "
             f"is one index of {spec.n_actions}; write action == k or action in (j, k) in region.expr"

@@ -96,8 +96,14 @@ def train_ppo(
     checkpoint_every: int = 50_000,
     progress: bool = True,
     description: str = "PPO",
+    update_observation_scale: bool = False,
 ) -> TrainingResult:
     """Train ``agent`` in place with PPO on ``env`` for ``config.total_frames`` frames.
+
+    With ``update_observation_scale``, an agent with an
+    :class:`~trl_unlearn.agents.ObservationScaler` (a continuous-action one) merges each
+    batch's observations into its statistics after that batch's update (pre-training and
+    retraining do; fine-tuning keeps the agent's scaling).
 
     ``env`` may be a ``TransformedEnv`` (for instance with a reward-shaping
     transform); the loss then sees the transformed reward. With
@@ -111,6 +117,7 @@ def train_ppo(
         gamma=config.gamma, lmbda=config.gae_lambda, value_network=value, average_gae=False
     )
     minibatch_loss = _minibatch_loss(loss_module, compile=config.compile)
+    scaler = agent.observation_scaler if update_observation_scale else None
     parameters = list(loss_module.parameters())
     # The fused CPU kernel takes ~0.1 ms off each of the ~25K minibatch steps of a run.
     optimizer = torch.optim.Adam(agent.module.parameters(), lr=config.lr, fused=True)
@@ -140,6 +147,8 @@ def train_ppo(
             raise_if_interrupted()
             frames_done += batch.numel()
             gradient_steps += _update(batch, minibatch_loss, advantage_module, optimizer, parameters, config)
+            if scaler is not None:
+                scaler.update(batch["observation"])
             collector.update_policy_weights_()
             bar.update(batch.numel())
             if on_batch is not None and on_batch(frames_done, agent):
@@ -169,13 +178,16 @@ def _ppo_loss(policy: TensorDictModuleBase, value: TensorDictModuleBase, config:
         # PPO here owns its agent, so plain modules are enough.
         functional=False,
         log_explained_variance=False,  # a diagnostic nobody reads here, computed per minibatch
+        # A TanhNormal has no closed-form entropy: ClipPPOLoss would sample it at every minibatch.
+        entropy_bonus=config.entropy_coeff > 0,
     )
 
 
 def _minibatch_loss(loss_module: ClipPPOLoss, *, compile: bool) -> Callable[[TensorDictBase], torch.Tensor]:
     def total_loss(minibatch: TensorDictBase) -> torch.Tensor:
         losses = loss_module(minibatch)
-        return losses["loss_objective"] + losses["loss_critic"] + losses["loss_entropy"]
+        total = losses["loss_objective"] + losses["loss_critic"]
+        return total + losses["loss_entropy"] if "loss_entropy" in losses.keys() else total
 
     if not compile:
         return total_loss

@@ -67,7 +67,7 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
-from trl_unlearn.agents import Agent, as_agent
+from trl_unlearn.agents import Agent, as_agent, policy_kl, policy_parameters
 from trl_unlearn.behaviours import Behaviour
 from trl_unlearn.costs import (
     action_skill,
@@ -159,6 +159,9 @@ class AvoidanceConfig:
     standard errors, or it is handed back unchanged; at least two episodes at the env's time limit
     (0: stored data alone, ``method=avoid_offline``). Read by the runner; from Python, pass
     ``avoid(env_check=EnvCheck(...))``"""
+    action_samples: int = setting(16, POSITIVE_INT)
+    """for a Box action: candidate actions drawn from the policy at each stored state, weighed by the
+    critics and fitted to, weighted (as MPO does); a Discrete action's are all its actions"""
     seed: int | None = setting(None, SEED)
     """bootstrap resamples, critic initialisation and batch draws (null: the run's seed; 0 outside a run)"""
 
@@ -223,6 +226,79 @@ def _policy_log_probs(agent: Agent, observation: torch.Tensor) -> torch.Tensor:
             for chunk in observation.split(_CHUNK)
         ]
     )
+
+
+@dataclass
+class _Candidates:
+    """The actions weighed at each stored state of a ``Box``-action agent, which cannot all be listed.
+
+    ``K`` are drawn from the start policy at each stored observation (``now``) and at the
+    observation each step leads to (``next``), once. A policy's distribution on them is
+    its likelihood ratio to the start, normalised over the ``K`` (self-normalised
+    importance weights): the start's own is uniform. The edits stay within a KL budget of
+    the start, where these weights are reliable.
+    """
+
+    now: torch.Tensor
+    """``[N, K, action_dim]``"""
+    now_log_prob: torch.Tensor
+    """``[N, K]``: their log-probabilities under the start policy"""
+    next: torch.Tensor
+    next_log_prob: torch.Tensor
+    low: torch.Tensor
+    high: torch.Tensor
+
+    @classmethod
+    @torch.no_grad()
+    def draw(
+        cls, agent: Agent, observation: torch.Tensor, next_observation: torch.Tensor, k: int, seed: int
+    ) -> _Candidates:
+        with torch.random.fork_rng():
+            torch.manual_seed(seed)
+            now, now_log_prob = _draw_actions(agent, observation, k)
+            after, after_log_prob = _draw_actions(agent, next_observation, k)
+        low, high = (torch.tensor(agent.metadata[key]) for key in ("action_low", "action_high"))
+        return cls(now, now_log_prob, after, after_log_prob, low, high)
+
+    def log_probs(
+        self, agent: Agent, observation: torch.Tensor, which: str, rows: torch.Tensor | None = None
+    ):
+        """The policy's log-weights ``[N, K]`` on the candidates at ``observation`` (``now`` or ``next``)."""
+        actions, drawn = (self.now, self.now_log_prob) if which == "now" else (self.next, self.next_log_prob)
+        if rows is not None:
+            actions, drawn = actions[rows], drawn[rows]
+        return torch.log_softmax(_log_likelihood(agent, observation, actions) - drawn, dim=-1)
+
+    def inputs(self, critic_input: torch.Tensor, which: str) -> torch.Tensor:
+        """The critics' inputs ``[N, K, d]``: each state beside each of its candidates, the action scaled to [-1, 1]."""
+        actions = self.now if which == "now" else self.next
+        expanded = critic_input.unsqueeze(1).expand(-1, actions.shape[1], -1)
+        return torch.cat([expanded, self.scaled(actions)], -1)
+
+    def scaled(self, action: torch.Tensor) -> torch.Tensor:
+        return (2.0 * (action - self.low) / (self.high - self.low) - 1.0).to(action.dtype)
+
+
+@torch.no_grad()
+def _draw_actions(agent: Agent, observation: torch.Tensor, k: int) -> tuple[torch.Tensor, torch.Tensor]:
+    actions, log_probs = [], []
+    for chunk in observation.split(max(1, _CHUNK // k)):
+        dist = agent.policy.get_dist(TensorDict({"observation": chunk}, [chunk.shape[0]]))
+        sample = dist.sample((k,))  # [K, n, action_dim]
+        actions.append(sample.movedim(0, 1))
+        log_probs.append(dist.log_prob(sample).movedim(0, 1))
+    return torch.cat(actions), torch.cat(log_probs)
+
+
+@torch.no_grad()
+def _log_likelihood(agent: Agent, observation: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+    """``log π(a_k|s)`` of candidates ``[N, K, action_dim]`` at ``observation`` ``[N, obs_dim]``: ``[N, K]``."""
+    rows = max(1, _CHUNK // actions.shape[1])
+    out = []
+    for obs, act in zip(observation.split(rows), actions.split(rows), strict=True):
+        dist = agent.policy.get_dist(TensorDict({"observation": obs}, [obs.shape[0]]))
+        out.append(dist.log_prob(act.movedim(1, 0)).movedim(0, 1))
+    return torch.cat(out)
 
 
 def costly_steps(observation: torch.Tensor, in_region: torch.Tensor, support_quantile: float) -> torch.Tensor:
@@ -325,6 +401,11 @@ def avoid(
         result.wall_time_s = time.perf_counter() - start
         return result
 
+    if agent.continuous and behaviour is not None and behaviour.reads_action:
+        raise UserError(
+            f"avoid edits a Box-action agent away from a region or a behaviour of the observation; "
+            f"{behaviour.expr!r} reads the action: use method=finetune for it, or write it over the observation"
+        )
     observation = steps["observation"].clone()
     action = steps["action"].clone()
     episode = steps["episode"]
@@ -332,8 +413,12 @@ def avoid(
     # The reward is valued in units of its mean size, so that one learning rate fits every env.
     reward_scale = float(reward.abs().mean().clamp_min(1e-8))
     next_observation = steps["next", "observation"].clone()
-    n_actions = agent.n_actions
+    n_actions = 1 if agent.continuous else agent.n_actions
     critic_input, next_critic_input = observation, next_observation
+    scaler = agent.observation_scaler
+    if agent.continuous and scaler is not None:
+        # The critics read what the policy reads: MuJoCo's raw velocities span orders of magnitude.
+        critic_input, next_critic_input = scaler(observation), scaler(next_observation)
     known = next_known = None
     if behaviour is not None and not behaviour.stateless:
         critic_input, next_critic_input = _with_state(
@@ -359,9 +444,33 @@ def avoid(
         learned_to_go = to_go - torch.stack([(1.0 - config.cost_gamma) * cost, torch.zeros_like(cost)], -1)
         learned_signals = torch.stack([torch.zeros_like(cost), signals[:, _REWARD]], -1)
     pools = bootstrap_pools(episode, config.critics, seed=config.seed)
+    candidates = None
+    if agent.continuous:
+        candidates = _Candidates.draw(
+            agent, observation, next_observation, config.action_samples, config.seed
+        )
+        taken_input = torch.cat([critic_input, candidates.scaled(action)], -1).unsqueeze(1)
+        now_input = candidates.inputs(critic_input, "now")
+        next_input = candidates.inputs(next_critic_input, "next")
+        taken_action = torch.zeros(observation.shape[0], dtype=torch.long)
+    else:
+        taken_input, now_input, next_input, taken_action = (
+            critic_input,
+            critic_input,
+            next_critic_input,
+            action,
+        )
+
+    def policy_log_probs(
+        at: torch.Tensor, which: str = "now", rows: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        if candidates is None:
+            return _policy_log_probs(agent, at)
+        return candidates.log_probs(agent, at, which, rows)
+
     critics, mse = fit_critics(
-        critic_input,
-        action,
+        taken_input,
+        taken_action,
         learned_to_go,
         n_actions,
         pools,
@@ -369,6 +478,7 @@ def avoid(
         lr=config.critic_lr,
         hidden=config.critic_hidden,
         seed=config.seed,
+        candidates=candidates is not None,
     )
     result.critic_mse = float(mse.mean())
     result.critic_gradient_steps = config.critic_steps
@@ -381,9 +491,11 @@ def avoid(
     if on_step is not None:
         on_step(0, agent, {})
     recorded = 0
-    start_log_prob = _policy_log_probs(agent, observation)
+    start_policy = (
+        policy_parameters(agent, observation) if agent.continuous else _policy_log_probs(agent, observation)
+    )
     first = steps["step"] == 0
-    start_states, start_inputs = observation[first], critic_input[first]
+    start_states, start_inputs = observation[first], now_input[first]
     start_known = known[first] if known is not None else None
     terminated = steps["next", "terminated"].reshape(-1).clone()
 
@@ -391,12 +503,12 @@ def avoid(
         result.critic_gradient_steps += config.evaluation_steps
         return evaluate_policy(
             current,
-            critic_input,
-            action,
-            next_critic_input,
+            taken_input,
+            taken_action,
+            next_input,
             learned_signals,
             terminated,
-            _policy_log_probs(agent, next_observation).exp(),
+            policy_log_probs(next_observation, "next").exp(),
             pools,
             gamma=config.cost_gamma,
             steps=config.evaluation_steps,
@@ -408,8 +520,8 @@ def avoid(
     start_state = kept_state
     bar = progress_bar(total=config.steps, desc="avoid", unit="step", enabled=progress)
     for round_index, round_steps in enumerate(per_round):
-        log_prob = _policy_log_probs(agent, observation)
-        q = critics.predict(critic_input)
+        log_prob = policy_log_probs(observation)
+        q = critics.predict(now_input)
         if round_index == 0:
             # Scored where the edit may act: evidence elsewhere cannot justify moving there.
             skill, skill_se = action_skill(
@@ -420,6 +532,7 @@ def avoid(
                 episode,
                 pools,
                 scored=editable,
+                taken=None if candidates is None else critics.predict(taken_input)[:, :, _COST, 0],
             )
             learned_actions = not config.min_evidence or skill > config.min_evidence * skill_se
             result.action_skill = {"mean": skill, "se": skill_se, "used": learned_actions}
@@ -465,9 +578,12 @@ def avoid(
         for _ in range(round_steps):
             result.gradient_steps += 1
             index = torch.randint(n, (config.batch_size,), generator=generator)
-            batch = TensorDict(
-                {"observation": observation[index], "target_log_prob": target[index]}, [config.batch_size]
-            )
+            entries = {"observation": observation[index], "target_log_prob": target[index]}
+            if candidates is not None:
+                entries.update(
+                    target_action=candidates.now[index], sample_log_prob=candidates.now_log_prob[index]
+                )
+            batch = TensorDict(entries, [config.batch_size])
             out = loss_module(batch)
             total = out["loss_distill"] + out["loss_anchor"]
             if not torch.isfinite(total):
@@ -483,12 +599,12 @@ def avoid(
                 on_step(result.gradient_steps, agent, {k: float(v.detach()) for k, v in out.items()})
                 recorded = result.gradient_steps
 
-        effect = _effect(q, log_prob, _policy_log_probs(agent, observation))
+        effect = _effect(q, log_prob, policy_log_probs(observation))
         if config.evaluation_steps:
             # The new policy's values on the stored transitions: this round's check, and the next round's critics.
             evaluated = evaluate_fqe(evaluated, round_index + 1)
             after = policy_value(
-                evaluated, start_inputs, _policy_log_probs(agent, start_states).exp(), start_known
+                evaluated, start_inputs, policy_log_probs(start_states, rows=first).exp(), start_known
             )
             before = policy_value_at_start
             record.update(
@@ -553,7 +669,10 @@ def avoid(
             AvoidanceWarning,
             stacklevel=2,
         )
-    result.kl_to_start = float(_kl(start_log_prob, _policy_log_probs(agent, observation)).mean())
+    if agent.continuous:
+        result.kl_to_start = float(policy_kl(agent, observation, start_policy).mean())
+    else:
+        result.kl_to_start = float(_kl(start_policy, _policy_log_probs(agent, observation)).mean())
     if on_step is not None and (recorded != result.gradient_steps or result.rounds_kept < len(result.rounds)):
         # The agent handed back: after the last step, or the last kept round when a later one was undone.
         on_step(result.gradient_steps, agent, {})
@@ -655,7 +774,13 @@ def run(ctx: MethodContext) -> MethodOutcome:
         )
     editable = None
     if ctx.neighbourhood is not None:
-        editable = editable_states(steps, ctx.neighbourhood, ctx.agent.n_actions)
+        if ctx.agent.continuous and ctx.neighbourhood.reads_action:
+            raise UserError(
+                f"region.neighbourhood {ctx.neighbourhood.expr!r} reads the action, which avoid cannot list "
+                "for a Box action; write the neighbourhood over the observation, or set it to null"
+            )
+        n_actions = 0 if ctx.agent.continuous else ctx.agent.n_actions
+        editable = editable_states(steps, ctx.neighbourhood, n_actions)
         outside = int((in_region & ~editable).sum())
         if outside:
             raise UserError(

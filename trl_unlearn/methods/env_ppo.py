@@ -12,7 +12,7 @@ from dataclasses import dataclass, replace
 import torch
 from torchrl.envs import Compose, TransformedEnv
 
-from trl_unlearn.agents import Agent, make_agent
+from trl_unlearn.agents import Agent, new_agent
 from trl_unlearn.behaviours import BehaviourMonitor
 from trl_unlearn.envs import env_spec, make_env
 from trl_unlearn.methods.base import MethodContext, MethodOutcome
@@ -50,7 +50,7 @@ def run(ctx: MethodContext) -> MethodOutcome:
     else:
         spec = env_spec(env_id)
         torch.manual_seed(ctx.run.seed)
-        agent = make_agent(env_id, spec.obs_dim, spec.n_actions)
+        agent = new_agent(spec)
     ppo = replace(ctx.run.ppo(), total_frames=config.env_steps)
     shaping = RegionRewardShaping(ctx.region, mode=config.shaping, penalty=config.penalty)
     if not ctx.region.observation_only:
@@ -75,6 +75,7 @@ def run(ctx: MethodContext) -> MethodOutcome:
         description=config.name,
         checkpoint_path=checkpoint,
         checkpoint_every=config.checkpoint_every,
+        update_observation_scale=config.name == "retrain",
     )
     checkpoint.unlink(missing_ok=True)
     env.close()

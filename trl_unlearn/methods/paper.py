@@ -30,7 +30,7 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.objectives.value import GAE
 
-from trl_unlearn.agents import Agent, as_agent
+from trl_unlearn.agents import Agent, as_agent, policy_kl, policy_parameters
 from trl_unlearn.data import SPLIT_RULES, ForgetRetainSplit, region_mask, split_forget_retain
 from trl_unlearn.errors import UserError
 from trl_unlearn.methods.base import MethodContext, MethodOutcome
@@ -124,15 +124,8 @@ class UnlearningWarning(UserWarning):
 _PROBE = 4096
 
 
-@torch.no_grad()
-def _log_probs(agent: Agent, observation: torch.Tensor) -> torch.Tensor:
-    dist = agent.policy.get_dist(TensorDict({"observation": observation}, [observation.shape[0]]))
-    return torch.log_softmax(dist.logits, dim=-1)
-
-
-def _kl_to_start(agent: Agent, probe: torch.Tensor, start: torch.Tensor) -> float:
-    current = _log_probs(agent, probe)
-    return float((start.exp() * (start - current)).sum(-1).mean())
+def _kl_to_start(agent: Agent, probe: torch.Tensor, start) -> float:
+    return float(policy_kl(agent, probe, start).mean())
 
 
 class NonFiniteError(UserError):
@@ -213,7 +206,7 @@ def unlearn(
     probe = steps.get("observation")[
         torch.randint(len(steps), (min(_PROBE, len(steps)),), generator=torch.Generator().manual_seed(seed))
     ]
-    start_log_prob = _log_probs(agent, probe)
+    start_policy = policy_parameters(agent, probe)
     checked_state = {k: v.clone() for k, v in agent.module.state_dict().items()}
     checked_step = 0
     stopped = None
@@ -248,7 +241,7 @@ def unlearn(
             )
         bar.update(1)
         if config.max_kl and (step % config.check_every == 0 or step == config.steps):
-            kl = _kl_to_start(agent, probe, start_log_prob)
+            kl = _kl_to_start(agent, probe, start_policy)
             if kl > config.max_kl:
                 agent.module.load_state_dict(checked_state)
                 stopped = (
@@ -272,7 +265,7 @@ def unlearn(
         steps_taken,
         time.perf_counter() - start,
         losses,
-        kl_to_start=_kl_to_start(agent, probe, start_log_prob),
+        kl_to_start=_kl_to_start(agent, probe, start_policy),
         stopped=stopped,
     )
 
