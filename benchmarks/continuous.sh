@@ -1,10 +1,13 @@
 #!/usr/bin/env bash
-# Every method on the shipped Box-action agents (issue 20): paper, the default (avoid) and
-# finetune, three seeds each, on Pendulum (the corpus's left half of the circle) and
-# LunarLanderContinuous (the paper's tilt). Pendulum at 200 evaluation episodes per action
-# mode, LunarLanderContinuous at 1,000. METHODS and ENVS choose a subset.
+# Every method on the Box-action agents (issue 20): paper, the default (avoid) and finetune,
+# three seeds each, on Pendulum (the corpus's left half of the circle), LunarLanderContinuous
+# (the paper's tilt) and, with the mujoco extra, Walker2d (the corpus's forward fall), Hopper
+# and HalfCheetah. Evaluation episodes per action mode: Pendulum 200, LunarLanderContinuous
+# 1,000, the MuJoCo envs 50 (episodes of up to 1,000 steps). METHODS and ENVS choose a subset;
+# the table covers every folder under OUT.
 #
-#   bash benchmarks/continuous.sh       # about 25 min on 2 cores
+#   bash benchmarks/continuous.sh                                  # Pendulum, LunarLanderContinuous: about 40 min on 2 cores
+#   ENVS="walker2d hopper halfcheetah" bash benchmarks/continuous.sh   # each trains its agent first (about 13 min)
 #
 # Writes one sweep folder per env and method under benchmarks/results/continuous/, and table.md there.
 set -euo pipefail
@@ -13,14 +16,15 @@ OUT=${OUT:-benchmarks/results/continuous}
 METHODS=${METHODS:-"paper ours finetune"}
 ENVS=${ENVS:-"pendulum lunarlander_continuous"}
 SWEEP="progress=false eval.every=1000 hydra/launcher=joblib hydra.launcher.n_jobs=2 seed=42,43,44"
-folders=()
 for env in $ENVS; do
-  episodes=200
-  [ "$env" = lunarlander_continuous ] && episodes=1000
+  case $env in
+    pendulum) episodes=200 ;;
+    lunarlander_continuous) episodes=1000 ;;
+    *) episodes=50 ;;
+  esac
   for method in $METHODS; do
     python -m trl_unlearn -m env=$env method=$method eval.episodes=$episodes $SWEEP \
       hydra.sweep.dir=$OUT/${env}_${method}
-    folders+=("$OUT/${env}_${method}")
   done
 done
-python benchmarks/heldout_table.py --costs "${folders[@]}" > $OUT/table.md
+python benchmarks/heldout_table.py --costs $(find "$OUT" -mindepth 1 -maxdepth 1 -type d | sort) > $OUT/table.md
