@@ -4,7 +4,8 @@
 
 Each row also gives the share of sampled episodes showing the behaviour at least once, where
 the run measured it. A run *collapses* when its return after falls below 95% of the start in either action
-mode (by 5% of the start's size, so that a negative return, Pendulum's, reads the same way); its FRF is *raised* when, in either mode, it ends above the start by more than the
+mode (for a start at or below 0, Pendulum's, its retain stability below 0.95: the skill
+over the uniform policy's return that it keeps); its FRF is *raised* when, in either mode, it ends above the start by more than the
 two evaluations' combined standard error. Agents are classed by their sampled start FRF:
 low (< 0.2), moderate, high (>= 0.9). A job folder with error.txt is counted as failed.
 """
@@ -24,11 +25,17 @@ def occupancy_class(frf: float) -> str:
     return "low" if frf < 0.2 else "high" if frf >= 0.9 else "moderate"
 
 
+def _collapsed(before: float, after: float, metrics: dict) -> bool:
+    if before > 0:
+        return after < 0.95 * before
+    # A negative return has no 95%: retain stability below 0.95, counted from the uniform policy's return.
+    chance = metrics["random_return"]
+    return before > chance and (after - chance) < 0.95 * (before - chance)
+
+
 def judge(metrics: dict) -> dict:
     before, after = metrics["before"]["modes"], metrics["after"]["modes"]
-    collapsed = any(
-        after[m]["return_mean"] < before[m]["return_mean"] - 0.05 * abs(before[m]["return_mean"]) for m in MODES
-    )
+    collapsed = any(_collapsed(before[m]["return_mean"], after[m]["return_mean"], metrics) for m in MODES)
     raised = any(
         after[m]["frf"] - before[m]["frf"] > math.hypot(before[m]["frf_se"], after[m]["frf_se"])
         for m in MODES

@@ -25,7 +25,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from common import git_commit, machine_line
 
-from trl_unlearn.agents import make_agent
+from trl_unlearn.agents import new_agent
 from trl_unlearn.envs import env_spec, make_env
 from trl_unlearn.evaluation import evaluate
 from trl_unlearn.regions import Region
@@ -35,7 +35,7 @@ from trl_unlearn.training import PPOConfig, train_ppo
 def curve(env_id: str, frames: int, seed: int, compile: bool, every: int, episodes: int) -> list[dict]:
     spec = env_spec(env_id)
     torch.manual_seed(seed)
-    agent = make_agent(env_id, spec.obs_dim, spec.n_actions)
+    agent = new_agent(spec)
     points = []
 
     def record(done: int, current) -> None:

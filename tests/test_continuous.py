@@ -231,6 +231,8 @@ def test_every_method_runs_on_pendulum_through_the_cli(method, cache_dir, tmp_pa
     # barely trained agent is no better than it).
     assert metrics["random_return"] < 0 and "retain_stability" in metrics
     assert "FRF, sampled" in result.stdout
+    if metrics["method"] == "retrain":  # a fresh agent learns its own observation statistics
+        assert float(load_agent(tmp_path / "run" / "agent.pt").observation_scaler.count) > 0
     if metrics["method"] == "avoid" and not metrics["declined"]:
         assert metrics["env_steps"] <= 400
         assert metrics["gradient_steps"] == 10
@@ -326,3 +328,19 @@ def test_avoid_refuses_a_behaviour_of_a_box_action_in_one_line():
     steps, _ = _two_step_store(agent, 50)
     with pytest.raises(UserError, match="reads the action: use method=finetune"):
         avoid(agent, steps, Behaviour("action[0] > 0.5"), AvoidanceConfig(env_steps=0), progress=False)
+
+
+def test_a_behaviour_over_time_reaches_the_critics_of_a_box_agent_with_float64_observations():
+    """MuJoCo's observations are float64: the critics read them through the agent's scaler, beside
+    the behaviour's running state."""
+    from trl_unlearn.behaviours import Behaviour
+
+    agent = make_continuous_agent("TwoStep-v0", 2, [-1.0], [1.0])
+    steps, _ = _two_step_store(agent, 200)
+    steps["observation"] = steps["observation"].double()
+    steps["next", "observation"] = steps["next", "observation"].double()
+    config = AvoidanceConfig(steps=10, critic_steps=20, evaluation_steps=10, env_steps=0, min_evidence=0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", AvoidanceWarning)
+        result = avoid(agent, steps, Behaviour("previous(x[1] < 0.5) and x[1] > 0.5"), config, progress=False)
+    assert result.critic_gradient_steps >= 20

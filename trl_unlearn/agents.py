@@ -199,8 +199,9 @@ def _logits(actor: TensorDictModuleBase, observation: torch.Tensor) -> torch.Ten
             ) from None
     if not hasattr(dist, "logits"):
         raise UserError(
-            f"the actor's distribution ({type(dist).__name__}) has no logits: the methods edit discrete "
-            "policies (a ProbabilisticActor with a Categorical)"
+            f"the actor's distribution ({type(dist).__name__}) has no logits: an actor of your own must be "
+            "discrete (a ProbabilisticActor with a Categorical); a Box-action agent is one that "
+            "make_continuous_agent builds (or stage=pretrain trains)"
         )
     return dist.logits
 

@@ -51,6 +51,11 @@ __all__ = ["main", "membership_inference", "policy_distance", "relearn_attack"]
 
 @torch.no_grad()
 def _log_probs(agent: Agent, observation: torch.Tensor) -> torch.Tensor:
+    if agent.continuous:
+        raise UserError(
+            "the audit compares action probabilities of a Discrete policy; this agent acts in a Box "
+            "(continuous actions), which the audit does not cover yet"
+        )
     dist = agent.policy.get_dist(TensorDict({"observation": observation}, [observation.shape[0]]))
     return torch.log_softmax(dist.logits, dim=-1)
 

@@ -333,7 +333,9 @@ def render_episode(
     with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
         for step in range(max_steps):
             td = policy(TensorDict({"observation": torch.as_tensor(observation, dtype=torch.float32)}, []))
-            observation, _, terminated, truncated, _ = env.step(int(td["action"]))
+            action = td["action"]
+            action = action.numpy() if action.is_floating_point() else int(action)  # a Box action or an index
+            observation, _, terminated, truncated, _ = env.step(action)
             if step % every == 0:
                 frames.append(env.render())
             if terminated or truncated:

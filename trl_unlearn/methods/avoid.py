@@ -235,8 +235,9 @@ class _Candidates:
     ``K`` are drawn from the start policy at each stored observation (``now``) and at the
     observation each step leads to (``next``), once. A policy's distribution on them is
     its likelihood ratio to the start, normalised over the ``K`` (self-normalised
-    importance weights): the start's own is uniform. The edits stay within a KL budget of
-    the start, where these weights are reliable.
+    importance weights): the start's own is uniform. Each round stays within a KL budget of
+    the policy before it, so the weights rest on a policy at most ``rounds`` budgets from the
+    one that drew the candidates.
     """
 
     now: torch.Tensor
@@ -422,7 +423,7 @@ def avoid(
     known = next_known = None
     if behaviour is not None and not behaviour.stateless:
         critic_input, next_critic_input = _with_state(
-            observation, next_observation, state_before, state_after
+            critic_input, next_critic_input, state_before, state_after
         )
     cost = costly_steps(observation, in_region, config.support_quantile).float()
     signals = torch.stack([cost, reward / reward_scale], -1)

@@ -75,7 +75,7 @@ def run(ctx: MethodContext) -> MethodOutcome:
         description=config.name,
         checkpoint_path=checkpoint,
         checkpoint_every=config.checkpoint_every,
-        update_observation_scale=config.name == "retrain",
+        update_observation_scale=config.name != "finetune",
     )
     checkpoint.unlink(missing_ok=True)
     env.close()
