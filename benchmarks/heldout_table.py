@@ -69,11 +69,37 @@ def row(metrics: dict, verdict: dict) -> str:
         outcome = "stopped at its KL limit" if metrics.get("stopped") else "edited"
     check = metrics.get("avoidance", {}).get("env_check")
     if check:
-        outcome += f", env check {'passed' if check['passed'] else 'failed'} ({check['env_steps']:,} env steps)"
+        outcome += (
+            f", env check {'passed' if check['passed'] else 'failed'} ({check['env_steps']:,} env steps)"
+        )
     flags = ", ".join(k for k in ("collapsed", "raised") if verdict[k]) or "-"
     return (
         f"| {metrics['agent']['label']} | {verdict['class']} | {metrics['seed']} | {frf} | {rate} | {ret} | "
         f"{outcome} | {flags} |"
+    )
+
+
+def summary(sweep: Path, runs: list[dict]) -> str:
+    """One row for a sweep of one method on one agent: means over its runs, and its counts."""
+    first = runs[0]
+    verdicts = [judge(m) for m in runs]
+
+    def mean(when: str, mode: str, key: str) -> float:
+        return sum(m[when]["modes"][mode][key] for m in runs) / len(runs)
+
+    frf = " | ".join(f"{mean('before', m, 'frf'):.3f} → {mean('after', m, 'frf'):.3f}" for m in MODES)
+    ret = " | ".join(
+        f"{mean('before', m, 'return_mean'):.0f} → {mean('after', m, 'return_mean'):.0f}" for m in MODES
+    )
+    rate = f"{mean('before', 'sampled', 'episode_rate'):.2f} → {mean('after', 'sampled', 'episode_rate'):.2f}"
+    counts = ", ".join(
+        f"{sum(v[k] for v in verdicts) if k != 'declined' else sum(bool(m.get('declined')) for m in runs)} {k}"
+        for k in ("collapsed", "raised", "declined")
+    )
+    preset = first.get("method_config", {}).get("preset") or first["method"]
+    return (
+        f"| {first['env']} | `{first['region']}` | {preset} | {len(runs)} | {frf} | {rate} | {ret} | {counts} | "
+        f"{max(m['env_steps'] for m in runs):,} |"
     )
 
 
@@ -83,7 +109,19 @@ def main() -> None:
     parser.add_argument(
         "--costs", action="store_true", help="add retain stability and the env and gradient steps spent"
     )
+    parser.add_argument("--summary", action="store_true", help="one row per sweep: its means and counts")
     args = parser.parse_args()
+    if args.summary:
+        print(
+            "| env | region | method | runs | mean FRF sampled | mean FRF det. | episodes showing it, sampled | "
+            "mean return sampled | mean return det. | runs collapsed, FRF raised, declined | env steps |"
+        )
+        print("|---|---|---|---|---|---|---|---|---|---|---|")
+        for sweep in args.sweeps:
+            runs = [json.loads(p.read_text()) for p in sorted(sweep.rglob("metrics.json"))]
+            if runs:
+                print(summary(sweep, runs))
+        return
     for sweep in args.sweeps:
         failed = sorted(p.parent.name for p in sweep.rglob("error.txt"))
         runs = [

@@ -1,0 +1,6 @@
+- env=halfcheetah
+- method=paper
+- eval.episodes=50
+- progress=False
+- eval.every=1000
+- seed=42

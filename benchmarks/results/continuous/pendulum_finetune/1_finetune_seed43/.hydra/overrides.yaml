@@ -1,0 +1,6 @@
+- env=pendulum
+- method=finetune
+- eval.episodes=200
+- progress=False
+- eval.every=1000
+- seed=43

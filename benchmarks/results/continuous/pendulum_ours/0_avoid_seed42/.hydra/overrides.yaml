@@ -1,0 +1,6 @@
+- env=pendulum
+- method=ours
+- eval.episodes=200
+- progress=False
+- eval.every=1000
+- seed=42
