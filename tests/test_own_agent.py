@@ -92,7 +92,7 @@ def test_a_continuous_actor_is_refused_for_the_discrete_methods():
         out_keys=["loc", "scale"],
     )
     actor = ProbabilisticActor(module, in_keys=["loc", "scale"], distribution_class=TanhNormal)
-    with pytest.raises(UserError, match="has no logits: the methods edit discrete policies"):
+    with pytest.raises(UserError, match="has no logits: an actor of your own must be discrete"):
         Agent.from_actor(actor)
 
 

@@ -94,21 +94,28 @@ def test_changing_a_module_a_run_imports_makes_every_headline_stale_and_changing
             [sys.executable, "benchmarks/regenerate.py", "--stale"], cwd=clone, capture_output=True, text=True
         )
 
+    # What the committed results are (current, or stale since a later commit) is what --stale
+    # reports; this checks what each kind of change adds to it.
+    committed = stale().stdout
     with (clone / "trl_unlearn" / "report.py").open("a") as handle:
         handle.write("\n# drawing only\n")
     # A config's comment is not a value: it cannot move a number either.
     with (clone / "conf" / "method" / "avoid.yaml").open("a") as handle:
         handle.write("\n# a comment only\n")
-    assert stale().returncode == 0
+    assert stale().stdout == committed
     with (clone / "trl_unlearn" / "regions.py").open("a") as handle:
         handle.write("\n# a change a run loads\n")
+    # The headlines that were current name the one file that changed (a stale line lists five).
+    current = [line.split(":")[0] for line in committed.splitlines() if line.endswith("; current")]
     result = stale()
     assert result.returncode == 1
     assert result.stdout.count("stale: ") == len(regenerate.HEADLINES)
-    assert "trl_unlearn/regions.py" in result.stdout
+    lines = dict(line.split(":", 1) for line in result.stdout.splitlines())
+    assert all("trl_unlearn/regions.py" in lines[name] for name in current)
     # ... and a config's value is.
     subprocess.run(["git", "checkout", "--", "trl_unlearn/regions.py"], cwd=clone, check=True)
     with (clone / "conf" / "method" / "avoid.yaml").open("a") as handle:
         handle.write("kl_budget: 0.2\n")
     result = stale()
-    assert result.returncode == 1 and "conf/method/avoid.yaml" in result.stdout
+    lines = dict(line.split(":", 1) for line in result.stdout.splitlines())
+    assert result.returncode == 1 and all("conf/method/avoid.yaml" in lines[name] for name in current)
