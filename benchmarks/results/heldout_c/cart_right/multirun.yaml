@@ -2,7 +2,7 @@ hydra:
   run:
     dir: outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}_${method.name}_${env.name}
   sweep:
-    dir: /work/regen_s8_scratch/heldout_c/cart_right
+    dir: /work/regen9_scratch2/heldout_c/cart_right
     subdir: ${hydra.job.num}_${method.name}_seed${seed}
   launcher:
     _target_: hydra_plugins.hydra_joblib_launcher.joblib_launcher.JoblibLauncher
@@ -125,7 +125,7 @@ hydra:
     hydra:
     - hydra/launcher=joblib
     - hydra.launcher.n_jobs=2
-    - hydra.sweep.dir=/work/regen_s8_scratch/heldout_c/cart_right
+    - hydra.sweep.dir=/work/regen9_scratch2/heldout_c/cart_right
     - hydra.mode=MULTIRUN
     task:
     - method=ours
@@ -151,12 +151,12 @@ hydra:
   runtime:
     version: 1.3.8
     version_base: '1.3'
-    cwd: /work/regen_s8
+    cwd: /work/regen9
     config_sources:
     - path: hydra.conf
       schema: pkg
       provider: hydra
-    - path: /work/regen_s8/conf
+    - path: /work/regen9/conf
       schema: file
       provider: main
     - path: ''
@@ -203,6 +203,7 @@ method:
   max_region_share: 0.9
   return_tolerance: 0.05
   env_steps: 20000
+  action_samples: 16
   seed: null
 env:
   name: cartpole
