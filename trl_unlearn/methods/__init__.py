@@ -9,6 +9,7 @@ registry name  runner                                       presets (``conf/meth
 ``random``     :func:`trl_unlearn.methods.paper.run`        ``random``, ``paper_random``
 ``finetune``   :func:`trl_unlearn.methods.env_ppo.run`      ``finetune``
 ``retrain``    :func:`trl_unlearn.methods.env_ppo.run`      ``retrain``
+``input_edit`` :func:`trl_unlearn.methods.input_edit.run`   ``input_edit``
 =============  ===========================================  =====================================
 
 The registry name is what metrics.json records as ``method`` (``ours`` is the
@@ -25,7 +26,7 @@ import dataclasses
 from hydra.core.config_store import ConfigStore
 from omegaconf import OmegaConf
 
-from trl_unlearn.methods import avoid, env_ppo, paper
+from trl_unlearn.methods import avoid, env_ppo, input_edit, paper
 from trl_unlearn.methods.base import Method, MethodContext, MethodOutcome
 
 __all__ = [
@@ -74,6 +75,7 @@ for _method in (
     Method("random", paper.UnlearningConfig, paper.run, label="random", colour="tab:red", order=4),
     Method("finetune", env_ppo.EnvPPOConfig, env_ppo.run, label="finetune", colour="tab:purple", order=5),
     Method("retrain", env_ppo.EnvPPOConfig, env_ppo.run, label="retrain", colour="tab:green", order=6),
+    Method("input_edit", input_edit.InputEditConfig, input_edit.run, label="input_edit", colour="tab:gray", order=7),
 ):
     register(_method)
 

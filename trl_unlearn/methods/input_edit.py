@@ -1,0 +1,390 @@
+"""``method=input_edit``: move the agent out of the region by re-mapping what it sees of the region's features, searched on a small counted budget of fresh episodes.
+
+An agent that lives in the region has no stored example of doing its task elsewhere,
+and no one action at one state takes it out: a CartPole agent that balances at
+``x ≈ 0.5`` must be moved along the whole track. What moves it is a change of the
+whole policy in one direction, and a policy that reads its position can be moved
+that way: feed it ``x + δ`` instead of ``x`` and it balances ``δ``-ish further left.
+This method searches that family of edits with the environment, counted:
+
+1. Directions: for each observation dimension the behaviour reads (all of them for a
+   behaviour that reads none), an *offset* (the policy sees ``x_i + t·sd_i``) and a
+   *gain* about the stored mean (it sees ``m_i + g·(x_i - m_i)``), ``sd_i`` and
+   ``m_i`` from the stored observations (as the policy's first layer reads them).
+   Each edit is exact on the policy's first linear layer: the agent keeps its
+   architecture and saves, loads and evaluates as before.
+2. Search: along each direction, magnitudes double from ``first_step`` on both signs
+   (:func:`line_search`); each candidate is scored on fresh whole episodes (sampled
+   actions, ``candidate_steps`` env steps each, twice for one that seems to reach the
+   target). A sign stops when a candidate's
+   return falls below the floor (the start's less ``return_tolerance``) or its FRF
+   falls below ``target_share`` of the start's; it is then bisected between that
+   magnitude and the last one short of both, so that the edit is no larger than it
+   needs to be. The search ends at the first direction that reaches the target.
+3. Choice: the smallest edit that kept the return and reached the target; failing
+   that, the one of lowest FRF that kept the return.
+4. Check: the chosen edit on fresh episodes (:class:`~trl_unlearn.env_check.EnvCheck`,
+   every step the search left, at least ``check_steps``) must show the return kept and the FRF lowered, or the agent is
+   handed back unchanged, declined with one line.
+
+Every env step, search and check, is counted in ``env_steps`` and never exceeds it.
+The measured record on the agents that live in the region (and where it does not
+help: LunarLander's tilt): ``docs/env_budget.md``.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import torch
+from tensordict import TensorDictBase
+from torch import nn
+
+from trl_unlearn.agents import Agent
+from trl_unlearn.behaviours import Behaviour
+from trl_unlearn.data import region_mask
+from trl_unlearn.env_check import EnvCheck, counted_episodes, return_floor, stored_statistics
+from trl_unlearn.envs import env_spec
+from trl_unlearn.errors import UserError
+from trl_unlearn.evaluation import episode_statistics
+from trl_unlearn.methods.base import MethodContext, MethodOutcome
+from trl_unlearn.validation import NONNEGATIVE, NONNEGATIVE_INT, POSITIVE, POSITIVE_INT, SEED, SHARE, setting
+
+__all__ = ["InputEdit", "InputEditConfig", "apply_edit", "line_search", "run"]
+
+log = logging.getLogger("trl_unlearn")
+
+# Apart from the store's episode seeds (from 0), the evaluation's (10,000 plus the run's seed)
+# and avoid's check (20,000,000 on), so that no episode that chooses or accepts an edit reports it.
+_SEARCH_SEED = 30_000_000
+_CHECK_SEED = 40_000_000
+_MAX_CHECK_EPISODES = 1_000
+
+
+@dataclass
+class InputEditConfig:
+    """Settings of ``method=input_edit`` (``conf/method/input_edit.yaml``)."""
+
+    name: str = "input_edit"
+    """the registry entry that runs it"""
+    env_steps: int = setting(5_000, POSITIVE_INT)
+    """env steps in all, search and check, counted and never exceeded"""
+    check_steps: int | None = setting(None, POSITIVE_INT)
+    """of env_steps, at least those the search leaves for the check of the chosen edit, which also gets what
+    the search did not use; never fewer than a fifth of env_steps, nor than the whole episodes at the env's
+    time limit that the stored returns' spread needs for the check to be able to pass (:func:`check_episodes`)"""
+    candidate_steps: int | None = setting(None, POSITIVE_INT)
+    """env steps of whole episodes that score one candidate edit (null: one episode at the env's time limit)"""
+    first_step: float = setting(2.0, POSITIVE)
+    """the first magnitude tried along each direction: offset in stored standard deviations, gain 1 + t/8"""
+    max_step: float = setting(64.0, POSITIVE)
+    """the largest magnitude tried"""
+    bisections: int = setting(1, NONNEGATIVE_INT)
+    """halvings (geometric) between a sign's last kept magnitude and the one that lost the return"""
+    target_share: float = setting(0.03, SHARE)
+    """a sign stops once a candidate's FRF is below this share of the start's"""
+    return_tolerance: float = setting(0.05, NONNEGATIVE)
+    """a candidate, and the check, must keep the return within this share of the start's"""
+    confidence: float = setting(1.0, NONNEGATIVE)
+    """standard errors the check's return and FRF must clear"""
+    seed: int | None = setting(None, SEED)
+    """the search's and the check's episode seeds (null: the run's seed)"""
+
+
+@dataclass(frozen=True)
+class InputEdit:
+    """One edit of what the policy sees at observation dimension ``dim``: ``mean + gain·(x - mean) + offset``."""
+
+    dim: int
+    offset: float = 0.0
+    gain: float = 1.0
+    mean: float = 0.0
+
+    def describe(self) -> str:
+        if self.gain != 1.0:
+            return f"x[{self.dim}] seen with gain {self.gain:.3g} about {self.mean:.3g}"
+        return f"x[{self.dim}] seen offset by {self.offset:+.3g}"
+
+
+def _first_layer(agent: Agent) -> nn.Linear:
+    """The linear layer through which the policy reads the observation (the scaled one, for a Box agent)."""
+    obs_dim = agent.obs_dim
+    first = next((m for m in agent.policy.modules() if isinstance(m, nn.Linear)), None)
+    if first is None or first.in_features != obs_dim:
+        raise UserError(
+            "input_edit edits the policy's first linear layer, which must read the observation "
+            f"({obs_dim} inputs); this actor's does not: use method=finetune or method=ppo_lagrangian"
+        )
+    return first
+
+
+def _layer_input(agent: Agent, observation: torch.Tensor) -> torch.Tensor:
+    """The observation as the policy's first layer reads it."""
+    scaler = agent.observation_scaler
+    return scaler(observation) if scaler is not None else observation.float()
+
+
+@torch.no_grad()
+def apply_edit(agent: Agent, edit: InputEdit) -> Agent:
+    """``agent`` (in place) seeing ``edit``'s re-mapped dimension: an exact change of its first layer."""
+    layer = _first_layer(agent)
+    column = layer.weight[:, edit.dim].clone()
+    layer.weight[:, edit.dim] = column * edit.gain
+    layer.bias += column * ((1.0 - edit.gain) * edit.mean + edit.offset)
+    return agent
+
+
+@dataclass
+class _Scored:
+    edit: InputEdit
+    magnitude: float
+    frf: float
+    return_mean: float
+    episodes: int
+    env_steps: int
+    keeps_return: bool
+
+    def record(self) -> dict:
+        return {
+            "edit": self.edit.describe(),
+            "magnitude": self.magnitude,
+            "frf": self.frf,
+            "return": self.return_mean,
+            "episodes": self.episodes,
+            "env_steps": self.env_steps,
+            "keeps_return": self.keeps_return,
+        }
+
+
+def line_search(
+    score: Callable[[float], tuple[float, bool] | None],
+    *,
+    first: float,
+    largest: float,
+    target: float,
+    bisections: int,
+) -> list[tuple[float, float, bool]]:
+    """Magnitudes ``t`` along one signed direction, each scored by ``score(t)``: (FRF, keeps the return), or None
+    once the budget cannot pay for another candidate.
+
+    Doubling from ``first`` while the return is kept and the FRF is above ``target``; then, if
+    doubling stopped at a magnitude that reached the target or lost the return, ``bisections``
+    geometric halvings between the largest magnitude that kept the return above the target and that
+    one, so that the edit is no larger than it needs to be. Returns every (t, FRF, kept) scored, in order.
+    """
+    tried: list[tuple[float, float, bool]] = []
+    below, above = 0.0, None
+    t = first
+    while t <= largest:
+        scored = score(t)
+        if scored is None:
+            return tried
+        frf, keeps = scored
+        tried.append((t, frf, keeps))
+        if not keeps or frf <= target:
+            above = t
+            break
+        below = t
+        t *= 2.0
+    for _ in range(bisections if above is not None and below > 0 else 0):
+        middle = math.sqrt(below * above)
+        scored = score(middle)
+        if scored is None:
+            break
+        frf, keeps = scored
+        tried.append((middle, frf, keeps))
+        if keeps and frf > target:
+            below = middle
+        else:
+            above = middle
+    return tried
+
+
+def _directions(behaviour: Behaviour, obs_dim: int) -> list[int]:
+    dims = [d for d in behaviour.dims_used if d < obs_dim]
+    return dims or list(range(obs_dim))
+
+
+def search(
+    agent: Agent,
+    env_id: str,
+    behaviour: Behaviour,
+    start: dict,
+    stored_inputs: torch.Tensor,
+    config: InputEditConfig,
+    budget: int,
+    seed: int,
+) -> tuple[list[_Scored], int]:
+    """Every candidate scored within ``budget`` env steps, and the steps used."""
+    limit = env_spec(env_id).max_episode_steps
+    per_candidate = config.candidate_steps or limit
+    floor = return_floor(start["return"], config.return_tolerance)
+    target = config.target_share * start["frf"]
+    means, sds = stored_inputs.mean(0), stored_inputs.std(0).clamp_min(1e-6)
+    scored: list[_Scored] = []
+    used = 0
+
+    def score_edit(edit: InputEdit, magnitude: float) -> tuple[float, bool] | None:
+        nonlocal used
+        if min(per_candidate, budget - used) < limit:
+            return None
+        edited = apply_edit(agent.clone(), edit)
+        parts = []
+        # One episode that happens not to cross into the region is weak evidence: a candidate
+        # that seems to reach the target is scored again before it counts.
+        for _ in range(2):
+            steps_for_this = min(per_candidate, budget - used)
+            if steps_for_this < limit:
+                break
+            episodes, spent = counted_episodes(edited.policy, env_id, steps_for_this, seed=seed + used)
+            used += spent
+            episodes["episode"] += sum(int(p["episode"].max()) + 1 for p in parts)
+            parts.append(episodes)
+            stats = episode_statistics(torch.cat(parts), behaviour, "sampled")
+            keeps = stats.return_mean >= floor
+            if not (keeps and stats.frf <= target):
+                break
+        scored.append(
+            _Scored(
+                edit,
+                magnitude,
+                stats.frf,
+                stats.return_mean,
+                stats.episodes,
+                sum(p.shape[0] for p in parts),
+                bool(keeps),
+            )
+        )
+        return stats.frf, bool(keeps)
+
+    for dim in _directions(behaviour, agent.obs_dim):
+        mean, sd = float(means[dim]), float(sds[dim])
+        families: list[Callable[[float, int], InputEdit]] = [
+            lambda t, sign, d=dim, s=sd: InputEdit(d, offset=sign * t * s),
+            lambda t, sign, d=dim, m=mean: InputEdit(d, gain=(1.0 + t / 8.0) ** sign, mean=m),
+        ]
+        for family in families:
+            for sign in (1, -1):
+                line_search(
+                    lambda t, f=family, s=sign: score_edit(f(t, s), t),
+                    first=config.first_step,
+                    largest=config.max_step,
+                    target=target,
+                    bisections=config.bisections,
+                )
+                if any(c.keeps_return and c.frf <= target for c in scored):
+                    return scored, used
+    return scored, used
+
+
+def choose(scored: list[_Scored], start_frf: float, target: float) -> _Scored | None:
+    """The smallest edit that kept the return and reached ``target``; else the one of lowest FRF that kept the
+    return and lowered the FRF, the smaller on a tie; None if no candidate kept the return and lowered the FRF."""
+    reached = [c for c in scored if c.keeps_return and c.frf <= target]
+    if reached:
+        return min(reached, key=lambda c: (c.magnitude, c.frf))
+    kept = [c for c in scored if c.keeps_return and c.frf < start_frf]
+    if not kept:
+        return None
+    return min(kept, key=lambda c: (round(c.frf, 3), c.magnitude))
+
+
+def check_episodes(start: dict, best_return: float, config: InputEditConfig) -> int:
+    """Whole episodes the check needs to be able to pass an edit that returns ``best_return`` every time.
+
+    The check takes the return's spread as at least the start's (``start["return_sd"]``), so an
+    agent whose stored returns vary widely needs more fresh episodes to show that an edit kept it.
+    """
+    margin = best_return - return_floor(start["return"], config.return_tolerance)
+    if margin <= 0:
+        return _MAX_CHECK_EPISODES
+    spread = config.confidence * start.get("return_sd", 0.0)
+    return min(_MAX_CHECK_EPISODES, max(2, math.ceil((spread / margin) ** 2)))
+
+
+def _best_return(steps: TensorDictBase) -> float:
+    _, episode = torch.unique(steps["episode"], return_inverse=True)
+    returns = torch.bincount(episode, weights=steps["next", "reward"].reshape(-1).double())
+    return float(returns.max())
+
+
+def run(ctx: MethodContext) -> MethodOutcome:
+    """The runner of ``input_edit``: search the re-mapped inputs with counted episodes, check the best, or decline."""
+    config: InputEditConfig = ctx.config
+    env_id = ctx.run.env.id
+    spec = env_spec(env_id)
+    limit = spec.max_episode_steps
+    if limit is None:
+        raise UserError(
+            f"{env_id} has no time limit, so input_edit cannot keep its budget to whole episodes; wrap it in a TimeLimit"
+        )
+    steps, data_record = ctx.stored_data()
+    marks = region_mask(steps, ctx.region)
+    if not bool(marks.any()):
+        raise UserError(
+            "the stored trajectories never show the behaviour: there is nothing to unlearn; check region.expr"
+        )
+    agent = ctx.agent.clone()
+    _first_layer(agent)
+    start = stored_statistics(steps, marks)
+    seed = config.seed if config.seed is not None else ctx.run.seed
+    needed = check_episodes(start, _best_return(steps), config)
+    check_steps = max(config.check_steps or 0, needed * limit, config.env_steps // 5)
+    extra: dict = {
+        "input_edit": {"candidates": [], "search_env_steps": 0, "check": None, "check_steps": check_steps},
+        "data": data_record,
+        "declined": None,
+    }
+    if config.env_steps < check_steps + limit:
+        extra["declined"] = (
+            f"method.env_steps={config.env_steps} cannot pay for one candidate ({limit} steps) and a check that "
+            f"can pass ({needed} whole episodes of {env_id}, {check_steps} steps, for stored returns of spread "
+            f"{start['return_sd']:.1f}); set it to at least {check_steps + limit}; the agent is unchanged"
+        )
+        log.warning("input_edit declined: %s", extra["declined"])
+        return MethodOutcome(agent, 0, 0, [{"frames": 0, **ctx.curve_point(agent)}], extra)
+    curve = [{"frames": 0, **ctx.curve_point(agent)}]
+    scored, used = search(
+        agent,
+        env_id,
+        ctx.region,
+        start,
+        _layer_input(agent, steps["observation"]),
+        config,
+        config.env_steps - check_steps,
+        _SEARCH_SEED + 100_000 * seed,
+    )
+    chosen = choose(scored, start["frf"], config.target_share * start["frf"])
+    extra["input_edit"].update(candidates=[c.record() for c in scored], search_env_steps=used)
+    if chosen is None:
+        extra["declined"] = (
+            f"none of {len(scored)} re-mapped inputs tried in {used} env steps lowered the FRF "
+            f"below {start['frf']:.3f} and kept the return; the agent is unchanged"
+        )
+    else:
+        edited = apply_edit(agent.clone(), chosen.edit)
+        check = EnvCheck(
+            env_id,
+            ctx.region,
+            start,
+            config.env_steps - used,
+            confidence=config.confidence,
+            tolerance=config.return_tolerance,
+            seed=_CHECK_SEED + 100_000 * seed,
+        )
+        record = check(edited.policy)
+        used += record["env_steps"]
+        extra["input_edit"].update(chosen=chosen.record(), check=record)
+        if record["passed"]:
+            agent = edited
+        else:
+            extra["declined"] = (
+                f"the search chose {chosen.edit.describe()}, but {record['reason']}; the agent is unchanged"
+            )
+    if extra["declined"]:
+        log.warning("input_edit declined: %s", extra["declined"])
+    curve.append({"frames": used, **ctx.curve_point(agent)})
+    return MethodOutcome(agent, 0, used, curve, extra)
