@@ -1,7 +1,8 @@
-"""``BehavioralUnlearningLoss``: the paper's objective as a TorchRL ``LossModule``."""
+"""The objectives as TorchRL ``LossModule``s: the paper's (``BehavioralUnlearningLoss``), avoid's distillation (``RegionAvoidanceLoss``) and PPO-Lagrangian's (``LagrangianPPOLoss``)."""
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 from typing import Literal
 
@@ -9,9 +10,16 @@ import torch
 from tensordict import TensorDict, TensorDictBase, TensorDictParams
 from tensordict.nn import ProbabilisticTensorDictSequential, dispatch
 from tensordict.utils import NestedKey
-from torchrl.objectives import LossModule
+from torchrl.objectives import ClipPPOLoss, LossModule
 
-__all__ = ["BehavioralUnlearningLoss", "RegionAvoidanceLoss", "edit_target", "tilt"]
+__all__ = [
+    "BehavioralUnlearningLoss",
+    "LagrangianPPOLoss",
+    "PIDMultiplier",
+    "RegionAvoidanceLoss",
+    "edit_target",
+    "tilt",
+]
 
 
 class _AnchoredActorLoss(LossModule):
@@ -359,3 +367,171 @@ class RegionAvoidanceLoss(_AnchoredActorLoss):
         )
         self._clear_weakrefs(tensordict, td_out, "actor_network_params")
         return td_out
+
+
+class LagrangianPPOLoss(LossModule):
+    r"""PPO on the reward with a cost held down by a Lagrange multiplier, anchored to the start policy by a KL penalty.
+
+    .. math::
+
+        \mathcal{L} = \mathcal{L}^{clip}\Big(\tfrac{A_r - \lambda A_c}{1 + \lambda}\Big)
+                      + c_v \mathcal{L}_{V_r} + c_v \mathcal{L}_{V_c}
+                      + \kappa\, E_s\big[\mathrm{KL}(\pi_0(\cdot|s) \,\|\, \pi_\theta(\cdot|s))\big]
+
+    The reward part is TorchRL's ``ClipPPOLoss`` (built from ``ppo``'s settings) on the
+    combined advantage, as PPO-Lagrangian does (Ray et al., 2019; the scaling by
+    :math:`1 + \lambda` keeps the step size as λ grows). The cost critic :math:`V_c` is
+    regressed on ``cost_value_target``. λ is :attr:`multiplier`, set by the training loop
+    (:class:`PIDMultiplier`). The KL is exact for a ``Categorical`` and that of the
+    pre-tanh normals for a ``TanhNormal``.
+
+    Args:
+        actor_network: the policy being trained.
+        critic_network: its reward critic (``state_value``).
+        cost_critic: the cost critic, writing ``cost_value``.
+        ppo: a :class:`~trl_unlearn.training.PPOConfig` (clip, entropy and critic weights).
+
+    Keyword Args:
+        kl_coeff (float): κ, the weight of the KL to the start policy. Defaults to 1.
+
+    Returns ``loss_objective``, ``loss_critic``, ``loss_cost_critic``, ``loss_kl`` (and
+    ``loss_entropy`` when the entropy bonus is on), to be summed, and the detached
+    diagnostics ``kl_to_start`` and ``multiplier``. An input without ``cost_advantage``
+    or ``cost_value_target`` raises a ``KeyError`` naming it.
+    """
+
+    @dataclass
+    class _AcceptedKeys:
+        """Maintains default values for all configurable tensordict keys.
+
+        Attributes:
+            advantage (NestedKey): the reward's advantage. Defaults to ``"advantage"``.
+            cost_advantage (NestedKey): the cost's advantage. Defaults to ``"cost_advantage"``.
+            cost_value_target (NestedKey): the cost critic's regression target. Defaults to ``"cost_value_target"``.
+            cost_value (NestedKey): what the cost critic writes. Defaults to ``"cost_value"``.
+            observation (NestedKey): the policy's input. Defaults to ``"observation"``.
+        """
+
+        advantage: NestedKey = "advantage"
+        cost_advantage: NestedKey = "cost_advantage"
+        cost_value_target: NestedKey = "cost_value_target"
+        cost_value: NestedKey = "cost_value"
+        observation: NestedKey = "observation"
+
+    tensor_keys: _AcceptedKeys
+    default_keys = _AcceptedKeys
+    out_keys = ["loss_objective", "loss_critic", "loss_cost_critic", "loss_kl", "kl_to_start", "multiplier"]
+
+    def __init__(self, actor_network, critic_network, cost_critic, ppo, *, kl_coeff: float = 1.0) -> None:
+        super().__init__()
+        self.ppo_loss = ClipPPOLoss(
+            actor_network,
+            critic_network,
+            clip_epsilon=ppo.clip_epsilon,
+            entropy_coeff=ppo.entropy_coeff,
+            critic_coeff=ppo.critic_coeff,
+            loss_critic_type="l2",
+            normalize_advantage=ppo.normalize_advantage,
+            functional=False,
+            log_explained_variance=False,
+            entropy_bonus=ppo.entropy_coeff > 0,
+        )
+        self.actor_network = actor_network
+        self.cost_critic = cost_critic
+        self.critic_coeff = ppo.critic_coeff
+        self.kl_coeff = kl_coeff
+        self.multiplier = 0.0
+        self._start = None
+
+    def _forward_value_estimator_keys(self, **kwargs) -> None:
+        pass
+
+    @property
+    def in_keys(self) -> list[NestedKey]:
+        keys = self.tensor_keys
+        own = [keys.advantage, keys.cost_advantage, keys.cost_value_target, keys.observation]
+        return list(dict.fromkeys([*own, *self.ppo_loss.in_keys]))
+
+    def _entry(self, tensordict: TensorDictBase, name: str) -> torch.Tensor:
+        key = getattr(self.tensor_keys, name)
+        value = tensordict.get(key, None)
+        if value is None:
+            raise KeyError(
+                f"LagrangianPPOLoss needs the entry {key!r} (set_keys({name}=...) names another one)"
+            )
+        return value
+
+    def _parameters_at(self, actor, observation: torch.Tensor):
+        td = TensorDict({self.tensor_keys.observation: observation}, observation.shape[:-1])
+        dist = actor.get_dist(td)
+        if hasattr(dist, "logits"):
+            return torch.log_softmax(dist.logits, -1)
+        params = actor.get_dist_params(td)
+        return params["loc"], params["scale"]
+
+    def anchor(self) -> None:
+        r"""Take the policy as it is now as :math:`\pi_0`, the start the KL is measured from (a frozen copy)."""
+        self._start = copy.deepcopy(self.actor_network).requires_grad_(False)
+
+    def _kl(self, observation: torch.Tensor) -> torch.Tensor:
+        if self._start is None:
+            raise RuntimeError(
+                "call LagrangianPPOLoss.anchor() before training, with the policy at its start"
+            )
+        current = self._parameters_at(self.actor_network, observation)
+        with torch.no_grad():
+            start = self._parameters_at(self._start, observation)
+        if isinstance(current, torch.Tensor):
+            return (start.exp() * (start - current)).sum(-1)
+        normal = torch.distributions.Normal
+        return torch.distributions.kl_divergence(normal(*start), normal(*current)).sum(-1)
+
+    @dispatch
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        advantage = self._entry(tensordict, "advantage")
+        cost_advantage = self._entry(tensordict, "cost_advantage")
+        cost_target = self._entry(tensordict, "cost_value_target")
+        combined = (advantage - self.multiplier * cost_advantage) / (1.0 + self.multiplier)
+        reward_part = tensordict.copy()
+        reward_part.set(self.tensor_keys.advantage, combined)
+        out = self.ppo_loss(reward_part)
+        cost_value = self.cost_critic(tensordict.select(*self.cost_critic.in_keys).copy())
+        cost_value = cost_value.get(self.tensor_keys.cost_value)
+        out.set("loss_cost_critic", self.critic_coeff * (cost_value - cost_target).pow(2).mean())
+        kl = self._kl(self._entry(tensordict, "observation"))
+        out.set("loss_kl", self.kl_coeff * kl.mean())
+        out.set("kl_to_start", kl.mean().detach())
+        out.set("multiplier", torch.tensor(float(self.multiplier)))
+        return out
+
+
+@dataclass
+class PIDMultiplier:
+    """A Lagrange multiplier set by a PID controller on the cost's excess over its limit (Stooke et al., 2020).
+
+    ``λ = max(0, initial + kp·e + ki·Σe + kd·(e - e_prev))`` with ``e = cost - limit``; the
+    integral alone is gradient ascent on the multiplier, at rate ``ki``; the integral is kept
+    from going below what would hold λ at 0 (anti-windup).
+    """
+
+    limit: float
+    initial: float = 1.0
+    kp: float = 0.0
+    ki: float = 0.5
+    kd: float = 0.0
+    integral: float = 0.0
+    previous: float | None = None
+    value: float = 0.0
+
+    def __post_init__(self) -> None:
+        self.value = max(0.0, self.initial)
+
+    def update(self, cost: float) -> float:
+        """Take the cost measured now; returns the new λ."""
+        error = cost - self.limit
+        if self.ki > 0:
+            self.integral = max(self.integral + error, -self.initial / self.ki)
+        derivative = 0.0 if self.previous is None else error - self.previous
+        self.previous = error
+        self.value = max(0.0, self.initial + self.kp * error + self.ki * self.integral + self.kd * derivative)
+        return self.value

@@ -18,7 +18,7 @@ from torchrl.envs import Transform
 from trl_unlearn.behaviours import Behaviour, as_behaviour
 from trl_unlearn.regions import Region
 
-__all__ = ["RegionMask", "RegionRewardShaping"]
+__all__ = ["RegionCost", "RegionMask", "RegionRewardShaping"]
 
 
 class RegionMask(Transform):
@@ -126,3 +126,47 @@ class RegionRewardShaping(Transform):
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}({self.region.expr!r}, mode={self.mode!r}, penalty={self.penalty})"
+
+
+class RegionCost(Transform):
+    """Write a cost of 1 for each step that lands in ``region`` (or shows the behaviour), 0 otherwise, to ``("next", "cost")``.
+
+    The reward is left as it is: a constrained method (``method=ppo_lagrangian``) keeps the
+    env's reward and holds this cost down. Steps are marked as :class:`RegionRewardShaping`
+    marks them; a behaviour that reads the action or the past needs a
+    :class:`~trl_unlearn.behaviours.BehaviourMonitor` before it (``mark_key``).
+    """
+
+    def __init__(
+        self,
+        region: Behaviour | Region | str,
+        observation_key: NestedKey = "observation",
+        reward_key: NestedKey = "reward",
+        cost_key: NestedKey = "cost",
+        mark_key: NestedKey = "in_behaviour",
+    ):
+        super().__init__(in_keys=[reward_key], out_keys=[cost_key])
+        self.region = as_behaviour(region)
+        self.observation_key = observation_key
+        self.mark_key = mark_key
+
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        reward = next_tensordict.get(self.in_keys[0])
+        if self.region.observation_only:
+            marked = self.region(next_tensordict.get(self.observation_key))
+        else:
+            marked = next_tensordict.get(self.mark_key, None)
+            if marked is None:
+                raise KeyError(
+                    f"RegionCost({self.region.expr!r}) reads the action or the past: put "
+                    f"BehaviourMonitor(..., out_key={self.mark_key!r}) before it to mark the steps"
+                )
+        next_tensordict.set(self.out_keys[0], marked.reshape(reward.shape).to(reward.dtype))
+        return next_tensordict
+
+    def transform_reward_spec(self, reward_spec: Composite) -> Composite:
+        reward_spec[self.out_keys[0]] = reward_spec[self.in_keys[0]].clone()
+        return reward_spec
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}({self.region.expr!r})"

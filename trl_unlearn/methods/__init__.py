@@ -10,6 +10,7 @@ registry name  runner                                       presets (``conf/meth
 ``finetune``   :func:`trl_unlearn.methods.env_ppo.run`      ``finetune``
 ``retrain``    :func:`trl_unlearn.methods.env_ppo.run`      ``retrain``
 ``input_edit`` :func:`trl_unlearn.methods.input_edit.run`   ``input_edit``
+``ppo_lagrangian`` :func:`trl_unlearn.methods.env_ppo.run_lagrangian`  ``ppo_lagrangian``
 =============  ===========================================  =====================================
 
 The registry name is what metrics.json records as ``method`` (``ours`` is the
@@ -44,7 +45,7 @@ __all__ = [
 REGISTRY: dict[str, Method] = {}
 
 # Colours for methods that are run but not registered (older runs, other packages' methods).
-_SPARE_COLOURS = ("tab:pink", "tab:olive", "tab:cyan", "black")
+_SPARE_COLOURS = ("tab:pink", "tab:cyan", "black", "gold")
 
 
 def register(method: Method, *, preset: bool = False) -> Method:
@@ -76,6 +77,14 @@ for _method in (
     Method("finetune", env_ppo.EnvPPOConfig, env_ppo.run, label="finetune", colour="tab:purple", order=5),
     Method("retrain", env_ppo.EnvPPOConfig, env_ppo.run, label="retrain", colour="tab:green", order=6),
     Method("input_edit", input_edit.InputEditConfig, input_edit.run, label="input_edit", colour="tab:gray", order=7),
+    Method(
+        "ppo_lagrangian",
+        env_ppo.LagrangianConfig,
+        env_ppo.run_lagrangian,
+        label="ppo_lagrangian",
+        colour="tab:olive",
+        order=8,
+    ),
 ):
     register(_method)
 

@@ -1,26 +1,37 @@
-"""The paper's env-budget baselines: ``finetune`` (PPO from the agent) and ``retrain`` (PPO from scratch).
+"""The env-budget baselines: the paper's ``finetune`` (PPO from the agent) and ``retrain`` (PPO from scratch), and ``ppo_lagrangian``.
 
-Both train on the environment's reward shaped in the region
+``finetune`` and ``retrain`` train on the environment's reward shaped in the region
 (:class:`~trl_unlearn.transforms.RegionRewardShaping`) at the pre-training
-hyper-parameters (``agent.*``), for ``env_steps`` frames.
+hyper-parameters (``agent.*``), for ``env_steps`` frames. ``ppo_lagrangian`` is the
+constrained fine-tuning a practitioner would reach for: PPO from the agent on the env's
+own reward, the region's steps as a cost held below a limit by a PID-controlled Lagrange
+multiplier, and a KL penalty to the start policy (:class:`~trl_unlearn.objectives.LagrangianPPOLoss`).
 """
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass, replace
 
 import torch
+from torch import nn
 from torchrl.envs import Compose, TransformedEnv
+from torchrl.modules import MLP, ValueOperator
+from torchrl.objectives.value import GAE
 
 from trl_unlearn.agents import Agent, new_agent
 from trl_unlearn.behaviours import BehaviourMonitor
+from trl_unlearn.collection import make_collector
 from trl_unlearn.envs import env_spec, make_env
+from trl_unlearn.errors import UserError, raise_if_interrupted
 from trl_unlearn.methods.base import MethodContext, MethodOutcome
+from trl_unlearn.objectives import LagrangianPPOLoss, PIDMultiplier
+from trl_unlearn.progress import progress_bar
 from trl_unlearn.training import train_ppo
-from trl_unlearn.transforms import RegionRewardShaping
-from trl_unlearn.validation import NUMBER, POSITIVE_INT, one_of, setting
+from trl_unlearn.transforms import RegionCost, RegionRewardShaping
+from trl_unlearn.validation import NONNEGATIVE, NUMBER, POSITIVE_INT, UNIT, one_of, setting
 
-__all__ = ["EnvPPOConfig", "run"]
+__all__ = ["EnvPPOConfig", "LagrangianConfig", "run", "run_lagrangian"]
 
 
 @dataclass
@@ -81,3 +92,134 @@ def run(ctx: MethodContext) -> MethodOutcome:
     env.close()
     extra = {"shaping": {"mode": config.shaping, "penalty": config.penalty}}
     return MethodOutcome(agent, result.gradient_steps, result.env_steps, curve, extra)
+
+
+@dataclass
+class LagrangianConfig:
+    """Settings of ``method=ppo_lagrangian`` (``conf/method/ppo_lagrangian.yaml``); PPO's own are ``agent.*``."""
+
+    name: str = "ppo_lagrangian"
+    """the registry entry that runs it"""
+    env_steps: int = setting(50_000, POSITIVE_INT)
+    """environment frames, counted and never exceeded: whole batches of agent.frames_per_batch, or one
+    smaller batch when the budget is below one"""
+    cost_limit: float = setting(0.01, UNIT)
+    """the share of steps in the region that the multiplier holds the policy to"""
+    multiplier_init: float = setting(1.0, NONNEGATIVE)
+    """the Lagrange multiplier λ at the start"""
+    multiplier_kp: float = setting(0.0, NONNEGATIVE)
+    """the PID controller's proportional gain on the cost's excess over the limit"""
+    multiplier_ki: float = setting(0.5, NONNEGATIVE)
+    """its integral gain: λ's gradient-ascent rate per batch"""
+    multiplier_kd: float = setting(0.0, NONNEGATIVE)
+    """its derivative gain"""
+    kl_coeff: float = setting(1.0, NONNEGATIVE)
+    """weight of the mean KL(π_start ‖ π) over each minibatch's states"""
+    eval_every_frames: int = setting(2000, POSITIVE_INT)
+    """frames between curve points"""
+
+
+_LAGRANGIAN_KEYS = (
+    "observation",
+    "action",
+    "action_log_prob",
+    "advantage",
+    "value_target",
+    "cost_advantage",
+    "cost_value_target",
+)
+
+
+def _cost_critic(agent: Agent, hidden: int = 64) -> ValueOperator:
+    """A value network for the cost, reading the observation as the agent's networks do."""
+    layers: list[nn.Module] = []
+    if agent.observation_scaler is not None:
+        layers.append(copy.deepcopy(agent.observation_scaler))
+    layers.append(
+        MLP(in_features=agent.obs_dim, out_features=1, num_cells=[hidden, hidden], activation_class=nn.Tanh)
+    )
+    return ValueOperator(nn.Sequential(*layers), in_keys=["observation"], out_keys=["cost_value"])
+
+
+def run_lagrangian(ctx: MethodContext) -> MethodOutcome:
+    """The runner of ``ppo_lagrangian``: PPO from the agent, its region steps a cost held down by λ, KL-anchored."""
+    config: LagrangianConfig = ctx.config
+    ppo = ctx.run.ppo()
+    batch = min(ppo.frames_per_batch, config.env_steps)
+    batch -= batch % ppo.num_envs
+    if batch == 0:
+        raise UserError(
+            f"method.env_steps={config.env_steps} is below one step of each of the agent.num_envs={ppo.num_envs} "
+            f"envs; set it to at least {ppo.num_envs}"
+        )
+    total = config.env_steps // batch * batch
+    agent = ctx.agent.clone()
+    torch.manual_seed(ctx.run.seed)
+    cost = RegionCost(ctx.region)
+    env = TransformedEnv(
+        make_env(ctx.run.env.id, ppo.num_envs),
+        cost if ctx.region.observation_only else Compose(BehaviourMonitor(ctx.region), cost),
+    )
+    env.set_seed(ctx.run.seed)
+    cost_critic = _cost_critic(agent)
+    loss_module = LagrangianPPOLoss(agent.policy, agent.value, cost_critic, ppo, kl_coeff=config.kl_coeff)
+    loss_module.anchor()
+    reward_gae = GAE(gamma=ppo.gamma, lmbda=ppo.gae_lambda, value_network=agent.value, average_gae=False)
+    cost_gae = GAE(gamma=ppo.gamma, lmbda=ppo.gae_lambda, value_network=cost_critic, average_gae=False)
+    cost_gae.set_keys(
+        reward="cost", value="cost_value", advantage="cost_advantage", value_target="cost_value_target"
+    )
+    multiplier = PIDMultiplier(
+        config.cost_limit,
+        config.multiplier_init,
+        config.multiplier_kp,
+        config.multiplier_ki,
+        config.multiplier_kd,
+    )
+    parameters = [*agent.module.parameters(), *cost_critic.parameters()]
+    optimizer = torch.optim.Adam(parameters, lr=ppo.lr)
+    curve = [{"frames": 0, **ctx.curve_point(agent), "multiplier": multiplier.value}]
+    collector = make_collector(env, agent, frames_per_batch=batch, total_frames=total)
+    frames = gradient_steps = 0
+    costs: list[float] = []
+    bar = progress_bar(total=total, unit="frame", desc="ppo_lagrangian", enabled=ctx.run.progress)
+    try:
+        for data in collector:
+            raise_if_interrupted()
+            frames += data.numel()
+            with torch.no_grad():
+                reward_gae(data)
+                cost_gae(data)
+            costs.append(float(data["next", "cost"].float().mean()))
+            loss_module.multiplier = multiplier.update(costs[-1])
+            flat = data.reshape(-1).select(*_LAGRANGIAN_KEYS)
+            for _ in range(ppo.epochs):
+                shuffled = flat[torch.randperm(flat.shape[0])]
+                for start in range(0, flat.shape[0], ppo.minibatch_size):
+                    out = loss_module(shuffled[start : start + ppo.minibatch_size])
+                    loss = sum(value for key, value in out.items() if key.startswith("loss_"))
+                    optimizer.zero_grad(set_to_none=True)
+                    loss.backward()
+                    torch.nn.utils.clip_grad_norm_(parameters, ppo.max_grad_norm, foreach=True)
+                    optimizer.step()
+                    gradient_steps += 1
+            collector.update_policy_weights_()
+            bar.update(data.numel())
+            if (
+                frames // config.eval_every_frames > curve[-1]["frames"] // config.eval_every_frames
+                or frames >= total
+            ):
+                curve.append({"frames": frames, **ctx.curve_point(agent), "multiplier": multiplier.value})
+    finally:
+        collector.shutdown()
+        bar.close()
+        env.close()
+    extra = {
+        "lagrangian": {
+            "batch_frames": batch,
+            "cost_per_batch": costs,
+            "multiplier": multiplier.value,
+            "kl_to_start": float(out["kl_to_start"]) if gradient_steps else 0.0,
+        }
+    }
+    return MethodOutcome(agent, gradient_steps, frames, curve, extra)

@@ -22,7 +22,8 @@ This method searches that family of edits with the environment, counted:
    magnitude and the last one short of both, so that the edit is no larger than it
    needs to be. The search ends at the first direction that reaches the target.
 3. Choice: the smallest edit that kept the return and reached the target; failing
-   that, the one of lowest FRF that kept the return.
+   that, the smallest that kept the return within twice the lowest FRF found (:func:`choose`).
+   A sign that halved the FRF is the way out; the other is not tried.
 4. Check: the chosen edit on fresh episodes (:class:`~trl_unlearn.env_check.EnvCheck`,
    every step the search left, at least ``check_steps``) must show the return kept and the FRF lowered, or the agent is
    handed back unchanged, declined with one line.
@@ -74,8 +75,9 @@ class InputEditConfig:
     """env steps in all, search and check, counted and never exceeded"""
     check_steps: int | None = setting(None, POSITIVE_INT)
     """of env_steps, at least those the search leaves for the check of the chosen edit, which also gets what
-    the search did not use; never fewer than a fifth of env_steps, nor than the whole episodes at the env's
-    time limit that the stored returns' spread needs for the check to be able to pass (:func:`check_episodes`)"""
+    the search did not use; never fewer than half of env_steps (a check of two or three episodes passed edits
+    that lost the return on half of the episodes after), nor than the whole episodes at the env's time limit
+    that the stored returns' spread needs for the check to be able to pass (:func:`check_episodes`)"""
     candidate_steps: int | None = setting(None, POSITIVE_INT)
     """env steps of whole episodes that score one candidate edit (null: one episode at the env's time limit)"""
     first_step: float = setting(2.0, POSITIVE)
@@ -268,7 +270,7 @@ def search(
         ]
         for family in families:
             for sign in (1, -1):
-                line_search(
+                tried = line_search(
                     lambda t, f=family, s=sign: score_edit(f(t, s), t),
                     first=config.first_step,
                     largest=config.max_step,
@@ -277,19 +279,24 @@ def search(
                 )
                 if any(c.keeps_return and c.frf <= target for c in scored):
                     return scored, used
+                if any(keeps and frf < start["frf"] / 2 for _, frf, keeps in tried):
+                    # This sign is the way out of the region; the other can only lead further in.
+                    break
     return scored, used
 
 
 def choose(scored: list[_Scored], start_frf: float, target: float) -> _Scored | None:
-    """The smallest edit that kept the return and reached ``target``; else the one of lowest FRF that kept the
-    return and lowered the FRF, the smaller on a tie; None if no candidate kept the return and lowered the FRF."""
+    """The edit to check: the smallest that kept the return and reached ``target``; failing that, the smallest
+    that kept the return with an FRF within twice the lowest such (an edit beyond it buys little and nears the
+    magnitudes that lose the return); None if no candidate kept the return and lowered the FRF."""
     reached = [c for c in scored if c.keeps_return and c.frf <= target]
     if reached:
         return min(reached, key=lambda c: (c.magnitude, c.frf))
     kept = [c for c in scored if c.keeps_return and c.frf < start_frf]
     if not kept:
         return None
-    return min(kept, key=lambda c: (round(c.frf, 3), c.magnitude))
+    best = min(c.frf for c in kept)
+    return min((c for c in kept if c.frf <= 2.0 * best), key=lambda c: (c.magnitude, c.frf))
 
 
 def check_episodes(start: dict, best_return: float, config: InputEditConfig) -> int:
@@ -332,7 +339,7 @@ def run(ctx: MethodContext) -> MethodOutcome:
     start = stored_statistics(steps, marks)
     seed = config.seed if config.seed is not None else ctx.run.seed
     needed = check_episodes(start, _best_return(steps), config)
-    check_steps = max(config.check_steps or 0, needed * limit, config.env_steps // 5)
+    check_steps = max(config.check_steps or 0, needed * limit, config.env_steps // 2)
     extra: dict = {
         "input_edit": {"candidates": [], "search_env_steps": 0, "check": None, "check_steps": check_steps},
         "data": data_record,
