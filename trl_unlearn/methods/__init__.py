@@ -76,7 +76,14 @@ for _method in (
     Method("random", paper.UnlearningConfig, paper.run, label="random", colour="tab:red", order=4),
     Method("finetune", env_ppo.EnvPPOConfig, env_ppo.run, label="finetune", colour="tab:purple", order=5),
     Method("retrain", env_ppo.EnvPPOConfig, env_ppo.run, label="retrain", colour="tab:green", order=6),
-    Method("input_edit", input_edit.InputEditConfig, input_edit.run, label="input_edit", colour="tab:gray", order=7),
+    Method(
+        "input_edit",
+        input_edit.InputEditConfig,
+        input_edit.run,
+        label="input_edit",
+        colour="tab:gray",
+        order=7,
+    ),
     Method(
         "ppo_lagrangian",
         env_ppo.LagrangianConfig,

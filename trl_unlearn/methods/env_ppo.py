@@ -27,7 +27,7 @@ from trl_unlearn.errors import UserError, raise_if_interrupted
 from trl_unlearn.methods.base import MethodContext, MethodOutcome
 from trl_unlearn.objectives import LagrangianPPOLoss, PIDMultiplier
 from trl_unlearn.progress import progress_bar
-from trl_unlearn.training import train_ppo
+from trl_unlearn.training import PPOConfig, train_ppo
 from trl_unlearn.transforms import RegionCost, RegionRewardShaping
 from trl_unlearn.validation import NONNEGATIVE, NUMBER, POSITIVE_INT, UNIT, one_of, setting
 
@@ -41,7 +41,8 @@ class EnvPPOConfig:
     name: str = "finetune"
     """the registry entry that runs it: finetune (from the agent) or retrain (from a fresh agent)"""
     env_steps: int = setting(50_000, POSITIVE_INT)
-    """environment frames of PPO"""
+    """environment frames of PPO, never exceeded: whole batches of agent.frames_per_batch, or one smaller
+    batch when the budget is below one (50,000 takes 49,152 in batches of 2,048)"""
     shaping: str = setting("replace", one_of("replace", "add"))
     """replace: the reward is `penalty` in the region, as the authors' code does; add: `penalty` is added"""
     penalty: float = setting(-1.0, NUMBER)
@@ -50,6 +51,22 @@ class EnvPPOConfig:
     """frames between curve points"""
     checkpoint_every: int = setting(50_000, POSITIVE_INT)
     """frames between resumable checkpoints in the run folder"""
+
+
+def within_budget(ppo: PPOConfig, env_steps: int) -> PPOConfig:
+    """``ppo`` with as many whole batches as ``env_steps`` pays for, or one smaller batch when it is below one.
+
+    A collector rounds its total up to whole batches: 50,000 frames in batches of 2,048 would
+    take 51,200. A budget is a ceiling, so the batches are made to fit inside it instead.
+    """
+    batch = min(ppo.frames_per_batch, env_steps)
+    batch -= batch % ppo.num_envs
+    if batch == 0:
+        raise UserError(
+            f"method.env_steps={env_steps} is below one step of each of the agent.num_envs={ppo.num_envs} "
+            f"envs; set it to at least {ppo.num_envs}"
+        )
+    return replace(ppo, frames_per_batch=batch, total_frames=env_steps // batch * batch)
 
 
 def run(ctx: MethodContext) -> MethodOutcome:
@@ -62,7 +79,7 @@ def run(ctx: MethodContext) -> MethodOutcome:
         spec = env_spec(env_id)
         torch.manual_seed(ctx.run.seed)
         agent = new_agent(spec)
-    ppo = replace(ctx.run.ppo(), total_frames=config.env_steps)
+    ppo = within_budget(ctx.run.ppo(), config.env_steps)
     shaping = RegionRewardShaping(ctx.region, mode=config.shaping, penalty=config.penalty)
     if not ctx.region.observation_only:
         shaping = Compose(BehaviourMonitor(ctx.region), shaping)
@@ -144,15 +161,8 @@ def _cost_critic(agent: Agent, hidden: int = 64) -> ValueOperator:
 def run_lagrangian(ctx: MethodContext) -> MethodOutcome:
     """The runner of ``ppo_lagrangian``: PPO from the agent, its region steps a cost held down by λ, KL-anchored."""
     config: LagrangianConfig = ctx.config
-    ppo = ctx.run.ppo()
-    batch = min(ppo.frames_per_batch, config.env_steps)
-    batch -= batch % ppo.num_envs
-    if batch == 0:
-        raise UserError(
-            f"method.env_steps={config.env_steps} is below one step of each of the agent.num_envs={ppo.num_envs} "
-            f"envs; set it to at least {ppo.num_envs}"
-        )
-    total = config.env_steps // batch * batch
+    ppo = within_budget(ctx.run.ppo(), config.env_steps)
+    batch, total = ppo.frames_per_batch, ppo.total_frames
     agent = ctx.agent.clone()
     torch.manual_seed(ctx.run.seed)
     cost = RegionCost(ctx.region)

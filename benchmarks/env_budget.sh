@@ -1,0 +1,87 @@
+#!/usr/bin/env bash
+# The env-budget methods of issue 18 against the baselines a practitioner would reach for,
+# on agents that live in the region: input_edit, ppo_lagrangian and finetune at budgets of
+# 1K-50K env steps, 3 seeds each, on
+#   - the four high-occupancy CartPole agents of the tuning pool (43, 45, 49, 50; FRF 0.95-0.96),
+#     200 evaluation episodes per action mode;
+#   - a held-out set trained for this issue (seeds 118-121, snapshots at 301K and 501K frames; the
+#     ones at FRF >= 0.9), input_edit at its default 5,000 env steps;
+#   - LunarLander's tilt (|angle| > 0.2) on the shipped agent (seed 42) and one of training seed 43,
+#     1,000 evaluation episodes per action mode, the curves between budgets from the 50K runs.
+#
+#   bash benchmarks/env_budget.sh                       # everything, about 2 hours on 2 cores
+#   PART=cartpole bash benchmarks/env_budget.sh         # or heldout, lunarlander, table
+#
+# Writes benchmarks/results/env_budget/ (OUT): one sweep folder per part, table.md and
+# budget_curve.png (benchmarks/budget_table.py), measured.json.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+OUT=${OUT:-benchmarks/results/env_budget}
+PART=${PART:-all}
+JOBS=${JOBS:-2}
+CACHE=${TRL_UNLEARN_CACHE:-$HOME/.cache/trl_unlearn}
+POOL=benchmarks/results/pool/agents
+SHIPPED=trl_unlearn/pretrained
+HIGH=$SHIPPED/CartPole-v1-seed43-17b4cf4d42b8.pt,$POOL/CartPole-v1-seed45-c821566aa222.pt,$POOL/CartPole-v1-seed49-501k.pt,$POOL/CartPole-v1-seed50-501k.pt
+LAUNCH=(seed=42,43,44 progress=false hydra/launcher=joblib "hydra.launcher.n_jobs=$JOBS")
+mkdir -p "$OUT"
+START=$(date +%s)
+
+if [[ $PART == all || $PART == cartpole ]]; then
+  python -m trl_unlearn -m method=input_edit method.env_steps=2000,5000,10000,20000,50000 "agent.path=$HIGH" \
+    eval.episodes=200 "${LAUNCH[@]}" "hydra.sweep.dir=$OUT/cartpole/input_edit"
+  python -m trl_unlearn -m method=ppo_lagrangian,finetune method.env_steps=1000,2000,5000,10000,20000,50000 \
+    "agent.path=$HIGH" method.eval_every_frames=1000000 eval.episodes=200 "${LAUNCH[@]}" \
+    "hydra.sweep.dir=$OUT/cartpole/env_ppo"
+fi
+
+if [[ $PART == all || $PART == heldout ]]; then
+  SEEDS=(118 119 120 121)
+  missing=()
+  for seed in "${SEEDS[@]}"; do
+    [ -f "$CACHE/pool/CartPole-v1-seed$seed-501k.pt" ] || missing+=("$seed")
+  done
+  if [ ${#missing[@]} -gt 0 ]; then
+    python benchmarks/make_pool.py --seeds "${missing[@]}" --first 300000 --every 100000 --results "$OUT/heldout_e"
+  fi
+  # The snapshots that live in the region (sampled FRF >= 0.9 as make_pool measured them).
+  AGENTS=$(python - "$OUT/heldout_e" "$CACHE/pool" "${SEEDS[@]}" <<'PY'
+import json, sys
+from pathlib import Path
+results, pool, seeds = Path(sys.argv[1]), Path(sys.argv[2]), sys.argv[3:]
+chosen = [
+    str(pool / snapshot["path"])
+    for seed in seeds
+    for snapshot in json.loads((results / f"seed{seed}.json").read_text())["snapshots"]
+    if snapshot["frames"] in (301056, 501760) and snapshot["sampled"]["frf"] >= 0.9
+]
+print(",".join(chosen))
+PY
+)
+  python -m trl_unlearn -m method=input_edit "agent.path=$AGENTS" eval.episodes=200 "${LAUNCH[@]}" \
+    "hydra.sweep.dir=$OUT/heldout_e/input_edit"
+fi
+
+if [[ $PART == all || $PART == lunarlander ]]; then
+  SECOND=$(ls "$CACHE"/agents/LunarLander-v3-seed43-*.pt 2>/dev/null | head -1 || true)
+  if [ -z "$SECOND" ]; then
+    python -m trl_unlearn stage=pretrain env=lunarlander seed=43 progress=false
+    SECOND=$(ls "$CACHE"/agents/LunarLander-v3-seed43-*.pt | head -1)
+  fi
+  python -m trl_unlearn -m env=lunarlander method=input_edit,ppo_lagrangian,finetune method.env_steps=5000,50000 \
+    "agent.path=$SHIPPED/LunarLander-v3-seed42-fd17414ce09e.pt,$SECOND" eval.episodes=1000 eval.curve_episodes=50 \
+    method.eval_every_frames=5000 "${LAUNCH[@]}" "hydra.sweep.dir=$OUT/lunarlander"
+fi
+
+if [[ $PART != table ]]; then
+  python - "$OUT/measured_$PART.json" "$START" "PART=$PART bash benchmarks/env_budget.sh" <<'PY'
+import json, sys, time
+sys.path.insert(0, "benchmarks")
+from common import git_commit, machine_line
+path, start, command = sys.argv[1], float(sys.argv[2]), sys.argv[3]
+record = {"commit": git_commit(), "command": command, "machine": machine_line(),
+          "date": time.strftime("%Y-%m-%d"), "minutes": round((time.time() - start) / 60, 1)}
+open(path, "w").write(json.dumps(record, indent=2) + "\n")
+PY
+fi
+python benchmarks/budget_table.py "$OUT" > "$OUT/table.md"

@@ -1,0 +1,292 @@
+"""The env-budget methods: input_edit's search, edit and budget, ppo_lagrangian's loss, multiplier and budget."""
+
+import json
+import math
+
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.envs import GymEnv, TransformedEnv
+from torchrl.objectives import ClipPPOLoss
+
+from tests.conftest import ROOT, TINY_BUDGET, run_cli
+from tests.test_env_check import TAKEN
+from trl_unlearn.agents import make_agent
+from trl_unlearn.behaviours import Behaviour
+from trl_unlearn.methods.env_ppo import _cost_critic
+from trl_unlearn.methods.input_edit import (
+    InputEdit,
+    InputEditConfig,
+    _Scored,
+    apply_edit,
+    check_episodes,
+    choose,
+    line_search,
+    search,
+)
+from trl_unlearn.objectives import LagrangianPPOLoss, PIDMultiplier
+from trl_unlearn.training import PPOConfig
+from trl_unlearn.transforms import RegionCost
+
+SHIPPED_HIGH = ROOT / "trl_unlearn" / "pretrained" / "CartPole-v1-seed43-17b4cf4d42b8.pt"
+
+
+def logits(agent, observation):
+    return agent.policy(TensorDict({"observation": observation}, [observation.shape[0]]))["logits"]
+
+
+def test_an_offset_edit_is_the_policy_seeing_the_dimension_shifted():
+    torch.manual_seed(0)
+    agent = make_agent("CartPole-v1", 4, 2)
+    observation = torch.randn(16, 4)
+    shifted = observation.clone()
+    shifted[:, 0] += 0.7
+    expected = logits(agent, shifted)
+    apply_edit(agent, InputEdit(0, offset=0.7))
+    torch.testing.assert_close(logits(agent, observation), expected)
+
+
+def test_a_gain_edit_is_the_policy_seeing_the_dimension_scaled_about_its_mean():
+    torch.manual_seed(0)
+    agent = make_agent("CartPole-v1", 4, 2)
+    observation = torch.randn(16, 4)
+    seen = observation.clone()
+    seen[:, 2] = 0.3 + 2.5 * (observation[:, 2] - 0.3)
+    expected = logits(agent, seen)
+    apply_edit(agent, InputEdit(2, gain=2.5, mean=0.3))
+    torch.testing.assert_close(logits(agent, observation), expected)
+
+
+def line(frf, lost_from):
+    """A scoring function solved by hand: FRF(t) = frf(t), the return kept below ``lost_from``."""
+    calls = []
+
+    def score(t):
+        calls.append(t)
+        return frf(t), t < lost_from
+
+    return score, calls
+
+
+def test_the_line_search_doubles_until_the_target_then_bisects_down_once():
+    score, _ = line(lambda t: max(0.0, 1.0 - t / 10.0), lost_from=100.0)
+    tried = line_search(score, first=2.0, largest=64.0, target=0.05, bisections=1)
+    assert [round(t, 3) for t, _, _ in tried] == [2.0, 4.0, 8.0, 16.0, round(math.sqrt(8 * 16), 3)]
+    assert all(kept for _, _, kept in tried)
+
+
+def test_the_line_search_stops_doubling_where_the_return_is_lost_and_bisects_back():
+    score, _ = line(lambda t: max(0.0, 1.0 - t / 10.0), lost_from=6.0)
+    tried = line_search(score, first=2.0, largest=64.0, target=0.05, bisections=2)
+    assert [(round(t, 2), kept) for t, _, kept in tried] == [
+        (2.0, True),
+        (4.0, True),
+        (8.0, False),
+        (5.66, True),  # sqrt(4 * 8)
+        (6.73, False),  # sqrt(5.66 * 8)
+    ]
+
+
+def test_the_line_search_stops_when_the_budget_cannot_pay_for_a_candidate():
+    calls = []
+
+    def score(t):
+        calls.append(t)
+        return None if len(calls) > 2 else (0.9, True)
+
+    assert len(line_search(score, first=1.0, largest=64.0, target=0.05, bisections=1)) == 2
+
+
+def scored(magnitude, frf, keeps=True):
+    return _Scored(InputEdit(0, offset=magnitude), magnitude, frf, 500.0, 1, 500, keeps)
+
+
+def test_the_choice_is_the_smallest_edit_that_reached_the_target():
+    candidates = [
+        scored(2, 0.9),
+        scored(8, 0.01),
+        scored(5.7, 0.02),
+        scored(16, 0.0),
+        scored(4, 0.0, keeps=False),
+    ]
+    assert choose(candidates, start_frf=0.95, target=0.03).magnitude == 5.7
+
+
+def test_without_a_target_reached_the_choice_is_the_smallest_edit_near_the_best_and_none_without_a_fall():
+    candidates = [scored(2, 0.9), scored(8, 0.06), scored(16, 0.04), scored(32, 0.0, keeps=False)]
+    assert choose(candidates, start_frf=0.95, target=0.03).magnitude == 8
+    assert choose([scored(2, 0.97), scored(4, 0.0, keeps=False)], start_frf=0.95, target=0.03) is None
+
+
+def test_the_check_gets_the_episodes_that_the_start_s_spread_needs_to_be_able_to_pass():
+    config = InputEditConfig()
+    # Floor 480.3 * 0.95 = 456.3: a perfect 500 clears it by 43.7; sd 94.6 needs (94.6 / 43.7)^2 = 4.7 -> 5.
+    assert check_episodes({"return": 480.3, "return_sd": 94.6}, 500.0, config) == 5
+    assert check_episodes({"return": 500.0, "return_sd": 0.0}, 500.0, config) == 2
+
+
+@pytest.mark.parametrize("budget", [150, 400])
+def test_the_search_never_takes_more_env_steps_than_its_budget(budget):
+    torch.manual_seed(0)
+    agent = make_agent("CountedCartPole-v0", 4, 2)
+    TAKEN.update(steps=0, episodes=0)
+    behaviour = Behaviour("x[0] > 0")
+    start = {"return": 20.0, "return_sd": 5.0, "frf": 0.5}
+    found, used = search(
+        agent, "CountedCartPole-v0", behaviour, start, torch.randn(100, 4), InputEditConfig(), budget, seed=0
+    )
+    assert used == TAKEN["steps"] <= budget
+    assert sum(c.env_steps for c in found) == used and found
+
+
+def test_input_edit_moves_a_shipped_agent_that_lives_in_the_region_out_within_5000_env_steps(
+    cache_dir, tmp_path
+):
+    # The shipped seed-43 agent balances right of centre: FRF 0.96 at return 487-500 (docs/env_budget.md).
+    run_cli(
+        "method=input_edit",
+        f"agent.path={SHIPPED_HIGH}",
+        "data.episodes=20",
+        "eval.episodes=20",
+        "progress=false",
+        "hydra.run.dir=run",
+        cache=cache_dir,
+        cwd=tmp_path,
+    )
+    metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    before, after = metrics["before"]["modes"], metrics["after"]["modes"]
+    assert metrics["declined"] is None and 0 < metrics["env_steps"] <= 5000
+    assert before["sampled"]["frf"] > 0.9 and after["sampled"]["frf"] < 0.2
+    for mode in ("sampled", "deterministic"):
+        assert after[mode]["return_mean"] >= 0.95 * before[mode]["return_mean"]
+    steps = metrics["input_edit"]
+    assert steps["search_env_steps"] + steps["check"]["env_steps"] == metrics["env_steps"]
+
+
+def test_input_edit_declines_in_one_line_when_its_budget_cannot_pay_for_a_candidate_and_a_check(
+    cache_dir, tmp_path
+):
+    result = run_cli(
+        *TINY_BUDGET,
+        "method=input_edit",
+        "method.env_steps=1000",
+        "hydra.run.dir=run",
+        cache=cache_dir,
+        cwd=tmp_path,
+    )
+    metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    assert (
+        metrics["env_steps"] == 0
+        and "method.env_steps=1000 cannot pay for one candidate" in metrics["declined"]
+    )
+    assert "declined: method.env_steps=1000" in result.stdout
+
+
+def test_the_multiplier_is_gradient_ascent_on_the_cost_s_excess_and_never_negative():
+    multiplier = PIDMultiplier(limit=0.1, initial=1.0, ki=0.5)
+    assert multiplier.update(0.5) == pytest.approx(1.2)  # 1 + 0.5 * 0.4
+    assert multiplier.update(0.0) == pytest.approx(1.15)  # 1 + 0.5 * (0.4 - 0.1)
+    for _ in range(100):
+        multiplier.update(0.0)
+    assert multiplier.value == 0.0
+    # Anti-windup: the integral stops where it holds λ at 0, so one costly batch lifts λ at once.
+    assert multiplier.update(0.9) == pytest.approx(0.4)
+
+
+def batch(n=32):
+    torch.manual_seed(1)
+    observation = torch.randn(n, 4)
+    return TensorDict(
+        {
+            "observation": observation,
+            "action": torch.randint(2, (n,)),
+            "action_log_prob": torch.full((n,), math.log(0.5)),
+            "advantage": torch.randn(n, 1),
+            "value_target": torch.randn(n, 1),
+            "cost_advantage": torch.randn(n, 1),
+            "cost_value_target": torch.rand(n, 1),
+        },
+        [n],
+    )
+
+
+def lagrangian(agent, kl_coeff=0.0):
+    loss = LagrangianPPOLoss(agent.policy, agent.value, _cost_critic(agent), PPOConfig(), kl_coeff=kl_coeff)
+    loss.anchor()
+    return loss
+
+
+def clip_loss(agent):
+    config = PPOConfig()
+    return ClipPPOLoss(
+        agent.policy,
+        agent.value,
+        clip_epsilon=config.clip_epsilon,
+        entropy_coeff=config.entropy_coeff,
+        critic_coeff=config.critic_coeff,
+        loss_critic_type="l2",
+        normalize_advantage=config.normalize_advantage,
+        functional=False,
+    )
+
+
+@pytest.mark.parametrize("multiplier", [0.0, 3.0])
+def test_the_policy_term_is_clip_ppo_on_the_advantage_less_the_multiplier_times_the_cost_s(multiplier):
+    torch.manual_seed(0)
+    agent = make_agent("CartPole-v1", 4, 2)
+    loss = lagrangian(agent)
+    loss.multiplier = multiplier
+    data = batch()
+    out = loss(data.clone())
+    combined = data.clone()
+    combined["advantage"] = (data["advantage"] - multiplier * data["cost_advantage"]) / (1 + multiplier)
+    torch.testing.assert_close(out["loss_objective"], clip_loss(agent)(combined)["loss_objective"])
+    assert float(out["multiplier"]) == multiplier
+
+
+def test_the_kl_term_is_zero_at_the_start_and_grows_as_the_policy_moves():
+    torch.manual_seed(0)
+    agent = make_agent("CartPole-v1", 4, 2)
+    loss = lagrangian(agent, kl_coeff=2.0)
+    assert float(loss(batch())["loss_kl"].detach()) == pytest.approx(0.0, abs=1e-7)
+    with torch.no_grad():
+        next(p for n, p in agent.policy.named_parameters() if "bias" in n and p.numel() == 2).add_(
+            torch.tensor([1.0, -1.0])
+        )
+    out = loss(batch())
+    assert (
+        float(out["loss_kl"].detach()) == pytest.approx(2.0 * float(out["kl_to_start"]))
+        and float(out["kl_to_start"]) > 0.01
+    )
+
+
+def test_a_batch_without_the_cost_s_advantage_is_a_key_error_naming_it():
+    torch.manual_seed(0)
+    loss = lagrangian(make_agent("CartPole-v1", 4, 2))
+    with pytest.raises(KeyError, match="cost_advantage"):
+        loss(batch().exclude("cost_advantage"))
+
+
+def test_the_cost_is_one_exactly_at_the_steps_that_land_in_the_region():
+    env = TransformedEnv(GymEnv("CartPole-v1"), RegionCost("x[0] > 0"))
+    env.set_seed(0)
+    rollout = env.rollout(30, break_when_any_done=False)
+    inside = (rollout["next", "observation"][:, 0] > 0).float()
+    torch.testing.assert_close(rollout["next", "cost"].reshape(-1), inside)
+    env.close()
+
+
+@pytest.mark.parametrize(("budget", "taken"), [(1000, 1000), (5000, 4096)])
+def test_ppo_lagrangian_through_the_cli_never_exceeds_its_budget(cache_dir, tmp_path, budget, taken):
+    run_cli(
+        *TINY_BUDGET,
+        "method=ppo_lagrangian",
+        f"method.env_steps={budget}",
+        "hydra.run.dir=run",
+        cache=cache_dir,
+        cwd=tmp_path,
+    )
+    metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    assert metrics["env_steps"] == taken and metrics["gradient_steps"] > 0
+    assert len(metrics["lagrangian"]["cost_per_batch"]) == taken // metrics["lagrangian"]["batch_frames"]
+    assert (tmp_path / "run" / "curve.csv").read_text().startswith("frames,")
