@@ -4,7 +4,7 @@
 # 1K-50K env steps, 3 seeds each, on
 #   - the four high-occupancy CartPole agents of the tuning pool (43, 45, 49, 50; FRF 0.95-0.96),
 #     200 evaluation episodes per action mode;
-#   - a held-out set trained for this issue (seeds 118-121, snapshots at 301K and 501K frames; the
+#   - a held-out set trained for this issue (seeds 118-125, snapshots at 301K and 501K frames; the
 #     ones at FRF >= 0.9), input_edit at its default 5,000 env steps;
 #   - LunarLander's tilt (|angle| > 0.2) on the shipped agent (seed 42) and one of training seed 43,
 #     1,000 evaluation episodes per action mode, the curves between budgets from the 50K runs.
@@ -36,7 +36,7 @@ if [[ $PART == all || $PART == cartpole ]]; then
 fi
 
 if [[ $PART == all || $PART == heldout ]]; then
-  SEEDS=(118 119 120 121)
+  SEEDS=(118 119 120 121 122 123 124 125)
   missing=()
   for seed in "${SEEDS[@]}"; do
     [ -f "$CACHE/pool/CartPole-v1-seed$seed-501k.pt" ] || missing+=("$seed")
