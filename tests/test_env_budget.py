@@ -18,10 +18,12 @@ from trl_unlearn.methods.input_edit import (
     InputEdit,
     InputEditConfig,
     _Scored,
+    _Scorer,
     apply_edit,
     check_episodes,
     choose,
     line_search,
+    refine,
     search,
 )
 from trl_unlearn.objectives import LagrangianPPOLoss, PIDMultiplier
@@ -68,10 +70,10 @@ def line(frf, lost_from):
     return score, calls
 
 
-def test_the_line_search_doubles_until_the_target_then_bisects_down_once():
+def test_the_line_search_doubles_until_the_target_once_more_then_bisects_down_once():
     score, _ = line(lambda t: max(0.0, 1.0 - t / 10.0), lost_from=100.0)
     tried = line_search(score, first=2.0, largest=64.0, target=0.05, bisections=1)
-    assert [round(t, 3) for t, _, _ in tried] == [2.0, 4.0, 8.0, 16.0, round(math.sqrt(8 * 16), 3)]
+    assert [round(t, 3) for t, _, _ in tried] == [2.0, 4.0, 8.0, 16.0, 32.0, round(math.sqrt(8 * 16), 3)]
     assert all(kept for _, _, kept in tried)
 
 
@@ -126,17 +128,28 @@ def test_the_check_gets_the_episodes_that_the_start_s_spread_needs_to_be_able_to
 
 
 @pytest.mark.parametrize("budget", [150, 400])
-def test_the_search_never_takes_more_env_steps_than_its_budget(budget):
+def test_the_search_and_its_refinement_never_take_more_env_steps_than_their_budget(budget):
     torch.manual_seed(0)
     agent = make_agent("CountedCartPole-v0", 4, 2)
     TAKEN.update(steps=0, episodes=0)
     behaviour = Behaviour("x[0] > 0")
     start = {"return": 20.0, "return_sd": 5.0, "frf": 0.5}
-    found, used = search(
-        agent, "CountedCartPole-v0", behaviour, start, torch.randn(100, 4), InputEditConfig(), budget, seed=0
-    )
-    assert used == TAKEN["steps"] <= budget
-    assert sum(c.env_steps for c in found) == used and found
+    scorer = _Scorer(agent, "CountedCartPole-v0", behaviour, 19.0, 50, 50, budget, seed=0)
+    found = search(scorer, start, torch.randn(100, 4), InputEditConfig())
+    refine(scorer, found, start["frf"])
+    assert scorer.used == TAKEN["steps"] <= budget
+    assert sum(c.env_steps for c in found) == scorer.used and found
+
+
+def test_the_refinement_gives_the_promising_edits_more_episodes_in_turn():
+    torch.manual_seed(0)
+    agent = make_agent("CountedCartPole-v0", 4, 2)
+    scorer = _Scorer(agent, "CountedCartPole-v0", Behaviour("x[0] > 0"), 0.0, 50, 50, 10_000, seed=0)
+    promising, hopeless = scored(4, 0.1), scored(2, 0.9)
+    for candidate in (promising, hopeless):
+        candidate.episodes = candidate.env_steps = 0
+    refine(scorer, [promising, hopeless], start_frf=0.95)
+    assert promising.env_steps > 9_000 and hopeless.env_steps == 0 and scorer.used <= 10_000
 
 
 def test_input_edit_moves_a_shipped_agent_that_lives_in_the_region_out_within_5000_env_steps(
@@ -160,7 +173,10 @@ def test_input_edit_moves_a_shipped_agent_that_lives_in_the_region_out_within_50
     for mode in ("sampled", "deterministic"):
         assert after[mode]["return_mean"] >= 0.95 * before[mode]["return_mean"]
     steps = metrics["input_edit"]
-    assert steps["search_env_steps"] + steps["check"]["env_steps"] == metrics["env_steps"]
+    assert (
+        steps["search_env_steps"] + steps["refine_env_steps"] + steps["check"]["env_steps"]
+        == metrics["env_steps"]
+    )
 
 
 def test_input_edit_declines_in_one_line_when_its_budget_cannot_pay_for_a_candidate_and_a_check(

@@ -21,10 +21,12 @@ This method searches that family of edits with the environment, counted:
    falls below ``target_share`` of the start's; it is then bisected between that
    magnitude and the last one short of both, so that the edit is no larger than it
    needs to be. The search ends at the first direction that reaches the target.
-3. Choice: the smallest edit that kept the return and reached the target; failing
+3. Refinement: what the search left of its half of the budget goes to the few smallest
+   edits that kept the return and halved the FRF, a slice each in turn (:func:`refine`).
+4. Choice: the smallest edit that kept the return and reached the target; failing
    that, the smallest that kept the return within twice the lowest FRF found (:func:`choose`).
    A sign that halved the FRF is the way out; the other is not tried.
-4. Check: the chosen edit on fresh episodes (:class:`~trl_unlearn.env_check.EnvCheck`,
+5. Check: the chosen edit on fresh episodes (:class:`~trl_unlearn.env_check.EnvCheck`,
    every step the search left, at least ``check_steps``) must show the return kept and the FRF lowered, or the agent is
    handed back unchanged, declined with one line.
 
@@ -38,7 +40,7 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import torch
 from tensordict import TensorDictBase
@@ -141,13 +143,25 @@ def apply_edit(agent: Agent, edit: InputEdit) -> Agent:
 
 @dataclass
 class _Scored:
+    """One candidate edit and what its fresh episodes showed, pooled over every slice it was given."""
+
     edit: InputEdit
     magnitude: float
-    frf: float
-    return_mean: float
-    episodes: int
-    env_steps: int
-    keeps_return: bool
+    frf: float = math.nan
+    return_mean: float = math.nan
+    episodes: int = 0
+    env_steps: int = 0
+    keeps_return: bool = False
+    parts: list[TensorDictBase] = field(default_factory=list, repr=False)
+
+    def add(self, episodes: TensorDictBase, spent: int, behaviour: Behaviour, floor: float) -> None:
+        episodes = episodes.clone()
+        episodes["episode"] += self.episodes
+        self.parts.append(episodes)
+        stats = episode_statistics(torch.cat(self.parts), behaviour, "sampled")
+        self.frf, self.return_mean, self.episodes = stats.frf, stats.return_mean, stats.episodes
+        self.env_steps += spent
+        self.keeps_return = bool(stats.return_mean >= floor)
 
     def record(self) -> dict:
         return {
@@ -161,6 +175,32 @@ class _Scored:
         }
 
 
+@dataclass
+class _Scorer:
+    """Fresh whole episodes of candidate edits, one slice of ``per_candidate`` env steps at a time, within ``budget``."""
+
+    agent: Agent
+    env_id: str
+    behaviour: Behaviour
+    floor: float
+    per_candidate: int
+    limit: int
+    budget: int
+    seed: int
+    used: int = 0
+
+    def give(self, candidate: _Scored) -> bool:
+        """One more slice of episodes for ``candidate``; False, and nothing run, once the budget cannot pay for it."""
+        steps = min(self.per_candidate, self.budget - self.used)
+        if steps < self.limit:
+            return False
+        edited = apply_edit(self.agent.clone(), candidate.edit)
+        episodes, spent = counted_episodes(edited.policy, self.env_id, steps, seed=self.seed + self.used)
+        self.used += spent
+        candidate.add(episodes, spent, self.behaviour, self.floor)
+        return True
+
+
 def line_search(
     score: Callable[[float], tuple[float, bool] | None],
     *,
@@ -172,10 +212,11 @@ def line_search(
     """Magnitudes ``t`` along one signed direction, each scored by ``score(t)``: (FRF, keeps the return), or None
     once the budget cannot pay for another candidate.
 
-    Doubling from ``first`` while the return is kept and the FRF is above ``target``; then, if
-    doubling stopped at a magnitude that reached the target or lost the return, ``bisections``
-    geometric halvings between the largest magnitude that kept the return above the target and that
-    one, so that the edit is no larger than it needs to be. Returns every (t, FRF, kept) scored, in order.
+    Doubling from ``first`` while the return is kept and the FRF is above ``target``; where it
+    reached the target, one doubling more; then, if doubling stopped at a magnitude that reached the
+    target or lost the return, ``bisections`` geometric halvings between the largest magnitude that
+    kept the return above the target and that one, so that the edit is no larger than it needs to
+    be. Returns every (t, FRF, kept) scored, in order.
     """
     tried: list[tuple[float, float, bool]] = []
     below, above = 0.0, None
@@ -191,6 +232,12 @@ def line_search(
             break
         below = t
         t *= 2.0
+    if above is not None and tried[-1][2] and above * 2.0 <= largest:
+        # One magnitude past the first that reached the target, so that a refinement has a larger edit to turn to.
+        scored = score(above * 2.0)
+        if scored is None:
+            return tried
+        tried.append((above * 2.0, *scored))
     for _ in range(bisections if above is not None and below > 0 else 0):
         middle = math.sqrt(below * above)
         scored = score(middle)
@@ -211,58 +258,25 @@ def _directions(behaviour: Behaviour, obs_dim: int) -> list[int]:
 
 
 def search(
-    agent: Agent,
-    env_id: str,
-    behaviour: Behaviour,
-    start: dict,
-    stored_inputs: torch.Tensor,
-    config: InputEditConfig,
-    budget: int,
-    seed: int,
-) -> tuple[list[_Scored], int]:
-    """Every candidate scored within ``budget`` env steps, and the steps used."""
-    limit = env_spec(env_id).max_episode_steps
-    per_candidate = config.candidate_steps or limit
-    floor = return_floor(start["return"], config.return_tolerance)
+    scorer: _Scorer, start: dict, stored_inputs: torch.Tensor, config: InputEditConfig
+) -> list[_Scored]:
+    """Every candidate tried along the directions, each scored on fresh episodes by ``scorer`` within its budget."""
     target = config.target_share * start["frf"]
     means, sds = stored_inputs.mean(0), stored_inputs.std(0).clamp_min(1e-6)
     scored: list[_Scored] = []
-    used = 0
 
     def score_edit(edit: InputEdit, magnitude: float) -> tuple[float, bool] | None:
-        nonlocal used
-        if min(per_candidate, budget - used) < limit:
+        candidate = _Scored(edit, magnitude)
+        if not scorer.give(candidate):
             return None
-        edited = apply_edit(agent.clone(), edit)
-        parts = []
         # One episode that happens not to cross into the region is weak evidence: a candidate
         # that seems to reach the target is scored again before it counts.
-        for _ in range(2):
-            steps_for_this = min(per_candidate, budget - used)
-            if steps_for_this < limit:
-                break
-            episodes, spent = counted_episodes(edited.policy, env_id, steps_for_this, seed=seed + used)
-            used += spent
-            episodes["episode"] += sum(int(p["episode"].max()) + 1 for p in parts)
-            parts.append(episodes)
-            stats = episode_statistics(torch.cat(parts), behaviour, "sampled")
-            keeps = stats.return_mean >= floor
-            if not (keeps and stats.frf <= target):
-                break
-        scored.append(
-            _Scored(
-                edit,
-                magnitude,
-                stats.frf,
-                stats.return_mean,
-                stats.episodes,
-                sum(p.shape[0] for p in parts),
-                bool(keeps),
-            )
-        )
-        return stats.frf, bool(keeps)
+        if candidate.keeps_return and candidate.frf <= target:
+            scorer.give(candidate)
+        scored.append(candidate)
+        return candidate.frf, candidate.keeps_return
 
-    for dim in _directions(behaviour, agent.obs_dim):
+    for dim in _directions(scorer.behaviour, scorer.agent.obs_dim):
         mean, sd = float(means[dim]), float(sds[dim])
         families: list[Callable[[float, int], InputEdit]] = [
             lambda t, sign, d=dim, s=sd: InputEdit(d, offset=sign * t * s),
@@ -278,11 +292,21 @@ def search(
                     bisections=config.bisections,
                 )
                 if any(c.keeps_return and c.frf <= target for c in scored):
-                    return scored, used
+                    return scored
                 if any(keeps and frf < start["frf"] / 2 for _, frf, keeps in tried):
                     # This sign is the way out of the region; the other can only lead further in.
                     break
-    return scored, used
+    return scored
+
+
+def refine(scorer: _Scorer, scored: list[_Scored], start_frf: float, most: int = 4) -> None:
+    """Spend what is left of ``scorer``'s budget on the ``most`` smallest edits that kept the return and halved the
+    FRF, one slice each in turn, so that a larger budget buys a better-founded choice rather than a longer check."""
+    promising = sorted(
+        (c for c in scored if c.keeps_return and c.frf < start_frf / 2), key=lambda c: c.magnitude
+    )[:most]
+    while promising and all(scorer.give(candidate) for candidate in promising):
+        pass
 
 
 def choose(scored: list[_Scored], start_frf: float, target: float) -> _Scored | None:
@@ -354,18 +378,24 @@ def run(ctx: MethodContext) -> MethodOutcome:
         log.warning("input_edit declined: %s", extra["declined"])
         return MethodOutcome(agent, 0, 0, [{"frames": 0, **ctx.curve_point(agent)}], extra)
     curve = [{"frames": 0, **ctx.curve_point(agent)}]
-    scored, used = search(
+    scorer = _Scorer(
         agent,
         env_id,
         ctx.region,
-        start,
-        _layer_input(agent, steps["observation"]),
-        config,
+        return_floor(start["return"], config.return_tolerance),
+        config.candidate_steps or limit,
+        limit,
         config.env_steps - check_steps,
         _SEARCH_SEED + 100_000 * seed,
     )
+    scored = search(scorer, start, _layer_input(agent, steps["observation"]), config)
+    searched = scorer.used
+    refine(scorer, scored, start["frf"])
+    used = scorer.used
     chosen = choose(scored, start["frf"], config.target_share * start["frf"])
-    extra["input_edit"].update(candidates=[c.record() for c in scored], search_env_steps=used)
+    extra["input_edit"].update(
+        candidates=[c.record() for c in scored], search_env_steps=searched, refine_env_steps=used - searched
+    )
     if chosen is None:
         extra["declined"] = (
             f"none of {len(scored)} re-mapped inputs tried in {used} env steps lowered the FRF "
