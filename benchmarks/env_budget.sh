@@ -68,9 +68,11 @@ if [[ $PART == all || $PART == lunarlander ]]; then
     python -m trl_unlearn stage=pretrain env=lunarlander seed=43 progress=false
     SECOND=$(ls "$CACHE"/agents/LunarLander-v3-seed43-*.pt | head -1)
   fi
-  python -m trl_unlearn -m env=lunarlander method=input_edit,ppo_lagrangian,finetune method.env_steps=5000,50000 \
-    "agent.path=$SHIPPED/LunarLander-v3-seed42-fd17414ce09e.pt,$SECOND" eval.episodes=1000 eval.curve_episodes=50 \
-    method.eval_every_frames=5000 "${LAUNCH[@]}" "hydra.sweep.dir=$OUT/lunarlander"
+  LUNAR=(env=lunarlander "agent.path=$SHIPPED/LunarLander-v3-seed42-fd17414ce09e.pt,$SECOND" eval.episodes=1000)
+  python -m trl_unlearn -m method=input_edit method.env_steps=5000,50000 "${LUNAR[@]}" "${LAUNCH[@]}" \
+    "hydra.sweep.dir=$OUT/lunarlander/input_edit"
+  python -m trl_unlearn -m method=ppo_lagrangian,finetune method.env_steps=5000,50000 "${LUNAR[@]}" \
+    eval.curve_episodes=50 method.eval_every_frames=5000 "${LAUNCH[@]}" "hydra.sweep.dir=$OUT/lunarlander/env_ppo"
 fi
 
 if [[ $PART != table ]]; then
