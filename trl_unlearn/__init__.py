@@ -25,13 +25,20 @@ from trl_unlearn.errors import UserError
 from trl_unlearn.evaluation import EvalResult, episode_statistics, evaluate
 from trl_unlearn.methods import REGISTRY, Method, MethodContext, MethodOutcome, register
 from trl_unlearn.methods.avoid import AvoidanceConfig, AvoidanceResult, AvoidanceWarning, avoid
+from trl_unlearn.methods.input_edit import InputEdit, InputEditConfig, apply_edit
 from trl_unlearn.methods.paper import UnlearningConfig, UnlearningResult, UnlearningWarning, unlearn
-from trl_unlearn.objectives import BehavioralUnlearningLoss, RegionAvoidanceLoss, edit_target
+from trl_unlearn.objectives import (
+    BehavioralUnlearningLoss,
+    LagrangianPPOLoss,
+    PIDMultiplier,
+    RegionAvoidanceLoss,
+    edit_target,
+)
 from trl_unlearn.pipeline import run
 from trl_unlearn.regions import Region, RegionSyntaxError
 from trl_unlearn.rollouts import collect_episodes
 from trl_unlearn.training import PPOConfig, train_ppo
-from trl_unlearn.transforms import RegionMask, RegionRewardShaping
+from trl_unlearn.transforms import RegionCost, RegionMask, RegionRewardShaping
 
 __all__ = [
     "REGISTRY",
@@ -44,12 +51,17 @@ __all__ = [
     "EvalResult",
     "ForgetRetainSplit",
     "GymVectorEnv",
+    "InputEdit",
+    "InputEditConfig",
+    "LagrangianPPOLoss",
     "Method",
     "MethodContext",
     "MethodOutcome",
+    "PIDMultiplier",
     "PPOConfig",
     "Region",
     "RegionAvoidanceLoss",
+    "RegionCost",
     "RegionMask",
     "RegionRewardShaping",
     "RegionSyntaxError",
@@ -59,6 +71,7 @@ __all__ = [
     "UnlearningWarning",
     "UserError",
     "VectorEnvCollector",
+    "apply_edit",
     "avoid",
     "collect_episodes",
     "collect_trajectories",
