@@ -10,7 +10,12 @@
 #     1,000 evaluation episodes per action mode, the curves between budgets from the 50K runs.
 #
 #   bash benchmarks/env_budget.sh                       # everything, about 2 hours on 2 cores
-#   PART=cartpole bash benchmarks/env_budget.sh         # or heldout, lunarlander, table
+#   PART=cartpole bash benchmarks/env_budget.sh         # or heldout, lunarlander, table; a part's
+#                                                       # halves: cartpole_input_edit, cartpole_ppo, ...
+#
+# One sweep per method: Hydra composes a sweep's settings with the default method before it
+# sweeps method=, so a setting of finetune's (method.eval_every_frames) cannot go beside
+# method=input_edit,finetune.
 #
 # Writes benchmarks/results/env_budget/ (OUT): one sweep folder per part, table.md and
 # budget_curve.png (benchmarks/budget_table.py), measured.json.
@@ -26,16 +31,20 @@ HIGH=$SHIPPED/CartPole-v1-seed43-17b4cf4d42b8.pt,$POOL/CartPole-v1-seed45-c82156
 LAUNCH=(seed=42,43,44 progress=false hydra/launcher=joblib "hydra.launcher.n_jobs=$JOBS")
 mkdir -p "$OUT"
 START=$(date +%s)
+want() { [[ $PART == all || $PART == "$1" || $PART == "$1"_"$2" ]]; }
 
-if [[ $PART == all || $PART == cartpole ]]; then
+if want cartpole input_edit; then
   python -m trl_unlearn -m method=input_edit method.env_steps=2000,5000,10000,20000,50000 "agent.path=$HIGH" \
     eval.episodes=200 "${LAUNCH[@]}" "hydra.sweep.dir=$OUT/cartpole/input_edit"
-  python -m trl_unlearn -m method=ppo_lagrangian,finetune method.env_steps=1000,2000,5000,10000,20000,50000 \
-    "agent.path=$HIGH" method.eval_every_frames=1000000 eval.episodes=200 "${LAUNCH[@]}" \
-    "hydra.sweep.dir=$OUT/cartpole/env_ppo"
+fi
+if want cartpole ppo; then
+  for method in ppo_lagrangian finetune; do
+    python -m trl_unlearn -m method=$method method.env_steps=1000,2000,5000,10000,20000,50000 "agent.path=$HIGH" \
+      method.eval_every_frames=1000000 eval.episodes=200 "${LAUNCH[@]}" "hydra.sweep.dir=$OUT/cartpole/$method"
+  done
 fi
 
-if [[ $PART == all || $PART == heldout ]]; then
+if want heldout; then
   SEEDS=(118 119 120 121 122 123 124 125)
   missing=()
   for seed in "${SEEDS[@]}"; do
@@ -62,17 +71,23 @@ PY
     "hydra.sweep.dir=$OUT/heldout_e/input_edit"
 fi
 
-if [[ $PART == all || $PART == lunarlander ]]; then
+if want lunarlander input_edit || want lunarlander ppo; then
   SECOND=$(ls "$CACHE"/agents/LunarLander-v3-seed43-*.pt 2>/dev/null | head -1 || true)
   if [ -z "$SECOND" ]; then
     python -m trl_unlearn stage=pretrain env=lunarlander seed=43 progress=false
     SECOND=$(ls "$CACHE"/agents/LunarLander-v3-seed43-*.pt | head -1)
   fi
   LUNAR=(env=lunarlander "agent.path=$SHIPPED/LunarLander-v3-seed42-fd17414ce09e.pt,$SECOND" eval.episodes=1000)
+fi
+if want lunarlander input_edit; then
   python -m trl_unlearn -m method=input_edit method.env_steps=5000,50000 "${LUNAR[@]}" "${LAUNCH[@]}" \
     "hydra.sweep.dir=$OUT/lunarlander/input_edit"
-  python -m trl_unlearn -m method=ppo_lagrangian,finetune method.env_steps=5000,50000 "${LUNAR[@]}" \
-    eval.curve_episodes=50 method.eval_every_frames=5000 "${LAUNCH[@]}" "hydra.sweep.dir=$OUT/lunarlander/env_ppo"
+fi
+if want lunarlander ppo; then
+  for method in ppo_lagrangian finetune; do
+    python -m trl_unlearn -m method=$method method.env_steps=5000,50000 "${LUNAR[@]}" eval.curve_episodes=50 \
+      method.eval_every_frames=5000 "${LAUNCH[@]}" "hydra.sweep.dir=$OUT/lunarlander/$method"
+  done
 fi
 
 if [[ $PART != table ]]; then

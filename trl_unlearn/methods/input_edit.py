@@ -10,25 +10,26 @@ This method searches that family of edits with the environment, counted:
 1. Directions: for each observation dimension the behaviour reads (all of them for a
    behaviour that reads none), an *offset* (the policy sees ``x_i + t·sd_i``) and a
    *gain* about the stored mean (it sees ``m_i + g·(x_i - m_i)``), ``sd_i`` and
-   ``m_i`` from the stored observations (as the policy's first layer reads them).
-   Each edit is exact on the policy's first linear layer: the agent keeps its
-   architecture and saves, loads and evaluates as before.
-2. Search: along each direction, magnitudes double from ``first_step`` on both signs
-   (:func:`line_search`); each candidate is scored on fresh whole episodes (sampled
-   actions, ``candidate_steps`` env steps each, twice for one that seems to reach the
-   target). A sign stops when a candidate's
-   return falls below the floor (the start's less ``return_tolerance``) or its FRF
-   falls below ``target_share`` of the start's; it is then bisected between that
-   magnitude and the last one short of both, so that the edit is no larger than it
-   needs to be. The search ends at the first direction that reaches the target.
-3. Refinement: what the search left of its half of the budget goes to the few smallest
-   edits that kept the return and halved the FRF, a slice each in turn (:func:`refine`).
-4. Choice: the smallest edit that kept the return and reached the target; failing
-   that, the smallest that kept the return within twice the lowest FRF found (:func:`choose`).
-   A sign that halved the FRF is the way out; the other is not tried.
+   ``m_i`` from the stored observations as the policy's first layer reads them (scaled,
+   for a Box agent). Each edit is exact on that layer: the agent keeps its
+   architecture and saves, loads and evaluates as before (a shared trunk's critic sees
+   the edit too).
+2. Search, with at most half the budget: along each direction, magnitudes double from
+   ``first_step`` (:func:`line_search`); each candidate is scored on fresh whole
+   episodes (sampled actions, ``candidate_steps`` env steps, again for one that seems to
+   reach the target). A sign stops when a candidate's return falls below the floor (the
+   start's less ``return_tolerance``) or its FRF falls below ``target_share`` of the
+   start's, one doubling past the latter; it is then bisected back towards the last
+   magnitude short of both, so that the edit is no larger than it needs to be. A sign
+   that halved the FRF is the way out, and the other is not tried; the search ends at
+   the first direction that reached the target.
+3. Refinement: what the search left of its half goes to the few smallest edits that
+   kept the return and halved the FRF, a slice each in turn (:func:`refine`).
+4. Choice: the smallest edit whose pooled episodes kept the return and reached the
+   target; failing that, the smallest within twice the lowest FRF found (:func:`choose`).
 5. Check: the chosen edit on fresh episodes (:class:`~trl_unlearn.env_check.EnvCheck`,
-   every step the search left, at least ``check_steps``) must show the return kept and the FRF lowered, or the agent is
-   handed back unchanged, declined with one line.
+   at least half the budget, and every step the search left) must show the return kept
+   and the FRF lowered, or the agent is handed back unchanged, declined with one line.
 
 Every env step, search and check, is counted in ``env_steps`` and never exceeds it.
 The measured record on the agents that live in the region (and where it does not
@@ -56,7 +57,17 @@ from trl_unlearn.evaluation import episode_statistics
 from trl_unlearn.methods.base import MethodContext, MethodOutcome
 from trl_unlearn.validation import NONNEGATIVE, NONNEGATIVE_INT, POSITIVE, POSITIVE_INT, SEED, SHARE, setting
 
-__all__ = ["InputEdit", "InputEditConfig", "apply_edit", "line_search", "run"]
+__all__ = [
+    "InputEdit",
+    "InputEditConfig",
+    "apply_edit",
+    "check_episodes",
+    "choose",
+    "line_search",
+    "refine",
+    "run",
+    "search",
+]
 
 log = logging.getLogger("trl_unlearn")
 
@@ -87,7 +98,8 @@ class InputEditConfig:
     max_step: float = setting(64.0, POSITIVE)
     """the largest magnitude tried"""
     bisections: int = setting(1, NONNEGATIVE_INT)
-    """halvings (geometric) between a sign's last kept magnitude and the one that lost the return"""
+    """geometric halvings back from where a sign stopped (the return lost, or the target reached) towards
+    its last magnitude short of both"""
     target_share: float = setting(0.03, SHARE)
     """a sign stops once a candidate's FRF is below this share of the start's"""
     return_tolerance: float = setting(0.05, NONNEGATIVE)
