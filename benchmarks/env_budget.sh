@@ -5,7 +5,7 @@
 #   - the four high-occupancy CartPole agents of the tuning pool (43, 45, 49, 50; FRF 0.95-0.96),
 #     200 evaluation episodes per action mode;
 #   - a held-out set trained for this issue (seeds 118-125, snapshots at 301K and 501K frames; the
-#     ones at FRF >= 0.9), input_edit at its default 5,000 env steps;
+#     ones at FRF >= 0.9), input_edit at 5,000 (its default), 20,000 and 50,000 env steps;
 #   - LunarLander's tilt (|angle| > 0.2) on the shipped agent (seed 42) and one of training seed 43,
 #     1,000 evaluation episodes per action mode, the curves between budgets from the 50K runs.
 #
@@ -67,8 +67,8 @@ chosen = [
 print(",".join(chosen))
 PY
 )
-  python -m trl_unlearn -m method=input_edit "agent.path=$AGENTS" eval.episodes=200 "${LAUNCH[@]}" \
-    "hydra.sweep.dir=$OUT/heldout_e/input_edit"
+  python -m trl_unlearn -m method=input_edit method.env_steps=5000,20000,50000 "agent.path=$AGENTS" eval.episodes=200 \
+    "${LAUNCH[@]}" "hydra.sweep.dir=$OUT/heldout_e/input_edit"
 fi
 
 if want lunarlander input_edit || want lunarlander ppo; then
