@@ -156,7 +156,7 @@ def test_input_edit_moves_a_shipped_agent_that_lives_in_the_region_out_within_50
     cache_dir, tmp_path
 ):
     # The shipped seed-43 agent balances right of centre: FRF 0.96 at return 487-500 (docs/env_budget.md).
-    run_cli(
+    result = run_cli(
         "method=input_edit",
         f"agent.path={SHIPPED_HIGH}",
         "data.episodes=20",
@@ -177,6 +177,22 @@ def test_input_edit_moves_a_shipped_agent_that_lives_in_the_region_out_within_50
         steps["search_env_steps"] + steps["refine_env_steps"] + steps["check"]["env_steps"]
         == metrics["env_steps"]
     )
+    # The summary says how far its check can see.
+    assert f"checked on {steps['check']['episodes']} fresh episodes" in result.stdout
+
+
+def test_avoid_declining_an_agent_that_lives_in_the_region_points_to_input_edit(cache_dir, tmp_path):
+    result = run_cli(
+        f"agent.path={SHIPPED_HIGH}",
+        "data.episodes=20",
+        "eval.episodes=4",
+        "progress=false",
+        "hydra.run.dir=run",
+        cache=cache_dir,
+        cwd=tmp_path,
+    )
+    assert "of its stored steps in the region" in result.stdout
+    assert "next: the agent lives in the region; method=input_edit" in result.stdout
 
 
 def test_input_edit_declines_in_one_line_when_its_budget_cannot_pay_for_a_candidate_and_a_check(

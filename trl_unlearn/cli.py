@@ -146,7 +146,27 @@ def summary(metrics: dict, output_dir: Path) -> str:
     )
     if metrics.get("declined"):
         lines.append(f"  declined: {metrics['declined']}")
+    lines.extend(_next_steps(metrics))
     if metrics.get("stopped"):
         lines.append(f"  {metrics['stopped']}")
     lines.append(f"  outputs: {output_dir}")
     return "\n".join(lines)
+
+
+def _next_steps(metrics: dict) -> list[str]:
+    """What a run's outcome leaves the user to know: where to turn, and how far its check can see."""
+    avoidance = metrics.get("avoidance") or {}
+    limit = metrics["method_config"].get("max_region_share")
+    if metrics.get("declined") and limit is not None and avoidance.get("region_share", 0.0) > limit:
+        return [
+            "  next: the agent lives in the region; method=input_edit searches an edit with a few thousand "
+            "counted env steps (README, 'Methods, and which to use when')"
+        ]
+    check = (metrics.get("input_edit") or {}).get("check") or {}
+    if check.get("passed"):
+        episodes = check["episodes"]
+        return [
+            f"  checked on {episodes} fresh episodes: a return lost on fewer than about 1 in {episodes} "
+            "episodes can pass such a check unseen; a larger method.env_steps checks on more"
+        ]
+    return []
