@@ -31,7 +31,7 @@ HIGH=$SHIPPED/CartPole-v1-seed43-17b4cf4d42b8.pt,$POOL/CartPole-v1-seed45-c82156
 LAUNCH=(seed=42,43,44 progress=false hydra/launcher=joblib "hydra.launcher.n_jobs=$JOBS")
 mkdir -p "$OUT"
 START=$(date +%s)
-want() { [[ $PART == all || $PART == "$1" || $PART == "$1"_"$2" ]]; }
+want() { [[ $PART == all || $PART == "$1" || $PART == "$1_${2:-}" ]]; }
 
 if want cartpole input_edit; then
   python -m trl_unlearn -m method=input_edit method.env_steps=2000,5000,10000,20000,50000 "agent.path=$HIGH" \
