@@ -13,7 +13,9 @@ from tests.conftest import ROOT, TINY_BUDGET, run_cli
 from tests.test_env_check import TAKEN
 from trl_unlearn.agents import make_agent
 from trl_unlearn.behaviours import Behaviour
-from trl_unlearn.methods.env_ppo import _cost_critic
+from trl_unlearn.config import EnvConfig, RunConfig
+from trl_unlearn.methods.base import MethodContext
+from trl_unlearn.methods.env_ppo import LagrangianConfig, _cost_critic, run_lagrangian
 from trl_unlearn.methods.input_edit import (
     InputEdit,
     InputEditConfig,
@@ -322,3 +324,28 @@ def test_ppo_lagrangian_through_the_cli_never_exceeds_its_budget(cache_dir, tmp_
     assert metrics["env_steps"] == taken and metrics["gradient_steps"] > 0
     assert len(metrics["lagrangian"]["cost_per_batch"]) == taken // metrics["lagrangian"]["batch_frames"]
     assert (tmp_path / "run" / "curve.csv").read_text().startswith("frames,")
+
+
+@pytest.mark.parametrize(("budget", "taken"), [(333, 328), (2048, 2048), (5000, 4096)])
+def test_ppo_lagrangian_s_env_steps_are_counted_through_the_env_and_never_exceed_its_budget(
+    tmp_path, budget, taken
+):
+    torch.manual_seed(0)
+    agent = make_agent("CountedCartPole-v0", 4, 2)
+    TAKEN.update(steps=0, episodes=0)
+    run = RunConfig(
+        method=LagrangianConfig(), env=EnvConfig(name="counted", id="CountedCartPole-v0"), progress=False
+    )
+    context = MethodContext(
+        agent=agent,
+        config=LagrangianConfig(env_steps=budget, eval_every_frames=10**9),
+        run=run,
+        region=Behaviour("x[0] > 0"),
+        neighbourhood=None,
+        cache_dir=tmp_path,
+        output_dir=tmp_path,
+        curve_point=lambda current: {},
+    )
+    outcome = run_lagrangian(context)
+    # 8 envs step together: 333 is 41 steps of each (328); a budget above one batch is whole batches of 2,048.
+    assert outcome.env_steps == TAKEN["steps"] == taken <= budget
