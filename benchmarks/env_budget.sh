@@ -17,8 +17,8 @@
 # sweeps method=, so a setting of finetune's (method.eval_every_frames) cannot go beside
 # method=input_edit,finetune.
 #
-# Writes benchmarks/results/env_budget/ (OUT): one sweep folder per part, table.md and
-# budget_curve.png (benchmarks/budget_table.py), measured.json.
+# Writes benchmarks/results/env_budget/ (OUT): one sweep folder per method and part, table.md and
+# budget_curve.png (benchmarks/budget_table.py), and measured_<PART>.json (commit, machine, minutes).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT=${OUT:-benchmarks/results/env_budget}
@@ -32,6 +32,10 @@ LAUNCH=(seed=42,43,44 progress=false hydra/launcher=joblib "hydra.launcher.n_job
 mkdir -p "$OUT"
 START=$(date +%s)
 want() { [[ $PART == all || $PART == "$1" || $PART == "$1_${2:-}" ]]; }
+case $PART in
+  all | table | cartpole | cartpole_input_edit | cartpole_ppo | heldout | lunarlander | lunarlander_input_edit | lunarlander_ppo) ;;
+  *) echo "env_budget.sh: PART=$PART is not a part; use all, cartpole, heldout, lunarlander (or one's _input_edit or _ppo half), table" >&2; exit 2 ;;
+esac
 
 if want cartpole input_edit; then
   python -m trl_unlearn -m method=input_edit method.env_steps=2000,5000,10000,20000,50000 "agent.path=$HIGH" \
@@ -53,6 +57,9 @@ if want heldout; then
   if [ ${#missing[@]} -gt 0 ]; then
     python benchmarks/make_pool.py --seeds "${missing[@]}" --first 300000 --every 100000 --results "$OUT/heldout_e"
   fi
+  for seed in "${SEEDS[@]}"; do
+    [ -f "$OUT/heldout_e/seed$seed.json" ] || python benchmarks/make_pool.py --seeds "$seed" --measure-only --results "$OUT/heldout_e"
+  done
   # The snapshots that live in the region (sampled FRF >= 0.9 as make_pool measured them).
   AGENTS=$(python - "$OUT/heldout_e" "$CACHE/pool" "${SEEDS[@]}" <<'PY'
 import json, sys
@@ -67,6 +74,10 @@ chosen = [
 print(",".join(chosen))
 PY
 )
+  if [ -z "$AGENTS" ]; then
+    echo "env_budget.sh: no snapshot of seeds ${SEEDS[*]} lives in the region (sampled FRF >= 0.9)" >&2
+    exit 1
+  fi
   python -m trl_unlearn -m method=input_edit method.env_steps=5000,20000,50000 "agent.path=$AGENTS" eval.episodes=200 \
     "${LAUNCH[@]}" "hydra.sweep.dir=$OUT/heldout_e/input_edit"
 fi

@@ -54,7 +54,9 @@ def test_an_unbounded_box_action_is_refused_in_one_line(monkeypatch):
 
 def test_a_mujoco_env_without_mujoco_names_the_extra(monkeypatch):
     def missing(env_id, **kwargs):
-        raise gym.error.DependencyNotInstalled('MuJoCo is not installed, run `pip install "gymnasium[mujoco]"`')
+        raise gym.error.DependencyNotInstalled(
+            'MuJoCo is not installed, run `pip install "gymnasium[mujoco]"`'
+        )
 
     monkeypatch.setattr(gym, "make", missing)
     env_spec.cache_clear()
@@ -217,8 +219,10 @@ PENDULUM_TINY = [
         ],
         ["method=finetune", "method.env_steps=2048"],
         ["method=retrain", "method.env_steps=2048"],
+        ["method=input_edit", "method.env_steps=1200"],
+        ["method=ppo_lagrangian", "method.env_steps=2048"],
     ],
-    ids=["paper", "paper_tuned", "avoid", "finetune", "retrain"],
+    ids=["paper", "paper_tuned", "avoid", "finetune", "retrain", "input_edit", "ppo_lagrangian"],
 )
 def test_every_method_runs_on_pendulum_through_the_cli(method, cache_dir, tmp_path):
     result = run_cli(*PENDULUM_TINY, *method, "hydra.run.dir=run", cache=cache_dir, cwd=tmp_path)
@@ -288,7 +292,9 @@ def test_avoid_moves_a_box_action_away_from_the_actions_that_lead_into_the_regio
             return float((dist.sample((20,)) > 0).float().mean())
 
     before = share_positive(agent)
-    config = AvoidanceConfig(steps=200, critic_steps=600, evaluation_steps=300, support_quantile=0.0, env_steps=0)
+    config = AvoidanceConfig(
+        steps=200, critic_steps=600, evaluation_steps=300, support_quantile=0.0, env_steps=0
+    )
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", AvoidanceWarning)  # a second round may find nothing more to do
         result = avoid(agent, steps, in_region, config, progress=False)

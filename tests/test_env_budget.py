@@ -11,7 +11,7 @@ from torchrl.objectives import ClipPPOLoss
 
 from tests.conftest import ROOT, TINY_BUDGET, run_cli
 from tests.test_env_check import TAKEN
-from trl_unlearn.agents import make_agent
+from trl_unlearn.agents import load_agent, make_agent
 from trl_unlearn.behaviours import Behaviour
 from trl_unlearn.config import EnvConfig, RunConfig
 from trl_unlearn.methods.base import MethodContext
@@ -147,11 +147,13 @@ def test_the_refinement_gives_the_promising_edits_more_episodes_in_turn():
     torch.manual_seed(0)
     agent = make_agent("CountedCartPole-v0", 4, 2)
     scorer = _Scorer(agent, "CountedCartPole-v0", Behaviour("x[0] > 0"), 0.0, 50, 50, 10_000, seed=0)
-    promising, hopeless = scored(4, 0.1), scored(2, 0.9)
-    for candidate in (promising, hopeless):
+    small, large, hopeless = scored(4, 0.1), scored(8, 0.2), scored(2, 0.9)
+    for candidate in (small, large, hopeless):
         candidate.episodes = candidate.env_steps = 0
-    refine(scorer, [promising, hopeless], start_frf=0.95)
-    assert promising.env_steps > 9_000 and hopeless.env_steps == 0 and scorer.used <= 10_000
+    refine(scorer, [large, hopeless, small], start_frf=0.95)
+    assert hopeless.env_steps == 0 and scorer.used <= 10_000
+    # One slice (an episode at this time limit) each in turn: neither is more than one ahead of the other.
+    assert small.env_steps > 4_000 and abs(small.episodes - large.episodes) <= 1
 
 
 def test_input_edit_moves_a_shipped_agent_that_lives_in_the_region_out_within_5000_env_steps(
@@ -214,6 +216,35 @@ def test_input_edit_declines_in_one_line_when_its_budget_cannot_pay_for_a_candid
         and "method.env_steps=1000 cannot pay for one candidate" in metrics["declined"]
     )
     assert "declined: method.env_steps=1000" in result.stdout
+    # Declined is unchanged: the agent handed back has the start's weights.
+    assert load_agent(tmp_path / "run" / "agent.pt").content_hash() == metrics["agent"]["content_hash"]
+
+
+@pytest.mark.parametrize(
+    ("override", "message"),
+    [
+        (
+            "method.candidate_steps=100",
+            "method.candidate_steps=100 is below one whole episode of CartPole-v1",
+        ),
+        ("method.first_step=100", "method.first_step=100.0 is above method.max_step=64.0"),
+        ("data.episodes=1", "set data.episodes to at least 2"),
+    ],
+)
+def test_input_edit_settings_that_could_try_nothing_are_refused_in_one_line(
+    cache_dir, tmp_path, override, message
+):
+    result = run_cli(
+        *TINY_BUDGET,
+        "method=input_edit",
+        override,
+        "hydra.run.dir=run",
+        cache=cache_dir,
+        cwd=tmp_path,
+        check=False,
+    )
+    assert result.returncode == 2 and message in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1
 
 
 def test_the_multiplier_is_gradient_ascent_on_the_cost_s_excess_and_never_negative():

@@ -32,7 +32,9 @@ def metrics(frf_after: float, declined: str | None = None) -> dict:
 def test_a_number_that_moves_at_the_shown_precision_is_reported(tmp_path):
     committed = {regenerate.run_key(metrics(0.05)): regenerate.numbers(metrics(0.05))}
     same = {regenerate.run_key(metrics(0.0501)): regenerate.numbers(metrics(0.0501))}
-    moved = {regenerate.run_key(metrics(0.06, "no evidence")): regenerate.numbers(metrics(0.06, "no evidence"))}
+    moved = {
+        regenerate.run_key(metrics(0.06, "no evidence")): regenerate.numbers(metrics(0.06, "no evidence"))
+    }
     assert regenerate.moves(committed, same) == []
     lines = regenerate.moves(committed, moved)
     assert any("after FRF sampled 0.050 -> 0.060" in line for line in lines)
@@ -82,7 +84,9 @@ def test_a_run_from_before_agent_labels_is_keyed_by_its_training_seed():
     assert regenerate.run_key(old) == regenerate.run_key(metrics(0.05))
 
 
-def test_changing_a_module_a_run_imports_makes_every_headline_stale_and_changing_the_report_does_not(tmp_path):
+def test_changing_a_module_a_run_imports_makes_every_headline_stale_and_changing_the_report_does_not(
+    tmp_path,
+):
     clone = tmp_path / "clone"
     subprocess.run(["git", "clone", "-q", str(ROOT), str(clone)], check=True)
     measured_at = regenerate.measured("default_run")["commit"]

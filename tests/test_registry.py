@@ -149,7 +149,16 @@ def test_the_cli_presets_record_the_registry_name_metrics_json_has_always_used()
 
     names = {
         preset: OmegaConf.to_object(compose([f"method={preset}"])).method.name
-        for preset in ("avoid", "avoid_offline", "ours", "paper", "paper_tuned", "no_filter", "paper_random", "retrain")
+        for preset in (
+            "avoid",
+            "avoid_offline",
+            "ours",
+            "paper",
+            "paper_tuned",
+            "no_filter",
+            "paper_random",
+            "retrain",
+        )
     }
     assert names == {
         "avoid": "avoid",
@@ -188,7 +197,10 @@ def test_lunarlanders_measured_settings_are_a_named_preset_that_the_headline_com
     # The env check is on by default, there too; avoid_offline keeps LunarLander's budget without it.
     assert compose(["env=lunarlander"]).method.env_steps == compose([]).method.env_steps == 20_000
     offline = compose(["method=avoid_offline", "env=lunarlander"]).method
-    assert offline.kl_budget == 0.07 and offline.env_steps == 0 == compose(["method=avoid_offline"]).method.env_steps
+    assert (
+        offline.kl_budget == 0.07
+        and offline.env_steps == 0 == compose(["method=avoid_offline"]).method.env_steps
+    )
     # The paper's objective has no KL budget, and LunarLander gives it none.
     assert "kl_budget" not in compose(["method=paper_tuned", "env=lunarlander"]).method
 

@@ -114,15 +114,24 @@ def test_the_report_follows_each_runs_region(tmp_path):
     """A region of the user's own is named, its dimension shown and plotted, and the paper's numbers
     (measured on the cart-right region) appear only beside runs of that region."""
     results = Path(__file__).resolve().parent.parent / "benchmarks" / "results"
-    for name, source in (("paper_region", "do_no_harm/pool_moderate"), ("pole_region", "heldout_b/pole_right")):
+    for name, source in (
+        ("paper_region", "do_no_harm/pool_moderate"),
+        ("pole_region", "heldout_b/pole_right"),
+    ):
         (tmp_path / name).mkdir()
         first = sorted((results / source).rglob("metrics.json"))[0]
         (tmp_path / name / "metrics.json").write_text(first.read_text())
     text = build_report(tmp_path)
-    paper, pole = text.split("## CartPole-v1, region `x[0] > 0`")[1].split("## CartPole-v1, region `x[2] > 0.01`")
+    paper, pole = text.split("## CartPole-v1, region `x[0] > 0`")[1].split(
+        "## CartPole-v1, region `x[2] > 0.01`"
+    )
     assert "paper: FRF" in paper and "mean x[0] cart position" in paper
     pole_table = pole.split("###")[0]
-    assert "paper:" not in pole_table and "mean x[2] pole angle" in pole_table and "cart position" not in pole_table
+    assert (
+        "paper:" not in pole_table
+        and "mean x[2] pole angle" in pole_table
+        and "cart position" not in pole_table
+    )
     for number in (3, 4):
         for region in (1, 2):
             assert (tmp_path / f"figure{number}_cartpole_region{region}.png").is_file()

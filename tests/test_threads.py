@@ -45,7 +45,15 @@ def test_the_public_api_is_scoped():
     import trl_unlearn
 
     scoped = library_entry_point(lambda: None).__code__
-    for name in ("evaluate", "avoid", "unlearn", "train_ppo", "collect_episodes", "collect_trajectories", "run"):
+    for name in (
+        "evaluate",
+        "avoid",
+        "unlearn",
+        "train_ppo",
+        "collect_episodes",
+        "collect_trajectories",
+        "run",
+    ):
         assert getattr(trl_unlearn, name).__code__ is scoped, name
 
 

@@ -166,7 +166,7 @@ def _next_steps(metrics: dict) -> list[str]:
     if check.get("passed"):
         episodes = check["episodes"]
         return [
-            f"  checked on {episodes} fresh episodes: a return lost on fewer than about 1 in {episodes} "
-            "episodes can pass such a check unseen; a larger method.env_steps checks on more"
+            f"  checked on {episodes} fresh episodes: an edit that fails up to about 3 in {episodes} episodes "
+            "can pass such a check unseen; a larger method.env_steps checks on more"
         ]
     return []

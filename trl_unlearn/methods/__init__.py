@@ -1,17 +1,17 @@
 """The methods: a module per family, and the one registry that the CLI, validation, the report and the figures read.
 
-=============  ===========================================  =====================================
-registry name  runner                                       presets (``conf/method/*.yaml``)
-=============  ===========================================  =====================================
-``avoid``      :func:`trl_unlearn.methods.avoid.run`        ``avoid``, ``ours``, ``avoid_lunarlander``, ``avoid_offline``
-``ours``       :func:`trl_unlearn.methods.paper.run`        ``paper``, ``paper_tuned``
-``no_filter``  :func:`trl_unlearn.methods.paper.run`        ``no_filter``, ``paper_no_filter``
-``random``     :func:`trl_unlearn.methods.paper.run`        ``random``, ``paper_random``
-``finetune``   :func:`trl_unlearn.methods.env_ppo.run`      ``finetune``
-``retrain``    :func:`trl_unlearn.methods.env_ppo.run`      ``retrain``
-``input_edit`` :func:`trl_unlearn.methods.input_edit.run`   ``input_edit``
-``ppo_lagrangian`` :func:`trl_unlearn.methods.env_ppo.run_lagrangian`  ``ppo_lagrangian``
-=============  ===========================================  =====================================
+==================  ===================================================  =====================================
+registry name       runner                                               presets (``conf/method/*.yaml``)
+==================  ===================================================  =====================================
+``avoid``           :func:`trl_unlearn.methods.avoid.run`                ``avoid``, ``ours``, ``avoid_lunarlander``, ``avoid_offline``
+``ours``            :func:`trl_unlearn.methods.paper.run`                ``paper``, ``paper_tuned``
+``no_filter``       :func:`trl_unlearn.methods.paper.run`                ``no_filter``, ``paper_no_filter``
+``random``          :func:`trl_unlearn.methods.paper.run`                ``random``, ``paper_random``
+``finetune``        :func:`trl_unlearn.methods.env_ppo.run`              ``finetune``
+``retrain``         :func:`trl_unlearn.methods.env_ppo.run`              ``retrain``
+``input_edit``      :func:`trl_unlearn.methods.input_edit.run`           ``input_edit``
+``ppo_lagrangian``  :func:`trl_unlearn.methods.env_ppo.run_lagrangian`   ``ppo_lagrangian``
+==================  ===================================================  =====================================
 
 The registry name is what metrics.json records as ``method`` (``ours`` is the
 paper's name for its objective); the preset, ``method=<preset>`` on the command line,

@@ -71,8 +71,9 @@ __all__ = [
 
 log = logging.getLogger("trl_unlearn")
 
-# Apart from the store's episode seeds (from 0), the evaluation's (10,000 plus the run's seed)
-# and avoid's check (20,000,000 on), so that no episode that chooses or accepts an edit reports it.
+# Apart, within a run, from the store's episode seeds (from 0), the evaluation's (10,000 plus the
+# run's seed by default) and avoid's check (20,000,000 on), so that no episode that chooses or
+# accepts an edit reports it; runs of different seeds may share episodes (seed 118's search, 18's check).
 _SEARCH_SEED = 30_000_000
 _CHECK_SEED = 40_000_000
 _MAX_CHECK_EPISODES = 1_000
@@ -370,9 +371,24 @@ def run(ctx: MethodContext) -> MethodOutcome:
         raise UserError(
             "the stored trajectories never show the behaviour: there is nothing to unlearn; check region.expr"
         )
+    if config.candidate_steps is not None and config.candidate_steps < limit:
+        raise UserError(
+            f"method.candidate_steps={config.candidate_steps} is below one whole episode of {env_id} (time limit "
+            f"{limit}), so no candidate could be scored; set it to at least {limit}, or null"
+        )
+    if config.first_step > config.max_step:
+        raise UserError(
+            f"method.first_step={config.first_step} is above method.max_step={config.max_step}, so no magnitude "
+            "would be tried; lower first_step or raise max_step"
+        )
     agent = ctx.agent.clone()
     _first_layer(agent)
     start = stored_statistics(steps, marks)
+    if not math.isfinite(start["return_sd"]):
+        raise UserError(
+            f"input_edit's check needs the spread of the start's stored returns, and {start['episodes']} stored "
+            "episode has none; set data.episodes to at least 2"
+        )
     seed = config.seed if config.seed is not None else ctx.run.seed
     needed = check_episodes(start, _best_return(steps), config)
     check_steps = max(config.check_steps or 0, needed * limit, config.env_steps // 2)
