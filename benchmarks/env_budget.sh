@@ -95,10 +95,12 @@ if want lunarlander input_edit; then
     "hydra.sweep.dir=$OUT/lunarlander/input_edit"
 fi
 if want lunarlander ppo; then
-  for method in ppo_lagrangian finetune; do
-    python -m trl_unlearn -m method=$method method.env_steps=5000,50000 "${LUNAR[@]}" eval.curve_episodes=50 \
-      method.eval_every_frames=5000 "${LAUNCH[@]}" "hydra.sweep.dir=$OUT/lunarlander/$method"
-  done
+  CURVE=(eval.curve_episodes=50 method.eval_every_frames=5000)
+  python -m trl_unlearn -m method=ppo_lagrangian method.env_steps=5000,50000 "${LUNAR[@]}" "${CURVE[@]}" \
+    "${LAUNCH[@]}" "hydra.sweep.dir=$OUT/lunarlander/ppo_lagrangian"
+  # finetune's 5K would be two PPO batches; its 50K runs' curves show the way there.
+  python -m trl_unlearn -m method=finetune method.env_steps=50000 "${LUNAR[@]}" "${CURVE[@]}" "${LAUNCH[@]}" \
+    "hydra.sweep.dir=$OUT/lunarlander/finetune_50k"
 fi
 
 if [[ $PART != table ]]; then
