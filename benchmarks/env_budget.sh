@@ -46,6 +46,9 @@ if want cartpole ppo; then
     python -m trl_unlearn -m method=$method method.env_steps=1000,2000,5000,10000,20000,50000 "agent.path=$HIGH" \
       method.eval_every_frames=1000000 eval.episodes=200 "${LAUNCH[@]}" "hydra.sweep.dir=$OUT/cartpole/$method"
   done
+  # At its default KL weight (1) PPO-Lagrangian stays where it started; a tenth of it, at the largest budget:
+  python -m trl_unlearn -m method=ppo_lagrangian method.kl_coeff=0.1 method.env_steps=50000 "agent.path=$HIGH" \
+    method.eval_every_frames=1000000 eval.episodes=200 "${LAUNCH[@]}" "hydra.sweep.dir=$OUT/cartpole/ppo_lagrangian_kl0.1"
 fi
 
 if want heldout; then
