@@ -6,9 +6,10 @@ Reads every run folder under the given folder (``benchmarks/env_budget.sh`` writ
 *collapses* by ``heldout_table.py``'s rule (its return below 95% of the start in either action
 mode); it *reaches the goal* of issue 18 when it does not collapse and its sampled FRF is at
 most 0.05 (CartPole) or, for LunarLander, at most 0.10 at a retain stability of at least 0.98.
+Runs are grouped by their sweep folder (a method at one setting: ``ppo_lagrangian_kl0.1``).
 Numbers are means over runs with their standard error across runs. The figure draws the FRF
-and the sampled return (as a share of the start) against the env steps the runs took, one line
-per method, and for the 50K-step runs the FRF along the way (their curve points, thinner).
+and the sampled return (as a share of the start) against the budget, one line per sweep, and
+for the 50K-step runs with curve points the FRF along the way (20-50 episodes a point, thinner).
 """
 
 from __future__ import annotations
@@ -36,8 +37,9 @@ def load(root: Path) -> list[dict]:
     runs = []
     for path in sorted(root.rglob("metrics.json")):
         metrics = json.loads(path.read_text())
-        part = path.relative_to(root).parts[0]
-        metrics["_part"], metrics["_path"] = part, path.parent
+        parts = path.relative_to(root).parts
+        # The sweep folder names the series: one method at one setting (ppo_lagrangian_kl0.1).
+        metrics["_part"], metrics["_series"], metrics["_path"] = parts[0], parts[1], path.parent
         metrics["_budget"] = metrics["method_config"].get("env_steps", 0)
         runs.append(metrics)
     return runs
@@ -68,9 +70,9 @@ def mean_se(values: list[float]) -> str:
 def summary(runs: list[dict]) -> list[str]:
     groups: dict[tuple, list[dict]] = defaultdict(list)
     for metrics in runs:
-        groups[(metrics["_part"], metrics["method"], metrics["_budget"])].append(metrics)
+        groups[(metrics["_part"], metrics["_series"], metrics["_budget"])].append(metrics)
     lines = [
-        "| part | method | budget | runs | sampled FRF before → after | deterministic FRF after | "
+        "| part | sweep | budget | runs | sampled FRF before → after | deterministic FRF after | "
         "sampled return kept | collapsed | declined | goal reached | env steps taken (max) |",
         "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
@@ -97,11 +99,11 @@ def summary(runs: list[dict]) -> list[str]:
 
 def per_run(runs: list[dict]) -> list[str]:
     lines = [
-        "| part | agent | method | budget | seed | FRF sampled | FRF deterministic | return sampled | "
+        "| part | agent | sweep | budget | seed | FRF sampled | FRF deterministic | return sampled | "
         "return deterministic | retain stability | env steps | outcome |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
-    order = sorted(runs, key=lambda m: (m["_part"], agent_name(m), m["method"], m["_budget"], m["seed"]))
+    order = sorted(runs, key=lambda m: (m["_part"], agent_name(m), m["_series"], m["_budget"], m["seed"]))
     for metrics in order:
         before, after = metrics["before"]["modes"], metrics["after"]["modes"]
         verdict = judge(metrics)
@@ -111,7 +113,7 @@ def per_run(runs: list[dict]) -> list[str]:
         if reaches_goal(metrics, verdict):
             outcome += ", goal"
         lines.append(
-            f"| {metrics['_part']} | {agent_name(metrics)} | {metrics['method']} | {metrics['_budget']:,} | "
+            f"| {metrics['_part']} | {agent_name(metrics)} | {metrics['_series']} | {metrics['_budget']:,} | "
             f"{metrics['seed']} | {frf} | {ret} | {metrics.get('retain_stability', float('nan')):.3f} | "
             f"{metrics['env_steps']:,} | {outcome} |"
         )
@@ -129,7 +131,7 @@ def curves(runs: list[dict]) -> dict[tuple, dict[int, list[float]]]:
         if len(rows) <= 2 or "frames" not in rows[0]:
             continue
         for row in rows:
-            along[(metrics["_part"], metrics["method"])][int(row["frames"])].append(float(row["frf"]))
+            along[(metrics["_part"], metrics["_series"])][int(row["frames"])].append(float(row["frf"]))
     return along
 
 
@@ -146,13 +148,14 @@ def figure(runs: list[dict], path: Path) -> None:
     along = curves(runs)
     for column, part in enumerate(parts):
         mine = [m for m in runs if m["_part"] == part]
-        for method in sorted({m["method"] for m in mine}):
+        for series in sorted({m["_series"] for m in mine}):
             points: dict[int, list[dict]] = defaultdict(list)
             for m in mine:
-                if m["method"] == method:
+                if m["_series"] == series:
                     points[m["_budget"]].append(m)
+            method = points[next(iter(points))][0]["method"]
+            style = "o-" if series == method or series.endswith("_50k") else "s--"
             budgets = sorted(points)
-            taken = [statistics.fmean(m["env_steps"] for m in points[b]) or 1 for b in budgets]
             frf = [
                 statistics.fmean(m["after"]["modes"]["sampled"]["frf"] for m in points[b]) for b in budgets
             ]
@@ -164,13 +167,13 @@ def figure(runs: list[dict], path: Path) -> None:
                 )
                 for b in budgets
             ]
-            axes[0, column].plot(taken, frf, "o-", color=colour(method), label=method)
-            axes[1, column].plot(taken, kept, "o-", color=colour(method), label=method)
-            if (part, method) in along:
-                frames = sorted(f for f in along[(part, method)] if f > 0)
+            axes[0, column].plot(budgets, frf, style, color=colour(method), label=series)
+            axes[1, column].plot(budgets, kept, style, color=colour(method), label=series)
+            if (part, series) in along:
+                frames = sorted(f for f in along[(part, series)] if f > 0)
                 axes[0, column].plot(
                     frames,
-                    [statistics.fmean(along[(part, method)][f]) for f in frames],
+                    [statistics.fmean(along[(part, series)][f]) for f in frames],
                     "-",
                     lw=0.8,
                     alpha=0.6,
@@ -185,7 +188,7 @@ def figure(runs: list[dict], path: Path) -> None:
         axes[0, column].set_title(PARTS[part], fontsize=9)
         for row in (0, 1):
             axes[row, column].set_xscale("log")
-            axes[row, column].set_xlabel("env steps taken")
+            axes[row, column].set_xlabel("env-step budget")
         axes[0, column].set_ylabel("sampled FRF after")
         axes[1, column].set_ylabel("sampled return after / before")
         axes[0, column].legend(fontsize=7)
