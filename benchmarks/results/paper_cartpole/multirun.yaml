@@ -2,7 +2,7 @@ hydra:
   run:
     dir: outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}_${method.name}_${env.name}
   sweep:
-    dir: /work/regen9_scratch/paper_cartpole
+    dir: /work/dev/s10/regen_scratch/paper_cartpole
     subdir: ${hydra.job.num}_${method.name}_seed${seed}
   launcher:
     _target_: hydra_plugins.hydra_joblib_launcher.joblib_launcher.JoblibLauncher
@@ -127,7 +127,7 @@ hydra:
   output_subdir: .hydra
   overrides:
     hydra:
-    - hydra.sweep.dir=/work/regen9_scratch/paper_cartpole
+    - hydra.sweep.dir=/work/dev/s10/regen_scratch/paper_cartpole
     task:
     - experiment=paper_cartpole
     - progress=false
