@@ -3,14 +3,15 @@
 import json
 import math
 
+import gymnasium as gym
 import pytest
 import torch
+from gymnasium.envs.classic_control import CartPoleEnv
 from tensordict import TensorDict
 from torchrl.envs import GymEnv, TransformedEnv
 from torchrl.objectives import ClipPPOLoss
 
 from tests.conftest import ROOT, TINY_BUDGET, run_cli
-from tests.test_env_check import TAKEN
 from trl_unlearn.agents import load_agent, make_agent
 from trl_unlearn.behaviours import Behaviour
 from trl_unlearn.config import EnvConfig, RunConfig
@@ -32,6 +33,19 @@ from trl_unlearn.objectives import LagrangianPPOLoss, PIDMultiplier
 from trl_unlearn.training import PPOConfig
 from trl_unlearn.transforms import RegionCost
 
+TAKEN = {"steps": 0}
+
+
+class CountedCartPole(CartPoleEnv):
+    """CartPole that counts every step taken through it, whoever takes it."""
+
+    def step(self, action):
+        TAKEN["steps"] += 1
+        return super().step(action)
+
+
+# An id of this module's own: a second registration of another module's id would point it elsewhere.
+gym.register("BudgetCountedCartPole-v0", entry_point=CountedCartPole, max_episode_steps=50)
 SHIPPED_HIGH = ROOT / "trl_unlearn" / "pretrained" / "CartPole-v1-seed43-17b4cf4d42b8.pt"
 
 
@@ -132,11 +146,11 @@ def test_the_check_gets_the_episodes_that_the_start_s_spread_needs_to_be_able_to
 @pytest.mark.parametrize("budget", [150, 400])
 def test_the_search_and_its_refinement_never_take_more_env_steps_than_their_budget(budget):
     torch.manual_seed(0)
-    agent = make_agent("CountedCartPole-v0", 4, 2)
-    TAKEN.update(steps=0, episodes=0)
+    agent = make_agent("BudgetCountedCartPole-v0", 4, 2)
+    TAKEN.update(steps=0)
     behaviour = Behaviour("x[0] > 0")
     start = {"return": 20.0, "return_sd": 5.0, "frf": 0.5}
-    scorer = _Scorer(agent, "CountedCartPole-v0", behaviour, 19.0, 50, 50, budget, seed=0)
+    scorer = _Scorer(agent, "BudgetCountedCartPole-v0", behaviour, 19.0, 50, 50, budget, seed=0)
     found = search(scorer, start, torch.randn(100, 4), InputEditConfig())
     refine(scorer, found, start["frf"])
     assert scorer.used == TAKEN["steps"] <= budget
@@ -145,8 +159,8 @@ def test_the_search_and_its_refinement_never_take_more_env_steps_than_their_budg
 
 def test_the_refinement_gives_the_promising_edits_more_episodes_in_turn():
     torch.manual_seed(0)
-    agent = make_agent("CountedCartPole-v0", 4, 2)
-    scorer = _Scorer(agent, "CountedCartPole-v0", Behaviour("x[0] > 0"), 0.0, 50, 50, 10_000, seed=0)
+    agent = make_agent("BudgetCountedCartPole-v0", 4, 2)
+    scorer = _Scorer(agent, "BudgetCountedCartPole-v0", Behaviour("x[0] > 0"), 0.0, 50, 50, 10_000, seed=0)
     small, large, hopeless = scored(4, 0.1), scored(8, 0.2), scored(2, 0.9)
     for candidate in (small, large, hopeless):
         candidate.episodes = candidate.env_steps = 0
@@ -362,10 +376,12 @@ def test_ppo_lagrangian_s_env_steps_are_counted_through_the_env_and_never_exceed
     tmp_path, budget, taken
 ):
     torch.manual_seed(0)
-    agent = make_agent("CountedCartPole-v0", 4, 2)
-    TAKEN.update(steps=0, episodes=0)
+    agent = make_agent("BudgetCountedCartPole-v0", 4, 2)
+    TAKEN.update(steps=0)
     run = RunConfig(
-        method=LagrangianConfig(), env=EnvConfig(name="counted", id="CountedCartPole-v0"), progress=False
+        method=LagrangianConfig(),
+        env=EnvConfig(name="counted", id="BudgetCountedCartPole-v0"),
+        progress=False,
     )
     context = MethodContext(
         agent=agent,
