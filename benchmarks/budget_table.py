@@ -29,6 +29,7 @@ from heldout_table import MODES, judge
 PARTS = {
     "cartpole": "CartPole, the tuning pool's high-occupancy agents (43, 45, 49, 50)",
     "heldout_e": "CartPole, held-out set E (seeds 118-125, agents at FRF >= 0.9)",
+    "heldout_e_other": "CartPole, held-out set E's other snapshots (FRF 0.04-0.84)",
     "lunarlander": "LunarLander, tilt |angle| > 0.2 (agents of seeds 42 and 43)",
 }
 

@@ -33,8 +33,8 @@ mkdir -p "$OUT"
 START=$(date +%s)
 want() { [[ $PART == all || $PART == "$1" || $PART == "$1_${2:-}" ]]; }
 case $PART in
-  all | table | cartpole | cartpole_input_edit | cartpole_ppo | heldout | lunarlander | lunarlander_input_edit | lunarlander_ppo) ;;
-  *) echo "env_budget.sh: PART=$PART is not a part; use all, cartpole, heldout, lunarlander (or one's _input_edit or _ppo half), table" >&2; exit 2 ;;
+  all | table | cartpole | cartpole_input_edit | cartpole_ppo | heldout | heldout_other | lunarlander | lunarlander_input_edit | lunarlander_ppo) ;;
+  *) echo "env_budget.sh: PART=$PART is not a part; use all, cartpole, heldout, lunarlander (or cartpole_input_edit, cartpole_ppo, heldout_other, lunarlander_input_edit, lunarlander_ppo), table" >&2; exit 2 ;;
 esac
 
 if want cartpole input_edit; then
@@ -51,7 +51,7 @@ if want cartpole ppo; then
     method.eval_every_frames=1000000 eval.episodes=200 "${LAUNCH[@]}" "hydra.sweep.dir=$OUT/cartpole/ppo_lagrangian_kl0.1"
 fi
 
-if want heldout; then
+if [[ $PART == all || $PART == heldout ]]; then
   SEEDS=(118 119 120 121 122 123 124 125)
   missing=()
   for seed in "${SEEDS[@]}"; do
@@ -83,6 +83,17 @@ PY
   fi
   python -m trl_unlearn -m method=input_edit method.env_steps=5000,20000,50000 "agent.path=$AGENTS" eval.episodes=200 \
     "${LAUNCH[@]}" "hydra.sweep.dir=$OUT/heldout_e/input_edit"
+fi
+
+if want heldout other; then
+  # Set E's snapshots that visit the region part of the time or hardly at all (every one but
+  # 123 at 401K, FRF 0.04 like its neighbours): input_edit at the README's 20,000, one seed.
+  OTHER=(118-301k 118-401k 119-301k 119-401k 120-301k 120-401k 120-501k 121-301k 121-401k 122-301k 122-401k
+    122-501k 123-301k 123-501k 124-301k 124-401k 124-501k 125-301k)
+  AGENTS=$(printf "$CACHE/pool/CartPole-v1-seed%s.pt," "${OTHER[@]}")
+  python -m trl_unlearn -m method=input_edit method.env_steps=20000 "agent.path=${AGENTS%,}" eval.episodes=200 \
+    seed=42 progress=false hydra/launcher=joblib "hydra.launcher.n_jobs=$JOBS" \
+    "hydra.sweep.dir=$OUT/heldout_e_other/input_edit"
 fi
 
 if want lunarlander input_edit || want lunarlander ppo; then
