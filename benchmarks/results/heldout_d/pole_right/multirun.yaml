@@ -2,7 +2,7 @@ hydra:
   run:
     dir: outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}_${method.name}_${env.name}
   sweep:
-    dir: /work/regen9_scratch/heldout_d/pole_right
+    dir: /work/dev/s10/regen_scratch2/heldout_d/pole_right
     subdir: ${hydra.job.num}_${method.name}_seed${seed}
   launcher:
     _target_: hydra_plugins.hydra_joblib_launcher.joblib_launcher.JoblibLauncher
@@ -125,7 +125,7 @@ hydra:
     hydra:
     - hydra/launcher=joblib
     - hydra.launcher.n_jobs=2
-    - hydra.sweep.dir=/work/regen9_scratch/heldout_d/pole_right
+    - hydra.sweep.dir=/work/dev/s10/regen_scratch2/heldout_d/pole_right
     - hydra.mode=MULTIRUN
     task:
     - method=ours
