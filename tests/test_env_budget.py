@@ -9,7 +9,6 @@ import torch
 from gymnasium.envs.classic_control import CartPoleEnv
 from tensordict import TensorDict
 from torchrl.envs import GymEnv, TransformedEnv
-from torchrl.objectives import ClipPPOLoss
 
 from tests.conftest import ROOT, TINY_BUDGET, run_cli
 from trl_unlearn.agents import load_agent, make_agent
@@ -30,7 +29,7 @@ from trl_unlearn.methods.input_edit import (
     search,
 )
 from trl_unlearn.objectives import LagrangianPPOLoss, PIDMultiplier
-from trl_unlearn.training import PPOConfig
+from trl_unlearn.training import PPOConfig, _ppo_loss
 from trl_unlearn.transforms import RegionCost
 
 TAKEN = {"steps": 0}
@@ -290,23 +289,11 @@ def batch(n=32):
 
 
 def lagrangian(agent, kl_coeff=0.0):
-    loss = LagrangianPPOLoss(agent.policy, agent.value, _cost_critic(agent), PPOConfig(), kl_coeff=kl_coeff)
+    loss = LagrangianPPOLoss(
+        _ppo_loss(agent.policy, agent.value, PPOConfig()), _cost_critic(agent), kl_coeff=kl_coeff
+    )
     loss.anchor()
     return loss
-
-
-def clip_loss(agent):
-    config = PPOConfig()
-    return ClipPPOLoss(
-        agent.policy,
-        agent.value,
-        clip_epsilon=config.clip_epsilon,
-        entropy_coeff=config.entropy_coeff,
-        critic_coeff=config.critic_coeff,
-        loss_critic_type="l2",
-        normalize_advantage=config.normalize_advantage,
-        functional=False,
-    )
 
 
 @pytest.mark.parametrize("multiplier", [0.0, 3.0])
@@ -319,7 +306,8 @@ def test_the_policy_term_is_clip_ppo_on_the_advantage_less_the_multiplier_times_
     out = loss(data.clone())
     combined = data.clone()
     combined["advantage"] = (data["advantage"] - multiplier * data["cost_advantage"]) / (1 + multiplier)
-    torch.testing.assert_close(out["loss_objective"], clip_loss(agent)(combined)["loss_objective"])
+    reference = _ppo_loss(agent.policy, agent.value, PPOConfig())
+    torch.testing.assert_close(out["loss_objective"], reference(combined)["loss_objective"])
     assert float(out["multiplier"]) == multiplier
 
 

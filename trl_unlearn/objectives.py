@@ -378,7 +378,7 @@ class LagrangianPPOLoss(LossModule):
                       + c_v \mathcal{L}_{V_r} + c_v \mathcal{L}_{V_c}
                       + \kappa\, E_s\big[\mathrm{KL}(\pi_0(\cdot|s) \,\|\, \pi_\theta(\cdot|s))\big]
 
-    The reward part is TorchRL's ``ClipPPOLoss`` (built from ``ppo``'s settings) on the
+    The reward part is the given TorchRL ``ClipPPOLoss`` (PPO's own, as training builds it) on the
     combined advantage, as PPO-Lagrangian does (Ray et al., 2019; the scaling by
     :math:`1 + \lambda` keeps the step size as λ grows). The cost critic :math:`V_c` is
     regressed on ``cost_value_target``. λ is :attr:`multiplier`, set by the training loop
@@ -386,12 +386,12 @@ class LagrangianPPOLoss(LossModule):
     pre-tanh normals for a ``TanhNormal``.
 
     Args:
-        actor_network: the policy being trained.
-        critic_network: its reward critic (``state_value``).
+        ppo_loss: the ``ClipPPOLoss`` of the policy being trained and its reward critic
+            (``state_value``); its actor is the policy the KL is measured on.
         cost_critic: the cost critic, writing ``cost_value``.
-        ppo: a :class:`~trl_unlearn.training.PPOConfig` (clip, entropy and critic weights).
 
     Keyword Args:
+        cost_critic_coeff (float): :math:`c_v` of the cost critic's loss. Defaults to 0.5.
         kl_coeff (float): κ, the weight of the KL to the start policy. Defaults to 1.
 
     Returns ``loss_objective``, ``loss_critic``, ``loss_cost_critic``, ``loss_kl`` (and
@@ -422,23 +422,14 @@ class LagrangianPPOLoss(LossModule):
     default_keys = _AcceptedKeys
     out_keys = ["loss_objective", "loss_critic", "loss_cost_critic", "loss_kl", "kl_to_start", "multiplier"]
 
-    def __init__(self, actor_network, critic_network, cost_critic, ppo, *, kl_coeff: float = 1.0) -> None:
+    def __init__(
+        self, ppo_loss: ClipPPOLoss, cost_critic, *, cost_critic_coeff: float = 0.5, kl_coeff: float = 1.0
+    ) -> None:
         super().__init__()
-        self.ppo_loss = ClipPPOLoss(
-            actor_network,
-            critic_network,
-            clip_epsilon=ppo.clip_epsilon,
-            entropy_coeff=ppo.entropy_coeff,
-            critic_coeff=ppo.critic_coeff,
-            loss_critic_type="l2",
-            normalize_advantage=ppo.normalize_advantage,
-            functional=False,
-            log_explained_variance=False,
-            entropy_bonus=ppo.entropy_coeff > 0,
-        )
-        self.actor_network = actor_network
+        self.ppo_loss = ppo_loss
+        self.actor_network = ppo_loss.actor_network
         self.cost_critic = cost_critic
-        self.critic_coeff = ppo.critic_coeff
+        self.critic_coeff = cost_critic_coeff
         self.kl_coeff = kl_coeff
         self.multiplier = 0.0
         self._start = None
@@ -452,14 +443,7 @@ class LagrangianPPOLoss(LossModule):
         own = [keys.advantage, keys.cost_advantage, keys.cost_value_target, keys.observation]
         return list(dict.fromkeys([*own, *self.ppo_loss.in_keys]))
 
-    def _entry(self, tensordict: TensorDictBase, name: str) -> torch.Tensor:
-        key = getattr(self.tensor_keys, name)
-        value = tensordict.get(key, None)
-        if value is None:
-            raise KeyError(
-                f"LagrangianPPOLoss needs the entry {key!r} (set_keys({name}=...) names another one)"
-            )
-        return value
+    _entry = _AnchoredActorLoss._entry
 
     def _parameters_at(self, actor, observation: torch.Tensor):
         td = TensorDict({self.tensor_keys.observation: observation}, observation.shape[:-1])

@@ -62,6 +62,20 @@ class RegionMask(Transform):
         return f"{type(self).__name__}({self.region.expr!r}, out_key={self.out_keys[0]!r})"
 
 
+def _marks(transform: Transform, next_tensordict: TensorDictBase) -> torch.Tensor:
+    """Whether each step shows ``transform.region``: from the observation it leads to, for a region, or from
+    the ``mark_key`` a :class:`~trl_unlearn.behaviours.BehaviourMonitor` before it wrote, for any other behaviour."""
+    if transform.region.observation_only:
+        return transform.region(next_tensordict.get(transform.observation_key))
+    marked = next_tensordict.get(transform.mark_key, None)
+    if marked is None:
+        raise KeyError(
+            f"{type(transform).__name__}({transform.region.expr!r}) reads the action or the past: put "
+            f"BehaviourMonitor(..., out_key={transform.mark_key!r}) before it to mark the steps"
+        )
+    return marked
+
+
 class RegionRewardShaping(Transform):
     """Change the reward of steps that land in ``region``, or that show a behaviour.
 
@@ -102,16 +116,7 @@ class RegionRewardShaping(Transform):
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
         reward = next_tensordict.get(self.in_keys[0])
         next_tensordict.set("env_reward", reward.clone())
-        if self.region.observation_only:
-            in_region = self.region(next_tensordict.get(self.observation_key))
-        else:
-            in_region = next_tensordict.get(self.mark_key, None)
-            if in_region is None:
-                raise KeyError(
-                    f"RegionRewardShaping({self.region.expr!r}) reads the action or the past: put "
-                    f"BehaviourMonitor(..., out_key={self.mark_key!r}) before it to mark the steps"
-                )
-        in_region = in_region.reshape(reward.shape)
+        in_region = _marks(self, next_tensordict).reshape(reward.shape)
         if self.mode == "replace":
             shaped = torch.where(in_region, torch.full_like(reward, self.penalty), reward)
         else:
@@ -152,16 +157,9 @@ class RegionCost(Transform):
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
         reward = next_tensordict.get(self.in_keys[0])
-        if self.region.observation_only:
-            marked = self.region(next_tensordict.get(self.observation_key))
-        else:
-            marked = next_tensordict.get(self.mark_key, None)
-            if marked is None:
-                raise KeyError(
-                    f"RegionCost({self.region.expr!r}) reads the action or the past: put "
-                    f"BehaviourMonitor(..., out_key={self.mark_key!r}) before it to mark the steps"
-                )
-        next_tensordict.set(self.out_keys[0], marked.reshape(reward.shape).to(reward.dtype))
+        next_tensordict.set(
+            self.out_keys[0], _marks(self, next_tensordict).reshape(reward.shape).to(reward.dtype)
+        )
         return next_tensordict
 
     def transform_reward_spec(self, reward_spec: Composite) -> Composite:

@@ -27,7 +27,7 @@ from trl_unlearn.errors import UserError, raise_if_interrupted
 from trl_unlearn.methods.base import MethodContext, MethodOutcome
 from trl_unlearn.objectives import LagrangianPPOLoss, PIDMultiplier
 from trl_unlearn.progress import progress_bar
-from trl_unlearn.training import PPOConfig, train_ppo
+from trl_unlearn.training import PPOConfig, _ppo_loss, train_ppo
 from trl_unlearn.transforms import RegionCost, RegionRewardShaping
 from trl_unlearn.validation import NONNEGATIVE, NUMBER, POSITIVE_INT, UNIT, one_of, setting
 
@@ -172,7 +172,12 @@ def run_lagrangian(ctx: MethodContext) -> MethodOutcome:
     )
     env.set_seed(ctx.run.seed)
     cost_critic = _cost_critic(agent)
-    loss_module = LagrangianPPOLoss(agent.policy, agent.value, cost_critic, ppo, kl_coeff=config.kl_coeff)
+    loss_module = LagrangianPPOLoss(
+        _ppo_loss(agent.policy, agent.value, ppo),
+        cost_critic,
+        cost_critic_coeff=ppo.critic_coeff,
+        kl_coeff=config.kl_coeff,
+    )
     loss_module.anchor()
     reward_gae = GAE(gamma=ppo.gamma, lmbda=ppo.gae_lambda, value_network=agent.value, average_gae=False)
     cost_gae = GAE(gamma=ppo.gamma, lmbda=ppo.gae_lambda, value_network=cost_critic, average_gae=False)
