@@ -135,16 +135,18 @@ class AvoidanceConfig:
     """weight of the anchor ‖θ - θ0‖²; the KL budget already bounds the change"""
     cost_gamma: float = setting(0.99, DISCOUNT)
     """discount of the region occupancy-to-go and of the reward-to-go"""
-    critic_steps: int = setting(3000, NONNEGATIVE_INT)
-    """regression steps of each critic on the Monte-Carlo targets (counted apart in metrics.json)"""
+    critic_steps: int = setting(500, NONNEGATIVE_INT)
+    """regression steps of each critic on the Monte-Carlo targets, the learning rate falling linearly to
+    zero over them (counted apart in metrics.json)"""
     critics: int = setting(5, POSITIVE_INT)
     """ensemble members, each fitted on a bootstrap resample of the stored episodes"""
-    critic_lr: float = setting(1e-3, POSITIVE)
-    """Adam's learning rate for the critics"""
+    critic_lr: float = setting(1e-2, POSITIVE)
+    """Adam's first learning rate for the critics, on standardised inputs"""
     critic_hidden: int = setting(64, POSITIVE_INT)
     """units per hidden layer of each critic (64: as good as 128 on the pool, at 0.60 of the time per step)"""
-    evaluation_steps: int = setting(2000, NONNEGATIVE_INT)
-    """fitted-Q-evaluation steps of the ensemble for each policy checked (0: no fitted-Q-evaluation check)"""
+    evaluation_steps: int = setting(1000, NONNEGATIVE_INT)
+    """fitted-Q-evaluation steps of the ensemble for each policy checked, its target refreshed every 50
+    (0: no fitted-Q-evaluation check)"""
     confidence: float = setting(1.0, NONNEGATIVE)
     """ensemble standard deviations an advantage, and a round's estimated effect, must clear"""
     min_evidence: float = setting(2.0, NONNEGATIVE)
