@@ -22,6 +22,7 @@ from trl_unlearn.methods.avoid import (
     AvoidanceWarning,
     avoid,
     costly_steps,
+    sample_episodes,
     supported_advantage,
 )
 from trl_unlearn.objectives import RegionAvoidanceLoss, edit_target
@@ -51,6 +52,33 @@ def test_cost_critic_learns_the_discounted_occupancy_of_each_action():
     q = critics.predict(observation[:1])[:, 0, 0]  # every member, the one state, the cost signal
     assert (mse < 1e-3).all()
     torch.testing.assert_close(q, torch.tensor([[0.0, gamma]] * 3), atol=0.02, rtol=0)
+
+
+def test_a_large_store_is_read_as_whole_episodes_drawn_at_random_up_to_max_steps():
+    lengths = torch.tensor([5, 3, 8, 2, 6, 4])
+    episode = torch.repeat_interleave(torch.arange(6), lengths)
+    assert sample_episodes(episode, max_steps=28, seed=0) is None  # the store fits: read whole
+    read = sample_episodes(episode, max_steps=12, seed=0)
+    drawn = episode[read].unique()
+    # Whole episodes, in stored order, no more steps than asked.
+    assert torch.equal(torch.bincount(episode[read], minlength=6)[drawn], lengths[drawn])
+    assert read.numel() <= 12 and torch.equal(read, read.sort().values)
+    assert torch.equal(read, sample_episodes(episode, max_steps=12, seed=0))
+    draws = {tuple(sample_episodes(episode, max_steps=12, seed=seed).tolist()) for seed in range(10)}
+    assert len(draws) > 1
+    # An episode longer than max_steps is still read: some data beats none.
+    assert episode[sample_episodes(episode, max_steps=1, seed=0)].unique().numel() == 1
+
+
+def test_avoid_reads_at_most_max_steps_of_a_store_and_says_how_many_episodes():
+    steps = walk_store(episodes=200, length=30)
+    in_region = steps["observation"][:, 0] > 0
+    config = AvoidanceConfig(steps=20, critic_steps=20, evaluation_steps=0, min_evidence=0, max_steps=1500)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", AvoidanceWarning)
+        result = avoid(make_agent("CartPole-v1", 4, 2), steps, in_region, config, progress=False)
+    assert result.episodes_read == [50, 200]
+    assert result.summary()["episodes_read"] == [50, 200]
 
 
 def test_bootstrap_members_each_see_a_resample_of_whole_episodes():

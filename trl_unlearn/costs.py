@@ -88,8 +88,6 @@ class CriticEnsemble(nn.Module):
         generator = torch.Generator().manual_seed(seed)
         self.members, self.signals, self.n_actions = members, signals, n_actions
         self.candidates = candidates
-        self.register_buffer("input_mean", torch.zeros(obs_dim))
-        self.register_buffer("input_scale", torch.ones(obs_dim))
         sizes = [(obs_dim, hidden), (hidden, hidden), (hidden, signals * n_actions)]
         self.weights = nn.ParameterList()
         self.biases = nn.ParameterList()
@@ -105,31 +103,14 @@ class CriticEnsemble(nn.Module):
             return self._values(flat).unflatten(1, (-1, n_candidates)).transpose(-1, -2)
         return self._values(observation).unflatten(-1, (self.signals, self.n_actions))
 
-    def standardise(self, observation: torch.Tensor) -> None:
-        """Read each input dimension in units of its spread about its mean over ``observation``."""
-        flat = observation.reshape(-1, observation.shape[-1])
-        sample = flat[:: max(1, flat.shape[0] // 100_000)].double()
-        self.input_mean.copy_(sample.mean(0))
-        self.input_scale.copy_(sample.std(0).clamp_min(1e-6))
-
-    def features(self, observation: torch.Tensor) -> torch.Tensor:
-        """The last hidden layer, on which each member's values are linear: ``[members, N, hidden]``
-        (``[members, N, K, hidden]`` for candidate actions, given as ``forward`` takes them)."""
-        if self.candidates:
-            n_candidates = observation.shape[-2]
-            flat = observation.flatten(-3, -2) if observation.dim() == 4 else observation.flatten(0, 1)
-            return self._hidden(flat).unflatten(1, (-1, n_candidates))
-        return self._hidden(observation)
-
-    def _hidden(self, observation: torch.Tensor) -> torch.Tensor:
-        observation = (observation - self.input_mean) / self.input_scale
-        x = observation if observation.dim() == 3 else observation.expand(self.members, *observation.shape)
-        for weight, bias in zip(self.weights[:-1], self.biases[:-1], strict=True):
-            x = torch.tanh(torch.baddbmm(bias, x, weight))
-        return x
-
     def _values(self, observation: torch.Tensor) -> torch.Tensor:
-        return torch.baddbmm(self.biases[-1], self._hidden(observation), self.weights[-1])
+        x = observation if observation.dim() == 3 else observation.expand(self.members, *observation.shape)
+        last = len(self.weights) - 1
+        for layer, (weight, bias) in enumerate(zip(self.weights, self.biases, strict=True)):
+            x = torch.baddbmm(bias, x, weight)
+            if layer < last:
+                x = torch.tanh(x)
+        return x
 
     @torch.no_grad()
     def predict(self, observation: torch.Tensor) -> torch.Tensor:
@@ -222,8 +203,8 @@ def fit_critics(
     n_actions: int,
     pools: list[torch.Tensor],
     *,
-    steps: int = 500,
-    lr: float = 1e-2,
+    steps: int = 3000,
+    lr: float = 1e-3,
     batch_size: int = 1024,
     hidden: int = 64,
     seed: int = 0,
@@ -236,10 +217,8 @@ def fit_critics(
     that values any state and action (:class:`CriticEnsemble`).
 
     One Adam over the stacked parameters is the members' own Adams side by side
-    (Adam is elementwise and the members' losses are summed). The inputs are
-    standardised and the learning rate falls linearly to zero over the ``steps``
-    (docs/speed.md: 500 such steps fit the held-out episodes better than 3,000 at a
-    constant 1e-3 on raw inputs). Returns the ensemble and each member's last minibatch MSE.
+    (Adam is elementwise and the members' losses are summed). Returns the
+    ensemble and each member's last minibatch MSE.
     """
     generator = torch.Generator().manual_seed(seed)
     critics = CriticEnsemble(
@@ -251,9 +230,7 @@ def fit_critics(
         seed=seed,
         candidates=candidates,
     )
-    critics.standardise(observation)
     optimizer = torch.optim.Adam(critics.parameters(), lr=lr)
-    schedule = _linear_decay(optimizer, steps)
     mse = torch.full((len(pools),), float("nan"))
     for _ in range(steps):
         index = _draw(pools, batch_size, generator)
@@ -262,12 +239,7 @@ def fit_critics(
         optimizer.zero_grad(set_to_none=True)
         error.mean((1, 2)).sum().backward()
         optimizer.step()
-        schedule.step()
     return critics.eval(), mse
-
-
-def _linear_decay(optimizer: torch.optim.Optimizer, steps: int) -> torch.optim.lr_scheduler.LambdaLR:
-    return torch.optim.lr_scheduler.LambdaLR(optimizer, lambda step: max(0.0, 1.0 - step / max(steps, 1)))
 
 
 def evaluate_policy(

@@ -104,6 +104,7 @@ __all__ = [
     "avoid",
     "costly_steps",
     "run",
+    "sample_episodes",
     "supported_advantage",
 ]
 
@@ -135,13 +136,12 @@ class AvoidanceConfig:
     """weight of the anchor ‖θ - θ0‖²; the KL budget already bounds the change"""
     cost_gamma: float = setting(0.99, DISCOUNT)
     """discount of the region occupancy-to-go and of the reward-to-go"""
-    critic_steps: int = setting(500, NONNEGATIVE_INT)
-    """regression steps of each critic on the Monte-Carlo targets, the learning rate falling linearly to
-    zero over them (counted apart in metrics.json)"""
+    critic_steps: int = setting(3000, NONNEGATIVE_INT)
+    """regression steps of each critic on the Monte-Carlo targets (counted apart in metrics.json)"""
     critics: int = setting(5, POSITIVE_INT)
     """ensemble members, each fitted on a bootstrap resample of the stored episodes"""
-    critic_lr: float = setting(1e-2, POSITIVE)
-    """Adam's first learning rate for the critics, on standardised inputs"""
+    critic_lr: float = setting(1e-3, POSITIVE)
+    """Adam's learning rate for the critics"""
     critic_hidden: int = setting(64, POSITIVE_INT)
     """units per hidden layer of each critic (64: as good as 128 on the pool, at 0.60 of the time per step)"""
     evaluation_steps: int = setting(1000, NONNEGATIVE_INT)
@@ -161,6 +161,10 @@ class AvoidanceConfig:
     standard errors, or it is handed back unchanged; at least two episodes at the env's time limit
     (0: stored data alone, ``method=avoid_offline``). Read by the runner; from Python, pass
     ``avoid(env_check=EnvCheck(...))``"""
+    max_steps: int = setting(500_000, POSITIVE_INT)
+    """stored steps avoid reads at most: from a larger store, whole episodes drawn at random (seeded)
+    up to this many, so its time and memory stop growing with the store (500,000: 1,000 CartPole
+    episodes, the default store, read whole)"""
     action_samples: int = setting(16, POSITIVE_INT)
     """for a Box action: candidate actions drawn from the policy at each stored state, weighed by the
     critics and fitted to, weighted (as MPO does); a Discrete action's are all its actions"""
@@ -194,6 +198,8 @@ class AvoidanceResult:
     rounds: list[dict] = field(default_factory=list)
     env_check: dict | None = None
     """the counted env check of the edited agent (``env_steps``, ``passed``, the fresh episodes' figures)"""
+    episodes_read: list[int] = field(default_factory=list)
+    """the stored episodes read and those stored (fewer read where the store exceeds ``max_steps``)"""
 
     @property
     def env_steps(self) -> int:
@@ -211,6 +217,7 @@ class AvoidanceResult:
             "action_skill": self.action_skill,
             "rounds": self.rounds,
             "env_check": self.env_check,
+            "episodes_read": self.episodes_read,
         }
 
 
@@ -390,11 +397,21 @@ def avoid(
     if config.seed is None:
         config = replace(config, seed=0)
     start = time.perf_counter()
+    stored_episodes = _count_episodes(steps["episode"])
+    read = sample_episodes(steps["episode"], config.max_steps, config.seed)
+    if read is not None:
+        steps = steps[read]
+        steps["episode"] = torch.unique(steps["episode"], return_inverse=True)[1]
+        if isinstance(in_region, torch.Tensor):
+            in_region = in_region[read]
+        if editable is not None:
+            editable = editable[read]
     behaviour = in_region if isinstance(in_region, Behaviour) else None
     if behaviour is not None:
         in_region, state_before, state_after = behaviour.mark_with_state(steps)
     region_share = float(in_region.float().mean())
     result = AvoidanceResult(agent, 0, 0, float("nan"), float("nan"), 0.0, region_share=region_share)
+    result.episodes_read = [_count_episodes(steps["episode"]), stored_episodes]
     if region_share > config.max_region_share:
         result.declined = _decline(
             f"the agent spends {region_share:.0%} of its stored steps in the region: the store holds almost no "
@@ -681,6 +698,40 @@ def avoid(
         on_step(result.gradient_steps, agent, {})
     result.wall_time_s = time.perf_counter() - start
     return result
+
+
+_READ_CHUNK = 1 << 20
+
+
+def _count_episodes(episode: torch.Tensor) -> int:
+    return int(max(int(chunk.max()) for chunk in episode.split(_READ_CHUNK))) + 1
+
+
+def sample_episodes(episode: torch.Tensor, max_steps: int, seed: int) -> torch.Tensor | None:
+    """The indices of the steps of whole episodes drawn at random until ``max_steps`` would be
+    exceeded (at least one episode), in stored order; None when the store has no more steps than that.
+
+    ``episode`` (each step's episode id) is read in chunks: a memory-mapped store is not copied.
+    """
+    if episode.shape[0] <= max_steps:
+        return None
+    n_episodes = _count_episodes(episode)
+    lengths = torch.zeros(n_episodes, dtype=torch.long)
+    for chunk in episode.split(_READ_CHUNK):
+        lengths += torch.bincount(chunk, minlength=n_episodes)
+    order = torch.randperm(n_episodes, generator=torch.Generator().manual_seed(seed))
+    fits = lengths[order].cumsum(0) <= max_steps
+    fits[0] = True
+    chosen = torch.zeros(n_episodes, dtype=torch.bool)
+    chosen[order[fits]] = True
+    return torch.cat(
+        [
+            start + torch.nonzero(chosen[chunk]).squeeze(-1)
+            for start, chunk in zip(
+                range(0, episode.shape[0], _READ_CHUNK), episode.split(_READ_CHUNK), strict=True
+            )
+        ]
+    )
 
 
 def _with_state(
