@@ -20,11 +20,14 @@ benchmarks/RESULTS.md.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import shutil
 import subprocess
 import sys
 import tempfile
+import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import torch
@@ -141,6 +144,37 @@ def run_case(script: str, *args: str, code: Path = ROOT) -> dict | str:
     return json.loads(last) if last.startswith("{") else last
 
 
+@contextlib.contextmanager
+def reference_worktree(commit: str) -> Iterator[Path]:
+    """A checkout of ``commit`` beside this one, removed on the way out."""
+    worktree = Path(tempfile.mkdtemp()) / "reference"
+    subprocess.run(
+        ["git", "worktree", "add", "--detach", str(worktree), commit],
+        cwd=ROOT,
+        check=True,
+        capture_output=True,
+    )
+    try:
+        yield worktree
+    finally:
+        subprocess.run(["git", "worktree", "remove", "--force", str(worktree)], cwd=ROOT, check=False)
+        shutil.rmtree(worktree.parent, ignore_errors=True)
+
+
+def default_run(code: Path, cache: Path) -> float:
+    """Wall seconds of the headline command in ``code``, its store and baselines cached in ``cache``."""
+    with tempfile.TemporaryDirectory() as out:
+        start = time.perf_counter()
+        subprocess.run(
+            [sys.executable, "-m", "trl_unlearn", f"hydra.run.dir={out}", "progress=false"],
+            cwd=code,
+            check=True,
+            capture_output=True,
+            env={"PYTHONPATH": str(code), "PATH": "/usr/bin:/bin", "TRL_UNLEARN_CACHE": str(cache)},
+        )
+        return time.perf_counter() - start
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--episodes", type=int, nargs="+", default=[1000, 10_000, 50_000])
@@ -157,15 +191,8 @@ def main() -> None:
     stores = {
         n: source if n == 1000 else tiled_store(source, n, cache / "bench_tiled") for n in args.episodes
     }
-    worktree = Path(tempfile.mkdtemp()) / "reference"
-    subprocess.run(
-        ["git", "worktree", "add", "--detach", str(worktree), args.reference_commit],
-        cwd=ROOT,
-        check=True,
-        capture_output=True,
-    )
-    rows = []
-    try:
+    rows, default_rows = [], []
+    with reference_worktree(args.reference_commit) as worktree:
         for episodes, store in stores.items():
             for steps in args.steps:
                 cases = [("paper", ROOT), ("avoid", ROOT)]
@@ -180,9 +207,10 @@ def main() -> None:
                     )
                     print(row, flush=True)
                     rows.append(row)
-    finally:
-        subprocess.run(["git", "worktree", "remove", "--force", str(worktree)], cwd=ROOT, check=False)
-        shutil.rmtree(worktree.parent, ignore_errors=True)
+        for label, code in (("as committed", ROOT), (f"at {args.reference_commit}", worktree)):
+            row = f"| {label} | {default_run(code, cache):.1f} |"
+            print(row, flush=True)
+            default_rows.append(row)
     eval_rows = []
     for episodes in (20, 100):
         out = run_case(CASE, "evaluate", "", str(episodes))
@@ -199,6 +227,12 @@ def main() -> None:
             "| method | stored episodes | stored steps | gradient steps | load + region pass s | unlearning s "
             "| peak RSS MB | store pages MB | peak less store MB |",
             "\n".join(rows),
+            command=command,
+        )
+        append_result(
+            "The default run, `python -m trl_unlearn`, its store cached (whole process)",
+            "| code | seconds |",
+            "\n".join(default_rows),
             command=command,
         )
         append_result(
