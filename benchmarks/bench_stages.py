@@ -93,6 +93,15 @@ print(path)
 """
 
 
+TILE_CASE = r"""
+import sys
+from pathlib import Path
+sys.path.insert(0, "benchmarks")
+from bench_stages import tiled_store
+print(tiled_store(Path(sys.argv[1]), int(sys.argv[2]), Path(sys.argv[3])))
+"""
+
+
 def tiled_store(source: Path, episodes: int, folder: Path) -> Path:
     """``source`` (a 1,000-episode store) repeated to ``episodes`` episodes, written once in its format."""
     from trl_unlearn.data import (
@@ -188,8 +197,10 @@ def main() -> None:
     torch.set_num_threads(1)
     # The stores first, in their own processes, so that no measured process carries their making.
     source = Path(run_case(STORE_CASE, str(cache)))
+    # Tiled in a child too: a child's ru_maxrss starts from its parent's at the fork.
     stores = {
-        n: source if n == 1000 else tiled_store(source, n, cache / "bench_tiled") for n in args.episodes
+        n: source if n == 1000 else Path(run_case(TILE_CASE, str(source), str(n), str(cache / "bench_tiled")))
+        for n in args.episodes
     }
     rows, default_rows = [], []
     with reference_worktree(args.reference_commit) as worktree:
