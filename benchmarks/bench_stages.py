@@ -76,7 +76,8 @@ else:
         unlearn(agent.clone(), steps, split, UnlearningConfig(steps=steps_n, lr=1e-4, policy_loss="nll"),
                 progress=False)
     else:
-        avoid(agent.clone(), steps, mask, AvoidanceConfig(steps=steps_n, seed=42), progress=False)
+        result = avoid(agent.clone(), steps, mask, AvoidanceConfig(steps=steps_n, seed=42), progress=False)
+        out["outcome"] = "declined" if result.declined else f"{result.rounds_kept} rounds kept"
     out["unlearn_s"] = time.perf_counter() - start
     out["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     out["store_pages_mb"] = file_rss_mb() - file_before
@@ -214,7 +215,7 @@ def main() -> None:
                     row = (
                         f"| {label} | {episodes:,} | {out['stored_steps']:,} | {steps:,} | {out['load_s']:.2f} | "
                         f"{out['unlearn_s']:.1f} | {out['peak_rss_mb']:.0f} | {out['store_pages_mb']:.0f} | "
-                        f"{out['peak_rss_mb'] - out['store_pages_mb']:.0f} |"
+                        f"{out['peak_rss_mb'] - out['store_pages_mb']:.0f} | {out.get('outcome', '')} |"
                     )
                     print(row, flush=True)
                     rows.append(row)
@@ -236,7 +237,7 @@ def main() -> None:
         append_result(
             "Unlearning and data loading (CartPole, shipped agent seed 44; stores above 1K tiled from it)",
             "| method | stored episodes | stored steps | gradient steps | load + region pass s | unlearning s "
-            "| peak RSS MB | store pages MB | peak less store MB |",
+            "| peak RSS MB | store pages MB | peak less store MB | outcome |",
             "\n".join(rows),
             command=command,
         )

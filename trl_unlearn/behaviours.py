@@ -843,6 +843,22 @@ class BehaviourMonitor(Transform):
         return f"{type(self).__name__}({self.behaviour.expr!r}, out_key={self.out_key!r})"
 
 
+_SUM_CHUNK = 1 << 20
+
+
+def per_episode_sums(episode: torch.Tensor, values: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Each episode's length and sum of ``values`` (float64), in order of episode id, episodes without
+    steps left out. Read in chunks, so that a memory-mapped store of millions of steps is not copied."""
+    n = max(int(chunk.max()) for chunk in episode.split(_SUM_CHUNK)) + 1
+    lengths = torch.zeros(n, dtype=torch.float64)
+    sums = torch.zeros(n, dtype=torch.float64)
+    for ids, chunk in zip(episode.split(_SUM_CHUNK), values.split(_SUM_CHUNK), strict=True):
+        lengths += torch.bincount(ids, minlength=n)
+        sums += torch.bincount(ids, weights=chunk.double(), minlength=n)
+    present = lengths > 0
+    return lengths[present], sums[present]
+
+
 def behaviour_statistics(marks: torch.Tensor, episode: torch.Tensor) -> dict[str, float]:
     """Step-level FRF and the share of episodes showing the behaviour at least once, each with its standard error.
 
@@ -850,13 +866,11 @@ def behaviour_statistics(marks: torch.Tensor, episode: torch.Tensor) -> dict[str
     estimator's over episodes (the unit that is sampled independently), NaN for one
     episode. The episode rate's is the binomial one over episodes.
     """
-    _, inverse = torch.unique(episode, return_inverse=True)
-    n = int(inverse.max()) + 1 if inverse.numel() else 0
-    if n == 0:
+    if episode.numel() == 0:
         nan = float("nan")
         return {"frf": nan, "frf_se": nan, "episode_rate": nan, "episode_rate_se": nan, "episodes": 0}
-    lengths = torch.bincount(inverse, minlength=n).double()
-    marked = torch.bincount(inverse, weights=marks.double(), minlength=n)
+    lengths, marked = per_episode_sums(episode, marks)
+    n = lengths.numel()
     frf = float(marked.sum() / lengths.sum())
     residual = marked - frf * lengths
     frf_se = (

@@ -21,7 +21,7 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import ExplorationType, set_exploration_type
 
-from trl_unlearn.behaviours import Behaviour, behaviour_statistics
+from trl_unlearn.behaviours import Behaviour, behaviour_statistics, per_episode_sums
 from trl_unlearn.envs import env_spec
 from trl_unlearn.errors import UserError
 from trl_unlearn.evaluation import episode_statistics
@@ -126,9 +126,8 @@ def _counted_episodes(policy, env_id, budget, limit, seed, max_parallel):
 def stored_statistics(steps: TensorDictBase, marks: torch.Tensor) -> dict[str, float]:
     """The start agent's return and FRF, each with its standard error, from its stored episodes."""
     episode = steps["episode"]
-    _, inverse = torch.unique(episode, return_inverse=True)
-    n = int(inverse.max()) + 1
-    returns = torch.bincount(inverse, weights=steps["next", "reward"].reshape(-1).double(), minlength=n)
+    _, returns = per_episode_sums(episode, steps["next", "reward"].reshape(-1))
+    n = returns.numel()
     stats = behaviour_statistics(marks, episode)
     sd = float(returns.std()) if n > 1 else math.nan
     return {
