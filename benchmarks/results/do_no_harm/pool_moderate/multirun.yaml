@@ -2,7 +2,7 @@ hydra:
   run:
     dir: outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}_${method.name}_${env.name}
   sweep:
-    dir: /work/dev/s10/regen_scratch2/do_no_harm/pool_moderate
+    dir: /work/scratch/regen/do_no_harm/pool_moderate
     subdir: ${hydra.job.num}_${method.name}_seed${seed}
   launcher:
     _target_: hydra_plugins.hydra_joblib_launcher.joblib_launcher.JoblibLauncher
@@ -125,7 +125,7 @@ hydra:
     hydra:
     - hydra/launcher=joblib
     - hydra.launcher.n_jobs=2
-    - hydra.sweep.dir=/work/dev/s10/regen_scratch2/do_no_harm/pool_moderate
+    - hydra.sweep.dir=/work/scratch/regen/do_no_harm/pool_moderate
     - hydra.mode=MULTIRUN
     task:
     - method=ours
@@ -151,12 +151,12 @@ hydra:
   runtime:
     version: 1.3.8
     version_base: '1.3'
-    cwd: /work/regen9
+    cwd: /work/regen
     config_sources:
     - path: hydra.conf
       schema: pkg
       provider: hydra
-    - path: /work/regen9/conf
+    - path: /work/regen/conf
       schema: file
       provider: main
     - path: ''
@@ -197,12 +197,13 @@ method:
   critics: 5
   critic_lr: 0.001
   critic_hidden: 64
-  evaluation_steps: 2000
+  evaluation_steps: 1000
   confidence: 1.0
   min_evidence: 2.0
   max_region_share: 0.9
   return_tolerance: 0.05
   env_steps: 20000
+  max_steps: 500000
   action_samples: 16
   seed: null
 env:
