@@ -114,7 +114,9 @@ def lstd_evaluate(
     next_known=None,
     **_,
 ):
-    """LSTD-Q on each member's last hidden layer, each step weighted by its count in the member's pool."""
+    """LSTD-Q on each member's last hidden layer, each step weighted by its count in the member's pool
+    (for a region of the observation: a behaviour's known action cost, ``next_known``, is not handled)."""
+    assert next_known is None
     members, signals, n_actions = critics.members, critics.signals, critics.n_actions
     width = n_actions * (critics.weights[-1].shape[1] + 1)
     weights = torch.stack([torch.bincount(pool, minlength=action.shape[0]) for pool in pools]).float()

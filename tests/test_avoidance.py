@@ -8,6 +8,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 
+from trl_unlearn import behaviours
 from trl_unlearn.agents import make_agent
 from trl_unlearn.costs import (
     action_skill,
@@ -22,6 +23,7 @@ from trl_unlearn.methods.avoid import (
     AvoidanceWarning,
     avoid,
     costly_steps,
+    read_at_most,
     sample_episodes,
     supported_advantage,
 )
@@ -54,31 +56,59 @@ def test_cost_critic_learns_the_discounted_occupancy_of_each_action():
     torch.testing.assert_close(q, torch.tensor([[0.0, gamma]] * 3), atol=0.02, rtol=0)
 
 
-def test_a_large_store_is_read_as_whole_episodes_drawn_at_random_up_to_max_steps():
+@pytest.mark.parametrize("gap", [1, 10])
+def test_a_large_store_is_read_as_whole_episodes_drawn_at_random_up_to_max_steps(gap):
+    # Episode ids 0, 1, ... as stores number them, and with gaps (ids 5, 15, 25, ...).
     lengths = torch.tensor([5, 3, 8, 2, 6, 4])
-    episode = torch.repeat_interleave(torch.arange(6), lengths)
+    episode = torch.repeat_interleave(torch.arange(6) * gap + 5 * (gap > 1), lengths)
     assert sample_episodes(episode, max_steps=28, seed=0) is None  # the store fits: read whole
-    read = sample_episodes(episode, max_steps=12, seed=0)
-    drawn = episode[read].unique()
-    # Whole episodes, in stored order, no more steps than asked.
-    assert torch.equal(torch.bincount(episode[read], minlength=6)[drawn], lengths[drawn])
-    assert read.numel() <= 12 and torch.equal(read, read.sort().values)
-    assert torch.equal(read, sample_episodes(episode, max_steps=12, seed=0))
-    draws = {tuple(sample_episodes(episode, max_steps=12, seed=seed).tolist()) for seed in range(10)}
-    assert len(draws) > 1
+    for seed in range(10):
+        read = sample_episodes(episode, max_steps=12, seed=seed)
+        drawn = episode[read].unique()
+        # Whole episodes, in stored order, as many as fit in the steps asked.
+        assert torch.equal(torch.bincount(episode[read])[drawn], torch.bincount(episode)[drawn])
+        assert 0 < read.numel() <= 12 and torch.equal(read, read.sort().values)
+    assert torch.equal(sample_episodes(episode, 12, seed=3), sample_episodes(episode, 12, seed=3))
+    assert len({tuple(sample_episodes(episode, 12, seed=seed).tolist()) for seed in range(10)}) > 1
     # An episode longer than max_steps is still read: some data beats none.
     assert episode[sample_episodes(episode, max_steps=1, seed=0)].unique().numel() == 1
 
 
-def test_avoid_reads_at_most_max_steps_of_a_store_and_says_how_many_episodes():
+@pytest.mark.parametrize("chunk", [3, 1 << 20])
+def test_per_episode_sums_are_each_episodes_length_and_sum_however_the_ids_run(chunk, monkeypatch):
+    monkeypatch.setattr(behaviours, "READ_CHUNK", chunk)
+    generator = torch.Generator().manual_seed(0)
+    for episode in (
+        torch.tensor([0, 0, 1, 1, 1, 2, 4, 4]),  # id 3 has no steps
+        torch.tensor([7, 2, 7, 2, 9, 9, 9]),  # interleaved
+        torch.tensor([-3, -3, 5]),  # negative: sorted instead
+        torch.tensor([10**9, 10**9, 3]),  # sparse: sorted instead
+    ):
+        values = torch.rand(episode.numel(), generator=generator)
+        ids, lengths, sums = behaviours.per_episode_sums(episode, values)
+        assert torch.equal(ids, episode.unique())
+        torch.testing.assert_close(lengths, torch.stack([(episode == i).sum().double() for i in ids]))
+        torch.testing.assert_close(sums, torch.stack([values[episode == i].double().sum() for i in ids]))
+    ids, lengths, sums = behaviours.per_episode_sums(torch.zeros(0, dtype=torch.long))
+    assert ids.numel() == lengths.numel() == 0 and sums is None
+
+
+def test_avoid_reads_at_most_max_steps_and_reads_the_marks_of_those_steps():
     steps = walk_store(episodes=200, length=30)
     in_region = steps["observation"][:, 0] > 0
-    config = AvoidanceConfig(steps=20, critic_steps=20, evaluation_steps=0, min_evidence=0, max_steps=1500)
+    editable = steps["observation"][:, 0] > -0.2
+    config = AvoidanceConfig(
+        steps=20, critic_steps=20, evaluation_steps=0, min_evidence=0, max_steps=1500, seed=3
+    )
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", AvoidanceWarning)
-        result = avoid(make_agent("CartPole-v1", 4, 2), steps, in_region, config, progress=False)
-    assert result.episodes_read == [50, 200]
-    assert result.summary()["episodes_read"] == [50, 200]
+        result = avoid(
+            make_agent("CartPole-v1", 4, 2), steps, in_region, config, progress=False, editable=editable
+        )
+    assert result.read == {"episodes": 50, "steps": 1500, "episodes_stored": 200, "steps_stored": 6000}
+    assert result.summary()["read"] == result.read
+    _, read, _ = read_at_most(steps, 1500, 3)
+    assert math.isclose(result.region_share, float(in_region[read].float().mean()), rel_tol=1e-6)
 
 
 def test_bootstrap_members_each_see_a_resample_of_whole_episodes():

@@ -207,6 +207,16 @@ def test_the_slurm_launcher_config_composes(cache_dir, tmp_path):
     assert "SlurmLauncher" in result.stdout and "cpus_per_task: 2" in result.stdout
 
 
+def test_avoid_on_a_store_above_max_steps_reads_whole_episodes_and_says_how_many(cache_dir, tmp_path):
+    run_cli(
+        *TINY, *AVOID_CHECKS_OFF, "method.max_steps=60", "hydra.run.dir=run", cache=cache_dir, cwd=tmp_path
+    )
+    read = json.loads((tmp_path / "run" / "metrics.json").read_text())["avoidance"]["read"]
+    assert read["episodes_stored"] == 12 and read["steps_stored"] > 60
+    assert 1 <= read["episodes"] < 12
+    assert read["steps"] <= 60 or read["episodes"] == 1  # at least one episode, however long
+
+
 def test_lunarlander_runs_avoid_with_its_measured_settings(cache_dir, tmp_path):
     config = run_cli("env=lunarlander", "--cfg", "job", cache=cache_dir, cwd=tmp_path).stdout
     assert "kl_budget: 0.07" in config

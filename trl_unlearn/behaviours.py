@@ -56,6 +56,7 @@ __all__ = [
     "CorpusEntry",
     "as_behaviour",
     "behaviour_statistics",
+    "per_episode_sums",
     "select_forget_episodes",
 ]
 
@@ -843,20 +844,43 @@ class BehaviourMonitor(Transform):
         return f"{type(self).__name__}({self.behaviour.expr!r}, out_key={self.out_key!r})"
 
 
-_SUM_CHUNK = 1 << 20
+READ_CHUNK = 1 << 20
+"""steps read at a time where a whole store is summed"""
 
 
-def per_episode_sums(episode: torch.Tensor, values: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Each episode's length and sum of ``values`` (float64), in order of episode id, episodes without
-    steps left out. Read in chunks, so that a memory-mapped store of millions of steps is not copied."""
-    n = max(int(chunk.max()) for chunk in episode.split(_SUM_CHUNK)) + 1
+def per_episode_sums(
+    episode: torch.Tensor, values: torch.Tensor | None = None
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+    """The episode ids that have steps, in increasing order, each one's length and (with ``values``)
+    its sum of them in float64.
+
+    Stores number their episodes 0, 1, ...: then the steps are counted in chunks of
+    :data:`READ_CHUNK`, and a memory-mapped store of millions of steps is not copied. Ids that
+    are sparse (the largest above four per step) or negative are sorted instead.
+    """
+    if episode.numel() == 0:
+        empty = torch.zeros(0, dtype=torch.float64)
+        return episode.new_zeros(0), empty, None if values is None else empty
+    chunks = episode.split(READ_CHUNK)
+    low = min(int(chunk.min()) for chunk in chunks)
+    n = max(int(chunk.max()) for chunk in chunks) + 1
+    if low < 0 or n > 4 * episode.numel():
+        ids, inverse = torch.unique(episode, return_inverse=True)
+        lengths = torch.bincount(inverse, minlength=ids.numel()).double()
+        sums = (
+            None
+            if values is None
+            else torch.bincount(inverse, weights=values.double(), minlength=ids.numel())
+        )
+        return ids, lengths, sums
     lengths = torch.zeros(n, dtype=torch.float64)
-    sums = torch.zeros(n, dtype=torch.float64)
-    for ids, chunk in zip(episode.split(_SUM_CHUNK), values.split(_SUM_CHUNK), strict=True):
-        lengths += torch.bincount(ids, minlength=n)
-        sums += torch.bincount(ids, weights=chunk.double(), minlength=n)
-    present = lengths > 0
-    return lengths[present], sums[present]
+    sums = None if values is None else torch.zeros(n, dtype=torch.float64)
+    for start, chunk in zip(range(0, episode.numel(), READ_CHUNK), chunks, strict=True):
+        lengths += torch.bincount(chunk, minlength=n)
+        if sums is not None:
+            sums += torch.bincount(chunk, weights=values[start : start + READ_CHUNK].double(), minlength=n)
+    ids = torch.nonzero(lengths).squeeze(-1)
+    return ids, lengths[ids], None if sums is None else sums[ids]
 
 
 def behaviour_statistics(marks: torch.Tensor, episode: torch.Tensor) -> dict[str, float]:
@@ -869,7 +893,7 @@ def behaviour_statistics(marks: torch.Tensor, episode: torch.Tensor) -> dict[str
     if episode.numel() == 0:
         nan = float("nan")
         return {"frf": nan, "frf_se": nan, "episode_rate": nan, "episode_rate_se": nan, "episodes": 0}
-    lengths, marked = per_episode_sums(episode, marks)
+    _, lengths, marked = per_episode_sums(episode, marks)
     n = lengths.numel()
     frf = float(marked.sum() / lengths.sum())
     residual = marked - frf * lengths

@@ -126,7 +126,7 @@ def _counted_episodes(policy, env_id, budget, limit, seed, max_parallel):
 def stored_statistics(steps: TensorDictBase, marks: torch.Tensor) -> dict[str, float]:
     """The start agent's return and FRF, each with its standard error, from its stored episodes."""
     episode = steps["episode"]
-    _, returns = per_episode_sums(episode, steps["next", "reward"].reshape(-1))
+    _, _, returns = per_episode_sums(episode, steps["next", "reward"].reshape(-1))
     n = returns.numel()
     stats = behaviour_statistics(marks, episode)
     sd = float(returns.std()) if n > 1 else math.nan

@@ -6,6 +6,8 @@ the paper's objective either does nothing or collapses the agent (see README).
 This method asks the stored data a question it can answer instead: *which action
 in this state leads into the region?* And it asks how sure the data is.
 
+0. Read at most ``max_steps`` stored steps: from a larger store, whole episodes drawn at
+   random (:func:`read_at_most`), so that time and memory stop growing with the store.
 1. Decline when the agent lives in the region: if more than ``max_region_share``
    of the stored steps are in it, the store holds almost no example of doing the
    task elsewhere, and no stored-data edit was measured to help (docs/do_no_harm.md).
@@ -68,7 +70,7 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
 from trl_unlearn.agents import Agent, as_agent, policy_kl, policy_parameters
-from trl_unlearn.behaviours import Behaviour
+from trl_unlearn.behaviours import READ_CHUNK, Behaviour, per_episode_sums
 from trl_unlearn.costs import (
     action_skill,
     bootstrap_pools,
@@ -103,6 +105,7 @@ __all__ = [
     "AvoidanceWarning",
     "avoid",
     "costly_steps",
+    "read_at_most",
     "run",
     "sample_episodes",
     "supported_advantage",
@@ -112,6 +115,8 @@ log = logging.getLogger("trl_unlearn")
 
 _CHUNK = 65_536
 _COST, _REWARD = 0, 1
+# Fitted Q evaluation refreshes its target this many times, whatever its steps (docs/speed.md).
+_TARGET_REFRESHES = 20
 
 
 @dataclass
@@ -145,8 +150,8 @@ class AvoidanceConfig:
     critic_hidden: int = setting(64, POSITIVE_INT)
     """units per hidden layer of each critic (64: as good as 128 on the pool, at 0.60 of the time per step)"""
     evaluation_steps: int = setting(1000, NONNEGATIVE_INT)
-    """fitted-Q-evaluation steps of the ensemble for each policy checked, its target refreshed every 50
-    (0: no fitted-Q-evaluation check)"""
+    """fitted-Q-evaluation steps of the ensemble for each policy checked, at lr 6e-4, its target refreshed
+    20 times (0: no fitted-Q-evaluation check)"""
     confidence: float = setting(1.0, NONNEGATIVE)
     """ensemble standard deviations an advantage, and a round's estimated effect, must clear"""
     min_evidence: float = setting(2.0, NONNEGATIVE)
@@ -162,9 +167,10 @@ class AvoidanceConfig:
     (0: stored data alone, ``method=avoid_offline``). Read by the runner; from Python, pass
     ``avoid(env_check=EnvCheck(...))``"""
     max_steps: int = setting(500_000, POSITIVE_INT)
-    """stored steps avoid reads at most: from a larger store, whole episodes drawn at random (seeded)
-    up to this many, so its time and memory stop growing with the store (500,000: 1,000 CartPole
-    episodes, the default store, read whole)"""
+    """stored steps avoid reads at most: from a larger store, whole episodes drawn at random (seeded; at
+    least one, however long) up to this many, and every step of the method, the region's marks and the
+    checks among them, reads those alone (500,000: 1,000 CartPole episodes, the default store, read
+    whole; metrics.json's avoidance.read says what was read)"""
     action_samples: int = setting(16, POSITIVE_INT)
     """for a Box action: candidate actions drawn from the policy at each stored state, weighed by the
     critics and fitted to, weighted (as MPO does); a Discrete action's are all its actions"""
@@ -198,8 +204,9 @@ class AvoidanceResult:
     rounds: list[dict] = field(default_factory=list)
     env_check: dict | None = None
     """the counted env check of the edited agent (``env_steps``, ``passed``, the fresh episodes' figures)"""
-    episodes_read: list[int] = field(default_factory=list)
-    """the stored episodes read and those stored (fewer read where the store exceeds ``max_steps``)"""
+    read: dict = field(default_factory=dict)
+    """the ``episodes`` and ``steps`` read of those stored (``episodes_stored``, ``steps_stored``): fewer
+    where the store holds more than ``max_steps``; every other figure here is of the steps read"""
 
     @property
     def env_steps(self) -> int:
@@ -217,7 +224,7 @@ class AvoidanceResult:
             "action_skill": self.action_skill,
             "rounds": self.rounds,
             "env_check": self.env_check,
-            "episodes_read": self.episodes_read,
+            "read": self.read,
         }
 
 
@@ -397,11 +404,8 @@ def avoid(
     if config.seed is None:
         config = replace(config, seed=0)
     start = time.perf_counter()
-    stored_episodes = _count_episodes(steps["episode"])
-    read = sample_episodes(steps["episode"], config.max_steps, config.seed)
+    steps, read, read_record = read_at_most(steps, config.max_steps, config.seed)
     if read is not None:
-        steps = steps[read]
-        steps["episode"] = torch.unique(steps["episode"], return_inverse=True)[1]
         if isinstance(in_region, torch.Tensor):
             in_region = in_region[read]
         if editable is not None:
@@ -411,7 +415,7 @@ def avoid(
         in_region, state_before, state_after = behaviour.mark_with_state(steps)
     region_share = float(in_region.float().mean())
     result = AvoidanceResult(agent, 0, 0, float("nan"), float("nan"), 0.0, region_share=region_share)
-    result.episodes_read = [_count_episodes(steps["episode"]), stored_episodes]
+    result.read = read_record
     if region_share > config.max_region_share:
         result.declined = _decline(
             f"the agent spends {region_share:.0%} of its stored steps in the region: the store holds almost no "
@@ -532,6 +536,7 @@ def avoid(
             pools,
             gamma=config.cost_gamma,
             steps=config.evaluation_steps,
+            target_every=max(1, config.evaluation_steps // _TARGET_REFRESHES),
             seed=config.seed + index,
             next_known=next_known,
         )
@@ -700,11 +705,8 @@ def avoid(
     return result
 
 
-_READ_CHUNK = 1 << 20
-
-
-def _count_episodes(episode: torch.Tensor) -> int:
-    return int(max(int(chunk.max()) for chunk in episode.split(_READ_CHUNK))) + 1
+# Apart from the bootstrap's and the batches' streams, which start from the seed itself.
+_SAMPLE_SEED = 7_919
 
 
 def sample_episodes(episode: torch.Tensor, max_steps: int, seed: int) -> torch.Tensor | None:
@@ -715,23 +717,36 @@ def sample_episodes(episode: torch.Tensor, max_steps: int, seed: int) -> torch.T
     """
     if episode.shape[0] <= max_steps:
         return None
-    n_episodes = _count_episodes(episode)
-    lengths = torch.zeros(n_episodes, dtype=torch.long)
-    for chunk in episode.split(_READ_CHUNK):
-        lengths += torch.bincount(chunk, minlength=n_episodes)
-    order = torch.randperm(n_episodes, generator=torch.Generator().manual_seed(seed))
+    ids, lengths, _ = per_episode_sums(episode)
+    order = torch.randperm(ids.numel(), generator=torch.Generator().manual_seed(seed))
     fits = lengths[order].cumsum(0) <= max_steps
     fits[0] = True
-    chosen = torch.zeros(n_episodes, dtype=torch.bool)
-    chosen[order[fits]] = True
+    chosen = ids[order[fits]]
     return torch.cat(
         [
-            start + torch.nonzero(chosen[chunk]).squeeze(-1)
+            start + torch.nonzero(torch.isin(chunk, chosen)).squeeze(-1)
             for start, chunk in zip(
-                range(0, episode.shape[0], _READ_CHUNK), episode.split(_READ_CHUNK), strict=True
+                range(0, episode.shape[0], READ_CHUNK), episode.split(READ_CHUNK), strict=True
             )
         ]
     )
+
+
+def read_at_most(
+    steps: TensorDictBase, max_steps: int, seed: int
+) -> tuple[TensorDictBase, torch.Tensor | None, dict]:
+    """``steps`` itself, or the whole episodes :func:`sample_episodes` draws from it, renumbered 0, 1, ...;
+    the indices read (None: all), and the record of what was read (``episodes``, ``episodes_stored``,
+    ``steps``, ``steps_stored``)."""
+    stored = int(per_episode_sums(steps["episode"])[0].numel())
+    record = {"episodes_stored": stored, "steps_stored": int(steps.shape[0])}
+    read = sample_episodes(steps["episode"], max_steps, seed + _SAMPLE_SEED)
+    if read is None:
+        return steps, None, {"episodes": stored, "steps": int(steps.shape[0]), **record}
+    sample = steps[read]
+    sample["episode"] = torch.unique(sample["episode"], return_inverse=True)[1]
+    episodes = int(sample["episode"].max()) + 1
+    return sample, read, {"episodes": episodes, "steps": int(read.numel()), **record}
 
 
 def _with_state(
@@ -820,10 +835,18 @@ def editable_states(steps: TensorDictBase, neighbourhood: Behaviour, n_actions: 
 def run(ctx: MethodContext) -> MethodOutcome:
     """The runner of ``avoid``: distil into the cost-edited target, from stored data."""
     steps, data_record = ctx.stored_data()
+    # Everything below reads the sample alone: marking a behaviour over time reads whole episodes at once.
+    steps, sampled, read = read_at_most(steps, ctx.config.max_steps, ctx.config.seed)
     in_region = region_mask(steps, ctx.region)
     if not bool(in_region.any()):
+        where = (
+            f" in the {read['episodes']:,} of {read['episodes_stored']:,} stored episodes read (method.max_steps: "
+            "raise it to read more)"
+            if sampled is not None
+            else ""
+        )
         raise UserError(
-            "the stored trajectories never enter the region: there is nothing to avoid; "
+            f"the stored trajectories never enter the region{where}: there is nothing to avoid; "
             "check region.expr, or use an agent that visits the region"
         )
     editable = None
@@ -869,6 +892,7 @@ def run(ctx: MethodContext) -> MethodOutcome:
             editable=editable,
             env_check=_env_check(ctx, steps, in_region),
         )
+    result.read = read
     if result.declined:
         log.warning("avoid declined: %s", result.declined)
     extra = {
