@@ -44,12 +44,9 @@ def test_a_behaviour_of_the_action_alone_is_unlearned_where_no_state_predicts_it
     torch.manual_seed(0)
     agent = make_agent("CartPole-v1", 4, 2)
     start = right_probability(agent)
-    # No support box: on this track fewer right steps drift the agent out of the data's range,
-    # which the box would cost like the region (a fitted Q evaluation that runs its 20 target
-    # refreshes sees that drift, and rightly declines the second round).
-    config = AvoidanceConfig(
-        steps=200, critic_steps=300, evaluation_steps=200, kl_budget=0.1, rounds=1, support_quantile=0.0
-    )
+    # First-order checks alone: the walk store's episodes stop at step 30 untruncated, which a
+    # fitted Q evaluation values as a walk that never ends.
+    config = AvoidanceConfig(steps=200, critic_steps=300, evaluation_steps=0, kl_budget=0.1)
     result = avoid(agent, walk_store(), Behaviour("action == 1"), config, progress=False)
     assert result.declined is None and result.rounds_kept == config.rounds
     assert (right_probability(agent) < start - 0.1).all()

@@ -292,8 +292,17 @@ def test_avoid_moves_a_box_action_away_from_the_actions_that_lead_into_the_regio
             return float((dist.sample((20,)) > 0).float().mean())
 
     before = share_positive(agent)
+    # The fitted Q evaluation as it was before issue 19: at 300 steps with today's rate and refreshes
+    # (6e-4, every 50) its return estimate here spreads ±5.9% over the members, wider than the 5%
+    # tolerance, and the edit is declined.
     config = AvoidanceConfig(
-        steps=200, critic_steps=600, evaluation_steps=300, support_quantile=0.0, env_steps=0
+        steps=200,
+        critic_steps=600,
+        evaluation_steps=300,
+        evaluation_lr=3e-4,
+        evaluation_target_every=100,
+        support_quantile=0.0,
+        env_steps=0,
     )
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", AvoidanceWarning)  # a second round may find nothing more to do

@@ -119,7 +119,9 @@ def edit_with(check):
     agent = make_agent("CartPole-v1", 4, 2)
     before = {key: value.clone() for key, value in agent.module.state_dict().items()}
     steps = walk_store()
-    config = AvoidanceConfig(steps=100, critic_steps=300, evaluation_steps=100)
+    # The stored-data checks by their first-order estimate alone: the walk store's episodes stop at
+    # step 30 untruncated, so a fitted Q evaluation of them values a walk that never ends.
+    config = AvoidanceConfig(steps=100, critic_steps=300, evaluation_steps=0)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         result = avoid(agent, steps, steps["observation"][:, 0] > 0, config, progress=False, env_check=check)

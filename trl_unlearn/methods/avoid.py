@@ -115,8 +115,6 @@ log = logging.getLogger("trl_unlearn")
 
 _CHUNK = 65_536
 _COST, _REWARD = 0, 1
-# Fitted Q evaluation refreshes its target this many times, whatever its steps (docs/speed.md).
-_TARGET_REFRESHES = 20
 
 
 @dataclass
@@ -150,8 +148,12 @@ class AvoidanceConfig:
     critic_hidden: int = setting(64, POSITIVE_INT)
     """units per hidden layer of each critic (64: as good as 128 on the pool, at 0.60 of the time per step)"""
     evaluation_steps: int = setting(1000, NONNEGATIVE_INT)
-    """fitted-Q-evaluation steps of the ensemble for each policy checked, at lr 6e-4, its target refreshed
-    20 times (0: no fitted-Q-evaluation check)"""
+    """fitted-Q-evaluation steps of the ensemble for each policy checked (0: no fitted-Q-evaluation check;
+    before issue 19: 2,000 at lr 3e-4, the target refreshed every 100)"""
+    evaluation_lr: float = setting(6e-4, POSITIVE)
+    """Adam's learning rate for the fitted Q evaluation"""
+    evaluation_target_every: int = setting(50, POSITIVE_INT)
+    """steps between refreshes of the fitted Q evaluation's target network"""
     confidence: float = setting(1.0, NONNEGATIVE)
     """ensemble standard deviations an advantage, and a round's estimated effect, must clear"""
     min_evidence: float = setting(2.0, NONNEGATIVE)
@@ -536,7 +538,8 @@ def avoid(
             pools,
             gamma=config.cost_gamma,
             steps=config.evaluation_steps,
-            target_every=max(1, config.evaluation_steps // _TARGET_REFRESHES),
+            lr=config.evaluation_lr,
+            target_every=config.evaluation_target_every,
             seed=config.seed + index,
             next_known=next_known,
         )
