@@ -3,6 +3,8 @@
     python benchmarks/avoid_speed_probe.py fit                      # the critics' fit, as committed
     python benchmarks/avoid_speed_probe.py fit --standardise --lr 1e-2 --decay --steps 500
     python benchmarks/avoid_speed_probe.py lstd                     # avoid, its evaluation by LSTD-Q
+    python benchmarks/avoid_speed_probe.py profile                  # where avoid's time goes
+    PYTHONPATH=<a checkout of dd96d54> python benchmarks/avoid_speed_probe.py profile   # before
 
 ``fit`` regresses the critic ensemble on the Monte-Carlo targets as ``costs.fit_critics`` does,
 optionally on standardised inputs with a linearly decaying learning rate, and prints at
@@ -12,14 +14,17 @@ that avoid's evidence test reads (``costs.action_skill``: its mean, standard err
 ``lstd`` runs ``avoid`` with its fitted Q evaluation replaced by least-squares temporal
 differences on the critics' last hidden layer (an exact fixed point instead of 1,000 SGD
 steps), and prints each round's estimates beside the Monte-Carlo truth for the start policy.
-Neither is what ships: docs/speed.md says why, with the numbers this prints.
+Neither is what ships: docs/speed.md says why, with the numbers this prints. ``profile`` runs the
+shipped ``avoid`` under cProfile and prints the seconds of its parts.
 """
 
 from __future__ import annotations
 
 import argparse
 import copy
+import cProfile
 import functools
+import pstats
 import time
 from pathlib import Path
 
@@ -165,9 +170,36 @@ def probe_lstd(args) -> None:
         )
 
 
+PARTS = {
+    "fitted Q evaluation": "evaluate_policy",
+    "Monte-Carlo fit": "fit_critics",
+    "ensemble predictions": "predict",
+    "edit temperature": "edit_target",
+    "policy log-probabilities": "_policy_log_probs",
+}
+
+
+def probe_profile(args) -> None:
+    agent, steps, in_region = store(args.cache)
+    profile = cProfile.Profile()
+    profile.enable()
+    start = time.perf_counter()
+    avoid_module.avoid(agent.clone(), steps, in_region, AvoidanceConfig(seed=args.seed), progress=False)
+    total = time.perf_counter() - start
+    profile.disable()
+    stats = pstats.Stats(profile).stats
+    print(f"| part | calls | seconds |\n|---|---|---|\n| avoid, in all | 1 | {total:.1f} |")
+    for label, function in PARTS.items():
+        calls, seconds = 0, 0.0
+        for (path, _, name), (_, primitive, _, cumulative, _) in stats.items():
+            if name == function and "trl_unlearn" in path:
+                calls, seconds = calls + primitive, seconds + cumulative
+        print(f"| {label} | {calls} | {seconds:.1f} |")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("probe", choices=("fit", "lstd"))
+    parser.add_argument("probe", choices=("fit", "lstd", "profile"))
     parser.add_argument("--cache", type=Path, default=Path("~/.cache/trl_unlearn").expanduser())
     parser.add_argument("--seed", type=int, default=42)
     parser.add_argument("--steps", type=int, default=3000, help="fit: regression steps")
@@ -180,7 +212,7 @@ def main() -> None:
     parser.add_argument("--fitted-q", action="store_true", help="lstd: run the committed fitted Q evaluation")
     args = parser.parse_args()
     torch.set_num_threads(1)
-    probe_fit(args) if args.probe == "fit" else probe_lstd(args)
+    {"fit": probe_fit, "lstd": probe_lstd, "profile": probe_profile}[args.probe](args)
 
 
 if __name__ == "__main__":
