@@ -18,6 +18,7 @@ from trl_unlearn.costs import (
     fit_critics,
     policy_value,
 )
+from trl_unlearn.methods import avoid as avoid_module
 from trl_unlearn.methods.avoid import (
     AvoidanceConfig,
     AvoidanceWarning,
@@ -56,9 +57,12 @@ def test_cost_critic_learns_the_discounted_occupancy_of_each_action():
     torch.testing.assert_close(q, torch.tensor([[0.0, gamma]] * 3), atol=0.02, rtol=0)
 
 
-@pytest.mark.parametrize("gap", [1, 10])
-def test_a_large_store_is_read_as_whole_episodes_drawn_at_random_up_to_max_steps(gap):
-    # Episode ids 0, 1, ... as stores number them, and with gaps (ids 5, 15, 25, ...).
+@pytest.mark.parametrize(("gap", "chunk"), [(1, 1 << 20), (10, 1 << 20), (1, 4), (10, 7)])
+def test_a_large_store_is_read_as_whole_episodes_drawn_at_random_up_to_max_steps(gap, chunk, monkeypatch):
+    # Episode ids 0, 1, ... as stores number them, and with gaps (ids 5, 15, 25, ...); the ids
+    # read whole or a few steps at a time.
+    monkeypatch.setattr(behaviours, "READ_CHUNK", chunk)
+    monkeypatch.setattr(avoid_module, "READ_CHUNK", chunk)
     lengths = torch.tensor([5, 3, 8, 2, 6, 4])
     episode = torch.repeat_interleave(torch.arange(6) * gap + 5 * (gap > 1), lengths)
     assert sample_episodes(episode, max_steps=28, seed=0) is None  # the store fits: read whole

@@ -2,7 +2,7 @@ hydra:
   run:
     dir: outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}_${method.name}_${env.name}
   sweep:
-    dir: /work/scratch/regen/do_no_harm/pool_moderate
+    dir: /work/scratch/regen3/do_no_harm/pool_moderate
     subdir: ${hydra.job.num}_${method.name}_seed${seed}
   launcher:
     _target_: hydra_plugins.hydra_joblib_launcher.joblib_launcher.JoblibLauncher
@@ -125,7 +125,7 @@ hydra:
     hydra:
     - hydra/launcher=joblib
     - hydra.launcher.n_jobs=2
-    - hydra.sweep.dir=/work/scratch/regen/do_no_harm/pool_moderate
+    - hydra.sweep.dir=/work/scratch/regen3/do_no_harm/pool_moderate
     - hydra.mode=MULTIRUN
     task:
     - method=ours
@@ -198,6 +198,8 @@ method:
   critic_lr: 0.001
   critic_hidden: 64
   evaluation_steps: 1000
+  evaluation_lr: 0.0006
+  evaluation_target_every: 50
   confidence: 1.0
   min_evidence: 2.0
   max_region_share: 0.9
