@@ -2,7 +2,7 @@ hydra:
   run:
     dir: outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}_${method.name}_${env.name}
   sweep:
-    dir: /work/dev/s10/regen_scratch/paper_cartpole
+    dir: /work/scratch/regen4/paper_cartpole
     subdir: ${hydra.job.num}_${method.name}_seed${seed}
   launcher:
     _target_: hydra_plugins.hydra_joblib_launcher.joblib_launcher.JoblibLauncher
@@ -127,7 +127,7 @@ hydra:
   output_subdir: .hydra
   overrides:
     hydra:
-    - hydra.sweep.dir=/work/dev/s10/regen_scratch/paper_cartpole
+    - hydra.sweep.dir=/work/scratch/regen4/paper_cartpole
     task:
     - experiment=paper_cartpole
     - progress=false
@@ -148,12 +148,12 @@ hydra:
   runtime:
     version: 1.3.8
     version_base: '1.3'
-    cwd: /work/regen9
+    cwd: /work/regen
     config_sources:
     - path: hydra.conf
       schema: pkg
       provider: hydra
-    - path: /work/regen9/conf
+    - path: /work/regen/conf
       schema: file
       provider: main
     - path: ''
@@ -194,12 +194,15 @@ method:
   critics: 5
   critic_lr: 0.001
   critic_hidden: 64
-  evaluation_steps: 2000
+  evaluation_steps: 1000
+  evaluation_lr: 0.0006
+  evaluation_target_every: 50
   confidence: 1.0
   min_evidence: 2.0
   max_region_share: 0.9
   return_tolerance: 0.05
   env_steps: 20000
+  max_steps: 500000
   action_samples: 16
   seed: null
 env:
