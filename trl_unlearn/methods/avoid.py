@@ -720,12 +720,7 @@ def sample_episodes(episode: torch.Tensor, max_steps: int, seed: int) -> torch.T
     """
     if episode.shape[0] <= max_steps:
         return None
-    return _draw_episodes(episode, *per_episode_sums(episode)[:2], max_steps, seed)
-
-
-def _draw_episodes(
-    episode: torch.Tensor, ids: torch.Tensor, lengths: torch.Tensor, max_steps: int, seed: int
-) -> torch.Tensor:
+    ids, lengths, _ = per_episode_sums(episode)
     order = torch.randperm(ids.numel(), generator=torch.Generator().manual_seed(seed))
     fits = lengths[order].cumsum(0) <= max_steps
     fits[0] = True
@@ -746,11 +741,11 @@ def read_at_most(
     """``steps`` itself, or the whole episodes :func:`sample_episodes` draws from it, renumbered 0, 1, ...;
     the indices read (None: all), and the record of what was read (``episodes``, ``episodes_stored``,
     ``steps``, ``steps_stored``)."""
-    ids, lengths, _ = per_episode_sums(steps["episode"])
-    record = {"episodes_stored": int(ids.numel()), "steps_stored": int(steps.shape[0])}
-    if steps.shape[0] <= max_steps:
-        return steps, None, {"episodes": int(ids.numel()), "steps": int(steps.shape[0]), **record}
-    read = _draw_episodes(steps["episode"], ids, lengths, max_steps, seed + _SAMPLE_SEED)
+    stored = int(per_episode_sums(steps["episode"])[0].numel())
+    record = {"episodes_stored": stored, "steps_stored": int(steps.shape[0])}
+    read = sample_episodes(steps["episode"], max_steps, seed + _SAMPLE_SEED)
+    if read is None:
+        return steps, None, {"episodes": stored, "steps": int(steps.shape[0]), **record}
     sample = steps[read]
     sample["episode"] = torch.unique(sample["episode"], return_inverse=True)[1]
     episodes = int(sample["episode"].max()) + 1
