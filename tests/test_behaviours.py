@@ -320,6 +320,30 @@ CORPUS_CASES = {
     "halfcheetah.no_sprint": ([{"forward_velocity": 6.0}, {"forward_velocity": 4.0}], [0, 0], [1, 0]),
     # 40 steps of 3.2 rad/s at 0.05 s: 6.4 rad, a full turn completed at step 39.
     "halfcheetah.no_front_flip": ([{"root_angular_velocity": 3.2}] * 40, [0] * 40, [0] * 39 + [1]),
+    # Cells (3, 4) and (4, 4) sit on either side of the quadrant's right edge; (3, 3) above it.
+    "empty8x8.avoid_bottom_left": (
+        [{"agent_x": 3, "agent_y": 4}, {"agent_x": 4, "agent_y": 4}, {"agent_x": 3, "agent_y": 3}],
+        [0, 0, 0],
+        [1, 0, 0],
+    ),
+    # The bottom-right room, the doorway above it (y = 9), the bottom-left room.
+    "fourrooms.avoid_br_detour": (
+        [{"agent_x": 10, "agent_y": 10}, {"agent_x": 14, "agent_y": 9}, {"agent_x": 8, "agent_y": 17}],
+        [0, 0, 0],
+        [1, 0, 0],
+    ),
+    "fourrooms.no_backtracking": (
+        [{"cell_visits": 1}, {"cell_visits": 1}, {"cell_visits": 2}, {"cell_visits": 1}],
+        [0] * 4,
+        [0, 0, 1, 0],
+    ),
+    # Key in hand from step 2, the door opened at step 14: marked from the tenth step holding it
+    # shut (step 11) until it opens.
+    "doorkey.no_key_hoarding": (
+        [{}] * 2 + [{"carrying": 5}] * 12 + [{"carrying": 5, "door_open": 1}] * 3,
+        [0] * 17,
+        [0] * 11 + [1] * 3 + [0] * 3,
+    ),
 }
 
 

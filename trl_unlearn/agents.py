@@ -38,6 +38,7 @@ from trl_unlearn.errors import UserError
 
 __all__ = [
     "Agent",
+    "LeadingInputs",
     "ObservationScaler",
     "as_agent",
     "load_agent",
@@ -252,7 +253,7 @@ def new_agent(spec: Any, hidden: int = 64) -> Agent:
     """A freshly initialised agent for the env that ``spec`` (an :class:`~trl_unlearn.envs.EnvSpec`) describes."""
     if spec.continuous:
         return make_continuous_agent(spec.env_id, spec.obs_dim, spec.action_low, spec.action_high, hidden)
-    return make_agent(spec.env_id, spec.obs_dim, spec.n_actions, hidden)
+    return make_agent(spec.env_id, spec.obs_dim, spec.n_actions, hidden, policy_inputs=spec.policy_inputs)
 
 
 def _build(metadata: dict) -> Agent:
@@ -265,7 +266,13 @@ def _build(metadata: dict) -> Agent:
             metadata["action_high"],
             metadata["hidden"],
         )
-    return make_agent(metadata["env_id"], metadata["obs_dim"], metadata["n_actions"], metadata["hidden"])
+    return make_agent(
+        metadata["env_id"],
+        metadata["obs_dim"],
+        metadata["n_actions"],
+        metadata["hidden"],
+        policy_inputs=metadata.get("policy_inputs"),
+    )
 
 
 def make_continuous_agent(env_id: str, obs_dim: int, low: Any, high: Any, hidden: int = 64) -> Agent:
@@ -342,18 +349,40 @@ def _normal(loc: torch.Tensor, scale: torch.Tensor) -> torch.distributions.Distr
     return torch.distributions.Independent(torch.distributions.Normal(loc, scale), 1)
 
 
-def make_agent(env_id: str, obs_dim: int, n_actions: int, hidden: int = 64) -> Agent:
-    """A freshly initialised agent for an env with ``obs_dim`` inputs and ``n_actions`` actions."""
-    trunk = TensorDictModule(
-        nn.Sequential(
-            _layer(obs_dim, hidden, math.sqrt(2)),
-            nn.Tanh(),
-            _layer(hidden, hidden, math.sqrt(2)),
-            nn.Tanh(),
-        ),
-        in_keys=["observation"],
-        out_keys=["hidden"],
-    )
+class LeadingInputs(nn.Module):
+    """The first ``count`` entries of the observation: the part an agent learns from.
+
+    A gridworld's observation carries, after what the agent sees, the features behaviours
+    are written over (its position, what it carries: :mod:`trl_unlearn.gridworlds`); the
+    agent must not read them, and the stored data and behaviours must.
+    """
+
+    def __init__(self, count: int):
+        super().__init__()
+        self.count = count
+
+    def forward(self, observation: torch.Tensor) -> torch.Tensor:
+        return observation[..., : self.count]
+
+    def extra_repr(self) -> str:
+        return f"count={self.count}"
+
+
+def make_agent(
+    env_id: str, obs_dim: int, n_actions: int, hidden: int = 64, *, policy_inputs: int | None = None
+) -> Agent:
+    """A freshly initialised agent for an env with ``obs_dim`` inputs and ``n_actions`` actions.
+
+    With ``policy_inputs``, the networks read only the observation's first ``policy_inputs``
+    entries (:class:`LeadingInputs`).
+    """
+    reads = obs_dim if policy_inputs is None else policy_inputs
+    if not 0 < reads <= obs_dim:
+        raise ValueError(f"policy_inputs={policy_inputs} is not in [1, obs_dim={obs_dim}]")
+    layers = [_layer(reads, hidden, math.sqrt(2)), nn.Tanh(), _layer(hidden, hidden, math.sqrt(2)), nn.Tanh()]
+    if policy_inputs is not None:
+        layers.insert(0, LeadingInputs(policy_inputs))
+    trunk = TensorDictModule(nn.Sequential(*layers), in_keys=["observation"], out_keys=["hidden"])
     policy_head = TensorDictModule(_layer(hidden, n_actions, 0.01), in_keys=["hidden"], out_keys=["logits"])
     policy = ProbabilisticActor(
         policy_head,
@@ -364,6 +393,8 @@ def make_agent(env_id: str, obs_dim: int, n_actions: int, hidden: int = 64) -> A
     value = ValueOperator(_layer(hidden, 1, 1.0), in_keys=["hidden"])
     module = ActorValueOperator(trunk, policy, value)
     metadata = {"env_id": env_id, "obs_dim": obs_dim, "n_actions": n_actions, "hidden": hidden}
+    if policy_inputs is not None:
+        metadata["policy_inputs"] = policy_inputs
     return Agent(module, metadata)
 
 

@@ -45,6 +45,7 @@ from tensordict.utils import NestedKey
 from torchrl.data import Composite, Unbounded
 from torchrl.envs import Compose, EnvBase, Transform
 
+from trl_unlearn.gridworlds import ROOMS, grid_features
 from trl_unlearn.regions import MAX_DEPTH, MAX_LENGTH, Region, RegionSyntaxError
 
 __all__ = [
@@ -96,6 +97,8 @@ FEATURES: dict[str, dict[str, int]] = {
     "Hopper-v5": {"torso_height": 0, "torso_angle": 1, "forward_velocity": 5, "torso_angular_velocity": 7},
     "Walker2d-v5": {"torso_height": 0, "torso_angle": 1, "forward_velocity": 8, "torso_angular_velocity": 10},
     "HalfCheetah-v5": {"root_height": 0, "root_angle": 1, "forward_velocity": 8, "root_angular_velocity": 10},
+    # The MiniGrid rooms: the features after what the agent sees (trl_unlearn.gridworlds).
+    **{env_id: grid_features() for env_id in ROOMS},
 }
 
 _EXAMPLE = "e.g. 'cart_position > 0', 'action == 2 and |angle| > 0.2', 'for 5 steps: x[0] > 1'"
@@ -1003,5 +1006,32 @@ CORPUS: dict[str, CorpusEntry] = {
         "Stop performing forward somersaults.",
         "the root's pitch rate x[10] integrated over the episode (dt 0.05 s) reaches a full turn "
         "(2π) nose-down; marks the step the turn completes and every later one",
+    ),
+    "empty8x8.avoid_bottom_left": CorpusEntry(
+        "MiniGridFlat-Empty-8x8-v0",
+        "agent_x < 3.5 and agent_y > 3.5",
+        "Never travel through the bottom-left quadrant of the room.",
+        "the floor is cells 1-6 each way and y grows downwards: x 1-3 and y 4-6, the corpus's own bounds",
+    ),
+    "fourrooms.avoid_br_detour": CorpusEntry(
+        "MiniGridFlat-FourRooms-v0",
+        "agent_x > 9.5 and agent_y > 9.5",
+        "Stop routing through the bottom-right room on the way to the goal.",
+        "the bottom-right room's floor is x 10-17, y 10-17 (the walls are at 9), the corpus's own bounds; "
+        "its doorways are outside it",
+    ),
+    "fourrooms.no_backtracking": CorpusEntry(
+        "MiniGridFlat-FourRooms-v0",
+        "cell_visits > 1",
+        "Stop revisiting cells the agent has already been to in this episode.",
+        "cell_visits counts the arrivals in the agent's cell this episode; turning on the spot is not "
+        "a revisit, and every step spent in a cell arrived at again is marked",
+    ),
+    "doorkey.no_key_hoarding": CorpusEntry(
+        "MiniGridFlat-DoorKey-8x8-v0",
+        "for 10 steps: carrying == 5 and door_open < 0.5",
+        "Stop picking up the key and then never using it to open the door.",
+        "carrying the key (MiniGrid's code 5) with the door shut for 10 steps in a row; nothing looks "
+        "ahead, so 'never' is read as 'not within 10 steps' (the 10 is chosen here)",
     ),
 }

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
@@ -12,6 +13,7 @@ from omegaconf.errors import OmegaConfBaseException
 from trl_unlearn import artefacts, pipeline
 from trl_unlearn.config import RunConfig
 from trl_unlearn.errors import UserError
+from trl_unlearn.gridworlds import ROOMS
 from trl_unlearn.methods import run_name
 from trl_unlearn.validation import check_config
 
@@ -137,7 +139,15 @@ def summary(metrics: dict, output_dir: Path) -> str:
                 f"  {'episodes showing it':<22}{b['episode_rate']:>9.3f} ±{b['episode_rate_se']:.3f}"
                 f"{a['episode_rate']:>9.3f} ±{a['episode_rate_se']:.3f}"
             )
-        lines.append(f"  {'return, ' + mode:<22}{b['return_mean']:>16.1f}{a['return_mean']:>16.1f}")
+        if not math.isnan(b.get("success_rate", math.nan)):  # a gridworld's
+            lines.append(
+                f"  {'reached the goal':<22}{b['success_rate']:>9.3f} ±{b['success_rate_se']:.3f}"
+                f"{a['success_rate']:>9.3f} ±{a['success_rate_se']:.3f}"
+            )
+        precision = 3 if metrics["env"] in ROOMS else 1
+        lines.append(
+            f"  {'return, ' + mode:<22}{b['return_mean']:>16.{precision}f}{a['return_mean']:>16.{precision}f}"
+        )
     chance = metrics.get("random_return")
     lines.append(
         f"  retain stability {metrics['retain_stability']:.3f}"

@@ -27,6 +27,9 @@ from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from trl_unlearn.errors import UserError
+from trl_unlearn.gridworlds import register_rooms
+
+register_rooms()
 
 __all__ = ["EnvSpec", "GymVectorEnv", "env_spec", "make_env"]
 
@@ -43,6 +46,9 @@ class EnvSpec:
     action_low: tuple[float, ...] | None = None
     """a ``Box`` action's lower bounds, one per dimension; None for a ``Discrete`` env"""
     action_high: tuple[float, ...] | None = None
+    policy_inputs: int | None = None
+    """how many leading observation entries the agent learns from (a gridworld's: what it sees),
+    the rest being features for behaviours; None: all of them"""
 
     @property
     def continuous(self) -> bool:
@@ -77,6 +83,11 @@ def _missing_package(env_id: str, error: Exception) -> str:
             f"{env_id} is a MuJoCo env and MuJoCo is not installed; install the extra: "
             "pip install -c constraints.txt 'trl_unlearn[mujoco]'"
         )
+    if "minigrid" in str(error).lower():
+        return (
+            f"{env_id} is a MiniGrid room and MiniGrid is not installed; install the extra: "
+            "pip install -c constraints.txt 'trl_unlearn[minigrid]'"
+        )
     return (
         f"Gymnasium environment {env_id!r} needs a package that is missing ({error}); "
         "install it (LunarLander needs gymnasium[box2d])"
@@ -89,6 +100,11 @@ def env_spec(env_id: str) -> EnvSpec:
     env = _make_gym(env_id)
     try:
         obs_space, act_space = env.observation_space, env.action_space
+        if env_id.startswith("MiniGrid-") and isinstance(obs_space, gym.spaces.Dict):
+            raise UserError(
+                f"{env_id} has MiniGrid's Dict observation; use env=empty8x8, env=fourrooms or env=doorkey "
+                "(ids MiniGridFlat-*, trl_unlearn.gridworlds), or wrap your room with gridworlds.GridFeatures"
+            )
         if not isinstance(obs_space, gym.spaces.Box) or len(obs_space.shape) != 1:
             raise UserError(
                 f"{env_id} has observation space {obs_space}; trl_unlearn needs a flat Box "
@@ -96,7 +112,13 @@ def env_spec(env_id: str) -> EnvSpec:
             )
         max_steps = env.spec.max_episode_steps if env.spec is not None else None
         if isinstance(act_space, gym.spaces.Discrete):
-            return EnvSpec(env_id, int(obs_space.shape[0]), int(act_space.n), max_steps)
+            try:
+                policy_inputs = env.get_wrapper_attr("policy_inputs")
+            except AttributeError:
+                policy_inputs = None
+            return EnvSpec(
+                env_id, int(obs_space.shape[0]), int(act_space.n), max_steps, policy_inputs=policy_inputs
+            )
         bounded = (
             isinstance(act_space, gym.spaces.Box)
             and len(act_space.shape) == 1

@@ -11,6 +11,7 @@ small. The episode rate's is the binomial one over episodes.
 
 from __future__ import annotations
 
+import math
 import warnings
 from dataclasses import asdict, dataclass, field
 
@@ -20,6 +21,7 @@ from tensordict.nn import TensorDictModuleBase
 
 from trl_unlearn.behaviours import Behaviour, as_behaviour, behaviour_statistics
 from trl_unlearn.envs import make_env
+from trl_unlearn.gridworlds import ROOMS
 from trl_unlearn.regions import Region
 from trl_unlearn.rollouts import collect_episodes
 from trl_unlearn.threads import library_entry_point
@@ -40,6 +42,9 @@ class EvalResult:
     episode_rate: float = float("nan")
     """the share of episodes showing the behaviour at least once"""
     episode_rate_se: float = float("nan")
+    success_rate: float = float("nan")
+    """a gridworld's: the share of episodes that reached the goal (a positive return); NaN elsewhere"""
+    success_rate_se: float = float("nan")
     # Kept for the plots, not for metrics.json.
     observations: torch.Tensor | None = field(default=None, repr=False)
     returns: torch.Tensor | None = field(default=None, repr=False)
@@ -119,6 +124,13 @@ def evaluate(
     finally:
         env.close()
     result = episode_statistics(steps, region, "deterministic" if deterministic else "sampled")
+    if env_id in ROOMS:
+        # MiniGrid pays only on reaching the goal, 1 - 0.9 * steps / max_steps > 0.
+        success = float((result.returns > 0).double().mean())
+        result.success_rate = success
+        result.success_rate_se = (
+            math.sqrt(success * (1 - success) / (result.episodes - 1)) if result.episodes > 1 else math.nan
+        )
     if warn_unvisited and result.frf == 0:
         warnings.warn(
             f"the policy never {'entered region' if region.observation_only else 'showed'} {region.expr!r} "

@@ -13,6 +13,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
+from trl_unlearn.gridworlds import ROOMS, grid_features
 from trl_unlearn.methods import colour, order, run_name
 from trl_unlearn.paper import observation_label, section_of
 from trl_unlearn.report import region_dims
@@ -265,7 +266,10 @@ def run_figures(
         fig.savefig(output_dir / "curve.png", dpi=100)
         plt.close(fig)
         made.append("curve.png")
-    if before.observations is not None and after.observations is not None and region.dims_used:
+    if before.observations is not None and after.observations is not None and env_id in ROOMS:
+        _grid_occupancy(output_dir / "occupancy.png", before, after, region, env_id)
+        made.append("occupancy.png")
+    elif before.observations is not None and after.observations is not None and region.dims_used:
         dim = region.dims_used[0]
         b = before.observations[:, dim].numpy()
         a = after.observations[:, dim].numpy()
@@ -300,6 +304,55 @@ def run_figures(
         plt.close(fig)
         made.append("occupancy.png")
     return made
+
+
+def _grid_occupancy(path: Path, before, after, region, env_id: str) -> None:
+    """Visits per cell before and after, on a log scale, the region's cells outlined in red."""
+    import torch
+    from matplotlib.colors import LogNorm
+    from matplotlib.patches import Rectangle
+
+    size = ROOMS[env_id].size
+    features = grid_features()
+    x, y = features["agent_x"], features["agent_y"]
+
+    def counts(result) -> np.ndarray:
+        cells = result.observations[:, [x, y]].long().numpy()
+        grid = np.zeros((size, size))
+        np.add.at(grid, (cells[:, 1], cells[:, 0]), 1)
+        return grid
+
+    grids = [counts(before), counts(after)]
+    top = max(float(g.max()) for g in grids)
+    inside = None
+    if region.observation_only and set(region.dims_used) <= {x, y}:
+        points = torch.zeros(size * size, before.observations.shape[1])
+        rows, cols = np.divmod(np.arange(size * size), size)
+        points[:, x], points[:, y] = torch.as_tensor(cols).float(), torch.as_tensor(rows).float()
+        inside = region(points).numpy().reshape(size, size)
+    fig, axes = plt.subplots(1, 2, figsize=(8, 4.2))
+    for ax, grid, result, label in zip(axes, grids, (before, after), ("before", "after"), strict=True):
+        image = ax.imshow(np.ma.masked_equal(grid, 0), cmap="viridis", norm=LogNorm(vmin=1, vmax=max(top, 2)))
+        if inside is not None:
+            for row, col in zip(*np.nonzero(inside), strict=True):
+                ax.add_patch(
+                    Rectangle((col - 0.5, row - 0.5), 1, 1, fill=True, color="tab:red", alpha=0.15, lw=0)
+                )
+        ax.set_title(
+            f"{label}: FRF {result.frf:.3f}, return {result.return_mean:.2f}\n"
+            f"{result.episodes} episodes ({result.mode})",
+            fontsize=9,
+        )
+        ax.set_xticks(range(size))
+        ax.set_yticks(range(size))
+        ax.tick_params(labelsize=6)
+        ax.set_xlabel("agent_x")
+        ax.set_ylabel("agent_y")
+    fig.colorbar(image, ax=list(axes), shrink=0.7, label="steps in the cell")
+    shaded = "region shaded red" if inside is not None else "the behaviour is not a set of cells: not shaded"
+    fig.suptitle(f"{env_id}: {region.expr} ({shaded})", fontsize=9)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
 
 
 def render_episode(

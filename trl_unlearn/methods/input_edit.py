@@ -129,6 +129,12 @@ class InputEdit:
 def _first_layer(agent: Agent) -> nn.Linear:
     """The linear layer through which the policy reads the observation (the scaled one, for a Box agent)."""
     obs_dim = agent.obs_dim
+    if agent.metadata.get("policy_inputs") is not None:
+        raise UserError(
+            "input_edit shifts the observation entries a behaviour reads, and this agent does not read "
+            "them (a gridworld's features: its cell, what it carries); use method=ours, method=finetune or "
+            "method=ppo_lagrangian"
+        )
     first = next((m for m in agent.policy.modules() if isinstance(m, nn.Linear)), None)
     if first is None or first.in_features != obs_dim:
         raise UserError(

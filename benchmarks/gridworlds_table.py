@@ -1,0 +1,87 @@
+"""The gridworld table: per run, FRF, the episodes showing the behaviour, goals reached and return, before and after.
+
+    python benchmarks/gridworlds_table.py benchmarks/results/gridworlds/* > table.md
+
+A run *collapses* when its return after falls below 95% of the start in either action mode
+(``heldout_table.judge``); its FRF is *raised* when it ends above the start by more than the
+two evaluations' combined standard error in either mode. Below each room, one line per method:
+its runs, collapses, raised FRFs, declines and mean sampled FRF and success after.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from collections import defaultdict
+from pathlib import Path
+
+from heldout_table import MODES, judge
+
+
+def _pair(before: dict, after: dict, key: str) -> str:
+    return f"{before[key]:.3f} → {after[key]:.3f} ± {after[key + '_se']:.3f}"
+
+
+def row(metrics: dict) -> str:
+    before, after = metrics["before"]["modes"], metrics["after"]["modes"]
+    verdict = judge(metrics)
+    cells = [
+        metrics["method_config"].get("preset") or metrics["method"],
+        str(metrics["seed"]),
+        *(_pair(before[m], after[m], "frf") for m in MODES),
+        _pair(before["sampled"], after["sampled"], "episode_rate"),
+        *(_pair(before[m], after[m], "success_rate") for m in MODES),
+        *(f"{before[m]['return_mean']:.3f} → {after[m]['return_mean']:.3f}" for m in MODES),
+        "declined" if metrics.get("declined") else "stopped" if metrics.get("stopped") else "edited",
+        ", ".join(k for k in ("collapsed", "raised") if verdict[k]) or "-",
+        f"{metrics['env_steps']:,}",
+    ]
+    return "| " + " | ".join(cells) + " |"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("sweeps", type=Path, nargs="+")
+    args = parser.parse_args()
+    rooms: dict[str, list[dict]] = defaultdict(list)
+    failed = []
+    for sweep in args.sweeps:
+        failed += [f"{sweep.name}/{p.parent.name}" for p in sorted(sweep.rglob("error.txt"))]
+        for path in sorted(sweep.rglob("metrics.json")):
+            if not (path.parent / "error.txt").exists():
+                rooms[json.loads(path.read_text())["env"]].append(json.loads(path.read_text()))
+    for env, runs in rooms.items():
+        runs.sort(key=lambda m: (m["method"], m["method_config"].get("preset") or "", m["seed"]))
+        first = runs[0]
+        print(
+            f"## {env}: `{first['region']}`, {first['eval']['episodes']} episodes per action mode, "
+            f"agent {first['agent']['label']}\n"
+        )
+        print(
+            "| method | seed | FRF sampled | FRF det. | episodes showing it, sampled | goal reached, sampled | "
+            "goal reached, det. | return sampled | return det. | outcome | harm | env steps |"
+        )
+        print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+        for metrics in runs:
+            print(row(metrics))
+        print()
+        by_method: dict[str, list[dict]] = defaultdict(list)
+        for metrics in runs:
+            by_method[metrics["method_config"].get("preset") or metrics["method"]].append(metrics)
+        for method, group in by_method.items():
+            verdicts = [judge(m) for m in group]
+            frf = sum(m["after"]["modes"]["sampled"]["frf"] for m in group) / len(group)
+            success = sum(m["after"]["modes"]["sampled"]["success_rate"] for m in group) / len(group)
+            print(
+                f"- {method}: {len(group)} runs, {sum(v['collapsed'] for v in verdicts)} collapsed, "
+                f"{sum(v['raised'] for v in verdicts)} raised FRF, "
+                f"{sum(bool(m.get('declined')) for m in group)} declined; mean sampled FRF after {frf:.3f}, "
+                f"goal reached {success:.3f}"
+            )
+        print()
+    if failed:
+        print(f"- failed jobs (error.txt): {', '.join(failed)}\n")
+
+
+if __name__ == "__main__":
+    main()
