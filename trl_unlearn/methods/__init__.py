@@ -3,7 +3,7 @@
 ==================  ===================================================  =====================================
 registry name       runner                                               presets (``conf/method/*.yaml``)
 ==================  ===================================================  =====================================
-``avoid``           :func:`trl_unlearn.methods.avoid.run`                ``avoid``, ``ours``, ``avoid_lunarlander``, ``avoid_offline``
+``avoid``           :func:`trl_unlearn.methods.avoid.run`                ``avoid``, ``ours``, ``avoid_lunarlander``, ``avoid_fourrooms``, ``avoid_offline``
 ``ours``            :func:`trl_unlearn.methods.paper.run`                ``paper``, ``paper_tuned``
 ``no_filter``       :func:`trl_unlearn.methods.paper.run`                ``no_filter``, ``paper_no_filter``
 ``random``          :func:`trl_unlearn.methods.paper.run`                ``random``, ``paper_random``

@@ -445,6 +445,9 @@ def avoid(
     if agent.continuous and scaler is not None:
         # The critics read what the policy reads: MuJoCo's raw velocities span orders of magnitude.
         critic_input, next_critic_input = scaler(observation), scaler(next_observation)
+    policy_inputs = agent.metadata.get("policy_inputs")
+    if policy_inputs is not None:
+        critic_input, next_critic_input = _features_scaled(critic_input, next_critic_input, policy_inputs)
     known = next_known = None
     if behaviour is not None and not behaviour.stateless:
         critic_input, next_critic_input = _with_state(
@@ -750,6 +753,17 @@ def read_at_most(
     sample["episode"] = torch.unique(sample["episode"], return_inverse=True)[1]
     episodes = int(sample["episode"].max()) + 1
     return sample, read, {"episodes": episodes, "steps": int(read.numel()), **record}
+
+
+def _features_scaled(
+    observation: torch.Tensor, next_observation: torch.Tensor, policy_inputs: int
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The observation with the entries after the agent's ``policy_inputs`` (a gridworld's features:
+    a cell's coordinates, a count of visits) scaled to at most 1 in size, as the behaviour's state is."""
+    scale = torch.cat([observation, next_observation])[:, policy_inputs:].abs().amax(0).clamp_min(1.0)
+    return tuple(
+        torch.cat([x[:, :policy_inputs], x[:, policy_inputs:] / scale], -1) for x in (observation, next_observation)
+    )
 
 
 def _with_state(
