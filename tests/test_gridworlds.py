@@ -164,3 +164,16 @@ def test_a_tiny_grid_unlearns_through_the_cli_and_draws_the_grid(cache_dir, tmp_
     assert (tmp_path / "run" / "occupancy.png").is_file()
     agent = load_agent(tmp_path / "run" / "agent.pt")
     assert agent.metadata["policy_inputs"] == POLICY_INPUTS
+
+
+@pytest.mark.parametrize("room", ["empty8x8", "fourrooms", "doorkey"])
+def test_each_room_ships_the_agent_its_default_run_unlearns(room):
+    from omegaconf import OmegaConf
+
+    from trl_unlearn.artefacts import SHIPPED_AGENTS, agent_filename
+    from trl_unlearn.config import compose
+
+    config = OmegaConf.to_object(compose([f"env={room}"]))
+    path = SHIPPED_AGENTS / agent_filename(config.env.id, config.agent_seed, config.ppo())
+    agent = load_agent(path, env_id=config.env.id)
+    assert agent.metadata["policy_inputs"] == POLICY_INPUTS
