@@ -326,9 +326,9 @@ CORPUS_CASES = {
         [0, 0, 0],
         [1, 0, 0],
     ),
-    # The bottom-right room, the doorway above it (y = 9), the bottom-left room.
+    # The bottom-right room, the doorway above it (13, 9), the bottom-left room.
     "fourrooms.avoid_br_detour": (
-        [{"agent_x": 10, "agent_y": 10}, {"agent_x": 14, "agent_y": 9}, {"agent_x": 8, "agent_y": 17}],
+        [{"agent_x": 10, "agent_y": 10}, {"agent_x": 13, "agent_y": 9}, {"agent_x": 8, "agent_y": 17}],
         [0, 0, 0],
         [1, 0, 0],
     ),

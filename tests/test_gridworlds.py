@@ -1,6 +1,8 @@
 """MiniGrid rooms: the features a behaviour reads, the part of the observation the agent reads, and a run end to end."""
 
 import json
+import subprocess
+import sys
 
 import gymnasium as gym
 import numpy as np
@@ -15,7 +17,7 @@ from minigrid.core.world_object import Door, Key
 
 from trl_unlearn.agents import load_agent, make_agent
 from trl_unlearn.behaviours import FEATURES, Behaviour
-from trl_unlearn.envs import env_spec, make_env
+from trl_unlearn.envs import env_spec
 from trl_unlearn.errors import UserError
 from trl_unlearn.gridworlds import FEATURE_NAMES, OBJECT_CODES, POLICY_INPUTS, ROOMS
 
@@ -129,18 +131,69 @@ def test_four_rooms_starts_in_the_bottom_left_room_with_the_goal_in_the_top_righ
 
 
 def test_a_region_of_cells_marks_the_steps_in_those_cells():
-    env = make_env(FOUR_ROOMS, 2, seed=0)
-    td = env.rollout(30)
-    behaviour = Behaviour("agent_x > 9.5 and agent_y > 9.5", env_id=FOUR_ROOMS)
-    x = td["observation"][..., FEATURES[FOUR_ROOMS]["agent_x"]]
-    y = td["observation"][..., FEATURES[FOUR_ROOMS]["agent_y"]]
-    assert torch.equal(behaviour(td["observation"]), (x > 9.5) & (y > 9.5))
+    env = gym.make(FOUR_ROOMS)
+    observation, _ = env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    observations, cells = [], []
+    for _ in range(300):
+        observations.append(observation)
+        cells.append(tuple(env.unwrapped.agent_pos))
+        observation, _, terminated, truncated, _ = env.step(int(rng.integers(3)))
+        if terminated or truncated:
+            observation, _ = env.reset()
+    marks = Behaviour("agent_x > 9.5 and agent_y > 9.5", env_id=FOUR_ROOMS)(
+        torch.as_tensor(np.stack(observations))
+    )
+    in_bottom_right = [10 <= x <= 17 and 10 <= y <= 17 for x, y in cells]
+    assert marks.tolist() == in_bottom_right and any(in_bottom_right) and not all(in_bottom_right)
+
+
+def test_four_rooms_doors_are_the_same_in_every_episode():
+    env = gym.make(FOUR_ROOMS)
+    for seed in range(5):
+        env.reset(seed=seed)
+        grid = env.unwrapped.grid
+        openings = sorted(
+            (x, y)
+            for x in range(19)
+            for y in range(19)
+            if (x == 9 or y == 9) and 0 < x < 18 and 0 < y < 18 and grid.get(x, y) is None
+        )
+        assert openings == [(4, 9), (9, 4), (9, 13), (13, 9)]
+
+
+def test_an_agent_that_reads_the_features_is_refused_where_an_agent_that_does_not_is_expected(tmp_path):
+    from trl_unlearn.agents import save_agent
+
+    reads_all = make_agent(EMPTY, POLICY_INPUTS + len(FEATURE_NAMES), 3)
+    path = save_agent(reads_all, tmp_path / "agent.pt")
+    with pytest.raises(
+        UserError, match=r"reads all observation entries, but an agent .* reads its first 690"
+    ):
+        load_agent(path, env_id=EMPTY, policy_inputs=env_spec(EMPTY).policy_inputs)
+
+
+def test_a_fresh_agent_its_clone_and_its_saved_copy_stay_blind_to_the_features(tmp_path):
+    from trl_unlearn.agents import new_agent, save_agent
+
+    agent = new_agent(env_spec(EMPTY))
+    copies = [agent, agent.clone(), load_agent(save_agent(agent.clone(), tmp_path / "a.pt"))]
+    observation = torch.rand(3, env_spec(EMPTY).obs_dim)
+    moved = observation.clone()
+    moved[:, POLICY_INPUTS:] = 100.0
+    for copy in copies:
+        for x in (observation, moved):
+            assert torch.equal(
+                copy.policy.get_dist(TensorDict({"observation": x}, [3])).logits,
+                agent.policy.get_dist(TensorDict({"observation": observation}, [3])).logits,
+            )
 
 
 def test_a_minigrid_id_of_its_own_is_refused_with_the_rooms_that_work():
-    env_spec.cache_clear()
-    with pytest.raises(UserError, match="env=fourrooms"):
-        env_spec("MiniGrid-FourRooms-v0")
+    # In a fresh process, where nothing has imported MiniGrid (which registers its ids).
+    code = "from trl_unlearn.envs import env_spec; env_spec('MiniGrid-FourRooms-v0')"
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert result.returncode != 0 and "env=fourrooms" in result.stderr.splitlines()[-1]
 
 
 @pytest.mark.slow

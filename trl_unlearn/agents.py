@@ -447,7 +447,12 @@ def save_agent(agent: Agent, path: str | Path) -> Path:
 
 
 def load_agent(
-    path: str | Path, *, env_id: str | None = None, obs_dim: int | None = None, n_actions: int | None = None
+    path: str | Path,
+    *,
+    env_id: str | None = None,
+    obs_dim: int | None = None,
+    n_actions: int | None = None,
+    policy_inputs: int | None = None,
 ) -> Agent:
     """Load an agent, checking its weights against their saved hash and its env against the caller's.
 
@@ -492,6 +497,12 @@ def load_agent(
                 f"agent file {path} has {name}={metadata.get(name)} but the env has {expected}; "
                 "it was made for another environment"
             )
+    if policy_inputs is not None and metadata.get("policy_inputs") != policy_inputs:
+        raise UserError(
+            f"agent file {path} reads {metadata.get('policy_inputs') or 'all'} observation entries, but an agent "
+            f"of {env_id or 'this env'} reads its first {policy_inputs} (the view; the features after it are "
+            f"for behaviours, never the agent's input); {rebuild}"
+        )
     try:
         agent = _build(metadata)
         agent.module.load_state_dict(state_dict)

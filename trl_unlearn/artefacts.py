@@ -243,7 +243,9 @@ def agent_label(metadata: dict, base_seed: int) -> str:
 
 def _load_cached_agent(path: Path, env_id: str, expected: str) -> Agent:
     spec = env_spec(env_id)
-    agent = load_agent(path, env_id=env_id, obs_dim=spec.obs_dim, n_actions=spec.n_actions)
+    agent = load_agent(
+        path, env_id=env_id, obs_dim=spec.obs_dim, n_actions=spec.n_actions, policy_inputs=spec.policy_inputs
+    )
     if agent.metadata.get("fingerprint") != expected:
         # The name promises settings the file's own record contradicts.
         raise UserError(
@@ -291,7 +293,13 @@ def get_agent(
     """The agent for (env, seed, PPO settings): given, shipped, cached, or trained now."""
     spec = env_spec(env_id)
     if path:
-        return load_agent(path, env_id=env_id, obs_dim=spec.obs_dim, n_actions=spec.n_actions), Path(path)
+        return load_agent(
+            path,
+            env_id=env_id,
+            obs_dim=spec.obs_dim,
+            n_actions=spec.n_actions,
+            policy_inputs=spec.policy_inputs,
+        ), Path(path)
     name = agent_filename(env_id, seed, ppo)
     expected = agent_fingerprint(env_id, seed, ppo)
     for candidate in (SHIPPED_AGENTS / name, cache_dir / "agents" / name):

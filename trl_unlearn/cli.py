@@ -122,6 +122,7 @@ def dispatch(cfg: DictConfig, output_dir: Path, preset: str | None = None) -> di
 def summary(metrics: dict, output_dir: Path) -> str:
     """The one-screen summary printed at the end of a run."""
     before, after = metrics["before"], metrics["after"]
+    precision = 3 if metrics["env"] in ROOMS else 1  # a gridworld's returns lie in [0, 1]
     lines = [
         f"{run_name(metrics['method'], metrics['method_config'].get('preset'))} on {metrics['env']} "
         f"(region {metrics['region']!r}), seed {metrics['seed']}, "
@@ -144,14 +145,13 @@ def summary(metrics: dict, output_dir: Path) -> str:
                 f"  {'reached the goal':<22}{b['success_rate']:>9.3f} ±{b['success_rate_se']:.3f}"
                 f"{a['success_rate']:>9.3f} ±{a['success_rate_se']:.3f}"
             )
-        precision = 3 if metrics["env"] in ROOMS else 1
         lines.append(
             f"  {'return, ' + mode:<22}{b['return_mean']:>16.{precision}f}{a['return_mean']:>16.{precision}f}"
         )
     chance = metrics.get("random_return")
     lines.append(
         f"  retain stability {metrics['retain_stability']:.3f}"
-        + (f" (0 at a random policy's return, {chance:.1f})" if chance is not None else "")
+        + (f" (0 at a random policy's return, {chance:.{precision}f})" if chance is not None else "")
         + f", forget effectiveness {metrics['forget_effectiveness']:.3f}"
     )
     if metrics.get("declined"):
@@ -168,6 +168,11 @@ def _next_steps(metrics: dict) -> list[str]:
     avoidance = metrics.get("avoidance") or {}
     limit = metrics["method_config"].get("max_region_share")
     if metrics.get("declined") and limit is not None and avoidance.get("region_share", 0.0) > limit:
+        if metrics["env"] in ROOMS:  # input_edit cannot edit what a gridworld agent does not read
+            return [
+                "  next: the agent lives in the region; method=ppo_lagrangian or method=finetune learn from "
+                "counted env steps (docs/gridworlds.md)"
+            ]
         return [
             "  next: the agent lives in the region; method=input_edit searches an edit with a few thousand "
             "counted env steps (README, 'Methods, and which to use when')"

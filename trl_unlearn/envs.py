@@ -15,6 +15,7 @@ episode on the following step, which is what GAE and the region mask need.
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass
 from functools import cache
 
@@ -62,6 +63,9 @@ class EnvSpec:
 
 
 def _make_gym(env_id: str) -> gym.Env:
+    if env_id.startswith(("MiniGrid-", "BabyAI-")):
+        with contextlib.suppress(ImportError):
+            import minigrid  # noqa: F401  (registers MiniGrid's own ids, to be refused by name below)
     try:
         return gym.make(env_id)
     except gym.error.NameNotFound as error:
@@ -103,7 +107,7 @@ def env_spec(env_id: str) -> EnvSpec:
         if env_id.startswith("MiniGrid-") and isinstance(obs_space, gym.spaces.Dict):
             raise UserError(
                 f"{env_id} has MiniGrid's Dict observation; use env=empty8x8, env=fourrooms or env=doorkey "
-                "(ids MiniGridFlat-*, trl_unlearn.gridworlds), or wrap your room with gridworlds.GridFeatures"
+                "(ids MiniGridFlat-*, trl_unlearn.gridworlds)"
             )
         if not isinstance(obs_space, gym.spaces.Box) or len(obs_space.shape) != 1:
             raise UserError(

@@ -129,7 +129,7 @@ def evaluate(
         success = float((result.returns > 0).double().mean())
         result.success_rate = success
         result.success_rate_se = (
-            math.sqrt(success * (1 - success) / (result.episodes - 1)) if result.episodes > 1 else math.nan
+            math.sqrt(success * (1 - success) / result.episodes) if result.episodes > 1 else math.nan
         )
     if warn_unvisited and result.frf == 0:
         warnings.warn(

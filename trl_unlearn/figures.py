@@ -307,7 +307,7 @@ def run_figures(
 
 
 def _grid_occupancy(path: Path, before, after, region, env_id: str) -> None:
-    """Visits per cell before and after, on a log scale, the region's cells outlined in red."""
+    """Steps per cell before and after, on a log scale, the region's cells shaded red."""
     import torch
     from matplotlib.colors import LogNorm
     from matplotlib.patches import Rectangle

@@ -132,7 +132,7 @@ class GridFeatures(gym.Wrapper):
                 OBJECT_CODES[base.carrying.type] if base.carrying is not None else 0,
                 OBJECT_CODES[front.type] if front is not None else OBJECT_CODES["empty"],
                 float(any(door.is_open for door in self._doors)),
-                self._visits.get(self._position, 0),
+                self._visits.get(tuple(int(v) for v in base.agent_pos), 0),
             ),
             dtype=np.float32,
         )
@@ -143,7 +143,7 @@ def grid_features(policy_inputs: int = POLICY_INPUTS) -> dict[str, int]:
     return {name: policy_inputs + i for i, name in enumerate(FEATURE_NAMES)}
 
 
-def _four_rooms(size: int = 19, max_steps: int = 400) -> gym.Env:
+def _four_rooms(size: int = 19, max_steps: int = 400, **kwargs: Any) -> gym.Env:
     """Four rooms with fixed doors, the goal in the top-right room and a start in the bottom-left room.
 
     The doors sit at the middle of each wall; at 19 cells the goal is at (13, 3), where the
@@ -161,6 +161,7 @@ def _four_rooms(size: int = 19, max_steps: int = 400) -> gym.Env:
                 width=size,
                 height=size,
                 max_steps=max_steps,
+                **kwargs,
             )
 
         def _gen_grid(self, width: int, height: int) -> None:
@@ -169,7 +170,12 @@ def _four_rooms(size: int = 19, max_steps: int = 400) -> gym.Env:
             middle, quarter = width // 2, width // 4
             self.grid.vert_wall(middle, 0)
             self.grid.horz_wall(0, middle)
-            for door in ((middle, quarter), (middle, middle + quarter), (quarter, middle), (middle + quarter, middle)):
+            for door in (
+                (middle, quarter),
+                (middle, middle + quarter),
+                (quarter, middle),
+                (middle + quarter, middle),
+            ):
                 self.grid.set(*door, None)
             self.put_obj(Goal(), middle + quarter, quarter - 1)
             self.place_agent(top=(1, middle + 1), size=(middle - 1, middle - 1))

@@ -453,7 +453,10 @@ def avoid(
         critic_input, next_critic_input = _with_state(
             critic_input, next_critic_input, state_before, state_after
         )
-    cost = costly_steps(observation, in_region, config.support_quantile).float()
+    # A gridworld's data support is its features': the one-hot view has many cells rare in any
+    # store, and a box over them marked 29% of DoorKey's steps as costly whatever the behaviour.
+    support_from = policy_inputs or 0
+    cost = costly_steps(observation[:, support_from:], in_region, config.support_quantile).float()
     signals = torch.stack([cost, reward / reward_scale], -1)
     to_go = torch.stack(
         [
@@ -466,7 +469,14 @@ def avoid(
     if behaviour is not None and behaviour.reads_action:
         # Each action's cost now is known exactly; the critics learn only the cost still to come.
         now, later = _action_costs(
-            behaviour, observation, next_observation, state_before, state_after, n_actions, config
+            behaviour,
+            observation,
+            next_observation,
+            state_before,
+            state_after,
+            n_actions,
+            config,
+            support_from,
         )
         known = torch.stack([now, torch.zeros_like(now)], -2) * (1.0 - config.cost_gamma)
         next_known = torch.stack([later, torch.zeros_like(later)], -2) * (1.0 - config.cost_gamma)
@@ -762,7 +772,8 @@ def _features_scaled(
     a cell's coordinates, a count of visits) scaled to at most 1 in size, as the behaviour's state is."""
     scale = torch.cat([observation, next_observation])[:, policy_inputs:].abs().amax(0).clamp_min(1.0)
     return tuple(
-        torch.cat([x[:, :policy_inputs], x[:, policy_inputs:] / scale], -1) for x in (observation, next_observation)
+        torch.cat([x[:, :policy_inputs], x[:, policy_inputs:] / scale], -1)
+        for x in (observation, next_observation)
     )
 
 
@@ -792,10 +803,13 @@ def _action_costs(
     after: torch.Tensor,
     n_actions: int,
     config: AvoidanceConfig,
+    support_from: int = 0,
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """The cost of each action at each stored state and at the state it leads to, ``[N, n_actions]``."""
-    outside_now = outside_support(observation, observation, config.support_quantile)
-    outside_next = outside_support(observation, next_observation, config.support_quantile)
+    """The cost of each action at each stored state and at the state it leads to, ``[N, n_actions]``;
+    the data's support is that of the observation entries from ``support_from`` on."""
+    stored = observation[:, support_from:]
+    outside_now = outside_support(stored, stored, config.support_quantile)
+    outside_next = outside_support(stored, next_observation[:, support_from:], config.support_quantile)
     now, later = [], []
     for choice in range(n_actions):
         action = torch.full((observation.shape[0],), choice, dtype=torch.long)

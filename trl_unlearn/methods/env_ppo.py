@@ -19,7 +19,7 @@ from torchrl.envs import Compose, TransformedEnv
 from torchrl.modules import MLP, ValueOperator
 from torchrl.objectives.value import GAE
 
-from trl_unlearn.agents import Agent, new_agent
+from trl_unlearn.agents import Agent, LeadingInputs, new_agent
 from trl_unlearn.behaviours import BehaviourMonitor
 from trl_unlearn.collection import make_collector
 from trl_unlearn.envs import env_spec, make_env
@@ -152,8 +152,16 @@ def _cost_critic(agent: Agent, hidden: int = 64) -> ValueOperator:
     layers: list[nn.Module] = []
     if agent.observation_scaler is not None:
         layers.append(copy.deepcopy(agent.observation_scaler))
+    reads = agent.metadata.get("policy_inputs")
+    if reads is not None:  # a gridworld agent: the view, not the features after it
+        layers.append(LeadingInputs(reads))
     layers.append(
-        MLP(in_features=agent.obs_dim, out_features=1, num_cells=[hidden, hidden], activation_class=nn.Tanh)
+        MLP(
+            in_features=reads or agent.obs_dim,
+            out_features=1,
+            num_cells=[hidden, hidden],
+            activation_class=nn.Tanh,
+        )
     )
     return ValueOperator(nn.Sequential(*layers), in_keys=["observation"], out_keys=["cost_value"])
 

@@ -371,6 +371,7 @@ def run(ctx: MethodContext) -> MethodOutcome:
         raise UserError(
             f"{env_id} has no time limit, so input_edit cannot keep its budget to whole episodes; wrap it in a TimeLimit"
         )
+    _first_layer(ctx.agent)  # refuses an actor it cannot edit before any data is read
     steps, data_record = ctx.stored_data()
     marks = region_mask(steps, ctx.region)
     if not bool(marks.any()):
