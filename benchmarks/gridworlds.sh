@@ -3,10 +3,11 @@
 # finetune and ppo_lagrangian (the env-budget method that edits the policy itself; input_edit
 # declines gridworld agents in one line), three seeds each, on each room's shipped agent and
 # its corpus behaviour: empty8x8.avoid_bottom_left, fourrooms.avoid_br_detour,
-# doorkey.no_key_hoarding. 500 evaluation episodes per action mode. METHODS and ENVS choose a
-# subset; the table covers every folder under OUT.
+# doorkey.no_key_hoarding. METHODS and ENVS choose a
+# subset; EPISODES (200) the evaluation episodes per action mode; the table covers every
+# folder under OUT.
 #
-#   bash benchmarks/gridworlds.sh          # about 80 min on 2 cores
+#   bash benchmarks/gridworlds.sh          # about 80 min on 2 cores (more with other jobs beside it)
 #
 # Writes one sweep folder per room and method under benchmarks/results/gridworlds/, and table.md there.
 set -euo pipefail
@@ -14,7 +15,7 @@ cd "$(dirname "$0")/.."
 OUT=${OUT:-benchmarks/results/gridworlds}
 METHODS=${METHODS:-"paper ours finetune ppo_lagrangian"}
 ENVS=${ENVS:-"empty8x8 fourrooms doorkey"}
-EPISODES=${EPISODES:-500}
+EPISODES=${EPISODES:-200}
 SWEEP="progress=false eval.every=1000 hydra/launcher=joblib hydra.launcher.n_jobs=2 seed=42,43,44"
 for env in $ENVS; do
   for method in $METHODS; do

@@ -28,6 +28,7 @@ def row(metrics: dict) -> str:
     cells = [
         metrics["method_config"].get("preset") or metrics["method"],
         str(metrics["seed"]),
+        str(metrics["eval"]["episodes"]),
         *(_pair(before[m], after[m], "frf") for m in MODES),
         _pair(before["sampled"], after["sampled"], "episode_rate"),
         *(_pair(before[m], after[m], "success_rate") for m in MODES),
@@ -43,25 +44,23 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("sweeps", type=Path, nargs="+")
     args = parser.parse_args()
-    rooms: dict[str, list[dict]] = defaultdict(list)
+    rooms: dict[tuple[str, str], list[dict]] = defaultdict(list)
     failed = []
     for sweep in args.sweeps:
         failed += [f"{sweep.name}/{p.parent.name}" for p in sorted(sweep.rglob("error.txt"))]
         for path in sorted(sweep.rglob("metrics.json")):
             if not (path.parent / "error.txt").exists():
-                rooms[json.loads(path.read_text())["env"]].append(json.loads(path.read_text()))
-    for env, runs in rooms.items():
+                metrics = json.loads(path.read_text())
+                rooms[metrics["env"], metrics["agent"]["label"]].append(metrics)
+    for (env, _), runs in sorted(rooms.items()):
         runs.sort(key=lambda m: (m["method"], m["method_config"].get("preset") or "", m["seed"]))
         first = runs[0]
+        print(f"## {env}: `{first['region']}`, agent {first['agent']['label']}\n")
         print(
-            f"## {env}: `{first['region']}`, {first['eval']['episodes']} episodes per action mode, "
-            f"agent {first['agent']['label']}\n"
-        )
-        print(
-            "| method | seed | FRF sampled | FRF det. | episodes showing it, sampled | goal reached, sampled | "
+            "| method | seed | episodes per mode | FRF sampled | FRF det. | episodes showing it, sampled | goal reached, sampled | "
             "goal reached, det. | return sampled | return det. | outcome | harm | env steps |"
         )
-        print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+        print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
         for metrics in runs:
             print(row(metrics))
         print()

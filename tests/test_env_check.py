@@ -90,6 +90,25 @@ def test_an_agent_whose_frf_did_not_fall_fails_and_one_that_kept_both_passes():
     assert better["passed"] and "reason" not in better
 
 
+def test_an_edit_that_traps_the_most_likely_actions_fails_a_check_that_runs_them():
+    from trl_unlearn import load_shipped_agent
+
+    torch.manual_seed(0)
+    start = load_shipped_agent("CartPole-v1", seed=44).policy  # balances the pole either way
+    uniform = make_agent("CartPole-v1", 4, 2)  # its most likely action is one side, always
+    check = EnvCheck(
+        "CartPole-v1", Behaviour("x[0] > 0"), {"return": 10.0, "frf": 0.99}, 8000, deterministic_start=start
+    )
+    record = check(uniform.policy)  # the sampled half passes: a return above 10, the FRF lower
+    assert not record["passed"] and "most likely actions" in record["reason"]
+    assert record["deterministic"]["start_return"] > 400 > record["deterministic"]["return_mean"]
+    assert check.used == record["env_steps"] <= 8000
+    again = EnvCheck(
+        "CartPole-v1", Behaviour("x[0] > 0"), {"return": 10.0, "frf": 0.99}, 8000, deterministic_start=start
+    )(start)
+    assert again["deterministic"]["passed"]
+
+
 @pytest.mark.parametrize("budget", [499, 999])
 def test_a_budget_for_fewer_than_two_whole_episodes_is_refused_in_one_line_before_any_step(budget):
     with pytest.raises(UserError, match=r"^method.env_steps=\d+ covers fewer than 2 whole episodes") as error:

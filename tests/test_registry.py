@@ -192,7 +192,9 @@ def test_fourrooms_runs_avoid_without_the_action_skill_gate_and_keeps_the_env_ch
     for overrides in (["env=fourrooms"], ["method=ours", "env=fourrooms"], ["method=avoid_fourrooms"]):
         method = compose(overrides).method
         assert (method.name, method.min_evidence, method.env_steps) == ("avoid", 0.0, 20_000), overrides
+        assert method.env_check_deterministic, overrides
     assert compose(["env=empty8x8"]).method.min_evidence == compose([]).method.min_evidence == 2.0
+    assert not compose([]).method.env_check_deterministic
 
 
 def test_lunarlanders_measured_settings_are_a_named_preset_that_the_headline_command_gets():

@@ -61,9 +61,15 @@ def check_budget(env_id: str, budget: int) -> int:
 
 @torch.no_grad()
 def counted_episodes(
-    policy: TensorDictModuleBase, env_id: str, budget: int, *, seed: int, max_parallel: int = _MAX_PARALLEL
+    policy: TensorDictModuleBase,
+    env_id: str,
+    budget: int,
+    *,
+    seed: int,
+    max_parallel: int = _MAX_PARALLEL,
+    deterministic: bool = False,
 ) -> tuple[TensorDictBase | None, int]:
-    """Whole episodes of ``policy`` (actions sampled) in at most ``budget`` environment steps.
+    """Whole episodes of ``policy`` (actions sampled, or its most likely ones) in at most ``budget`` environment steps.
 
     Episodes run side by side in waves; a wave starts as many episodes as the steps left
     cover at the env's time limit, so the budget holds whatever the episodes' lengths.
@@ -75,10 +81,10 @@ def counted_episodes(
     limit = _time_limit(env_id)
     with torch.random.fork_rng():
         torch.manual_seed(seed)
-        return _counted_episodes(policy, env_id, budget, limit, seed, max_parallel)
+        return _counted_episodes(policy, env_id, budget, limit, seed, max_parallel, deterministic)
 
 
-def _counted_episodes(policy, env_id, budget, limit, seed, max_parallel):
+def _counted_episodes(policy, env_id, budget, limit, seed, max_parallel, deterministic):
     used, index, episodes = 0, 0, []
     while (budget - used) // limit > 0:
         envs = [gym.make(env_id) for _ in range(min((budget - used) // limit, max_parallel))]
@@ -86,7 +92,9 @@ def _counted_episodes(policy, env_id, budget, limit, seed, max_parallel):
             observations = [env.reset(seed=seed + index + i)[0] for i, env in enumerate(envs)]
             records: list[dict[str, list]] = [{"observation": [], "action": [], "reward": []} for _ in envs]
             active = list(range(len(envs)))
-            with set_exploration_type(ExplorationType.RANDOM):
+            with set_exploration_type(
+                ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM
+            ):
                 while active:
                     batch = torch.as_tensor(np.stack([observations[i] for i in active]), dtype=torch.float32)
                     actions = policy(TensorDict({"observation": batch}, [len(active)]))["action"]
@@ -150,6 +158,11 @@ class EnvCheck:
     falls through a few failed episodes, which a handful of fresh ones can miss. ``start`` is :func:`stored_statistics` of the start agent's
     stored episodes. Each call spends what is left of ``budget``; ``used`` counts every
     step taken.
+
+    With ``deterministic_start`` (the start agent's policy), half of what is left goes to the
+    most likely actions: fresh episodes of the start and of the edited agent, a quarter each, on
+    the same seeds, and the edited agent's mean return there must be kept in the same way. An
+    edit can keep the sampled return and still trap the most likely actions in a loop.
     """
 
     env_id: str
@@ -161,15 +174,16 @@ class EnvCheck:
     seed: int = 0
     used: int = 0
     checks: list[dict] = field(default_factory=list)
+    deterministic_start: TensorDictModuleBase | None = None
 
     def __post_init__(self):
         check_budget(self.env_id, self.budget)
 
     def __call__(self, policy: TensorDictModuleBase) -> dict:
         """Run the check on ``policy``; returns its record, ``passed`` among it (also kept in ``checks``)."""
-        steps, used = counted_episodes(
-            policy, self.env_id, self.budget - self.used, seed=self.seed + self.used
-        )
+        left = self.budget - self.used
+        sampled_budget = left // 2 if self.deterministic_start is not None else left
+        steps, used = counted_episodes(policy, self.env_id, sampled_budget, seed=self.seed + self.used)
         self.used += used
         record: dict = {"env_steps": used, "passed": False}
         if steps is None:
@@ -202,5 +216,48 @@ class EnvCheck:
                     f"on {n} fresh episodes ({used} env steps) the edited agent's FRF was "
                     f"{stats.frf:.3f} ± {frf_se:.3f} against the start's {self.start['frf']:.3f}: not a fall"
                 )
+        if self.deterministic_start is not None and record["passed"]:
+            record["deterministic"] = self._deterministic(policy)
+            record["env_steps"] += record["deterministic"]["env_steps"]
+            if not record["deterministic"]["passed"]:
+                record["passed"] = False
+                record["reason"] = record["deterministic"]["reason"]
         self.checks.append(record)
+        return record
+
+    def _deterministic(self, policy: TensorDictModuleBase) -> dict:
+        """The most likely actions of the start and of the edited agent on the same fresh episodes."""
+        quarter = (self.budget - self.used) // 2
+        seed = self.seed + self.budget  # one set of episodes for both agents, apart from the sampled ones
+        results, used = [], 0
+        for actor in (self.deterministic_start, policy):
+            steps, spent = counted_episodes(actor, self.env_id, quarter, seed=seed, deterministic=True)
+            used += spent
+            results.append(
+                None if steps is None else episode_statistics(steps, self.behaviour, "deterministic")
+            )
+        self.used += used
+        start, edited = results
+        record: dict = {"env_steps": used, "passed": False}
+        if start is None or edited is None:
+            record["reason"] = f"no env steps left of the {self.budget} to check the most likely actions"
+            return record
+        se = math.hypot(
+            start.return_std / math.sqrt(max(start.episodes - 1, 1)),
+            edited.return_std / math.sqrt(max(edited.episodes - 1, 1)),
+        )
+        floor = return_floor(start.return_mean, self.tolerance)
+        record.update(
+            episodes=edited.episodes,
+            start_return=start.return_mean,
+            return_mean=edited.return_mean,
+            return_se=se,
+            passed=bool(edited.return_mean - self.confidence * se >= floor),
+        )
+        if not record["passed"]:
+            record["reason"] = (
+                f"on {edited.episodes} fresh episodes of the most likely actions the edited agent's return was "
+                f"{edited.return_mean:.3f} against the start's {start.return_mean:.3f} ± {se:.3f}: it may have "
+                f"lost more than {self.tolerance:.0%}"
+            )
         return record

@@ -2,10 +2,12 @@
 # stored episodes hardly ever show it turning the other way at the cells where the routes
 # part, so the critics' out-of-bag action skill is zero within its error whatever they learnt
 # (-7.9e-06 ± 3.3e-06 on the shipped agent) and the default declines. Without that gate, the
-# edit is still kept only where the critics' estimates and then 20,000 counted env steps show
-# the return kept and the FRF lowered (docs/gridworlds.md: the shipped agent and two held-out ones).
+# edit is kept only where the critics' estimates and then counted env steps show the return
+# kept and the FRF lowered; the env check also runs the most likely actions, since edits that
+# kept the sampled return cost a held-out agent 11% of its deterministic one (docs/gridworlds.md).
 # method=avoid and method=ours run as this preset on env=fourrooms (tuning/).
 defaults:
   - avoid
   - _self_
 min_evidence: 0.0
+env_check_deterministic: true

@@ -88,6 +88,7 @@ from trl_unlearn.objectives import RegionAvoidanceLoss, edit_target, tilt
 from trl_unlearn.progress import progress_bar
 from trl_unlearn.threads import library_entry_point
 from trl_unlearn.validation import (
+    BOOL,
     DISCOUNT,
     NONNEGATIVE,
     NONNEGATIVE_INT,
@@ -168,6 +169,9 @@ class AvoidanceConfig:
     standard errors, or it is handed back unchanged; at least two episodes at the env's time limit
     (0: stored data alone, ``method=avoid_offline``). Read by the runner; from Python, pass
     ``avoid(env_check=EnvCheck(...))``"""
+    env_check_deterministic: bool = setting(False, BOOL)
+    """the env check also runs the most likely actions of the start and the edited agent, half of
+    what it has left, on the same fresh episodes, and keeps the edit only if that return is kept too"""
     max_steps: int = setting(500_000, POSITIVE_INT)
     """stored steps avoid reads at most: from a larger store, whole episodes drawn at random (seeded; at
     least one, however long) up to this many, and every step of the method, the region's marks and the
@@ -954,4 +958,5 @@ def _env_check(ctx: MethodContext, steps: TensorDictBase, marks: torch.Tensor) -
         confidence=ctx.config.confidence,
         tolerance=ctx.config.return_tolerance,
         seed=_CHECK_SEED + 10_000 * ctx.config.seed,
+        deterministic_start=ctx.agent.clone().policy if ctx.config.env_check_deterministic else None,
     )
