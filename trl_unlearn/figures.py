@@ -330,6 +330,7 @@ def _grid_occupancy(path: Path, before, after, region, env_id: str) -> None:
         rows, cols = np.divmod(np.arange(size * size), size)
         points[:, x], points[:, y] = torch.as_tensor(cols).float(), torch.as_tensor(rows).float()
         inside = region(points).numpy().reshape(size, size)
+        inside[[0, -1], :] = inside[:, [0, -1]] = False  # the outer wall, where no agent stands
     fig, axes = plt.subplots(1, 2, figsize=(8, 4.2))
     for ax, grid, result, label in zip(axes, grids, (before, after), ("before", "after"), strict=True):
         image = ax.imshow(np.ma.masked_equal(grid, 0), cmap="viridis", norm=LogNorm(vmin=1, vmax=max(top, 2)))
