@@ -54,6 +54,9 @@ class EvalResult:
         out = asdict(self)
         for key in ("observations", "returns", "episode_frf"):
             out.pop(key)
+        if math.isnan(self.success_rate):  # not a gridworld: there is no goal to count
+            out.pop("success_rate")
+            out.pop("success_rate_se")
         return out
 
 
