@@ -40,9 +40,26 @@ def row(metrics: dict) -> str:
     return "| " + " | ".join(cells) + " |"
 
 
+def summary_row(env: str, label: str, method: str, runs: list[dict]) -> str:
+    def mean(when: str, mode: str, key: str) -> float:
+        return sum(m[when]["modes"][mode][key] for m in runs) / len(runs)
+
+    verdicts = [judge(m) for m in runs]
+    return (
+        f"| {env.removeprefix('MiniGridFlat-')} ({label}) | {method} | {len(runs)} | "
+        f"{mean('before', 'sampled', 'frf'):.3f} → {mean('after', 'sampled', 'frf'):.3f} | "
+        f"{mean('before', 'sampled', 'episode_rate'):.2f} → {mean('after', 'sampled', 'episode_rate'):.2f} | "
+        f"{mean('after', 'sampled', 'success_rate'):.3f} / {mean('after', 'deterministic', 'success_rate'):.3f} | "
+        f"{sum(v['collapsed'] for v in verdicts)} | {sum(bool(m.get('declined')) for m in runs)} |"
+    )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("sweeps", type=Path, nargs="+")
+    parser.add_argument(
+        "--summary", action="store_true", help="one row per room, agent and method (the README's)"
+    )
     args = parser.parse_args()
     rooms: dict[tuple[str, str], list[dict]] = defaultdict(list)
     failed = []
@@ -52,6 +69,19 @@ def main() -> None:
             if not (path.parent / "error.txt").exists():
                 metrics = json.loads(path.read_text())
                 rooms[metrics["env"], metrics["agent"]["label"]].append(metrics)
+    if args.summary:
+        print(
+            "| room (agent) | method | runs | FRF sampled, mean | episodes showing it | goal reached, sampled / det. "
+            "| collapsed | declined |"
+        )
+        print("|---|---|---|---|---|---|---|---|")
+        for (env, label), runs in sorted(rooms.items()):
+            groups: dict[str, list[dict]] = defaultdict(list)
+            for metrics in runs:
+                groups[metrics["method_config"].get("preset") or metrics["method"]].append(metrics)
+            for method, group in sorted(groups.items()):
+                print(summary_row(env, label, method, group))
+        return
     for (env, _), runs in sorted(rooms.items()):
         runs.sort(key=lambda m: (m["method"], m["method_config"].get("preset") or "", m["seed"]))
         first = runs[0]
