@@ -107,6 +107,14 @@ def test_an_edit_that_traps_the_most_likely_actions_fails_a_check_that_runs_them
         "CartPole-v1", Behaviour("x[0] > 0"), {"return": 10.0, "frf": 0.99}, 8000, deterministic_start=start
     )(start)
     assert again["deterministic"]["passed"]
+    with pytest.raises(UserError, match=r"^method.env_steps=3999 with method.env_check_deterministic covers"):
+        EnvCheck(
+            "CartPole-v1",
+            Behaviour("x[0] > 0"),
+            {"return": 10.0, "frf": 0.99},
+            3999,
+            deterministic_start=start,
+        )
 
 
 @pytest.mark.parametrize("budget", [499, 999])

@@ -31,6 +31,7 @@ __all__ = ["EnvCheck", "check_budget", "counted_episodes", "return_floor", "stor
 _MAX_PARALLEL = 20
 # Fewer fresh episodes than this cannot estimate the edited agent's spread.
 _MIN_EPISODES = 2
+_DETERMINISTIC_SEEDS = 10_000_000
 
 
 def _time_limit(env_id: str) -> int:
@@ -159,7 +160,8 @@ class EnvCheck:
     stored episodes. Each call spends what is left of ``budget``; ``used`` counts every
     step taken.
 
-    With ``deterministic_start`` (the start agent's policy), half of what is left goes to the
+    With ``deterministic_start`` (the start agent's policy: a clone, since ``avoid`` edits the
+    agent it is given in place), half of what is left goes to the
     most likely actions: fresh episodes of the start and of the edited agent, a quarter each, on
     the same seeds, and the edited agent's mean return there must be kept in the same way. An
     edit can keep the sampled return and still trap the most likely actions in a loop.
@@ -177,7 +179,13 @@ class EnvCheck:
     deterministic_start: TensorDictModuleBase | None = None
 
     def __post_init__(self):
-        check_budget(self.env_id, self.budget)
+        limit = check_budget(self.env_id, self.budget)
+        if self.deterministic_start is not None and self.budget < 4 * _MIN_EPISODES * limit:
+            raise UserError(
+                f"method.env_steps={self.budget} with method.env_check_deterministic covers fewer than "
+                f"{_MIN_EPISODES} whole episodes of {self.env_id} in each of its three parts (time limit "
+                f"{limit}); set it to at least {4 * _MIN_EPISODES * limit}, or env_check_deterministic=false"
+            )
 
     def __call__(self, policy: TensorDictModuleBase) -> dict:
         """Run the check on ``policy``; returns its record, ``passed`` among it (also kept in ``checks``)."""
@@ -228,7 +236,9 @@ class EnvCheck:
     def _deterministic(self, policy: TensorDictModuleBase) -> dict:
         """The most likely actions of the start and of the edited agent on the same fresh episodes."""
         quarter = (self.budget - self.used) // 2
-        seed = self.seed + self.budget  # one set of episodes for both agents, apart from the sampled ones
+        # One set of episodes for both agents, apart from every run's sampled ones (seeds from
+        # _CHECK_SEED + 10,000 per run seed, as many as the budget's steps at most).
+        seed = self.seed + _DETERMINISTIC_SEEDS
         results, used = [], 0
         for actor in (self.deterministic_start, policy):
             steps, spent = counted_episodes(actor, self.env_id, quarter, seed=seed, deterministic=True)
@@ -239,8 +249,11 @@ class EnvCheck:
         self.used += used
         start, edited = results
         record: dict = {"env_steps": used, "passed": False}
-        if start is None or edited is None:
-            record["reason"] = f"no env steps left of the {self.budget} to check the most likely actions"
+        if start is None or edited is None or min(start.episodes, edited.episodes) < _MIN_EPISODES:
+            record["reason"] = (
+                f"fewer than {_MIN_EPISODES} whole episodes left of the {self.budget} env steps to check the "
+                "most likely actions"
+            )
             return record
         se = math.hypot(
             start.return_std / math.sqrt(max(start.episodes - 1, 1)),
