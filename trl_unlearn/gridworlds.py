@@ -194,7 +194,6 @@ class Room:
     max_steps: int
     size: int
     """the grid's width and height, walls included"""
-    kwargs: tuple[tuple[str, Any], ...] = ()
 
 
 ROOMS: dict[str, Room] = {
@@ -221,7 +220,7 @@ def _make_room(env_id: str, **kwargs: Any) -> gym.Env:
         raise gym.error.DependencyNotInstalled(
             "minigrid is not installed: pip install -c constraints.txt 'trl_unlearn[minigrid]'"
         ) from None
-    settings = {"max_steps": room.max_steps, **dict(room.kwargs), **kwargs}
+    settings = {"max_steps": room.max_steps, **kwargs}
     env = room.build(**settings) if callable(room.build) else gym.make(room.build, **settings).unwrapped
     return GridFeatures(env, room.actions)
 
