@@ -47,6 +47,10 @@ FEATURE_NAMES: Check = (
     "a mapping of names to observation indices, such as {speed: 3}",
     lambda v: isinstance(v, dict) and all(isinstance(k, str) and _int(i) and i >= 0 for k, i in v.items()),
 )
+NAMES: Check = (
+    "a non-empty list of feature names, such as [agent_x, agent_y]",
+    lambda v: isinstance(v, list) and len(v) > 0 and all(isinstance(name, str) and name for name in v),
+)
 DISCOUNT: Check = ("a number in (0, 1)", lambda v: _number(v) and 0 < v < 1)
 BOOL: Check = ("true or false", lambda v: isinstance(v, bool))
 # Env seeds must be non-negative (numpy); each seed below 2**31 keeps the sums the
@@ -73,10 +77,10 @@ def below(high: float) -> Check:
 def setting(default: Any, check: Check) -> Any:
     """A dataclass field with a default and the range :func:`check_config` holds it to.
 
-    A mutable default (a dict) is copied for each instance.
+    A mutable default (a dict, a list) is copied for each instance.
     """
-    if isinstance(default, dict):
-        return dataclasses.field(default_factory=lambda: dict(default), metadata={"check": check})
+    if isinstance(default, (dict, list)):
+        return dataclasses.field(default_factory=lambda: type(default)(default), metadata={"check": check})
     return dataclasses.field(default=default, metadata={"check": check})
 
 

@@ -11,6 +11,7 @@ registry name       runner                                               presets
 ``retrain``         :func:`trl_unlearn.methods.env_ppo.run`              ``retrain``
 ``input_edit``      :func:`trl_unlearn.methods.input_edit.run`           ``input_edit``
 ``ppo_lagrangian``  :func:`trl_unlearn.methods.env_ppo.run_lagrangian`   ``ppo_lagrangian``
+``plan``            :func:`trl_unlearn.methods.plan.run`                 ``plan``
 ==================  ===================================================  =====================================
 
 The registry name is what metrics.json records as ``method`` (``ours`` is the
@@ -27,7 +28,7 @@ import dataclasses
 from hydra.core.config_store import ConfigStore
 from omegaconf import OmegaConf
 
-from trl_unlearn.methods import avoid, env_ppo, input_edit, paper
+from trl_unlearn.methods import avoid, env_ppo, input_edit, paper, plan
 from trl_unlearn.methods.base import Method, MethodContext, MethodOutcome
 
 __all__ = [
@@ -45,7 +46,7 @@ __all__ = [
 REGISTRY: dict[str, Method] = {}
 
 # Colours for methods that are run but not registered (older runs, other packages' methods).
-_SPARE_COLOURS = ("tab:pink", "tab:cyan", "black", "gold")
+_SPARE_COLOURS = ("tab:pink", "black", "gold", "teal")
 
 
 def register(method: Method, *, preset: bool = False) -> Method:
@@ -92,6 +93,7 @@ for _method in (
         colour="tab:olive",
         order=8,
     ),
+    Method("plan", plan.PlanConfig, plan.run, label="plan", colour="tab:cyan", order=9),
 ):
     register(_method)
 
