@@ -177,6 +177,15 @@ def _next_steps(metrics: dict) -> list[str]:
             "  next: the agent lives in the region; method=input_edit searches an edit with a few thousand "
             "counted env steps (README, 'Methods, and which to use when')"
         ]
+    if (
+        metrics.get("declined")
+        and metrics["method"] == "avoid"
+        and metrics["env"] == "MiniGridFlat-FourRooms-v0"
+    ):
+        return [
+            "  next: method=plan (what env=fourrooms runs by default) plans on the stored states' graph "
+            "(docs/gridworlds.md)"
+        ]
     check = (metrics.get("input_edit") or {}).get("check") or {}
     if check.get("passed"):
         episodes = check["episodes"]

@@ -4,6 +4,7 @@
 # bottom-left room: two routes to the goal, through the top-left or the bottom-right room.
 defaults:
   - /region: fourrooms_bottom_right
+  - override /method: plan
 
 env:
   name: fourrooms

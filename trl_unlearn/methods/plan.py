@@ -20,8 +20,9 @@ the env, as far as they went. This method plans on that map instead of fitting c
    (:class:`~trl_unlearn.objectives.RegionAvoidanceLoss`).
 4. **Check on the graph**: the distilled agent's sampled and most likely actions are run on the
    graph from the stored episodes' starts for the env's time limit (:func:`graph_rollout`); unless
-   both lower the FRF and keep the return within ``return_tolerance`` of the start's, the agent is
-   handed back unchanged. Mass that takes an action the data never showed counts as lost.
+   both keep the return within ``return_tolerance`` of the start's and neither raises the FRF,
+   one lowering it, the agent is handed back unchanged. Mass that takes an action the data never
+   showed counts as lost.
 5. **Env check** (``env_steps``): fresh episodes, counted, of the sampled and of the most likely
    actions, as ``avoid``'s (:class:`~trl_unlearn.env_check.EnvCheck`).
 
@@ -198,18 +199,27 @@ class StateGraph:
         stored[here] = observation
         seen = torch.cat([observation, next_observation])[:, :policy_inputs]
         if not torch.equal(stored[inverse][:, :policy_inputs], seen):
-            raise NotAGraph("the agent sees different things in one state")
+            raise NotAGraph(
+                "the agent sees different things in one state, so the state features do not name the env's "
+                "state (a layout drawn anew each episode?)"
+            )
         ended = steps["next", "terminated"][:].reshape(-1).bool()
         reached = torch.where(ended, torch.full_like(there, ENDED), there)
         pair = here * n_actions + action
         next_state = torch.full((n_states * n_actions,), UNKNOWN, dtype=torch.long)
         next_state[pair] = reached
         if not torch.equal(next_state[pair], reached):
-            raise NotAGraph("one action in one state leads to different states")
+            raise NotAGraph(
+                "one action in one state leads to different states, so the state features do not name the "
+                "env's state, or the env is not deterministic"
+            )
         cost = torch.zeros(n_states)
         cost[here] = marks.float()
         if not torch.equal(cost[here], marks.float()):
-            raise NotAGraph("the region marks some steps of a state and not others")
+            raise NotAGraph(
+                "the region marks some stored steps of a state and not others: it reads more than the state "
+                "(the time, the visits, the action), and plan unlearns a region of states"
+            )
         reward = torch.zeros(n_states * n_actions).index_add_(
             0, pair, steps["next", "reward"][:].reshape(-1).float()
         )
@@ -460,12 +470,12 @@ def _estimates(graph: StateGraph, policy: torch.Tensor, horizon: int) -> dict[st
     }
 
 
-def _falls(before: dict, after: dict, tolerance: float) -> str | None:
-    """Why ``after`` is no unlearning of ``before`` on the graph, or None if it is one."""
+def _harm(before: dict, after: dict, tolerance: float) -> str | None:
+    """How ``after`` does harm against ``before`` on the graph (a lost return, a raised FRF), or None."""
     floor = before["return"] - tolerance * abs(before["return"])
     if after["return"] < floor:
         return f"return {after['return']:.3f} against the start's {before['return']:.3f}"
-    if after["frf"] >= before["frf"]:
+    if after["frf"] > before["frf"] + 1e-9:
         return f"FRF {after['frf']:.3f} against the start's {before['frf']:.3f}"
     return None
 
@@ -503,10 +513,12 @@ def plan(
         graph = StateGraph.from_steps(steps, in_region, state, policy_inputs, agent.n_actions)
     except NotAGraph as error:
         result.declined = (
-            f"the stored data shows that the state features do not name the env's state ({error}: a layout "
-            "drawn anew each episode?); plan needs a fixed layout, the agent is unchanged "
-            "(method=ppo_lagrangian learns from counted env steps)"
+            f"{error}; the agent is unchanged (method=ppo_lagrangian learns from counted env steps, "
+            "method=avoid from the stored data)"
         )
+        result.wall_time_s = time.perf_counter() - start_time
+        if on_step is not None:
+            on_step(0, agent, {})
         return result
     known = graph.known
     result.states, result.known_actions = int(graph.cost.shape[0]), int(known.sum())
@@ -550,11 +562,14 @@ def plan(
     edited_policy = _policy(agent, graph.observation)
     # Unrestricted: an action the data never showed leaves the graph, and counts as lost.
     result.estimates["edited"] = _estimates(graph, edited_policy, horizon)
+    edited = result.estimates["edited"]
     reasons = [
         f"{mode}: {why}"
         for mode in ("sampled", "deterministic")
-        if (why := _falls(start_estimates[mode], result.estimates["edited"][mode], config.return_tolerance))
+        if (why := _harm(start_estimates[mode], edited[mode], config.return_tolerance))
     ]
+    if not any(edited[mode]["frf"] < start_estimates[mode]["frf"] - 1e-9 for mode in edited):
+        reasons.append(f"the FRF falls in neither action mode (sampled {edited['sampled']['frf']:.3f})")
     if reasons:
         result.declined = (
             f"on the stored states' graph the edited agent would not unlearn the region ({'; '.join(reasons)}); "
