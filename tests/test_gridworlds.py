@@ -219,6 +219,42 @@ def test_a_tiny_grid_unlearns_through_the_cli_and_draws_the_grid(cache_dir, tmp_
     assert agent.metadata["policy_inputs"] == POLICY_INPUTS
 
 
+def test_a_tiny_grid_is_planned_on_through_the_cli(cache_dir, tmp_path):
+    result = run_cli(
+        f"env.id={SMALL}",
+        "env.name=empty5x5",
+        "method=plan",
+        "region.expr=agent_x < 1.5 and agent_y > 1.5",
+        *TINY,
+        "method.env_steps=0",
+        "data.episodes=40",
+        "hydra.run.dir=run",
+        cache=cache_dir,
+        cwd=tmp_path,
+    )
+    metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    assert metrics["method"] == "plan" and metrics["plan"]["states"] > 0
+    assert set(metrics["plan"]["estimates"]) == {"start", "plan", "edited"}
+    assert "reached the goal" in result.stdout
+    if metrics["declined"]:
+        assert f"declined: {metrics['declined']}" in result.stdout
+
+
+def test_a_room_drawn_anew_each_episode_is_declined_by_plan_in_one_line(cache_dir, tmp_path):
+    result = run_cli(
+        "env=doorkey",
+        "method=plan",
+        *TINY,
+        "data.episodes=4",
+        "hydra.run.dir=run",
+        cache=cache_dir,
+        cwd=tmp_path,
+    )
+    metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    assert metrics["declined"].startswith("the agent sees different things in one state")
+    assert metrics["env_steps"] == 0 and "declined: the agent sees different things" in result.stdout
+
+
 @pytest.mark.parametrize("room", ["empty8x8", "fourrooms", "doorkey"])
 def test_each_room_ships_the_agent_its_default_run_unlearns(room):
     from omegaconf import OmegaConf

@@ -186,10 +186,18 @@ def test_a_config_class_without_a_name_cannot_be_registered():
     assert "nameless" not in REGISTRY
 
 
-def test_fourrooms_runs_avoid_without_the_action_skill_gate_and_keeps_the_env_check():
+def test_fourrooms_runs_plan_unless_a_method_is_named_and_avoid_there_keeps_its_preset():
     from trl_unlearn.config import compose
 
-    for overrides in (["env=fourrooms"], ["method=ours", "env=fourrooms"], ["method=avoid_fourrooms"]):
+    assert compose(["env=fourrooms"]).method.name == "plan"
+    assert compose(["env=fourrooms", "method.sharpness=10"]).method.sharpness == 10
+    assert compose(["env=fourrooms", "method=paper"]).method.name == "ours"
+    assert compose(["env=empty8x8"]).method.name == compose([]).method.name == "avoid"
+    for overrides in (
+        ["method=avoid", "env=fourrooms"],
+        ["method=ours", "env=fourrooms"],
+        ["method=avoid_fourrooms"],
+    ):
         method = compose(overrides).method
         assert (method.name, method.min_evidence, method.env_steps) == ("avoid", 0.0, 20_000), overrides
         assert method.env_check_deterministic, overrides
