@@ -109,8 +109,10 @@ def main() -> None:
     per_view = soft_plan(graph, views, **settings)
     shipped = with_most_likely(per_view, deterministic_plan(graph, views, **settings), config.margin)
     distinct = int(graph.view.max()) + 1
+    aliased = int((torch.bincount(graph.view)[graph.view] > 1).sum())
     print(
-        f"agent of training seed {args.agent_seed}: {graph.view.numel()} states stored, {distinct} distinct views, "
+        f"agent of training seed {args.agent_seed}: {graph.view.numel()} states stored, {distinct} distinct views "
+        f"({aliased} states look like another to the agent), "
         f"{int(graph.known.sum())} of {graph.known.numel()} (state, action) pairs stored\n"
     )
     print("| plan | actions | FRF | return | episodes ended | steps per episode |")

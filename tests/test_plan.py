@@ -302,3 +302,20 @@ def test_the_plan_is_the_same_whatever_the_seed():
         edits.append(logits(agent, [S, R, A, B]))
     assert torch.equal(*edits)
     assert not math.isnan(float(edits[0].sum()))
+
+
+def test_a_declined_avoid_on_fourrooms_points_to_plan():
+    from trl_unlearn.cli import _next_steps
+
+    declined = {
+        "method": "avoid",
+        "env": "MiniGridFlat-FourRooms-v0",
+        "declined": "the stored data kept the edit, but ...",
+        "method_config": {"max_region_share": 0.9},
+        "avoidance": {"region_share": 0.2},
+    }
+    assert _next_steps(declined) == [
+        "  next: method=plan (what env=fourrooms runs by default) plans on the stored states' graph "
+        "(docs/gridworlds.md)"
+    ]
+    assert _next_steps({**declined, "declined": None}) == []
