@@ -219,7 +219,7 @@ def test_a_tiny_grid_unlearns_through_the_cli_and_draws_the_grid(cache_dir, tmp_
     assert agent.metadata["policy_inputs"] == POLICY_INPUTS
 
 
-def test_a_tiny_grid_is_planned_on_through_the_cli(cache_dir, tmp_path):
+def test_a_tiny_grid_is_planned_on_through_the_cli_and_reports_its_estimates(cache_dir, tmp_path):
     result = run_cli(
         f"env.id={SMALL}",
         "env.name=empty5x5",

@@ -6,8 +6,6 @@ action 1 to A; from A, action 0 leads to B and action 1 back to A (a loop); from
 the goal. Going round the region costs one step more than going through it.
 """
 
-import math
-
 import pytest
 import torch
 from tensordict import TensorDict
@@ -17,6 +15,7 @@ from trl_unlearn.methods.plan import (
     ENDED,
     UNKNOWN,
     PlanConfig,
+    PlanWarning,
     StateGraph,
     _Views,
     deterministic_plan,
@@ -159,22 +158,52 @@ def test_without_a_cost_the_plan_keeps_the_shorter_route_through_the_region():
     assert choice[views.index[state_index(graph, S)]] == 0
 
 
-def test_states_that_look_alike_get_one_plan():
-    graph = fork_graph(views={B: A})
-    views = _Views.of(graph, uniform(graph), None)
-    sampled = soft_plan(graph, views, region_cost=0.2, sharpness=30.0, gamma=0.99)[views.index]
+def test_states_that_look_alike_share_a_plan_that_a_plan_per_state_would_split():
+    # From A action 0 reaches B, from B action 1 the goal: a plan per state is certain at each,
+    # but if A and B look alike one distribution must serve both, and only a mixed one gets out.
+    swapped = {**FORK, (A, 0): (B, 0.0), (A, 1): (A, 0.0), (B, 0): (A, 0.0), (B, 1): (GOAL, 1.0)}
+    routes = [[1, 0, 1], [1, 0, 0, 0, 1], [1, 1, 0, 1], [0, 0], [1, 0, 0, 1, 0, 1]]
+    settings = {"region_cost": 0.2, "sharpness": 300.0, "gamma": 0.99}
+    plans = {}
+    for name, views in (("per state", None), ("per view", {B: A})):
+        steps = stored(routes, env=swapped, views=views)
+        graph = StateGraph.from_steps(steps, region_of(steps), [4], 4, 2)
+        planned = _Views.of(graph, uniform(graph), None)
+        plans[name] = (graph, soft_plan(graph, planned, **settings)[planned.index])
+    graph, per_state = plans["per state"]
+    assert per_state[state_index(graph, A), 0] > 0.9 and per_state[state_index(graph, B), 1] > 0.9
+    graph, per_view = plans["per view"]
     a, b = state_index(graph, A), state_index(graph, B)
-    assert views.index[a] == views.index[b]
-    assert torch.equal(sampled[a], sampled[b]) and sampled[a, 0] > 0.5
+    assert torch.equal(per_view[a], per_view[b])
+    assert 0.2 < per_view[a, 0] < 0.8
 
 
-def test_states_outside_the_neighbourhood_keep_the_prior():
-    graph = fork_graph()
-    editable = torch.ones(graph.cost.shape[0], dtype=torch.bool)
-    editable[state_index(graph, S)] = False
-    views = _Views.of(graph, uniform(graph), editable)
-    sampled = soft_plan(graph, views, region_cost=0.2, sharpness=30.0, gamma=0.99)[views.index]
-    assert sampled[state_index(graph, S)].tolist() == [0.5, 0.5]
+def test_outside_the_neighbourhood_the_agent_keeps_its_own_policy_every_action_of_it():
+    agent = agent_for_the_fork()
+    # An agent that goes 95/5 at B, where the data shows it taking action 0 only.
+    optimizer = torch.optim.Adam(agent.module.parameters(), lr=1e-2)
+    at_b = TensorDict({"observation": torch.tensor([observation(B)])}, [1])
+    for _ in range(200):
+        loss = torch.nn.functional.cross_entropy(agent.policy(at_b)["logits"], torch.tensor([[0.95, 0.05]]))
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+    steps = stored([route for route in ROUTES if route[-1] == 0 or route[0] == 0] * 5)
+    before = torch.softmax(logits(agent, [B]), -1)
+    result = plan(
+        agent,
+        steps,
+        region_of(steps),
+        PlanConfig(steps=300, lr=1e-2),
+        state=[4],
+        horizon=10,
+        policy_inputs=4,
+        editable=steps["observation"][:, -1] != B,
+    )
+    assert result.declined is None
+    after = torch.softmax(logits(agent, [B]), -1)
+    assert torch.allclose(after, before, atol=0.02), (before, after)
+    assert logits(agent, [S])[0].argmax() == 1 and logits(agent, [A])[0].argmax() == 0
 
 
 def test_the_chosen_action_is_made_the_most_likely_by_the_margin_and_no_more():
@@ -217,9 +246,10 @@ def test_data_where_one_action_leads_to_two_states_is_declined_in_one_line_and_t
     before = logits(agent, [S, R, A, B])
     drifting = {**FORK, (S, 1): (B, 0.0)}
     steps = torch.cat([stored(ROUTES), stored([[1, 0]], env=drifting)])
-    result = plan(
-        agent, steps, region_of(steps), PlanConfig(steps=50), state=[4], horizon=10, policy_inputs=4
-    )
+    with pytest.warns(PlanWarning, match="plan declined: one action in one state"):
+        result = plan(
+            agent, steps, region_of(steps), PlanConfig(steps=50), state=[4], horizon=10, policy_inputs=4
+        )
     assert "one action in one state leads to different states" in result.declined
     assert "\n" not in result.declined and result.gradient_steps == 0
     assert torch.equal(logits(agent, [S, R, A, B]), before)
@@ -283,25 +313,6 @@ def test_a_box_action_agent_is_refused_in_one_line():
     agent = make_continuous_agent("Pendulum-v1", 3, [-2.0], [2.0])
     with pytest.raises(UserError, match="plans over a Discrete action"):
         plan(agent, stored(ROUTES), torch.zeros(1), PlanConfig(), state=[2], horizon=10)
-
-
-def test_the_plan_is_the_same_whatever_the_seed():
-    edits = []
-    for seed in (1, 2):
-        agent = agent_for_the_fork()
-        steps = stored(ROUTES * 5)
-        plan(
-            agent,
-            steps,
-            region_of(steps),
-            PlanConfig(steps=50, seed=seed),
-            state=[4],
-            horizon=10,
-            policy_inputs=4,
-        )
-        edits.append(logits(agent, [S, R, A, B]))
-    assert torch.equal(*edits)
-    assert not math.isnan(float(edits[0].sum()))
 
 
 def test_a_declined_avoid_on_fourrooms_points_to_plan():

@@ -27,6 +27,7 @@ from trl_unlearn.methods import REGISTRY, Method, MethodContext, MethodOutcome, 
 from trl_unlearn.methods.avoid import AvoidanceConfig, AvoidanceResult, AvoidanceWarning, avoid
 from trl_unlearn.methods.input_edit import InputEdit, InputEditConfig, apply_edit
 from trl_unlearn.methods.paper import UnlearningConfig, UnlearningResult, UnlearningWarning, unlearn
+from trl_unlearn.methods.plan import PlanConfig, PlanResult, PlanWarning, StateGraph, plan
 from trl_unlearn.objectives import (
     BehavioralUnlearningLoss,
     LagrangianPPOLoss,
@@ -59,6 +60,9 @@ __all__ = [
     "MethodOutcome",
     "PIDMultiplier",
     "PPOConfig",
+    "PlanConfig",
+    "PlanResult",
+    "PlanWarning",
     "Region",
     "RegionAvoidanceLoss",
     "RegionCost",
@@ -66,6 +70,7 @@ __all__ = [
     "RegionRewardShaping",
     "RegionSyntaxError",
     "RunConfig",
+    "StateGraph",
     "UnlearningConfig",
     "UnlearningResult",
     "UnlearningWarning",
@@ -87,6 +92,7 @@ __all__ = [
     "make_agent",
     "make_collector",
     "make_env",
+    "plan",
     "region_mask",
     "register",
     "run",

@@ -106,6 +106,7 @@ __all__ = [
     "AvoidanceWarning",
     "avoid",
     "costly_steps",
+    "neighbourhood_mask",
     "read_at_most",
     "run",
     "sample_episodes",
@@ -867,6 +868,29 @@ def editable_states(steps: TensorDictBase, neighbourhood: Behaviour, n_actions: 
     return editable
 
 
+def neighbourhood_mask(
+    ctx: MethodContext, steps: TensorDictBase, in_region: torch.Tensor
+) -> torch.Tensor | None:
+    """The stored steps where ``region.neighbourhood`` lets the policy change (None: everywhere), or one line why not."""
+    if ctx.neighbourhood is None:
+        return None
+    if ctx.agent.continuous and ctx.neighbourhood.reads_action:
+        raise UserError(
+            f"region.neighbourhood {ctx.neighbourhood.expr!r} reads the action, which cannot be listed "
+            "for a Box action; write the neighbourhood over the observation, or set it to null"
+        )
+    n_actions = 0 if ctx.agent.continuous else ctx.agent.n_actions
+    editable = editable_states(steps, ctx.neighbourhood, n_actions)
+    outside = int((in_region & ~editable).sum())
+    if outside:
+        raise UserError(
+            f"region.neighbourhood {ctx.neighbourhood.expr!r} does not contain the region "
+            f"{ctx.region.expr!r} ({outside} of {int(in_region.sum())} stored in-region steps lie "
+            "outside it); set region.neighbourhood to a neighbourhood of the region, or null to edit everywhere"
+        )
+    return editable
+
+
 def run(ctx: MethodContext) -> MethodOutcome:
     """The runner of ``avoid``: distil into the cost-edited target, from stored data."""
     steps, data_record = ctx.stored_data()
@@ -884,22 +908,7 @@ def run(ctx: MethodContext) -> MethodOutcome:
             f"the stored trajectories never enter the region{where}: there is nothing to avoid; "
             "check region.expr, or use an agent that visits the region"
         )
-    editable = None
-    if ctx.neighbourhood is not None:
-        if ctx.agent.continuous and ctx.neighbourhood.reads_action:
-            raise UserError(
-                f"region.neighbourhood {ctx.neighbourhood.expr!r} reads the action, which avoid cannot list "
-                "for a Box action; write the neighbourhood over the observation, or set it to null"
-            )
-        n_actions = 0 if ctx.agent.continuous else ctx.agent.n_actions
-        editable = editable_states(steps, ctx.neighbourhood, n_actions)
-        outside = int((in_region & ~editable).sum())
-        if outside:
-            raise UserError(
-                f"region.neighbourhood {ctx.neighbourhood.expr!r} does not contain the region "
-                f"{ctx.region.expr!r} ({outside} of {int(in_region.sum())} stored in-region steps lie "
-                "outside it); set region.neighbourhood to a neighbourhood of the region, or null to edit everywhere"
-            )
+    editable = neighbourhood_mask(ctx, steps, in_region)
     unlearned = ctx.agent.clone()
     curve: list[dict] = []
 

@@ -9,20 +9,24 @@ the env, as far as they went. This method plans on that map instead of fitting c
    (a layout drawn anew each episode, as DoorKey's), the features do not name the state and
    ``plan`` declines in one line. An action never stored at a state is left out: the data cannot
    say where it leads. The region must mark steps by their state alone.
-2. **Plan**: the policy nearest the agent's that trades the env's reward against ``region_cost``
-   per step in the region, by soft value iteration with the agent's own policy as the prior:
-   ``π*(a|s) ∝ π(a|s) exp(sharpness · Q*(s, a))``, where ``Q*`` values ``π*`` itself. Valuing the
+2. **Plan**: a policy near the agent's that trades the env's reward against ``region_cost``
+   per step in the region, by damped policy iteration with the agent's own policy as the prior:
+   ``π*(a|v) ∝ π(a|v) exp(sharpness · Q*(v, a))`` per view ``v``, where ``Q*`` values ``π*``
+   itself, averaged over the view's states (states that look alike to the agent get one
+   plan); its most likely actions are planned apart (:func:`deterministic_plan`). Valuing the
    edit against the start agent's own future instead (one step of policy improvement, as
    ``avoid`` does) rewards putting the region off: turning on the spot looks cheaper than walking
    into it, and on FourRooms every such edit trapped the most likely actions
-   (docs/gridworlds.md). Outside ``region.neighbourhood``, when one is given, ``π* = π``.
+   (docs/gridworlds.md). Outside ``region.neighbourhood``, when one is given, and where the
+   data shows no action common to a view's states, the target is the agent's own policy.
 3. **Distil**: Adam steps of cross-entropy to ``π*`` at every stored state
    (:class:`~trl_unlearn.objectives.RegionAvoidanceLoss`).
-4. **Check on the graph**: the distilled agent's sampled and most likely actions are run on the
-   graph from the stored episodes' starts for the env's time limit (:func:`graph_rollout`); unless
-   both keep the return within ``return_tolerance`` of the start's and neither raises the FRF,
-   one lowering it, the agent is handed back unchanged. Mass that takes an action the data never
-   showed counts as lost.
+4. **Check on the graph**: the distilled agent's sampled actions (over the actions stored at each
+   state) and its most likely ones are run on the graph from the stored episodes' starts for the
+   env's time limit (:func:`graph_rollout`), as the start agent's are; unless both keep the return
+   within ``return_tolerance`` of the start's and neither raises the FRF, one lowering it, and its
+   sampled episodes take an action the data never showed hardly more often than the start's, the
+   agent is handed back unchanged. A most likely action the data never showed counts as lost.
 5. **Env check** (``env_steps``): fresh episodes, counted, of the sampled and of the most likely
    actions, as ``avoid``'s (:class:`~trl_unlearn.env_check.EnvCheck`).
 
@@ -34,6 +38,7 @@ from __future__ import annotations
 import logging
 import math
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
@@ -47,11 +52,13 @@ from trl_unlearn.data import region_mask
 from trl_unlearn.env_check import EnvCheck, stored_statistics
 from trl_unlearn.envs import env_spec
 from trl_unlearn.errors import UserError
-from trl_unlearn.methods.avoid import _policy_log_probs, editable_states
+from trl_unlearn.methods.avoid import _policy_log_probs, neighbourhood_mask
 from trl_unlearn.methods.base import MethodContext, MethodOutcome
 from trl_unlearn.methods.paper import NonFiniteError
 from trl_unlearn.objectives import RegionAvoidanceLoss
+from trl_unlearn.threads import library_entry_point
 from trl_unlearn.validation import (
+    BOOL,
     DISCOUNT,
     NAMES,
     NONNEGATIVE,
@@ -65,6 +72,7 @@ from trl_unlearn.validation import (
 __all__ = [
     "PlanConfig",
     "PlanResult",
+    "PlanWarning",
     "StateGraph",
     "deterministic_plan",
     "graph_rollout",
@@ -80,6 +88,8 @@ log = logging.getLogger("trl_unlearn")
 ENDED, UNKNOWN = -1, -2
 # A target probability of exactly zero would make its log -inf; this keeps the cross-entropy finite.
 _FLOOR = 1e-6
+# How much more often than the start agent's the edited agent's sampled episodes may leave the stored actions.
+_OFF_DATA_SLACK = 0.05
 
 
 @dataclass
@@ -94,8 +104,8 @@ class PlanConfig:
     region_cost: float = setting(0.2, POSITIVE)
     """what one step in the region costs the plan, in the env's reward (a room's goal is worth at most 1)"""
     sharpness: float = setting(30.0, POSITIVE)
-    """inverse temperature of the plan: 0 keeps the agent's policy, higher moves it further towards the
-    best trade of reward against the region"""
+    """inverse temperature of the plan: near 0 keeps the agent's policy, higher moves it further towards
+    the best trade of reward against the region"""
     gamma: float = setting(0.99, DISCOUNT)
     """discount of the plan's values"""
     margin: float = setting(0.2, below(1.0))
@@ -109,11 +119,15 @@ class PlanConfig:
     """the edit is undone if, on the graph or in the env check, its return falls by more than this share"""
     confidence: float = setting(1.0, NONNEGATIVE)
     """standard errors the env check's return and FRF must clear"""
+    env_check_deterministic: bool = setting(True, BOOL)
+    """the env check also runs the most likely actions of the start and the edited agent, half of
+    what it has left, and keeps the edit only if that return is kept too"""
     env_steps: int = setting(20_000, NONNEGATIVE_INT)
     """env steps (counted, never exceeded) of fresh episodes of the edited agent: half sampled actions,
-    half the most likely ones of the start and the edited agent on the same episodes; both must keep
-    the return, the sampled ones lower the FRF, or the agent is handed back unchanged (0: stored data
-    alone; at least eight episodes at the env's time limit otherwise)"""
+    half the most likely ones of the start and the edited agent on the same episodes (with
+    env_check_deterministic); both must keep the return, the sampled ones lower the FRF, or the agent
+    is handed back unchanged (0: stored data alone; otherwise at least eight episodes at the env's
+    time limit, two without the deterministic half)"""
     seed: int | None = setting(None, SEED)
     """the env check's episodes (null: the run's seed; 0 outside a run)"""
 
@@ -134,6 +148,8 @@ class PlanResult:
     known_actions: int = 0
     kl_to_start: float = 0.0
     estimates: dict = field(default_factory=dict)
+    iterations: dict = field(default_factory=dict)
+    """the sampled plan's policy iterations run and its last change (:func:`soft_plan`'s ``info``)"""
     env_check: dict | None = None
     wall_time_s: float = 0.0
 
@@ -149,8 +165,13 @@ class PlanResult:
             "known_actions": self.known_actions,
             "kl_to_start": self.kl_to_start,
             "estimates": self.estimates,
+            "iterations": self.iterations,
             "env_check": self.env_check,
         }
+
+
+class PlanWarning(UserWarning):
+    """:func:`plan` declined: the agent is unchanged."""
 
 
 class NotAGraph(Exception):
@@ -194,7 +215,7 @@ class StateGraph:
         unique, inverse = torch.unique(keys, dim=0, return_inverse=True)
         here, there = inverse[:n], inverse[n:]
         n_states = unique.shape[0]
-        stored = torch.zeros(n_states, observation.shape[1])
+        stored = torch.zeros(n_states, observation.shape[1], dtype=observation.dtype)
         stored[there] = next_observation
         stored[here] = observation
         seen = torch.cat([observation, next_observation])[:, :policy_inputs]
@@ -226,6 +247,8 @@ class StateGraph:
         count = torch.zeros(n_states * n_actions).index_add_(0, pair, torch.ones(n))
         _, view = torch.unique(stored[:, :policy_inputs], dim=0, return_inverse=True)
         first = steps["step"][:].reshape(-1) == 0
+        if not bool(first.any()):
+            raise NotAGraph("no stored step starts an episode (step 0), so the graph has no start")
         start = torch.zeros(n_states).index_add_(0, here[first], torch.ones(int(first.sum())))
         return cls(
             observation=stored,
@@ -293,6 +316,9 @@ class _Views:
     known: torch.Tensor
     """[view, action]: the data shows the action from every state of the view that it shows acting"""
     prior: torch.Tensor
+    """the agent's policy at each view over its known actions, renormalised: what the plan starts from"""
+    agent: torch.Tensor
+    """the agent's own policy at each view, every action: the target where the plan leaves a view"""
     log_prior: torch.Tensor
     fixed: torch.Tensor
     """views the plan leaves at the prior: one of their states lies outside ``editable``, or no action is known"""
@@ -307,12 +333,13 @@ class _Views:
         first = torch.full((n_views,), index.numel(), dtype=torch.long).scatter_reduce(
             0, index, torch.arange(index.numel()), "amin"
         )
-        prior = _restricted(prior[first], known)
+        agent = prior[first]
+        prior = _restricted(agent, known)
         fixed = ~known.any(-1)
         if editable is not None:
             fixed |= torch.zeros(n_views).index_add_(0, index, (~editable).float()) > 0
         log_prior = prior.clamp_min(1e-30).log().masked_fill(~known, -math.inf)
-        return cls(index, known, prior, log_prior, fixed)
+        return cls(index, known, prior, agent, log_prior, fixed)
 
     def mean(self, per_state: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
         """``per_state`` ([state, action]) averaged over each view's states, weighted by ``weight``."""
@@ -332,6 +359,7 @@ def soft_plan(
     gamma: float,
     iterations: int = 200,
     tolerance: float = 1e-6,
+    info: dict | None = None,
 ) -> torch.Tensor:
     """The sampled plan, one distribution per view: near the prior, trading reward against the region.
 
@@ -339,11 +367,14 @@ def soft_plan(
     sees one. So this is damped soft policy iteration over views: value ``Q(s, a)`` of the reward
     less ``region_cost`` per region step under the current plan, average it over each view's
     states weighted by their discounted visits, and set ``π(a|v) ∝ π0(a|v) exp(sharpness · Q(v, a))``
-    over the actions the data shows from every one of the view's states.
+    over the actions the data shows from every one of the view's states. ``info``, when given,
+    gets the ``iterations`` run and the plan's last ``change`` (largest, in probability).
     """
     signal = graph.reward - region_cost * graph.cost[:, None]
     policy, values = views.prior, torch.zeros(views.index.numel())
-    for _ in range(iterations):
+    iteration = 0
+    while iteration < iterations:
+        iteration += 1
         at_state = policy[views.index]
         q = _values(graph, at_state, signal, gamma, values, tolerance * 1e-2)
         values = (at_state * q * graph.known).sum(-1)
@@ -354,6 +385,8 @@ def soft_plan(
         policy = 0.5 * policy + 0.5 * improved
         if moved < tolerance:
             break
+    if info is not None:
+        info.update(iterations=iteration, change=moved)
     return policy
 
 
@@ -394,9 +427,8 @@ def deterministic_plan(
         gain = ((score.max(-1).values - current) * view_weight).nan_to_num(0.0)
         candidates = gain.argsort(descending=True)
         candidates = candidates[gain[candidates] > 1e-9]
-        trials = [
-            candidates[:k] for k in sorted({max(1, len(candidates) >> j) for j in range(8)}, reverse=True)
-        ]
+        sizes = {1} | {max(1, len(candidates) >> j) for j in range(8)}
+        trials = [candidates[:k] for k in sorted(sizes, reverse=True)]
         trials += [candidates[k : k + 1] for k in range(1, min(len(candidates), 20))]
         for switched in trials if len(candidates) else []:
             trial = choice.clone()
@@ -464,10 +496,11 @@ def _most_likely(policy: torch.Tensor) -> torch.Tensor:
 
 
 def _estimates(graph: StateGraph, policy: torch.Tensor, horizon: int) -> dict[str, dict[str, float]]:
-    return {
-        "sampled": graph_rollout(graph, policy, horizon),
-        "deterministic": graph_rollout(graph, _most_likely(policy), horizon),
-    }
+    """``policy``'s rollouts on the graph: sampled over the known actions, with ``off_data`` the share
+    of episodes that the unknown ones would take off it; the most likely actions as they are."""
+    sampled = graph_rollout(graph, _restricted(policy, graph.known), horizon)
+    sampled["off_data"] = graph_rollout(graph, policy, horizon)["lost"]
+    return {"sampled": sampled, "deterministic": graph_rollout(graph, _most_likely(policy), horizon)}
 
 
 def _harm(before: dict, after: dict, tolerance: float) -> str | None:
@@ -480,6 +513,7 @@ def _harm(before: dict, after: dict, tolerance: float) -> str | None:
     return None
 
 
+@library_entry_point
 def plan(
     agent: Agent | TensorDictModuleBase,
     steps: TensorDictBase,
@@ -499,7 +533,8 @@ def plan(
     ``state`` are the observation indices whose values name the env's state, ``horizon`` the
     env's time limit, ``policy_inputs`` how many leading entries the agent reads (all by default),
     ``editable`` a step mask of where the policy may change. The agent is handed back unchanged,
-    with ``declined`` saying why, when the data is no graph or the edit fails a check.
+    with ``declined`` saying why and a :class:`PlanWarning`, when the data is no graph or the edit
+    fails a check.
     """
     agent = as_agent(agent)
     if agent.continuous:
@@ -509,31 +544,47 @@ def plan(
     start_time = time.perf_counter()
     result = PlanResult(agent)
     policy_inputs = policy_inputs or steps["observation"].shape[-1]
+    recorded = -1
+
+    def record(step: int, losses: dict) -> None:
+        nonlocal recorded
+        if on_step is not None and step != recorded:
+            on_step(step, agent, losses)
+            recorded = step
+
+    def finish(declined: str | None) -> PlanResult:
+        if declined:
+            result.declined = declined
+            warnings.warn(f"plan declined: {declined}", PlanWarning, stacklevel=3)
+        record(result.gradient_steps, {})
+        result.wall_time_s = time.perf_counter() - start_time
+        return result
+
     try:
         graph = StateGraph.from_steps(steps, in_region, state, policy_inputs, agent.n_actions)
     except NotAGraph as error:
-        result.declined = (
+        return finish(
             f"{error}; the agent is unchanged (method=ppo_lagrangian learns from counted env steps, "
             "method=avoid from the stored data)"
         )
-        result.wall_time_s = time.perf_counter() - start_time
-        if on_step is not None:
-            on_step(0, agent, {})
-        return result
     known = graph.known
     result.states, result.known_actions = int(graph.cost.shape[0]), int(known.sum())
     state_editable = None
     if editable is not None:
-        state_editable = torch.zeros(result.states).index_add_(0, graph.step_state, editable.float()) > 0
+        # A state the data never saw act (an episode's last) is no reason to leave its view alone.
+        acting = known.any(-1)
+        outside = torch.zeros(result.states).index_add_(0, graph.step_state, (~editable.bool()).float()) > 0
+        state_editable = ~outside | ~acting
     start_policy = _policy(agent, graph.observation)
-    start_estimates = _estimates(graph, _restricted(start_policy, known), horizon)
+    start_estimates = _estimates(graph, start_policy, horizon)
     views = _Views.of(graph, start_policy, state_editable)
     settings = {"region_cost": config.region_cost, "sharpness": config.sharpness, "gamma": config.gamma}
-    sampled = soft_plan(graph, views, **settings)
+    sampled = soft_plan(graph, views, **settings, info=result.iterations)
     most_likely = deterministic_plan(graph, views, **settings)
     target = with_most_likely(sampled, most_likely, config.margin)
-    target = torch.where(views.fixed[:, None], views.prior, target)[views.index]
-    result.estimates = {"start": start_estimates, "plan": _estimates(graph, target, horizon)}
+    result.estimates = {"start": start_estimates, "plan": _estimates(graph, target[views.index], horizon)}
+    # Where the plan leaves a view, the agent is taught its own policy, every action of it.
+    target = torch.where(views.fixed[:, None], views.agent, target)[views.index]
 
     start_state = {k: v.clone() for k, v in agent.module.state_dict().items()}
     target_log_prob = ((target + _FLOOR) / (1 + _FLOOR * target.shape[-1])).log()
@@ -556,32 +607,35 @@ def plan(
         loss.backward()
         optimizer.step()
         result.gradient_steps = step
-        if on_step is not None and step % every == 0:
-            on_step(step, agent, {k: float(v.detach()) for k, v in out.items()})
+        if step % every == 0:
+            record(step, {k: float(v.detach()) for k, v in out.items()})
 
-    edited_policy = _policy(agent, graph.observation)
-    # Unrestricted: an action the data never showed leaves the graph, and counts as lost.
-    result.estimates["edited"] = _estimates(graph, edited_policy, horizon)
-    edited = result.estimates["edited"]
+    edited = result.estimates["edited"] = _estimates(graph, _policy(agent, graph.observation), horizon)
     reasons = [
         f"{mode}: {why}"
         for mode in ("sampled", "deterministic")
         if (why := _harm(start_estimates[mode], edited[mode], config.return_tolerance))
     ]
+    # The graph follows no action it never saw: an edit may not lean on them more than the agent did.
+    off_data = edited["sampled"]["off_data"], start_estimates["sampled"]["off_data"]
+    if off_data[0] > off_data[1] + _OFF_DATA_SLACK:
+        reasons.append(
+            f"{off_data[0]:.0%} of its sampled episodes would take an action the data never showed "
+            f"at a state, against the start's {off_data[1]:.0%}"
+        )
     if not any(edited[mode]["frf"] < start_estimates[mode]["frf"] - 1e-9 for mode in edited):
         reasons.append(f"the FRF falls in neither action mode (sampled {edited['sampled']['frf']:.3f})")
+    declined = None
     if reasons:
-        result.declined = (
+        declined = (
             f"on the stored states' graph the edited agent would not unlearn the region ({'; '.join(reasons)}); "
             "the agent is unchanged"
         )
     elif env_check is not None:
         result.env_check = env_check(agent.policy)
         if not result.env_check["passed"]:
-            result.declined = (
-                f"the graph kept the edit, but {result.env_check['reason']}; the agent is unchanged"
-            )
-    if result.declined:
+            declined = f"the graph kept the edit, but {result.env_check['reason']}; the agent is unchanged"
+    if declined:
         agent.module.load_state_dict(start_state)
     with torch.no_grad():
         final = _policy(agent, graph.observation)[graph.step_state]
@@ -589,14 +643,12 @@ def plan(
         result.kl_to_start = float(
             (start * (start.clamp_min(1e-30).log() - final.clamp_min(1e-30).log())).sum(-1).mean()
         )
-    if on_step is not None:
-        on_step(result.gradient_steps, agent, {})
-    result.wall_time_s = time.perf_counter() - start_time
-    return result
+    return finish(declined)
 
 
-# Apart from the store's episode seeds (from 0), the evaluation's (10,000 plus the run's seed) and avoid's check.
-_CHECK_SEED = 30_000_000
+# Apart from the store's episode seeds (from 0), the evaluation's (10,000 plus the run's seed),
+# and avoid's check (20,000,000 plus 10,000 per run seed, its most likely actions' 10,000,000 above).
+_CHECK_SEED = 50_000_000
 
 
 def run(ctx: MethodContext) -> MethodOutcome:
@@ -619,9 +671,7 @@ def run(ctx: MethodContext) -> MethodOutcome:
             "the stored trajectories never enter the region: there is nothing to avoid; "
             "check region.expr, or use an agent that visits the region"
         )
-    editable = None
-    if ctx.neighbourhood is not None:
-        editable = editable_states(steps, ctx.neighbourhood, ctx.agent.n_actions)
+    editable = neighbourhood_mask(ctx, steps, in_region)
     check = None
     if config.env_steps:
         check = EnvCheck(
@@ -632,7 +682,7 @@ def run(ctx: MethodContext) -> MethodOutcome:
             confidence=config.confidence,
             tolerance=config.return_tolerance,
             seed=_CHECK_SEED + 10_000 * config.seed,
-            deterministic_start=ctx.agent.clone().policy,
+            deterministic_start=ctx.agent.clone().policy if config.env_check_deterministic else None,
         )
     unlearned = ctx.agent.clone()
     curve: list[dict] = []
@@ -647,20 +697,30 @@ def run(ctx: MethodContext) -> MethodOutcome:
             }
         )
 
-    result = plan(
-        unlearned,
-        steps,
-        in_region,
-        config,
-        state=[names[name] for name in config.state],
-        horizon=spec.max_episode_steps or 10_000,
-        policy_inputs=spec.policy_inputs,
-        editable=editable,
-        env_check=check,
-        on_step=record,
-        every=ctx.run.eval.every,
-    )
+    with warnings.catch_warnings():
+        # The run reports a declined edit in metrics.json and its summary, in one line each.
+        warnings.simplefilter("ignore", PlanWarning)
+        result = plan(
+            unlearned,
+            steps,
+            in_region,
+            config,
+            state=[names[name] for name in config.state],
+            horizon=spec.max_episode_steps or 10_000,
+            policy_inputs=spec.policy_inputs,
+            editable=editable,
+            env_check=check,
+            on_step=record,
+            every=ctx.run.eval.every,
+        )
     if result.declined:
         log.warning("plan declined: %s", result.declined)
-    extra = {"plan": result.summary(), "declined": result.declined, "data": data_record}
+    extra = {
+        "plan": {
+            **result.summary(),
+            "neighbourhood": ctx.neighbourhood.expr if ctx.neighbourhood is not None else None,
+        },
+        "declined": result.declined,
+        "data": data_record,
+    }
     return MethodOutcome(unlearned, result.gradient_steps, result.env_steps, curve, extra)
