@@ -1,6 +1,6 @@
 """Why method=plan plans per view and plans the most likely actions apart: its parts, on the graph.
 
-    python benchmarks/plan_ablation.py [--agent-seed 42] [--episodes 1000]
+    python benchmarks/plan_ablation.py [--agent-seed 42] [--episodes 1000] [--region-cost 0.2] [--sharpness 30]
 
 On the FourRooms agent of training seed ``--agent-seed`` (the shipped one by default; others
 from the cache, trained by ``stage=pretrain``) and its stored episodes (collected into the
@@ -84,8 +84,10 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--agent-seed", type=int, default=42)
     parser.add_argument("--episodes", type=int, default=1000)
+    parser.add_argument("--region-cost", type=float, default=PlanConfig.region_cost)
+    parser.add_argument("--sharpness", type=float, default=PlanConfig.sharpness)
     args = parser.parse_args()
-    config = PlanConfig()
+    config = PlanConfig(region_cost=args.region_cost, sharpness=args.sharpness)
     if args.agent_seed == 42:
         agent = load_shipped_agent(ENV, seed=42)
     else:
@@ -108,10 +110,12 @@ def main() -> None:
     views = _Views.of(graph, prior, None)
     per_view = soft_plan(graph, views, **settings)
     shipped = with_most_likely(per_view, deterministic_plan(graph, views, **settings), config.margin)
+    shipped = torch.where(views.fixed[:, None], views.agent, shipped)
     distinct = int(graph.view.max()) + 1
     aliased = int((torch.bincount(graph.view)[graph.view] > 1).sum())
     print(
-        f"agent of training seed {args.agent_seed}: {graph.view.numel()} states stored, {distinct} distinct views "
+        f"agent of training seed {args.agent_seed}, region_cost {config.region_cost}, sharpness {config.sharpness}: "
+        f"{graph.view.numel()} states stored, {distinct} distinct views "
         f"({aliased} states look like another to the agent), "
         f"{int(graph.known.sum())} of {graph.known.numel()} (state, action) pairs stored\n"
     )
