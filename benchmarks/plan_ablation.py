@@ -14,6 +14,12 @@ is distilled into the agent with plan's own settings:
 - ``shipped``: the per-view plan with the separately planned most likely actions made its mode
   (``deterministic_plan``, ``with_most_likely``), what ``method=plan`` distils.
 
+It measures as :func:`~trl_unlearn.methods.plan.graph_rollout` does, every action as the
+policy has it (an action the data never showed counts as lost), and the start's most likely
+actions among the stored ones; ``plan`` itself runs sampled actions over the stored ones and
+bounds the share of episodes that leave them apart. Only ``shipped`` teaches the agent's own
+policy where the plan leaves a view, as ``plan`` does.
+
 docs/gridworlds.md quotes the output.
 """
 

@@ -330,3 +330,47 @@ def test_a_declined_avoid_on_fourrooms_points_to_plan():
         "(docs/gridworlds.md)"
     ]
     assert _next_steps({**declined, "declined": None}) == []
+
+
+def test_an_edit_that_leans_on_actions_the_data_never_showed_more_than_the_agent_did_is_declined():
+    agent = agent_for_the_fork()
+    # B is seen taking action 0 alone, and stays as the agent has it (about even): an edit that
+    # sends every episode through B sends them where the graph cannot follow half the time.
+    steps = stored([[0, 0], [0, 1], [1, 0, 0], [1, 1, 0, 0]] * 5)
+    result = plan(
+        agent,
+        steps,
+        region_of(steps),
+        PlanConfig(steps=300, lr=1e-2),
+        state=[4],
+        horizon=10,
+        policy_inputs=4,
+        editable=steps["observation"][:, -1] != B,
+    )
+    assert "would take an action the data never showed" in result.declined
+    off_data = (
+        result.estimates["edited"]["sampled"]["off_data"],
+        result.estimates["start"]["sampled"]["off_data"],
+    )
+    assert off_data[0] > off_data[1] + 0.05
+
+
+def test_the_curve_of_a_declined_edit_ends_on_the_agent_handed_back():
+    agent = agent_for_the_fork()
+    start = logits(agent, [S, A])
+    steps = stored(ROUTES * 5)
+    points = []
+    plan(
+        agent,
+        steps,
+        region_of(steps),
+        PlanConfig(steps=100, lr=1e-2),
+        state=[4],
+        horizon=10,
+        policy_inputs=4,
+        env_check=lambda policy: {"env_steps": 0, "passed": False, "reason": "no"},
+        on_step=lambda step, current, losses: points.append((step, logits(current, [S, A]))),
+        every=50,
+    )
+    assert [step for step, _ in points] == [50, 100, 100]
+    assert not torch.equal(points[1][1], start) and torch.equal(points[-1][1], start)

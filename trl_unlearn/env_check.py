@@ -236,8 +236,8 @@ class EnvCheck:
     def _deterministic(self, policy: TensorDictModuleBase) -> dict:
         """The most likely actions of the start and of the edited agent on the same fresh episodes."""
         quarter = (self.budget - self.used) // 2
-        # One set of episodes for both agents, apart from every run's sampled ones (avoid's from
-        # 20,000,000 and plan's from 50,000,000, + 10,000 per run seed, as many as the budget's steps at most).
+        # One set of episodes for both agents, apart from the sampled ones of runs of seeds below 1,000
+        # (avoid's from 20,000,000 and plan's from 50,000,000, + 10,000 per run seed, as many as the budget's steps).
         seed = self.seed + _DETERMINISTIC_SEEDS
         results, used = [], 0
         for actor in (self.deterministic_start, policy):

@@ -19,7 +19,7 @@ the env, as far as they went. This method plans on that map instead of fitting c
    into it, and on FourRooms every such edit trapped the most likely actions
    (docs/gridworlds.md). Outside ``region.neighbourhood``, when one is given, and where the
    data shows no action common to a view's states, the target is the agent's own policy.
-3. **Distil**: Adam steps of cross-entropy to ``π*`` at every stored state
+3. **Distil**: Adam steps of cross-entropy to ``π*`` at every stored state that acts
    (:class:`~trl_unlearn.objectives.RegionAvoidanceLoss`).
 4. **Check on the graph**: the distilled agent's sampled actions (over the actions stored at each
    state) and its most likely ones are run on the graph from the stored episodes' starts for the
@@ -321,7 +321,8 @@ class _Views:
     """the agent's own policy at each view, every action: the target where the plan leaves a view"""
     log_prior: torch.Tensor
     fixed: torch.Tensor
-    """views the plan leaves at the prior: one of their states lies outside ``editable``, or no action is known"""
+    """views the plan leaves at the prior (and :func:`plan` teaches the agent's own policy): one of their
+    stored steps lies outside ``editable``, or no action is known"""
 
     @classmethod
     def of(cls, graph: StateGraph, prior: torch.Tensor, editable: torch.Tensor | None) -> _Views:
@@ -368,11 +369,12 @@ def soft_plan(
     less ``region_cost`` per region step under the current plan, average it over each view's
     states weighted by their discounted visits, and set ``π(a|v) ∝ π0(a|v) exp(sharpness · Q(v, a))``
     over the actions the data shows from every one of the view's states. ``info``, when given,
-    gets the ``iterations`` run and the plan's last ``change`` (largest, in probability).
+    gets the ``iterations`` run and the last improvement's largest ``change`` in probability (the
+    plan moves half of it, damped).
     """
     signal = graph.reward - region_cost * graph.cost[:, None]
     policy, values = views.prior, torch.zeros(views.index.numel())
-    iteration = 0
+    iteration, moved = 0, 0.0
     while iteration < iterations:
         iteration += 1
         at_state = policy[views.index]
@@ -546,17 +548,18 @@ def plan(
     policy_inputs = policy_inputs or steps["observation"].shape[-1]
     recorded = -1
 
-    def record(step: int, losses: dict) -> None:
+    def record(step: int, losses: dict, again: bool = False) -> None:
         nonlocal recorded
-        if on_step is not None and step != recorded:
+        if on_step is not None and (step != recorded or again):
             on_step(step, agent, losses)
             recorded = step
 
     def finish(declined: str | None) -> PlanResult:
         if declined:
             result.declined = declined
-            warnings.warn(f"plan declined: {declined}", PlanWarning, stacklevel=3)
-        record(result.gradient_steps, {})
+            warnings.warn(f"plan declined: {declined}", PlanWarning, stacklevel=4)
+        # A declined edit was undone after its last step was recorded: the curve ends on the agent handed back.
+        record(result.gradient_steps, {}, again=bool(declined) and result.gradient_steps > 0)
         result.wall_time_s = time.perf_counter() - start_time
         return result
 
@@ -571,10 +574,9 @@ def plan(
     result.states, result.known_actions = int(graph.cost.shape[0]), int(known.sum())
     state_editable = None
     if editable is not None:
-        # A state the data never saw act (an episode's last) is no reason to leave its view alone.
-        acting = known.any(-1)
+        # A view is left alone only for a stored step outside the neighbourhood.
         outside = torch.zeros(result.states).index_add_(0, graph.step_state, (~editable.bool()).float()) > 0
-        state_editable = ~outside | ~acting
+        state_editable = ~outside
     start_policy = _policy(agent, graph.observation)
     start_estimates = _estimates(graph, start_policy, horizon)
     views = _Views.of(graph, start_policy, state_editable)
@@ -582,9 +584,9 @@ def plan(
     sampled = soft_plan(graph, views, **settings, info=result.iterations)
     most_likely = deterministic_plan(graph, views, **settings)
     target = with_most_likely(sampled, most_likely, config.margin)
-    result.estimates = {"start": start_estimates, "plan": _estimates(graph, target[views.index], horizon)}
     # Where the plan leaves a view, the agent is taught its own policy, every action of it.
     target = torch.where(views.fixed[:, None], views.agent, target)[views.index]
+    result.estimates = {"start": start_estimates, "plan": _estimates(graph, target, horizon)}
 
     start_state = {k: v.clone() for k, v in agent.module.state_dict().items()}
     target_log_prob = ((target + _FLOOR) / (1 + _FLOOR * target.shape[-1])).log()
@@ -646,13 +648,18 @@ def plan(
     return finish(declined)
 
 
-# Apart from the store's episode seeds (from 0), the evaluation's (10,000 plus the run's seed),
-# and avoid's check (20,000,000 plus 10,000 per run seed, its most likely actions' 10,000,000 above).
+# Apart, for run seeds below 1,000, from the store's episode seeds (from 0), the evaluation's (10,000
+# plus the run's seed) and avoid's check's (20,000,000 plus 10,000 per run seed; its most likely
+# actions' 10,000,000 above).
 _CHECK_SEED = 50_000_000
 
 
 def run(ctx: MethodContext) -> MethodOutcome:
     """The runner of ``plan``: plan on the stored states' graph, distil, check."""
+    if ctx.agent.continuous:
+        raise UserError(
+            "method=plan plans over a Discrete action; for a Box action use method=avoid or finetune"
+        )
     config = ctx.config if ctx.config.seed is not None else replace(ctx.config, seed=0)
     env_id = ctx.run.env.id
     names = {**FEATURES.get(env_id, {}), **dict(ctx.run.env.features)}
