@@ -190,14 +190,11 @@ def test_outside_the_neighbourhood_the_agent_keeps_its_own_policy_every_action_o
         optimizer.step()
     steps = stored([route for route in ROUTES if route[-1] == 0 or route[0] == 0] * 5)
     before = torch.softmax(logits(agent, [B]), -1)
-    result = plan(
+    result = on_the_fork(
         agent,
         steps,
         region_of(steps),
         PlanConfig(steps=300, lr=1e-2),
-        state=[4],
-        horizon=10,
-        policy_inputs=4,
         editable=steps["observation"][:, -1] != B,
     )
     assert result.declined is None
@@ -219,6 +216,11 @@ def agent_for_the_fork():
     return make_agent("fork", obs_dim=5, n_actions=2, policy_inputs=4)
 
 
+def on_the_fork(agent, steps, marks, config, **kwargs):
+    """:func:`plan` on stored steps of the fork: the state id is the observation's last entry."""
+    return plan(agent, steps, marks, config, state=[4], horizon=10, policy_inputs=4, **kwargs)
+
+
 def logits(agent, states):
     return agent.policy(
         TensorDict({"observation": torch.tensor([observation(s) for s in states])}, [len(states)])
@@ -228,8 +230,11 @@ def logits(agent, states):
 def test_plan_edits_the_agent_round_the_region_and_says_what_it_estimates():
     agent = agent_for_the_fork()
     steps = stored(ROUTES * 5)
-    result = plan(
-        agent, steps, region_of(steps), PlanConfig(steps=300, lr=1e-2), state=[4], horizon=10, policy_inputs=4
+    result = on_the_fork(
+        agent,
+        steps,
+        region_of(steps),
+        PlanConfig(steps=300, lr=1e-2),
     )
     assert result.declined is None
     after = logits(agent, [S, A])
@@ -247,8 +252,11 @@ def test_data_where_one_action_leads_to_two_states_is_declined_in_one_line_and_t
     drifting = {**FORK, (S, 1): (B, 0.0)}
     steps = torch.cat([stored(ROUTES), stored([[1, 0]], env=drifting)])
     with pytest.warns(PlanWarning, match="plan declined: one action in one state"):
-        result = plan(
-            agent, steps, region_of(steps), PlanConfig(steps=50), state=[4], horizon=10, policy_inputs=4
+        result = on_the_fork(
+            agent,
+            steps,
+            region_of(steps),
+            PlanConfig(steps=50),
         )
     assert "one action in one state leads to different states" in result.declined
     assert "\n" not in result.declined and result.gradient_steps == 0
@@ -259,7 +267,12 @@ def test_a_region_marked_by_more_than_the_state_is_declined():
     agent = agent_for_the_fork()
     steps = stored(ROUTES)
     marks = region_of(steps) & (steps["episode"] == 0)
-    result = plan(agent, steps, marks, PlanConfig(steps=50), state=[4], horizon=10, policy_inputs=4)
+    result = on_the_fork(
+        agent,
+        steps,
+        marks,
+        PlanConfig(steps=50),
+    )
     assert "reads more than the state" in result.declined
 
 
@@ -288,14 +301,11 @@ def test_an_env_check_that_fails_undoes_the_edit():
         calls.append(policy)
         return {"env_steps": 40, "passed": False, "reason": "the fresh episodes lost the return"}
 
-    result = plan(
+    result = on_the_fork(
         agent,
         steps,
         region_of(steps),
         PlanConfig(steps=300, lr=1e-2),
-        state=[4],
-        horizon=10,
-        policy_inputs=4,
         env_check=failing,
     )
     assert len(calls) == 1 and result.env_steps == 40
@@ -337,14 +347,11 @@ def test_an_edit_that_leans_on_actions_the_data_never_showed_more_than_the_agent
     # B is seen taking action 0 alone, and stays as the agent has it (about even): an edit that
     # sends every episode through B sends them where the graph cannot follow half the time.
     steps = stored([[0, 0], [0, 1], [1, 0, 0], [1, 1, 0, 0]] * 5)
-    result = plan(
+    result = on_the_fork(
         agent,
         steps,
         region_of(steps),
         PlanConfig(steps=300, lr=1e-2),
-        state=[4],
-        horizon=10,
-        policy_inputs=4,
         editable=steps["observation"][:, -1] != B,
     )
     assert "would take an action the data never showed" in result.declined
@@ -360,14 +367,11 @@ def test_the_curve_of_a_declined_edit_ends_on_the_agent_handed_back():
     start = logits(agent, [S, A])
     steps = stored(ROUTES * 5)
     points = []
-    plan(
+    on_the_fork(
         agent,
         steps,
         region_of(steps),
         PlanConfig(steps=100, lr=1e-2),
-        state=[4],
-        horizon=10,
-        policy_inputs=4,
         env_check=lambda policy: {"env_steps": 0, "passed": False, "reason": "no"},
         on_step=lambda step, current, losses: points.append((step, logits(current, [S, A]))),
         every=50,

@@ -106,6 +106,7 @@ __all__ = [
     "AvoidanceWarning",
     "avoid",
     "costly_steps",
+    "counted_check",
     "neighbourhood_mask",
     "read_at_most",
     "run",
@@ -117,6 +118,8 @@ log = logging.getLogger("trl_unlearn")
 
 _CHUNK = 65_536
 _COST, _REWARD = 0, 1
+# The distillation's losses a curve point shows.
+CURVE_LOSSES = ("loss_distill", "kl_to_target")
 
 
 @dataclass
@@ -910,17 +913,7 @@ def run(ctx: MethodContext) -> MethodOutcome:
         )
     editable = neighbourhood_mask(ctx, steps, in_region)
     unlearned = ctx.agent.clone()
-    curve: list[dict] = []
-
-    def record(step: int, current: Agent, losses: dict) -> None:
-        curve.append(
-            {
-                "step": step,
-                **ctx.curve_point(current),
-                "loss_distill": round(losses["loss_distill"], 6) if losses else "",
-                "kl_to_target": round(losses["kl_to_target"], 6) if losses else "",
-            }
-        )
+    curve, record = ctx.curve_recorder(CURVE_LOSSES)
 
     with warnings.catch_warnings():
         # The run reports a declined or shortened edit in metrics.json and its summary, in one line each.
@@ -934,7 +927,7 @@ def run(ctx: MethodContext) -> MethodOutcome:
             every=ctx.run.eval.every,
             progress=ctx.run.progress,
             editable=editable,
-            env_check=_env_check(ctx, steps, in_region),
+            env_check=counted_check(ctx, steps, in_region, _CHECK_SEED),
         )
     result.read = read
     if result.declined:
@@ -956,16 +949,22 @@ def run(ctx: MethodContext) -> MethodOutcome:
 _CHECK_SEED = 20_000_000
 
 
-def _env_check(ctx: MethodContext, steps: TensorDictBase, marks: torch.Tensor) -> EnvCheck | None:
-    if not ctx.config.env_steps:
+def counted_check(
+    ctx: MethodContext, steps: TensorDictBase, marks: torch.Tensor, seed: int
+) -> EnvCheck | None:
+    """The env check of a method whose config has ``env_steps`` (None when 0), ``confidence``,
+    ``return_tolerance``, ``seed`` and ``env_check_deterministic``; its episodes from ``seed`` plus
+    10,000 per run seed."""
+    config = ctx.config
+    if not config.env_steps:
         return None
     return EnvCheck(
         ctx.run.env.id,
         ctx.region,
         stored_statistics(steps, marks),
-        ctx.config.env_steps,
-        confidence=ctx.config.confidence,
-        tolerance=ctx.config.return_tolerance,
-        seed=_CHECK_SEED + 10_000 * ctx.config.seed,
-        deterministic_start=ctx.agent.clone().policy if ctx.config.env_check_deterministic else None,
+        config.env_steps,
+        confidence=config.confidence,
+        tolerance=config.return_tolerance,
+        seed=seed + 10_000 * (config.seed or 0),
+        deterministic_start=ctx.agent.clone().policy if config.env_check_deterministic else None,
     )

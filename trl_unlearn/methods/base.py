@@ -54,6 +54,23 @@ class MethodContext:
         record = {k: v for k, v in dataclasses.asdict(data).items() if k != "path"}
         return stored_steps(buffer), {"path": str(data_dir), **record}
 
+    def curve_recorder(
+        self, losses: tuple[str, ...]
+    ) -> tuple[list[dict], Callable[[int, Agent, dict], None]]:
+        """A curve and the ``on_step(step, agent, losses)`` that adds to it.
+
+        Each row is the step, :attr:`curve_point` of the agent, and each of ``losses`` rounded
+        to six places (blank where the step's losses lack it: the last point of a run).
+        """
+        curve: list[dict] = []
+
+        def record(step: int, agent: Agent, values: dict) -> None:
+            row = {"step": step, **self.curve_point(agent)}
+            row.update({key: round(values[key], 6) if key in values else "" for key in losses})
+            curve.append(row)
+
+        return curve, record
+
 
 @dataclass
 class MethodOutcome:

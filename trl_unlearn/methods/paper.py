@@ -294,12 +294,7 @@ def run(ctx: MethodContext) -> MethodOutcome:
         )
     log.info("forget/retain split: %s", split.summary())
     unlearned = ctx.agent.clone()
-    curve: list[dict] = []
-
-    def record(step: int, current: Agent, losses: dict) -> None:
-        row = {"step": step, **ctx.curve_point(current)}
-        row.update({key: round(losses[key], 6) if key in losses else "" for key in CURVE_LOSSES})
-        curve.append(row)
+    curve, record = ctx.curve_recorder(CURVE_LOSSES)
 
     with warnings.catch_warnings():
         # A stop at the KL limit is reported in metrics.json and the summary instead.

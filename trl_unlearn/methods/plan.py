@@ -40,7 +40,7 @@ import math
 import time
 import warnings
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -49,10 +49,9 @@ from tensordict.nn import TensorDictModuleBase
 from trl_unlearn.agents import Agent, as_agent
 from trl_unlearn.behaviours import FEATURES
 from trl_unlearn.data import region_mask
-from trl_unlearn.env_check import EnvCheck, stored_statistics
 from trl_unlearn.envs import env_spec
 from trl_unlearn.errors import UserError
-from trl_unlearn.methods.avoid import _policy_log_probs, neighbourhood_mask
+from trl_unlearn.methods.avoid import CURVE_LOSSES, _policy_log_probs, counted_check, neighbourhood_mask
 from trl_unlearn.methods.base import MethodContext, MethodOutcome
 from trl_unlearn.methods.paper import NonFiniteError
 from trl_unlearn.objectives import RegionAvoidanceLoss
@@ -660,7 +659,7 @@ def run(ctx: MethodContext) -> MethodOutcome:
         raise UserError(
             "method=plan plans over a Discrete action; for a Box action use method=avoid or finetune"
         )
-    config = ctx.config if ctx.config.seed is not None else replace(ctx.config, seed=0)
+    config = ctx.config
     env_id = ctx.run.env.id
     names = {**FEATURES.get(env_id, {}), **dict(ctx.run.env.features)}
     missing = [name for name in config.state if name not in names]
@@ -679,30 +678,9 @@ def run(ctx: MethodContext) -> MethodOutcome:
             "check region.expr, or use an agent that visits the region"
         )
     editable = neighbourhood_mask(ctx, steps, in_region)
-    check = None
-    if config.env_steps:
-        check = EnvCheck(
-            env_id,
-            ctx.region,
-            stored_statistics(steps, in_region),
-            config.env_steps,
-            confidence=config.confidence,
-            tolerance=config.return_tolerance,
-            seed=_CHECK_SEED + 10_000 * config.seed,
-            deterministic_start=ctx.agent.clone().policy if config.env_check_deterministic else None,
-        )
+    check = counted_check(ctx, steps, in_region, _CHECK_SEED)
     unlearned = ctx.agent.clone()
-    curve: list[dict] = []
-
-    def record(step: int, current: Agent, losses: dict) -> None:
-        curve.append(
-            {
-                "step": step,
-                **ctx.curve_point(current),
-                "loss_distill": round(losses["loss_distill"], 6) if losses else "",
-                "kl_to_target": round(losses["kl_to_target"], 6) if losses else "",
-            }
-        )
+    curve, record = ctx.curve_recorder(CURVE_LOSSES)
 
     with warnings.catch_warnings():
         # The run reports a declined edit in metrics.json and its summary, in one line each.
