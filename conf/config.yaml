@@ -10,7 +10,7 @@ defaults:
   - data: default
   - eval: default
   - logger: csv
-  - method: avoid
+  - method: ours
   - env: cartpole        # also picks the env's default region (region=... overrides it)
   # A method's settings measured best on one env, where they differ: tuning/<method>_<env>.yaml
   # applies the named preset method=<method>_<env> (conf/method/, README "Methods");

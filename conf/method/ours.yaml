@@ -1,8 +1,6 @@
-# The project's own method: `avoid` (conf/method/avoid.yaml, trl_unlearn/methods/avoid.py),
-# steering the agent out of the region from its stored data, only as far as the data
-# supports, its edit checked on fresh episodes in the env, declining where either cannot
-# support it (docs/do_no_harm.md). The paper's objective is
-# method=paper (its exact setting) and method=paper_tuned (this project's tuning of it).
+# The project's recommended method: method=online (trl_unlearn/methods/online.py), rounds of
+# counted fresh episodes with the return held as a constraint (README, "Methods"). The
+# stored-data edit is method=avoid; the paper's objective is method=paper / paper_tuned.
 defaults:
-  - avoid
+  - online
   - _self_

@@ -28,7 +28,7 @@ import dataclasses
 from hydra.core.config_store import ConfigStore
 from omegaconf import OmegaConf
 
-from trl_unlearn.methods import avoid, env_ppo, input_edit, paper, plan
+from trl_unlearn.methods import avoid, env_ppo, input_edit, online, paper, plan
 from trl_unlearn.methods.base import Method, MethodContext, MethodOutcome
 
 __all__ = [
@@ -94,6 +94,7 @@ for _method in (
         order=8,
     ),
     Method("plan", plan.PlanConfig, plan.run, label="plan", colour="tab:cyan", order=9),
+    Method("online", online.OnlineConfig, online.run, label="online", colour="darkred", order=0),
 ):
     register(_method)
 

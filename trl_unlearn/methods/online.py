@@ -1,0 +1,488 @@
+"""``method=online`` (what ``method=ours`` runs): lower the behaviour's share on counted fresh episodes, the return held as a constraint.
+
+The stored data of a fine-control agent cannot tell which single action leads into the
+region: on every CartPole and LunarLander agent tried, the stored-data critics' choice of
+action predicted the region *worse* than the state alone (docs/design.md, "Online"). What
+can tell is the policy's own fresh episodes. So the evidence is gathered online, in rounds,
+inside a budget of env steps that is never exceeded:
+
+1. **Start**: the start agent's return and FRF (with their spreads) from its stored episodes;
+   a reward critic and a cost critic (the region's marks as a per-step cost) fitted to them.
+   The stored episodes are the start policy's own, so they are also the first round's batch:
+   the first candidate is proposed from stored data alone, before any env step.
+2. **Update** (:func:`improve`): a clipped policy-gradient step on the stored or fresh batch
+   whose advantage is *minus the cost's* plus ``ν`` times the reward's, each standardised;
+   epochs stop once the policy has moved ``round_kl`` from the batch's policy, or
+   ``kl_budget`` from the start (mean ``KL(π_start ‖ π)`` over the batch's states).
+3. **Judge**: ``round_steps`` of whole fresh episodes of the candidate (actions sampled: the
+   exploration the next update needs), counted. Its return's lower bound (mean less
+   ``confidence`` standard errors, the spread at least the start's) must stay at or above
+   ``1 - return_tolerance`` of the start's. A candidate that keeps it and has the lowest FRF so
+   far is kept; one that breaks it is undone (back to the best kept, or the start), ``ν``
+   doubles and the step size halves: the return is the constraint, not a penalty weight.
+   The critics are re-fitted on each round's episodes, which become the next batch.
+4. **Stop** once a kept candidate's FRF is at most ``target`` of the start's, or when the
+   steps left cannot pay for another round and the check.
+5. **Check**: the kept candidate on ``check_steps`` of fresh episodes of both action modes
+   (:class:`~trl_unlearn.env_check.EnvCheck`, seeds apart from the rounds'), or the agent is
+   handed back unchanged, declined with one line.
+"""
+
+from __future__ import annotations
+
+import copy
+import logging
+import math
+from dataclasses import dataclass, field
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torch import nn
+from torchrl.objectives.value.functional import generalized_advantage_estimate
+
+from trl_unlearn.agents import Agent, LeadingInputs
+from trl_unlearn.behaviours import Behaviour
+from trl_unlearn.data import region_mask
+from trl_unlearn.env_check import EnvCheck, check_budget, counted_episodes, return_floor, stored_statistics
+from trl_unlearn.errors import UserError, raise_if_interrupted
+from trl_unlearn.methods.avoid import read_at_most
+from trl_unlearn.methods.base import MethodContext, MethodOutcome
+from trl_unlearn.progress import progress_bar
+from trl_unlearn.validation import (
+    DISCOUNT,
+    NONNEGATIVE,
+    POSITIVE,
+    POSITIVE_INT,
+    SEED,
+    SHARE,
+    UNIT,
+    setting,
+)
+
+__all__ = ["OnlineConfig", "OnlineResult", "improve", "online", "run"]
+
+log = logging.getLogger("trl_unlearn")
+
+# Apart from the store's episode seeds (from 0), the evaluation's (10,000 + run seed), avoid's check
+# (20M), input_edit's (30M, 40M) and plan's (50M): no episode that chooses or accepts an edit reports it.
+_ROUND_SEED = 60_000_000
+_CHECK_SEED = 70_000_000
+_PER_RUN_SEED = 100_000
+
+
+@dataclass
+class OnlineConfig:
+    """Settings of ``method=online`` and ``method=ours`` (``conf/method/online.yaml``)."""
+
+    name: str = "online"
+    """the registry entry that runs it"""
+    env_steps: int = setting(50_000, POSITIVE_INT)
+    """env steps in all, rounds and check, counted and never exceeded"""
+    round_steps: int = setting(5_000, POSITIVE_INT)
+    """env steps of whole fresh episodes that judge each candidate and feed the next update"""
+    check_steps: int = setting(6_000, POSITIVE_INT)
+    """env steps kept for the final check of both action modes (at least eight episodes at the time limit)"""
+    target: float = setting(0.2, SHARE)
+    """stop once a kept candidate's FRF is at most this share of the start's"""
+    return_tolerance: float = setting(0.05, UNIT)
+    """a candidate, and the check, must keep the return's lower bound within this share of the start's"""
+    confidence: float = setting(1.0, NONNEGATIVE)
+    """standard errors the return's lower bound (and the check's FRF) must clear"""
+    kl_budget: float = setting(0.3, POSITIVE)
+    """trust region: the largest mean KL(π_start ‖ π) over a batch's states"""
+    round_kl: float = setting(0.02, POSITIVE)
+    """an update's epochs stop once the mean KL from the batch's policy passes this"""
+    return_weight: float = setting(0.5, NONNEGATIVE)
+    """ν at the start: the reward advantage's weight beside the cost's; doubled (+1) when a candidate
+    breaks the return's bound, shrunk by a third when one keeps it"""
+    lr: float = setting(3e-4, POSITIVE)
+    """Adam's step size for the policy; halved when a candidate breaks the return's bound"""
+    epochs: int = setting(10, POSITIVE_INT)
+    """passes over each batch, at most"""
+    minibatch_size: int = setting(256, POSITIVE_INT)
+    """steps per policy gradient step"""
+    clip_epsilon: float = setting(0.2, POSITIVE)
+    """the surrogate's clip"""
+    gamma: float = setting(0.99, DISCOUNT)
+    """discount of the reward and of the cost"""
+    gae_lambda: float = setting(0.95, UNIT)
+    """GAE's lambda"""
+    stored_steps: int = setting(100_000, POSITIVE_INT)
+    """stored steps read (whole episodes, drawn at random): the start's statistics and the critics'
+    warm-up; the first round's batch is ``round_steps`` of them"""
+    critic_epochs: int = setting(4, POSITIVE_INT)
+    """passes of the critics' regression over each batch (twice this over the stored steps)"""
+    seed: int | None = setting(None, SEED)
+    """the rounds' and the check's episode seeds, and the update's draws (null: the run's seed)"""
+
+
+@dataclass
+class OnlineResult:
+    """What :func:`online` did: the kept candidate's record, every round's, and why it stopped or declined."""
+
+    start: dict
+    rounds: list[dict] = field(default_factory=list)
+    check: dict | None = None
+    declined: str | None = None
+    stopped: str = ""
+    env_steps: int = 0
+    gradient_steps: int = 0
+    kept_round: int | None = None
+
+    def summary(self) -> dict:
+        return {
+            "path": "declined" if self.declined else "online rounds",
+            "start": self.start,
+            "rounds": self.rounds,
+            "kept_round": self.kept_round,
+            "check": self.check,
+            "stopped": self.stopped,
+        }
+
+
+def _critic(agent: Agent, hidden: int = 64) -> nn.Module:
+    """``observation -> value``: an MLP reading the observation as the agent's networks do."""
+    layers: list[nn.Module] = []
+    if agent.observation_scaler is not None:
+        layers.append(copy.deepcopy(agent.observation_scaler))
+    reads = agent.metadata.get("policy_inputs")
+    if reads is not None:
+        layers.append(LeadingInputs(reads))
+    n_in = reads or agent.obs_dim
+    layers += [nn.Linear(n_in, hidden), nn.Tanh(), nn.Linear(hidden, hidden), nn.Tanh(), nn.Linear(hidden, 1)]
+    return nn.Sequential(*layers)
+
+
+def _distribution(agent: Agent, observation: torch.Tensor):
+    return agent.policy.get_dist(TensorDict({"observation": observation}, [observation.shape[0]]))
+
+
+def _kl_from(start, current) -> torch.Tensor:
+    """Per-state ``KL(start ‖ current)``: categorical, or the pre-tanh normals of a ``TanhNormal``."""
+    if isinstance(start, torch.distributions.Categorical):
+        p = start.logits.log_softmax(-1)
+        return (p.exp() * (p - current.logits.log_softmax(-1))).sum(-1)
+    base = (torch.distributions.Normal(d.loc, d.scale) for d in (start, current))
+    return torch.distributions.kl_divergence(*base).sum(-1)
+
+
+def _log_prob(distribution, action: torch.Tensor) -> torch.Tensor:
+    log_prob = distribution.log_prob(action)
+    return log_prob.sum(-1) if log_prob.dim() > 1 else log_prob
+
+
+@dataclass
+class _Batch:
+    """Whole episodes, flat and in order, with what an update and the critics read."""
+
+    observation: torch.Tensor
+    action: torch.Tensor
+    reward: torch.Tensor
+    cost: torch.Tensor
+    done: torch.Tensor
+    terminated: torch.Tensor
+
+
+def _batch(steps: TensorDictBase, marks: torch.Tensor, time_limit: int | None) -> _Batch:
+    """The episodes of ``steps`` (ordered by episode, then step) as a batch.
+
+    The last step of each episode ends it; it is a termination unless the episode ran to
+    the env's time limit, where the critics' value of its own state stands in for the next one's.
+    """
+    episode = steps["episode"]
+    last = torch.ones_like(episode, dtype=torch.bool)
+    last[:-1] = episode[1:] != episode[:-1]
+    step = steps["step"]
+    truncated = last & (step + 1 >= time_limit) if time_limit else torch.zeros_like(last)
+    return _Batch(
+        observation=steps["observation"].float(),
+        action=steps["action"],
+        reward=steps["next", "reward"].reshape(-1).float(),
+        cost=marks.reshape(-1).float(),
+        done=last,
+        terminated=last & ~truncated,
+    )
+
+
+def _advantages(batch: _Batch, critic: nn.Module, values_of: torch.Tensor, config: OnlineConfig):
+    """GAE advantages and λ-return targets of ``values_of`` (reward or cost) under ``critic``."""
+    with torch.no_grad():
+        value = critic(batch.observation).reshape(-1)
+    next_value = torch.roll(value, -1)
+    next_value[batch.done] = value[batch.done]  # a truncated end: its own state's value
+    shape = (1, -1, 1)
+    advantage, target = generalized_advantage_estimate(
+        config.gamma,
+        config.gae_lambda,
+        value.reshape(shape),
+        next_value.reshape(shape),
+        values_of.reshape(shape),
+        batch.done.reshape(shape),
+        batch.terminated.reshape(shape),
+        time_dim=-2,
+    )
+    return advantage.reshape(-1), target.reshape(-1)
+
+
+def _fit(critic: nn.Module, optimizer, batch: _Batch, values_of: torch.Tensor, config, epochs: int) -> None:
+    """Regress ``critic`` on the batch's λ-returns of ``values_of``, recomputed once per pass."""
+    n = batch.observation.shape[0]
+    for _ in range(epochs):
+        _, target = _advantages(batch, critic, values_of, config)
+        for index in torch.randperm(n).split(config.minibatch_size):
+            loss = (critic(batch.observation[index]).reshape(-1) - target[index]).pow(2).mean()
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            optimizer.step()
+
+
+def _standardised(values: torch.Tensor) -> torch.Tensor:
+    return (values - values.mean()) / values.std().clamp_min(1e-8)
+
+
+def improve(
+    agent: Agent,
+    batch: _Batch,
+    reward_advantage: torch.Tensor,
+    cost_advantage: torch.Tensor,
+    start_policy: Agent,
+    *,
+    return_weight: float,
+    optimizer: torch.optim.Optimizer,
+    config: OnlineConfig,
+) -> dict:
+    """One clipped policy-gradient update of ``agent`` in place: less cost, ``return_weight`` times more reward.
+
+    Epochs stop once the mean KL from the batch's policy passes ``config.round_kl`` or that from
+    ``start_policy`` passes ``config.kl_budget``; an epoch that passes the trust region is undone.
+    Returns the gradient steps taken and the KLs where it stopped.
+    """
+    advantage = -_standardised(cost_advantage) + return_weight * _standardised(reward_advantage)
+    observation, action = batch.observation, batch.action
+    with torch.no_grad():
+        old = _distribution(agent, observation)
+        old_log_prob = _log_prob(old, action)
+        start = _distribution(start_policy, observation)
+    steps, kl_round, kl_start = 0, 0.0, 0.0
+    parameters = list(agent.policy.parameters())
+    for _ in range(config.epochs):
+        raise_if_interrupted()
+        saved = [p.detach().clone() for p in parameters]
+        for index in torch.randperm(observation.shape[0]).split(config.minibatch_size):
+            ratio = (_log_prob(_distribution(agent, observation[index]), action[index]) - old_log_prob[index]).exp()
+            surrogate = torch.min(
+                ratio * advantage[index],
+                ratio.clamp(1 - config.clip_epsilon, 1 + config.clip_epsilon) * advantage[index],
+            )
+            loss = -surrogate.mean()
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(parameters, 0.5)
+            optimizer.step()
+            steps += 1
+        with torch.no_grad():
+            now = _distribution(agent, observation)
+            kl_round = float(_kl_from(old, now).mean())
+            kl_start = float(_kl_from(start, now).mean())
+        if kl_start > config.kl_budget:
+            with torch.no_grad():
+                for p, value in zip(parameters, saved, strict=True):
+                    p.copy_(value)
+            break
+        if kl_round > config.round_kl:
+            break
+    return {"gradient_steps": steps, "kl_round": round(kl_round, 5), "kl_to_start": round(kl_start, 5)}
+
+
+def _judge(steps: TensorDictBase, marks: torch.Tensor, start: dict, config: OnlineConfig) -> dict:
+    """A candidate's return and FRF on its fresh episodes, and whether it keeps the return's lower bound."""
+    stats = stored_statistics(steps, marks)
+    n = stats["episodes"]
+    sd = max(stats["return_sd"] if n > 1 else math.inf, start["return_sd"])
+    bound = stats["return"] - config.confidence * sd / math.sqrt(n)
+    return {
+        "episodes": n,
+        "return": round(stats["return"], 3),
+        "return_bound": round(bound, 3),
+        "frf": round(stats["frf"], 5),
+        "frf_se": round(stats["frf_se"], 5),
+        "keeps_return": bool(bound >= return_floor(start["return"], config.return_tolerance)),
+    }
+
+
+def online(
+    agent: Agent,
+    stored: TensorDictBase,
+    behaviour: Behaviour,
+    env_id: str,
+    config: OnlineConfig,
+    *,
+    progress: bool = False,
+) -> OnlineResult:
+    """Lower ``behaviour``'s share of ``agent``'s steps in place, by rounds of counted fresh episodes.
+
+    ``stored`` is the start agent's stored episodes (flat, ``episode`` and ``step`` ids, ordered).
+    The steps of the module docstring; ``agent`` ends as the kept candidate, or bit for bit as it
+    came when the run declines (``OnlineResult.declined`` says why, in one line).
+    """
+    limit = check_budget(env_id, config.check_steps)
+    if config.env_steps < config.round_steps + config.check_steps:
+        raise UserError(
+            f"method.env_steps={config.env_steps} pays for no round of method.round_steps="
+            f"{config.round_steps} beside the check's method.check_steps={config.check_steps}; set "
+            f"method.env_steps to at least {config.round_steps + config.check_steps}"
+        )
+    if config.round_steps < limit:
+        raise UserError(
+            f"method.round_steps={config.round_steps} is below one whole episode of {env_id} (time limit "
+            f"{limit}); set it to at least {limit}"
+        )
+    seed = config.seed or 0
+    torch.manual_seed(seed)
+    marks = region_mask(stored, behaviour)
+    start = stored_statistics(stored, marks)
+    if start["frf"] == 0:
+        raise UserError(
+            f"the {start['episodes']} stored episodes read never show {behaviour.expr!r}: there is nothing "
+            "to unlearn; check region.expr, or use an agent that shows it"
+        )
+    result = OnlineResult(start={k: round(v, 5) for k, v in start.items()})
+    start_agent = agent.clone()
+    start_state = copy.deepcopy(agent.module.state_dict())
+    best_state, best_frf = None, math.inf
+
+    reward_critic, cost_critic = _critic(agent), _critic(agent)
+    critic_optimizer = torch.optim.Adam([*reward_critic.parameters(), *cost_critic.parameters()], lr=1e-3)
+    stored_batch = _batch(stored, marks, limit)
+    for critic, values_of in ((reward_critic, stored_batch.reward), (cost_critic, stored_batch.cost)):
+        _fit(critic, critic_optimizer, stored_batch, values_of, config, 2 * config.critic_epochs)
+    first = stored["episode"] < _episodes_within(stored["episode"], config.round_steps)
+    batch = _batch(stored[first], marks[first], limit)
+
+    optimizer = torch.optim.Adam(agent.policy.parameters(), lr=config.lr)
+    return_weight = config.return_weight
+    rounds_budget = config.env_steps - config.check_steps
+    bar = progress_bar(total=config.env_steps, unit="env step", desc="online rounds", enabled=progress)
+    try:
+        while rounds_budget - result.env_steps >= config.round_steps:
+            reward_advantage, _ = _advantages(batch, reward_critic, batch.reward, config)
+            cost_advantage, _ = _advantages(batch, cost_critic, batch.cost, config)
+            update = improve(
+                agent,
+                batch,
+                reward_advantage,
+                cost_advantage,
+                start_agent,
+                return_weight=return_weight,
+                optimizer=optimizer,
+                config=config,
+            )
+            result.gradient_steps += update["gradient_steps"]
+            episodes, used = counted_episodes(
+                agent.policy,
+                env_id,
+                config.round_steps,
+                seed=_ROUND_SEED + _PER_RUN_SEED * seed + result.env_steps,
+            )
+            result.env_steps += used
+            bar.update(used)
+            fresh_marks = region_mask(episodes, behaviour)
+            verdict = _judge(episodes, fresh_marks, start, config)
+            record = {"round": len(result.rounds) + 1, "env_steps": result.env_steps, **update, **verdict}
+            record["return_weight"] = round(return_weight, 4)
+            result.rounds.append(record)
+            log.info(
+                "online round %d: FRF %.3f (start %.3f), return %.1f (bound %.1f), %s",
+                record["round"],
+                verdict["frf"],
+                start["frf"],
+                verdict["return"],
+                verdict["return_bound"],
+                "kept" if verdict["keeps_return"] else "undone",
+            )
+            if verdict["keeps_return"]:
+                return_weight *= 2 / 3
+                if verdict["frf"] < best_frf:
+                    best_state, best_frf = copy.deepcopy(agent.module.state_dict()), verdict["frf"]
+                    result.kept_round = record["round"]
+            else:
+                # The return is the constraint: undo, weigh it more, step less far.
+                return_weight = 2 * return_weight + 1
+                for group in optimizer.param_groups:
+                    group["lr"] /= 2
+                agent.module.load_state_dict(best_state if best_state is not None else start_state)
+                optimizer.state.clear()
+            if best_frf <= config.target * start["frf"]:
+                result.stopped = f"round {result.kept_round} reached the target ({config.target:g} of the start's FRF)"
+                break
+            batch = _batch(episodes, fresh_marks, limit)
+            for critic, values_of in ((reward_critic, batch.reward), (cost_critic, batch.cost)):
+                _fit(critic, critic_optimizer, batch, values_of, config, config.critic_epochs)
+    finally:
+        bar.close()
+    if not result.stopped:
+        result.stopped = f"the budget of {config.env_steps} env steps left no round beside the check"
+
+    if best_state is None:
+        agent.module.load_state_dict(start_state)
+        result.declined = _declined_reason(result, start, config)
+        return result
+    agent.module.load_state_dict(best_state)
+    check = EnvCheck(
+        env_id,
+        behaviour,
+        start,
+        config.check_steps,
+        confidence=config.confidence,
+        tolerance=config.return_tolerance,
+        seed=_CHECK_SEED + _PER_RUN_SEED * seed,
+        deterministic_start=start_agent.policy,
+    )
+    result.check = check(agent.policy)
+    result.env_steps += check.used
+    bar.update(check.used)
+    if not result.check["passed"]:
+        agent.module.load_state_dict(start_state)
+        result.declined = (
+            f"the kept candidate (round {result.kept_round}, FRF {best_frf:.3f} on its own episodes) failed "
+            f"the check: {result.check['reason']}; the agent is unchanged"
+        )
+    return result
+
+
+def _episodes_within(episode: torch.Tensor, steps: int) -> int:
+    """How many of the first episodes of ``episode`` (ids 0, 1, ...) fit in ``steps`` steps (at least one)."""
+    lengths = torch.bincount(episode)
+    return max(1, int((lengths.cumsum(0) <= steps).sum()))
+
+
+def _declined_reason(result: OnlineResult, start: dict, config: OnlineConfig) -> str:
+    if not result.rounds:
+        return f"method.env_steps={config.env_steps} paid for no round; the agent is unchanged"
+    lowest = min(result.rounds, key=lambda r: r["frf"])
+    return (
+        f"no candidate of {len(result.rounds)} rounds kept the return within {config.return_tolerance:.0%} "
+        f"of the start's {start['return']:.1f} (the lowest FRF seen, {lowest['frf']:.3f} against "
+        f"{start['frf']:.3f}, came at return {lowest['return']:.1f}); the agent is unchanged"
+    )
+
+
+def run(ctx: MethodContext) -> MethodOutcome:
+    """The runner of ``online``: rounds of counted fresh episodes from the stored start, then the check."""
+    config: OnlineConfig = ctx.config
+    steps, data_record = ctx.stored_data()
+    steps, _, read = read_at_most(steps, config.stored_steps, config.seed or 0)
+    agent = ctx.agent.clone()
+    result = online(agent, steps, ctx.region, ctx.run.env.id, config, progress=ctx.run.progress)
+    if result.declined:
+        log.warning("online declined: %s", result.declined)
+    curve = [
+        {"step": r["round"], "env_steps": r["env_steps"], "frf": r["frf"], "return_mean": r["return"]}
+        for r in result.rounds
+    ]
+    extra = {
+        "online": result.summary(),
+        "declined": result.declined,
+        "data": {**data_record, "read": read},
+    }
+    return MethodOutcome(agent, result.gradient_steps, result.env_steps, curve, extra)
