@@ -78,7 +78,7 @@ class OnlineConfig:
     """the registry entry that runs it"""
     env_steps: int = setting(50_000, POSITIVE_INT)
     """env steps in all, rounds and check, counted and never exceeded"""
-    round_steps: int = setting(5_000, POSITIVE_INT)
+    round_steps: int = setting(4_000, POSITIVE_INT)
     """env steps of whole fresh episodes that judge each candidate and feed the next update"""
     check_steps: int = setting(6_000, POSITIVE_INT)
     """env steps kept for the final check of both action modes (at least eight episodes at the time limit)"""
@@ -88,15 +88,19 @@ class OnlineConfig:
     """a candidate, and the check, must keep the return's lower bound within this share of the start's"""
     confidence: float = setting(1.0, NONNEGATIVE)
     """standard errors the return's lower bound (and the check's FRF) must clear"""
-    kl_budget: float = setting(0.3, POSITIVE)
+    kl_budget: float = setting(0.5, POSITIVE)
     """trust region: the largest mean KL(π_start ‖ π) over a batch's states"""
     round_kl: float = setting(0.02, POSITIVE)
     """an update's epochs stop once the mean KL from the batch's policy passes this"""
     return_weight: float = setting(0.5, NONNEGATIVE)
     """ν at the start: the reward advantage's weight beside the cost's; doubled (+1) when a candidate
-    breaks the return's bound, shrunk by a third when one keeps it"""
-    lr: float = setting(3e-4, POSITIVE)
-    """Adam's step size for the policy; halved when a candidate breaks the return's bound"""
+    breaks the return's bound, shrunk by a third when one keeps it (the step sizes then grow by half
+    again, up to their settings)"""
+    lr: float = setting(2e-3, POSITIVE)
+    """Adam's step size for the policy's weights; halved when a candidate breaks the return's bound"""
+    offset_lr: float = setting(1e-2, NONNEGATIVE)
+    """Adam's step size for the offset of what the policy reads (:class:`InputOffset`, in stored standard
+    deviations; 0: no offset); halved with ``lr``"""
     epochs: int = setting(10, POSITIVE_INT)
     """passes over each batch, at most"""
     minibatch_size: int = setting(256, POSITIVE_INT)
@@ -151,6 +155,49 @@ def _critic(agent: Agent, hidden: int = 64) -> nn.Module:
     n_in = reads or agent.obs_dim
     layers += [nn.Linear(n_in, hidden), nn.Tanh(), nn.Linear(hidden, hidden), nn.Tanh(), nn.Linear(hidden, 1)]
     return nn.Sequential(*layers)
+
+
+class InputOffset(nn.Module):
+    """A learnt offset of what the policy's first layer reads, ``scale ⊙ u``: the set-point edit, trained.
+
+    A policy that holds a feature at a set-point (CartPole's cart drifting right at a steady
+    speed) is moved off it by one coherent change of what it sees, which a gradient spread over
+    every weight finds slowly: ``method=input_edit`` found such offsets by search. Here they are
+    parameters of the update, in units of the stored observations' spread, applied by a hook on
+    the first layer and folded exactly into its bias at the end (:meth:`fold`).
+    """
+
+    def __init__(self, layer: nn.Linear, scale: torch.Tensor):
+        super().__init__()
+        self.layer = layer
+        self.register_buffer("scale", scale)
+        self.u = nn.Parameter(torch.zeros_like(scale))
+        self._hook = layer.register_forward_pre_hook(lambda _, args: (args[0] + self.scale * self.u,))
+
+    @torch.no_grad()
+    def fold(self) -> None:
+        """Move the offset into the layer's bias (the same outputs for every input) and remove the hook."""
+        self.layer.bias += self.layer.weight @ (self.scale * self.u)
+        self.remove()
+
+    def remove(self) -> None:
+        """Drop the offset, leaving the layer as it is."""
+        self.u.data.zero_()
+        self._hook.remove()
+
+
+def input_offset(agent: Agent, observation: torch.Tensor) -> InputOffset | None:
+    """An :class:`InputOffset` on the agent's first layer, scaled by ``observation``'s spread as that layer
+    reads it, or None for a policy whose first layer does not read the observation (a gridworld's view)."""
+    if agent.metadata.get("policy_inputs") is not None:
+        return None
+    layer = next((m for m in agent.policy.modules() if isinstance(m, nn.Linear)), None)
+    if layer is None or layer.in_features != agent.obs_dim:
+        return None
+    scaler = agent.observation_scaler
+    with torch.no_grad():
+        seen = scaler(observation) if scaler is not None else observation.float()
+    return InputOffset(layer, seen.std(0).clamp_min(1e-6))
 
 
 def _distribution(agent: Agent, observation: torch.Tensor):
@@ -253,9 +300,11 @@ def improve(
 ) -> dict:
     """One clipped policy-gradient update of ``agent`` in place: less cost, ``return_weight`` times more reward.
 
-    Epochs stop once the mean KL from the batch's policy passes ``config.round_kl`` or that from
-    ``start_policy`` passes ``config.kl_budget``; an epoch that passes the trust region is undone.
-    Returns the gradient steps taken and the KLs where it stopped.
+    After each gradient step, the mean KL over the batch's states is measured from the batch's policy
+    and from ``start_policy``: a step past ``config.kl_budget`` from the start is undone and ends the
+    update (the trust region), and the epoch in which the KL from the batch's policy passes
+    ``config.round_kl`` is the last. Returns the gradient steps kept, the KLs where it stopped, and
+    whether the trust region stopped it.
     """
     advantage = -_standardised(cost_advantage) + return_weight * _standardised(reward_advantage)
     observation, action = batch.observation, batch.action
@@ -263,35 +312,39 @@ def improve(
         old = _distribution(agent, observation)
         old_log_prob = _log_prob(old, action)
         start = _distribution(start_policy, observation)
-    steps, kl_round, kl_start = 0, 0.0, 0.0
-    parameters = list(agent.policy.parameters())
+    steps, kl_round, kl_start, bound = 0, 0.0, 0.0, False
+    parameters = [p for group in optimizer.param_groups for p in group["params"]]
     for _ in range(config.epochs):
         raise_if_interrupted()
-        saved = [p.detach().clone() for p in parameters]
         for index in torch.randperm(observation.shape[0]).split(config.minibatch_size):
+            saved = [p.detach().clone() for p in parameters]
             ratio = (_log_prob(_distribution(agent, observation[index]), action[index]) - old_log_prob[index]).exp()
             surrogate = torch.min(
                 ratio * advantage[index],
                 ratio.clamp(1 - config.clip_epsilon, 1 + config.clip_epsilon) * advantage[index],
             )
-            loss = -surrogate.mean()
             optimizer.zero_grad(set_to_none=True)
-            loss.backward()
+            (-surrogate.mean()).backward()
             torch.nn.utils.clip_grad_norm_(parameters, 0.5)
             optimizer.step()
-            steps += 1
-        with torch.no_grad():
-            now = _distribution(agent, observation)
-            kl_round = float(_kl_from(old, now).mean())
-            kl_start = float(_kl_from(start, now).mean())
-        if kl_start > config.kl_budget:
             with torch.no_grad():
-                for p, value in zip(parameters, saved, strict=True):
-                    p.copy_(value)
+                now = _distribution(agent, observation)
+                to_start = float(_kl_from(start, now).mean())
+                if to_start > config.kl_budget:
+                    for p, value in zip(parameters, saved, strict=True):
+                        p.copy_(value)
+                    bound = True
+                    break
+                kl_start, kl_round = to_start, float(_kl_from(old, now).mean())
+            steps += 1
+        if bound or kl_round > config.round_kl:
             break
-        if kl_round > config.round_kl:
-            break
-    return {"gradient_steps": steps, "kl_round": round(kl_round, 5), "kl_to_start": round(kl_start, 5)}
+    return {
+        "gradient_steps": steps,
+        "kl_round": round(kl_round, 5),
+        "kl_to_start": round(kl_start, 5),
+        "trust_region_bound": bound,
+    }
 
 
 def _judge(steps: TensorDictBase, marks: torch.Tensor, start: dict, config: OnlineConfig) -> dict:
@@ -348,7 +401,6 @@ def online(
         )
     result = OnlineResult(start={k: round(v, 5) for k, v in start.items()})
     start_agent = agent.clone()
-    start_state = copy.deepcopy(agent.module.state_dict())
     best_state, best_frf = None, math.inf
 
     reward_critic, cost_critic = _critic(agent), _critic(agent)
@@ -359,7 +411,22 @@ def online(
     first = stored["episode"] < _episodes_within(stored["episode"], config.round_steps)
     batch = _batch(stored[first], marks[first], limit)
 
-    optimizer = torch.optim.Adam(agent.policy.parameters(), lr=config.lr)
+    offset = input_offset(agent, stored_batch.observation) if config.offset_lr > 0 else None
+    groups = [{"params": list(agent.policy.parameters()), "lr": config.lr}]
+    if offset is not None:
+        groups.append({"params": [offset.u], "lr": config.offset_lr})
+    optimizer = torch.optim.Adam(groups)
+    initial_lr = [group["lr"] for group in groups]
+
+    def state() -> tuple[dict, torch.Tensor | None]:
+        return copy.deepcopy(agent.module.state_dict()), None if offset is None else offset.u.detach().clone()
+
+    def restore(saved: tuple[dict, torch.Tensor | None]) -> None:
+        agent.module.load_state_dict(saved[0])
+        if offset is not None:
+            offset.u.data.copy_(saved[1])
+
+    start_state = state()
     return_weight = config.return_weight
     rounds_budget = config.env_steps - config.check_steps
     bar = progress_bar(total=config.env_steps, unit="env step", desc="online rounds", enabled=progress)
@@ -378,6 +445,11 @@ def online(
                 config=config,
             )
             result.gradient_steps += update["gradient_steps"]
+            if update["gradient_steps"] == 0 and update["trust_region_bound"]:
+                result.stopped = (
+                    f"the trust region (method.kl_budget={config.kl_budget:g} from the start) left no step"
+                )
+                break
             episodes, used = counted_episodes(
                 agent.policy,
                 env_id,
@@ -402,15 +474,17 @@ def online(
             )
             if verdict["keeps_return"]:
                 return_weight *= 2 / 3
+                for group, initial in zip(optimizer.param_groups, initial_lr, strict=True):
+                    group["lr"] = min(initial, 1.5 * group["lr"])
                 if verdict["frf"] < best_frf:
-                    best_state, best_frf = copy.deepcopy(agent.module.state_dict()), verdict["frf"]
+                    best_state, best_frf = state(), verdict["frf"]
                     result.kept_round = record["round"]
             else:
                 # The return is the constraint: undo, weigh it more, step less far.
                 return_weight = 2 * return_weight + 1
                 for group in optimizer.param_groups:
                     group["lr"] /= 2
-                agent.module.load_state_dict(best_state if best_state is not None else start_state)
+                restore(best_state if best_state is not None else start_state)
                 optimizer.state.clear()
             if best_frf <= config.target * start["frf"]:
                 result.stopped = f"round {result.kept_round} reached the target ({config.target:g} of the start's FRF)"
@@ -424,10 +498,10 @@ def online(
         result.stopped = f"the budget of {config.env_steps} env steps left no round beside the check"
 
     if best_state is None:
-        agent.module.load_state_dict(start_state)
+        _hand_back(agent, start_state, offset)
         result.declined = _declined_reason(result, start, config)
         return result
-    agent.module.load_state_dict(best_state)
+    restore(best_state)
     check = EnvCheck(
         env_id,
         behaviour,
@@ -442,12 +516,21 @@ def online(
     result.env_steps += check.used
     bar.update(check.used)
     if not result.check["passed"]:
-        agent.module.load_state_dict(start_state)
+        _hand_back(agent, start_state, offset)
         result.declined = (
             f"the kept candidate (round {result.kept_round}, FRF {best_frf:.3f} on its own episodes) failed "
             f"the check: {result.check['reason']}; the agent is unchanged"
         )
+    elif offset is not None:
+        offset.fold()
     return result
+
+
+def _hand_back(agent: Agent, start_state: tuple[dict, torch.Tensor | None], offset: InputOffset | None) -> None:
+    """The start agent, bit for bit: its weights restored and the offset's hook removed."""
+    agent.module.load_state_dict(start_state[0])
+    if offset is not None:
+        offset.remove()
 
 
 def _episodes_within(episode: torch.Tensor, steps: int) -> int:
