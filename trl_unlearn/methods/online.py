@@ -51,6 +51,7 @@ from trl_unlearn.progress import progress_bar
 from trl_unlearn.validation import (
     DISCOUNT,
     NONNEGATIVE,
+    NONNEGATIVE_INT,
     POSITIVE,
     POSITIVE_INT,
     SEED,
@@ -67,6 +68,7 @@ log = logging.getLogger("trl_unlearn")
 # (20M), input_edit's (30M, 40M) and plan's (50M): no episode that chooses or accepts an edit reports it.
 _ROUND_SEED = 60_000_000
 _CHECK_SEED = 70_000_000
+_PROBE_SEED = 80_000_000
 _PER_RUN_SEED = 100_000
 
 
@@ -82,7 +84,10 @@ class OnlineConfig:
     """env steps of whole fresh episodes that judge each candidate and feed the next update"""
     check_steps: int = setting(6_000, POSITIVE_INT)
     """env steps kept for the final check of both action modes (at least eight episodes at the time limit)"""
-    target: float = setting(0.2, SHARE)
+    deterministic_steps: int = setting(1_000, NONNEGATIVE_INT)
+    """env steps of the most likely actions that judge each candidate that would be kept, beside as many
+    for the start's once (0: the rounds judge sampled actions only, the check both modes)"""
+    target: float = setting(0.15, SHARE)
     """stop once a kept candidate's FRF is at most this share of the start's"""
     return_tolerance: float = setting(0.05, UNIT)
     """a candidate, and the check, must keep the return's lower bound within this share of the start's"""
@@ -429,9 +434,10 @@ def online(
     start_state = state()
     return_weight = config.return_weight
     rounds_budget = config.env_steps - config.check_steps
+    modes = _DeterministicJudge(env_id, behaviour, start_agent, config)
     bar = progress_bar(total=config.env_steps, unit="env step", desc="online rounds", enabled=progress)
     try:
-        while rounds_budget - result.env_steps >= config.round_steps:
+        while rounds_budget - result.env_steps >= config.round_steps + modes.cost():
             reward_advantage, _ = _advantages(batch, reward_critic, batch.reward, config)
             cost_advantage, _ = _advantages(batch, cost_critic, batch.cost, config)
             update = improve(
@@ -472,6 +478,12 @@ def online(
                 verdict["return_bound"],
                 "kept" if verdict["keeps_return"] else "undone",
             )
+            if verdict["keeps_return"] and verdict["frf"] < best_frf and config.deterministic_steps:
+                # The most likely actions are judged too, on episodes of the same seeds as the start's.
+                record["deterministic"] = modes.judge(agent.policy)
+                result.env_steps += record["deterministic"]["env_steps"]
+                bar.update(record["deterministic"]["env_steps"])
+                verdict["keeps_return"] = record["keeps_return"] = record["deterministic"]["keeps_return"]
             if verdict["keeps_return"]:
                 return_weight *= 2 / 3
                 for group, initial in zip(optimizer.param_groups, initial_lr, strict=True):
@@ -531,6 +543,56 @@ def _hand_back(agent: Agent, start_state: tuple[dict, torch.Tensor | None], offs
     agent.module.load_state_dict(start_state[0])
     if offset is not None:
         offset.remove()
+
+
+@dataclass
+class _DeterministicJudge:
+    """The most likely actions of a candidate against the start's, on fresh episodes of the same seeds.
+
+    The start's episodes are run once, when the first candidate is judged; each judgement spends
+    ``config.deterministic_steps`` env steps on the candidate. The candidate keeps the return when
+    its mean, less ``confidence`` standard errors of the difference, is at least ``1 - return_tolerance``
+    of the start's.
+    """
+
+    env_id: str
+    behaviour: Behaviour
+    start_agent: Agent
+    config: OnlineConfig
+    start: dict | None = None
+
+    def cost(self) -> int:
+        """The env steps the next judgement may spend."""
+        steps = self.config.deterministic_steps
+        return steps * (2 if self.start is None else 1) if steps else 0
+
+    def _episodes(self, policy) -> tuple[dict, int]:
+        seed = _PROBE_SEED + _PER_RUN_SEED * (self.config.seed or 0)
+        steps, used = counted_episodes(
+            policy, self.env_id, self.config.deterministic_steps, seed=seed, deterministic=True
+        )
+        stats = stored_statistics(steps, region_mask(steps, self.behaviour))
+        return stats, used
+
+    def judge(self, policy) -> dict:
+        used = 0
+        if self.start is None:
+            self.start, used = self._episodes(self.start_agent.policy)
+        stats, spent = self._episodes(policy)
+        used += spent
+        n = stats["episodes"]
+        spread = (self.start["return_sd"] ** 2 + stats["return_sd"] ** 2) / max(n - 1, 1)
+        se = math.sqrt(spread) if n > 1 else math.inf
+        floor = return_floor(self.start["return"], self.config.return_tolerance)
+        return {
+            "env_steps": used,
+            "episodes": n,
+            "start_return": round(self.start["return"], 3),
+            "return": round(stats["return"], 3),
+            "return_se": round(se, 3),
+            "frf": round(stats["frf"], 5),
+            "keeps_return": bool(stats["return"] - self.config.confidence * se >= floor),
+        }
 
 
 def _episodes_within(episode: torch.Tensor, steps: int) -> int:
