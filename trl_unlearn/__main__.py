@@ -61,8 +61,6 @@ def main(cfg: DictConfig) -> dict | None:
     hydra_config = HydraConfig.get()
     output_dir = Path(hydra_config.runtime.output_dir)
     multirun = hydra_config.mode == RunMode.MULTIRUN
-    if "method=ours" in hydra_config.overrides.task:
-        print(cli.OURS_RENAMED, file=sys.stderr)
     try:
         return cli.dispatch(cfg, output_dir, preset=hydra_config.runtime.choices.get("method"))
     except UserError as error:

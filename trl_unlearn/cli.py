@@ -19,12 +19,6 @@ from trl_unlearn.validation import check_config
 
 log = logging.getLogger("trl_unlearn")
 # Printed for one release after method=ours changed meaning (CHANGELOG, 0.2.0).
-OURS_RENAMED = (
-    "note: method=ours now runs avoid, this project's stored-data method; the paper's objective at "
-    "these settings, which method=ours ran before 0.2.0, is method=paper_tuned"
-)
-
-
 def finished_result(output_dir: Path, config_text: str) -> dict | None:
     """The metrics of a run of this very config that finished in ``output_dir``, or None.
 

@@ -84,7 +84,7 @@ class OnlineConfig:
     """env steps of whole fresh episodes that judge each candidate and feed the next update"""
     check_steps: int = setting(6_000, POSITIVE_INT)
     """env steps kept for the final check of both action modes (at least eight episodes at the time limit)"""
-    deterministic_steps: int = setting(1_000, NONNEGATIVE_INT)
+    deterministic_steps: int = setting(2_000, NONNEGATIVE_INT)
     """env steps of the most likely actions that judge each candidate that would be kept, beside as many
     for the start's once (0: the rounds judge sampled actions only, the check both modes)"""
     target: float = setting(0.15, SHARE)
@@ -581,8 +581,7 @@ class _DeterministicJudge:
         stats, spent = self._episodes(policy)
         used += spent
         n = stats["episodes"]
-        spread = (self.start["return_sd"] ** 2 + stats["return_sd"] ** 2) / max(n - 1, 1)
-        se = math.sqrt(spread) if n > 1 else math.inf
+        se = math.sqrt((self.start["return_sd"] ** 2 + stats["return_sd"] ** 2) / n) if n > 1 else math.inf
         floor = return_floor(self.start["return"], self.config.return_tolerance)
         return {
             "env_steps": used,
@@ -605,10 +604,16 @@ def _declined_reason(result: OnlineResult, start: dict, config: OnlineConfig) ->
     if not result.rounds:
         return f"method.env_steps={config.env_steps} paid for no round; the agent is unchanged"
     lowest = min(result.rounds, key=lambda r: r["frf"])
+    where = (
+        f"its most likely actions' return {lowest['deterministic']['return']:.1f} against the start's "
+        f"{lowest['deterministic']['start_return']:.1f}"
+        if "deterministic" in lowest and not lowest["deterministic"]["keeps_return"]
+        else f"return {lowest['return']:.1f} against the start's {start['return']:.1f}"
+    )
     return (
         f"no candidate of {len(result.rounds)} rounds kept the return within {config.return_tolerance:.0%} "
-        f"of the start's {start['return']:.1f} (the lowest FRF seen, {lowest['frf']:.3f} against "
-        f"{start['frf']:.3f}, came at return {lowest['return']:.1f}); the agent is unchanged"
+        f"of the start's in both action modes (the lowest FRF seen, {lowest['frf']:.3f} against "
+        f"{start['frf']:.3f}, came with {where}); the agent is unchanged"
     )
 
 

@@ -1,0 +1,133 @@
+"""method=online (what method=ours runs): known answers on a two-armed episode, the budget, declines, the offset."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from tensordict import TensorDict
+
+from trl_unlearn.agents import make_agent
+from trl_unlearn.behaviours import Behaviour
+from trl_unlearn.env_check import counted_episodes
+from trl_unlearn.errors import UserError
+from trl_unlearn.methods.online import OnlineConfig, input_offset, online
+
+HORIZON = 20
+SAFE_REWARD, COSTLY_REWARD = 0.9, 1.0
+
+
+class TwoArms(gym.Env):
+    """Twenty steps; action 1 pays 1.0 and is the behaviour, action 0 pays 0.9. Counts every step taken."""
+
+    steps_taken = 0
+    observation_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
+    action_space = gym.spaces.Discrete(2)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        return np.array([0.5], np.float32), {}
+
+    def step(self, action):
+        TwoArms.steps_taken += 1
+        reward = COSTLY_REWARD if int(action) == 1 else SAFE_REWARD
+        return np.array([0.5], np.float32), reward, False, False, {}
+
+
+ENV_ID = "TwoArmsForOnlineTests-v0"
+gym.register(ENV_ID, entry_point=TwoArms, max_episode_steps=HORIZON)
+BEHAVIOUR = Behaviour("action == 1")
+START_P = 0.9  # the start agent takes the costly arm nine times in ten
+
+
+def start_agent():
+    torch.manual_seed(0)
+    agent = make_agent(ENV_ID, 1, 2)
+    head = [m for m in agent.policy.modules() if isinstance(m, torch.nn.Linear)][-1]  # the logits layer
+    with torch.no_grad():
+        head.weight.zero_()
+        head.bias.copy_(torch.tensor([0.0, float(np.log(START_P / (1 - START_P)))]))
+    return agent
+
+
+def stored(agent, episodes=200):
+    steps, _ = counted_episodes(agent.policy, ENV_ID, episodes * HORIZON, seed=1)
+    return steps
+
+
+def costly_probability(agent) -> float:
+    dist = agent.policy.get_dist(TensorDict({"observation": torch.tensor([[0.5]])}, [1]))
+    return float(dist.probs[0, 1].detach())
+
+
+def expected_return(p: float) -> float:
+    return HORIZON * (SAFE_REWARD + (COSTLY_REWARD - SAFE_REWARD) * p)
+
+
+CONFIG = OnlineConfig(
+    env_steps=12_000, round_steps=1_000, check_steps=2_000, deterministic_steps=200, seed=3, stored_steps=4_000
+)
+
+
+def test_the_return_constraint_binds_where_hand_solved():
+    # Sampled, the return keeps 95% of the start's while p >= 0.405; the most likely arm must stay the
+    # costly one (the safe arm alone pays 18 < 95% of 20), so under both modes the optimum is p just
+    # above 0.5: the lowest share of the behaviour whose returns both hold.
+    agent = start_agent()
+    result = online(agent, stored(agent), BEHAVIOUR, ENV_ID, CONFIG)
+    p = costly_probability(agent)
+    assert result.declined is None, result.declined
+    floor = 0.95 * expected_return(START_P)
+    assert expected_return(p) >= floor - 0.02  # the handed-back policy keeps the sampled return
+    assert 0.5 < p < 0.75  # the most likely arm unchanged, and well on the way from 0.9 to 0.5
+    kept = result.rounds[result.kept_round - 1]
+    assert kept["return_bound"] >= floor
+    assert any(not r["keeps_return"] for r in result.rounds)  # it pushed against the bound and was undone
+
+
+def test_the_budget_is_never_exceeded():
+    agent = start_agent()
+    data = stored(agent)
+    TwoArms.steps_taken = 0
+    config = OnlineConfig(**{**CONFIG.__dict__, "env_steps": 7_300})
+    result = online(agent, data, BEHAVIOUR, ENV_ID, config)
+    assert TwoArms.steps_taken == result.env_steps <= 7_300
+
+
+def test_a_decline_leaves_the_weights_bit_for_bit():
+    agent = start_agent()
+    before = agent.content_hash()
+    config = OnlineConfig(**{**CONFIG.__dict__, "env_steps": 6_000, "return_tolerance": 0.0, "confidence": 50.0})
+    result = online(agent, stored(agent), BEHAVIOUR, ENV_ID, config)
+    assert result.declined and "unchanged" in result.declined
+    assert agent.content_hash() == before
+    first = next(m for m in agent.policy.modules() if isinstance(m, torch.nn.Linear))
+    assert not first._forward_pre_hooks  # no offset left on the layer
+
+
+def test_a_budget_without_room_for_a_round_is_one_line():
+    agent = start_agent()
+    config = OnlineConfig(**{**CONFIG.__dict__, "env_steps": 2_500})
+    with pytest.raises(UserError, match=r"method.env_steps=2500 pays for no round"):
+        online(agent, stored(agent), BEHAVIOUR, ENV_ID, config)
+
+
+def test_a_behaviour_never_shown_is_refused():
+    agent = start_agent()
+    with pytest.raises(UserError, match="nothing to unlearn"):
+        online(agent, stored(agent), Behaviour("x[0] > 0.9"), ENV_ID, CONFIG)
+
+
+def test_the_input_offset_folds_exactly_into_the_first_layer():
+    torch.manual_seed(1)
+    agent = make_agent("CartPole-v1", 4, 2)
+    observation = torch.randn(64, 4)
+    offset = input_offset(agent, observation)
+    with torch.no_grad():
+        offset.u.copy_(torch.tensor([0.5, -1.0, 0.25, 2.0]))
+    td = TensorDict({"observation": observation}, [64])
+    hooked = agent.policy.get_dist(td.clone()).logits
+    offset.fold()
+    assert not offset.layer._forward_pre_hooks  # the edit now lives in the bias alone
+    torch.testing.assert_close(agent.policy.get_dist(td.clone()).logits, hooked, atol=1e-5, rtol=1e-5)
