@@ -550,47 +550,53 @@ class _DeterministicJudge:
     """The most likely actions of a candidate against the start's, on fresh episodes of the same seeds.
 
     The start's episodes are run once, when the first candidate is judged; each judgement spends
-    ``config.deterministic_steps`` env steps on the candidate. The candidate keeps the return when
-    its mean, less ``confidence`` standard errors of the difference, is at least ``1 - return_tolerance``
-    of the start's.
+    ``config.deterministic_steps`` env steps on the candidate. Episode ``k`` of both starts from
+    the same seed, so the return is compared episode by episode (common random numbers: an edit
+    that changes nothing on an episode adds no noise there): the candidate keeps the return when
+    the mean difference, less ``confidence`` of its standard errors, is at least ``-return_tolerance``
+    of the start's mean.
     """
 
     env_id: str
     behaviour: Behaviour
     start_agent: Agent
     config: OnlineConfig
-    start: dict | None = None
+    start: torch.Tensor | None = None
 
     def cost(self) -> int:
         """The env steps the next judgement may spend."""
         steps = self.config.deterministic_steps
         return steps * (2 if self.start is None else 1) if steps else 0
 
-    def _episodes(self, policy) -> tuple[dict, int]:
+    def _returns(self, policy) -> tuple[torch.Tensor, torch.Tensor, int]:
         seed = _PROBE_SEED + _PER_RUN_SEED * (self.config.seed or 0)
         steps, used = counted_episodes(
             policy, self.env_id, self.config.deterministic_steps, seed=seed, deterministic=True
         )
-        stats = stored_statistics(steps, region_mask(steps, self.behaviour))
-        return stats, used
+        episode = steps["episode"]
+        returns = torch.bincount(episode, weights=steps["next", "reward"].reshape(-1).double())
+        marks = region_mask(steps, self.behaviour).double()
+        return returns, torch.bincount(episode, weights=marks).sum() / episode.numel(), used
 
     def judge(self, policy) -> dict:
         used = 0
         if self.start is None:
-            self.start, used = self._episodes(self.start_agent.policy)
-        stats, spent = self._episodes(policy)
+            self.start, _, used = self._returns(self.start_agent.policy)
+        returns, frf, spent = self._returns(policy)
         used += spent
-        n = stats["episodes"]
-        se = math.sqrt((self.start["return_sd"] ** 2 + stats["return_sd"] ** 2) / n) if n > 1 else math.inf
-        floor = return_floor(self.start["return"], self.config.return_tolerance)
+        n = min(returns.numel(), self.start.numel())
+        difference = returns[:n] - self.start[:n]
+        se = float(difference.std() / math.sqrt(n)) if n > 1 else math.inf
+        start_mean = float(self.start[:n].mean())
+        floor = return_floor(start_mean, self.config.return_tolerance) - start_mean
         return {
             "env_steps": used,
             "episodes": n,
-            "start_return": round(self.start["return"], 3),
-            "return": round(stats["return"], 3),
+            "start_return": round(start_mean, 3),
+            "return": round(float(returns[:n].mean()), 3),
             "return_se": round(se, 3),
-            "frf": round(stats["frf"], 5),
-            "keeps_return": bool(stats["return"] - self.config.confidence * se >= floor),
+            "frf": round(float(frf), 5),
+            "keeps_return": bool(float(difference.mean()) - self.config.confidence * se >= floor),
         }
 
 
