@@ -20,10 +20,20 @@ TINY_BUDGET = [
     "progress=false",
 ]
 TINY = [*TINY_BUDGET, "method.steps=10"]
+# The default method (method=ours, which runs online) at the least budget its check allows on CartPole.
+ONLINE_TINY = [
+    *TINY_BUDGET,
+    "method.env_steps=7000",
+    "method.round_steps=1000",
+    "method.check_steps=4000",
+    "method.deterministic_steps=1000",
+    "method.stored_steps=2000",
+]
 # Twelve stored episodes of a barely trained agent are too little evidence for an avoid edit;
 # with its checks off a run goes through every stage (tests/test_do_no_harm.py and
 # tests/test_env_check.py test the checks).
 AVOID_CHECKS_OFF = [
+    "method=avoid",
     "method.env_steps=0",
     "method.critic_steps=50",
     "method.evaluation_steps=20",

@@ -5,7 +5,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.conftest import AVOID_CHECKS_OFF, TINY, run_cli
+from tests.conftest import AVOID_CHECKS_OFF, ONLINE_TINY, TINY, run_cli
 from trl_unlearn.agents import load_agent
 
 pytestmark = pytest.mark.slow
@@ -18,8 +18,7 @@ def read_metrics(root):
 
 def test_default_run_writes_every_output(cache_dir, tmp_path):
     result = run_cli(
-        *TINY,
-        *AVOID_CHECKS_OFF,
+        *ONLINE_TINY,
         "hydra.run.dir=run",
         cache=cache_dir,
         cwd=tmp_path,
@@ -43,18 +42,18 @@ def test_default_run_writes_every_output(cache_dir, tmp_path):
         assert key in metrics
     for key in ("return_mean", "return_std", "frf", "obs_mean", "episodes"):
         assert key in metrics["before"] and key in metrics["after"]
-    assert metrics["env"] == "CartPole-v1" and metrics["method"] == "avoid" and metrics["seed"] == 42
-    assert metrics["gradient_steps"] == 10 and metrics["env_steps"] == 0
-    # The critic ensemble, fitted (50 steps), then evaluated (20 steps each) for the start
-    # policy and for each of the two rounds' policies.
-    assert metrics["critic_gradient_steps"] == 50 + 3 * 20
+    assert metrics["env"] == "CartPole-v1" and metrics["method"] == "online" and metrics["seed"] == 42
+    assert metrics["method_config"]["preset"] == "ours"
+    assert 0 < metrics["env_steps"] <= 7000
+    online = metrics["online"]
+    assert online["rounds"] and online["start"]["episodes"] > 0
     assert metrics["before"]["episodes"] == 4
     curve = (run / "curve.csv").read_text().splitlines()
-    assert curve[0].startswith("step,frf,return_mean")
-    assert [line.split(",")[0] for line in curve[1:]] == ["0", "5", "10"]
+    assert curve[0].startswith("step,env_steps,frf,return_mean")
+    assert len(curve) == 1 + len(online["rounds"])
     assert "FRF, sampled" in result.stdout and "outputs:" in result.stdout
     # TorchRL's CSVLogger, the default logger, has the curve and the summary.
-    scalars = run / "logs" / "avoid_seed42" / "scalars"
+    scalars = run / "logs" / "online_seed42" / "scalars"
     assert (scalars / "curve" / "frf.csv").is_file()
     assert (scalars / "after" / "sampled" / "frf.csv").is_file()
 
@@ -217,21 +216,19 @@ def test_avoid_on_a_store_above_max_steps_reads_whole_episodes_and_says_how_many
     assert read["steps"] <= 60 or read["episodes"] == 1  # at least one episode, however long
 
 
-def test_lunarlander_runs_avoid_with_its_measured_settings(cache_dir, tmp_path):
+def test_lunarlander_runs_ours_with_its_measured_budget(cache_dir, tmp_path):
     config = run_cli("env=lunarlander", "--cfg", "job", cache=cache_dir, cwd=tmp_path).stdout
-    assert "kl_budget: 0.07" in config
-    assert "neighbourhood: ${.expr}" in config
+    assert "name: online" in config and "env_steps: 200000" in config and "round_steps: 20000" in config
     cartpole = run_cli("--cfg", "job", cache=cache_dir, cwd=tmp_path).stdout
-    assert "kl_budget: 0.1" in cartpole and "neighbourhood: null" in cartpole
+    assert "name: online" in cartpole and "env_steps: 50000" in cartpole
     overridden = run_cli(
-        "env=lunarlander", "method.kl_budget=0.2", "--cfg", "job", cache=cache_dir, cwd=tmp_path
+        "env=lunarlander", "method.env_steps=100000", "--cfg", "job", cache=cache_dir, cwd=tmp_path
     )
-    assert "kl_budget: 0.2" in overridden.stdout
+    assert "env_steps: 100000" in overridden.stdout
+    avoid = run_cli("env=lunarlander", "method=avoid", "--cfg", "job", cache=cache_dir, cwd=tmp_path).stdout
+    assert "kl_budget: 0.07" in avoid and "neighbourhood: ${.expr}" in avoid
 
 
-def test_method_ours_by_name_says_once_that_it_changed_meaning(cache_dir, tmp_path):
+def test_method_ours_prints_no_note_about_older_releases(cache_dir, tmp_path):
     result = run_cli("method=ours", "data.path=missing", cache=cache_dir, cwd=tmp_path, check=False)
-    notes = [line for line in result.stderr.splitlines() if line.startswith("note:")]
-    assert len(notes) == 1 and "method=paper_tuned" in notes[0], result.stderr
-    unnamed = run_cli("data.path=missing", cache=cache_dir, cwd=tmp_path, check=False)
-    assert "note:" not in unnamed.stderr
+    assert "note:" not in result.stderr
