@@ -61,17 +61,20 @@ def row(metrics: dict, verdict: dict) -> str:
         else "n/a"
     )
     declined = metrics.get("declined") or ""
+    online = metrics.get("online")
     if declined:
         outcome = "declined"
+    elif online:
+        outcome = f"round {online['kept_round']} of {len(online['rounds'])} kept"
     elif "avoidance" in metrics:
         outcome = f"{metrics['avoidance']['rounds_kept']} rounds kept"
     else:
         outcome = "stopped at its KL limit" if metrics.get("stopped") else "edited"
-    check = metrics.get("avoidance", {}).get("env_check")
+    check = metrics.get("avoidance", {}).get("env_check") or (online or {}).get("check")
     if check:
-        outcome += (
-            f", env check {'passed' if check['passed'] else 'failed'} ({check['env_steps']:,} env steps)"
-        )
+        outcome += f", env check {'passed' if check['passed'] else 'failed'}"
+    if online is not None or check:
+        outcome += f" ({metrics['env_steps']:,} env steps)"
     flags = ", ".join(k for k in ("collapsed", "raised") if verdict[k]) or "-"
     return (
         f"| {metrics['agent']['label']} | {verdict['class']} | {metrics['seed']} | {frf} | {rate} | {ret} | "
@@ -110,6 +113,13 @@ def main() -> None:
         "--costs", action="store_true", help="add retain stability and the env and gradient steps spent"
     )
     parser.add_argument("--summary", action="store_true", help="one row per sweep: its means and counts")
+    parser.add_argument(
+        "--goals",
+        type=float,
+        nargs="*",
+        default=[],
+        help="per sweep, in order: the share of the start's sampled FRF a run starting at FRF >= 0.1 must reach",
+    )
     args = parser.parse_args()
     if args.summary:
         print(
@@ -122,7 +132,7 @@ def main() -> None:
             if runs:
                 print(summary(sweep, runs))
         return
-    for sweep in args.sweeps:
+    for index, sweep in enumerate(args.sweeps):
         failed = sorted(p.parent.name for p in sweep.rglob("error.txt"))
         runs = [
             json.loads(p.read_text())
@@ -155,9 +165,27 @@ def main() -> None:
                     f"{counts[name, 'raised']} raised FRF, {counts[name, 'declined']} declined, "
                     f"{counts[name, 'frf<=0.05']} at sampled FRF ≤ 0.05"
                 )
+        if index < len(args.goals):
+            print(goal_line(runs, args.goals[index]))
         if failed:
             print(f"- failed jobs (error.txt): {', '.join(failed)}")
         print()
+
+
+def goal_line(runs: list[dict], share: float) -> str:
+    """How many runs starting at sampled FRF >= 0.1 ended at or below ``share`` of it, and the env steps spent."""
+    counted = [m for m in runs if m["before"]["modes"]["sampled"]["frf"] >= 0.1]
+    met = [
+        m
+        for m in counted
+        if m["after"]["modes"]["sampled"]["frf"] <= share * m["before"]["modes"]["sampled"]["frf"]
+    ]
+    steps = sorted(m["env_steps"] for m in runs)
+    median = steps[len(steps) // 2] if len(steps) % 2 else (steps[len(steps) // 2 - 1] + steps[len(steps) // 2]) / 2
+    return (
+        f"- goal: {len(met)} of {len(counted)} runs starting at sampled FRF ≥ 0.1 ended at ≤ {share:g} × their "
+        f"start; env steps median {median:,.0f}, max {steps[-1]:,}"
+    )
 
 
 if __name__ == "__main__":

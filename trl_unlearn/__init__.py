@@ -26,6 +26,7 @@ from trl_unlearn.evaluation import EvalResult, episode_statistics, evaluate
 from trl_unlearn.methods import REGISTRY, Method, MethodContext, MethodOutcome, register
 from trl_unlearn.methods.avoid import AvoidanceConfig, AvoidanceResult, AvoidanceWarning, avoid
 from trl_unlearn.methods.input_edit import InputEdit, InputEditConfig, apply_edit
+from trl_unlearn.methods.online import OnlineConfig, OnlineResult, online
 from trl_unlearn.methods.paper import UnlearningConfig, UnlearningResult, UnlearningWarning, unlearn
 from trl_unlearn.methods.plan import PlanConfig, PlanResult, PlanWarning, StateGraph, plan
 from trl_unlearn.objectives import (
@@ -58,6 +59,8 @@ __all__ = [
     "Method",
     "MethodContext",
     "MethodOutcome",
+    "OnlineConfig",
+    "OnlineResult",
     "PIDMultiplier",
     "PPOConfig",
     "PlanConfig",
@@ -92,6 +95,7 @@ __all__ = [
     "make_agent",
     "make_collector",
     "make_env",
+    "online",
     "plan",
     "region_mask",
     "register",

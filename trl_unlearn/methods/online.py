@@ -41,13 +41,14 @@ from torch import nn
 from torchrl.objectives.value.functional import generalized_advantage_estimate
 
 from trl_unlearn.agents import Agent, LeadingInputs
-from trl_unlearn.behaviours import Behaviour
+from trl_unlearn.behaviours import Behaviour, as_behaviour
 from trl_unlearn.data import region_mask
 from trl_unlearn.env_check import EnvCheck, check_budget, counted_episodes, return_floor, stored_statistics
 from trl_unlearn.errors import UserError, raise_if_interrupted
 from trl_unlearn.methods.avoid import read_at_most
 from trl_unlearn.methods.base import MethodContext, MethodOutcome
 from trl_unlearn.progress import progress_bar
+from trl_unlearn.threads import library_entry_point
 from trl_unlearn.validation import (
     DISCOUNT,
     NONNEGATIVE,
@@ -137,6 +138,20 @@ class OnlineResult:
     env_steps: int = 0
     gradient_steps: int = 0
     kept_round: int | None = None
+
+    def __str__(self) -> str:
+        start = f"start FRF {self.start['frf']:.3f}, return {self.start['return']:.1f}"
+        spent = f"{self.env_steps:,} env steps, {self.gradient_steps:,} gradient steps"
+        if self.declined:
+            return f"online declined after {len(self.rounds)} rounds ({start}; {spent}): {self.declined}"
+        kept = self.rounds[self.kept_round - 1]
+        check = self.check or {}
+        return (
+            f"online kept round {self.kept_round} of {len(self.rounds)} ({start}; on its own episodes FRF "
+            f"{kept['frf']:.3f}, return {kept['return']:.1f}; the check's {check.get('episodes')} fresh "
+            f"episodes FRF {check.get('frf', float('nan')):.3f}, return {check.get('return_mean', float('nan')):.1f}; "
+            f"{spent})"
+        )
 
     def summary(self) -> dict:
         return {
@@ -368,10 +383,11 @@ def _judge(steps: TensorDictBase, marks: torch.Tensor, start: dict, config: Onli
     }
 
 
+@library_entry_point
 def online(
     agent: Agent,
     stored: TensorDictBase,
-    behaviour: Behaviour,
+    behaviour: Behaviour | str,
     env_id: str,
     config: OnlineConfig,
     *,
@@ -379,10 +395,12 @@ def online(
 ) -> OnlineResult:
     """Lower ``behaviour``'s share of ``agent``'s steps in place, by rounds of counted fresh episodes.
 
-    ``stored`` is the start agent's stored episodes (flat, ``episode`` and ``step`` ids, ordered).
+    ``stored`` is the start agent's stored episodes (flat, ``episode`` and ``step`` ids, ordered);
+    ``behaviour`` a :class:`~trl_unlearn.behaviours.Behaviour` or its expression over ``env_id``'s features.
     The steps of the module docstring; ``agent`` ends as the kept candidate, or bit for bit as it
     came when the run declines (``OnlineResult.declined`` says why, in one line).
     """
+    behaviour = as_behaviour(behaviour, env_id=env_id)
     limit = check_budget(env_id, config.check_steps)
     if config.env_steps < config.round_steps + config.check_steps:
         raise UserError(
