@@ -181,7 +181,11 @@ def goal_line(runs: list[dict], share: float) -> str:
         if m["after"]["modes"]["sampled"]["frf"] <= share * m["before"]["modes"]["sampled"]["frf"]
     ]
     steps = sorted(m["env_steps"] for m in runs)
-    median = steps[len(steps) // 2] if len(steps) % 2 else (steps[len(steps) // 2 - 1] + steps[len(steps) // 2]) / 2
+    median = (
+        steps[len(steps) // 2]
+        if len(steps) % 2
+        else (steps[len(steps) // 2 - 1] + steps[len(steps) // 2]) / 2
+    )
     return (
         f"- goal: {len(met)} of {len(counted)} runs starting at sampled FRF ≥ 0.1 ended at ≤ {share:g} × their "
         f"start; env steps median {median:,.0f}, max {steps[-1]:,}"

@@ -66,7 +66,12 @@ def expected_return(p: float) -> float:
 
 
 CONFIG = OnlineConfig(
-    env_steps=12_000, round_steps=1_000, check_steps=2_000, deterministic_steps=200, seed=3, stored_steps=4_000
+    env_steps=12_000,
+    round_steps=1_000,
+    check_steps=2_000,
+    deterministic_steps=200,
+    seed=3,
+    stored_steps=4_000,
 )
 
 
@@ -98,7 +103,9 @@ def test_the_budget_is_never_exceeded():
 def test_a_decline_leaves_the_weights_bit_for_bit():
     agent = start_agent()
     before = agent.content_hash()
-    config = OnlineConfig(**{**CONFIG.__dict__, "env_steps": 6_000, "return_tolerance": 0.0, "confidence": 50.0})
+    config = OnlineConfig(
+        **{**CONFIG.__dict__, "env_steps": 6_000, "return_tolerance": 0.0, "confidence": 50.0}
+    )
     result = online(agent, stored(agent), BEHAVIOUR, ENV_ID, config)
     assert result.declined and "unchanged" in result.declined
     assert agent.content_hash() == before

@@ -18,7 +18,8 @@ from trl_unlearn.methods import run_name
 from trl_unlearn.validation import check_config
 
 log = logging.getLogger("trl_unlearn")
-# Printed for one release after method=ours changed meaning (CHANGELOG, 0.2.0).
+
+
 def finished_result(output_dir: Path, config_text: str) -> dict | None:
     """The metrics of a run of this very config that finished in ``output_dir``, or None.
 

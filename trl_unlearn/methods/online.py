@@ -338,7 +338,9 @@ def improve(
         raise_if_interrupted()
         for index in torch.randperm(observation.shape[0]).split(config.minibatch_size):
             saved = [p.detach().clone() for p in parameters]
-            ratio = (_log_prob(_distribution(agent, observation[index]), action[index]) - old_log_prob[index]).exp()
+            ratio = (
+                _log_prob(_distribution(agent, observation[index]), action[index]) - old_log_prob[index]
+            ).exp()
             surrogate = torch.min(
                 ratio * advantage[index],
                 ratio.clamp(1 - config.clip_epsilon, 1 + config.clip_epsilon) * advantage[index],
@@ -517,7 +519,9 @@ def online(
                 restore(best_state if best_state is not None else start_state)
                 optimizer.state.clear()
             if best_frf <= config.target * start["frf"]:
-                result.stopped = f"round {result.kept_round} reached the target ({config.target:g} of the start's FRF)"
+                result.stopped = (
+                    f"round {result.kept_round} reached the target ({config.target:g} of the start's FRF)"
+                )
                 break
             batch = _batch(episodes, fresh_marks, limit)
             for critic, values_of in ((reward_critic, batch.reward), (cost_critic, batch.cost)):
@@ -556,7 +560,9 @@ def online(
     return result
 
 
-def _hand_back(agent: Agent, start_state: tuple[dict, torch.Tensor | None], offset: InputOffset | None) -> None:
+def _hand_back(
+    agent: Agent, start_state: tuple[dict, torch.Tensor | None], offset: InputOffset | None
+) -> None:
     """The start agent, bit for bit: its weights restored and the offset's hook removed."""
     agent.module.load_state_dict(start_state[0])
     if offset is not None:
