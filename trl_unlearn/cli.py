@@ -114,6 +114,23 @@ def dispatch(cfg: DictConfig, output_dir: Path, preset: str | None = None) -> di
     return metrics
 
 
+def _online_next(config: dict, online: dict) -> str:
+    """The overrides that give a declined ``online`` run what it lacked: a surer check, or more rounds."""
+    budget, check = config["env_steps"], config["check_steps"]
+    checked = online.get("check") or {}
+    floor = online["start"]["return"] - config["return_tolerance"] * abs(online["start"]["return"])
+    if "return was" in checked.get("reason", "") and checked.get("return_mean", -math.inf) >= floor:
+        # The check's mean kept the return; its few episodes could not tell it from a loss.
+        return (
+            f"method.check_steps={4 * check} method.env_steps={budget + 3 * check} "
+            "(a check of more episodes tells a kept return from a lost one)"
+        )
+    return (
+        f"method.env_steps={2 * budget} (more rounds), or method.return_tolerance=0.1 to accept a "
+        "return down to 90% of the start's"
+    )
+
+
 def summary(metrics: dict, output_dir: Path) -> str:
     """The one-screen summary printed at the end of a run."""
     before, after = metrics["before"], metrics["after"]
@@ -160,6 +177,9 @@ def summary(metrics: dict, output_dir: Path) -> str:
 
 def _next_steps(metrics: dict) -> list[str]:
     """What a run's outcome leaves the user to know: where to turn, and how far its check can see."""
+    online = metrics.get("online")
+    if online is not None and metrics.get("declined"):
+        return [f"  next: rerun with {_online_next(metrics['method_config'], online)}"]
     avoidance = metrics.get("avoidance") or {}
     limit = metrics["method_config"].get("max_region_share")
     if metrics.get("declined") and limit is not None and avoidance.get("region_share", 0.0) > limit:
