@@ -138,3 +138,19 @@ def test_the_input_offset_folds_exactly_into_the_first_layer():
     offset.fold()
     assert not offset.layer._forward_pre_hooks  # the edit now lives in the bias alone
     torch.testing.assert_close(agent.policy.get_dist(td.clone()).logits, hooked, atol=1e-5, rtol=1e-5)
+
+
+def test_a_declined_run_says_what_to_paste_next():
+    from trl_unlearn.cli import _next_steps
+
+    config = {"env_steps": 50_000, "check_steps": 6_000, "return_tolerance": 0.05}
+    start = {"return": 500.0, "frf": 0.4}
+    unsure = {"reason": "... the edited agent's return was 480.0 ± 30.0 ...", "return_mean": 480.0}
+    lost = {"reason": "... the edited agent's return was 300.0 ± 30.0 ...", "return_mean": 300.0}
+    for check, expected in (
+        (unsure, "method.check_steps=24000 method.env_steps=68000"),
+        (lost, "method.env_steps=100000"),
+    ):
+        metrics = {"declined": "…", "method_config": config, "online": {"start": start, "check": check}}
+        (line,) = _next_steps(metrics)
+        assert line.startswith("  next: rerun with ") and expected in line
