@@ -141,7 +141,7 @@ def test_the_input_offset_folds_exactly_into_the_first_layer():
 
 
 def test_a_declined_run_says_what_to_paste_next():
-    from trl_unlearn.cli import _next_steps
+    from trl_unlearn.summary import next_steps
 
     config = {"env_steps": 50_000, "check_steps": 6_000, "return_tolerance": 0.05}
     start = {"return": 500.0, "frf": 0.4}
@@ -152,5 +152,5 @@ def test_a_declined_run_says_what_to_paste_next():
         (lost, "method.env_steps=100000"),
     ):
         metrics = {"declined": "…", "method_config": config, "online": {"start": start, "check": check}}
-        (line,) = _next_steps(metrics)
+        (line,) = next_steps(metrics)
         assert line.startswith("  next: rerun with ") and expected in line

@@ -326,7 +326,7 @@ def test_a_box_action_agent_is_refused_in_one_line():
 
 
 def test_a_declined_avoid_on_fourrooms_points_to_plan():
-    from trl_unlearn.cli import _next_steps
+    from trl_unlearn.summary import next_steps
 
     declined = {
         "method": "avoid",
@@ -335,11 +335,11 @@ def test_a_declined_avoid_on_fourrooms_points_to_plan():
         "method_config": {"max_region_share": 0.9},
         "avoidance": {"region_share": 0.2},
     }
-    assert _next_steps(declined) == [
+    assert next_steps(declined) == [
         "  next: method=plan (what env=fourrooms runs by default) plans on the stored states' graph "
         "(docs/gridworlds.md)"
     ]
-    assert _next_steps({**declined, "declined": None}) == []
+    assert next_steps({**declined, "declined": None}) == []
 
 
 def test_an_edit_that_leans_on_actions_the_data_never_showed_more_than_the_agent_did_is_declined():

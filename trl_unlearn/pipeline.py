@@ -29,6 +29,7 @@ from trl_unlearn.errors import UserError
 from trl_unlearn.evaluation import EvalResult, evaluate
 from trl_unlearn.methods import REGISTRY, MethodContext
 from trl_unlearn.stats import retain_stability
+from trl_unlearn.summary import RunMetrics
 from trl_unlearn.threads import library_entry_point
 from trl_unlearn.validation import check_config
 
@@ -119,9 +120,12 @@ def build_region(expr: str, spec: EnvSpec, features: dict[str, int] | None = Non
 
 
 @library_entry_point
-def run(config: RunConfig, output_dir: str | Path, *, preset: str | None = None, plots: bool = True) -> dict:
+def run(
+    config: RunConfig, output_dir: str | Path, *, preset: str | None = None, plots: bool = True
+) -> RunMetrics:
     """One run of ``config.method``; writes ``metrics.json``, ``curve.csv`` and the agent to ``output_dir``.
 
+    Returns ``metrics.json``'s content, a dict whose ``str()`` is the CLI's summary.
     ``config.method`` is an instance of a registered method's config class; its
     ``name`` picks the runner, and a ``seed`` left at None is the run's ``seed``.
     ``preset`` is what metrics.json records as the method's preset (the CLI's
@@ -244,4 +248,4 @@ def run(config: RunConfig, output_dir: str | Path, *, preset: str | None = None,
         render_episode(agent.policy, env_id, output_dir / "before.gif", seed=eval_seed)
         render_episode(outcome.agent.policy, env_id, output_dir / "after.gif", seed=eval_seed)
     write_json(metrics, output_dir / "metrics.json")
-    return metrics
+    return RunMetrics(metrics, output_dir)
