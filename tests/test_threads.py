@@ -72,3 +72,16 @@ def test_evaluate_runs_its_episodes_on_one_thread(two_threads, monkeypatch):
     with pytest.raises(RuntimeError, match="stop here"):
         evaluation.evaluate(None, "CartPole-v1", Region("x[0] > 0"), episodes=1)
     assert seen == [1] and torch.get_num_threads() == 2
+
+
+def test_an_entry_points_warning_points_at_the_callers_line():
+    import warnings
+
+    from trl_unlearn import evaluate, load_shipped_agent
+
+    agent = load_shipped_agent("CartPole-v1", seed=44)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        evaluate(agent.policy, "CartPole-v1", "x[0] > 10", episodes=2)
+    (warning,) = [w for w in caught if "never entered" in str(w.message)]
+    assert warning.filename == __file__

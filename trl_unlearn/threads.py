@@ -13,6 +13,8 @@ from __future__ import annotations
 import contextlib
 import functools
 import os
+import sys
+import warnings
 from collections.abc import Callable, Iterator
 from typing import TypeVar
 
@@ -54,11 +56,25 @@ def scoped_threads() -> Iterator[None]:
 
 
 def library_entry_point(function: F) -> F:
-    """Decorate a public entry point so that it runs under :func:`scoped_threads`."""
+    """Decorate a public entry point so that it runs under :func:`scoped_threads`.
+
+    Its warnings are raised again at the caller's line, not at a line inside the package.
+    """
 
     @functools.wraps(function)
     def wrapper(*args, **kwargs):
-        with scoped_threads():
-            return function(*args, **kwargs)
+        caller, caught = sys._getframe(1), []
+        try:
+            with warnings.catch_warnings(record=True) as caught, scoped_threads():
+                return function(*args, **kwargs)
+        finally:
+            for warning in caught:
+                warnings.warn_explicit(
+                    warning.message,
+                    warning.category,
+                    caller.f_code.co_filename,
+                    caller.f_lineno,
+                    module_globals=caller.f_globals,
+                )
 
     return wrapper  # type: ignore[return-value]
