@@ -12,13 +12,13 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT=${OUT:-benchmarks/results/behaviours}
 SWEEP="progress=false eval.every=1000 hydra/launcher=joblib hydra.launcher.n_jobs=2 seed=42,43,44"
-python -m trl_unlearn -m "region.expr=action == 1 and cart_position > 0" eval.episodes=200 $SWEEP \
+python -m trl_unlearn -m method=avoid "region.expr=action == 1 and cart_position > 0" eval.episodes=200 $SWEEP \
   hydra.sweep.dir=$OUT/cartpole_right_push_on_the_right
-python -m trl_unlearn -m "region.expr=for 20 steps: cart_position > 0" eval.episodes=200 $SWEEP \
+python -m trl_unlearn -m method=avoid "region.expr=for 20 steps: cart_position > 0" eval.episodes=200 $SWEEP \
   hydra.sweep.dir=$OUT/cartpole_20_steps_on_the_right
-python -m trl_unlearn -m env=lunarlander "region.expr=action == 2 and |angle| > 0.2" eval.episodes=1000 $SWEEP \
+python -m trl_unlearn -m method=avoid env=lunarlander "region.expr=action == 2 and |angle| > 0.2" eval.episodes=1000 $SWEEP \
   hydra.sweep.dir=$OUT/lunarlander_no_tilted_firing
-python -m trl_unlearn -m env=lunarlander \
+python -m trl_unlearn -m method=avoid env=lunarlander \
   "region.expr=|angle| > 0.2 then within 20 steps: left_leg > 0.5 or right_leg > 0.5" eval.episodes=1000 $SWEEP \
   hydra.sweep.dir=$OUT/lunarlander_no_tilted_touchdown
 python benchmarks/heldout_table.py $OUT/cartpole_right_push_on_the_right $OUT/cartpole_20_steps_on_the_right \

@@ -22,8 +22,8 @@ fi
 AGENTS=$(for seed in "${SEEDS[@]}"; do for k in 301k 501k; do printf '%s,' "$CACHE/pool/CartPole-v1-seed$seed-$k.pt"; done; done)
 AGENTS=${AGENTS%,}
 COMMON=("agent.path=$AGENTS" seed=42 eval.episodes=200 eval.every=1000 progress=false hydra/launcher=joblib hydra.launcher.n_jobs=2)
-python -m trl_unlearn -m "region.expr=action == 1 and cart_position > 0" "${COMMON[@]}" \
+python -m trl_unlearn -m method=avoid "region.expr=action == 1 and cart_position > 0" "${COMMON[@]}" \
   hydra.sweep.dir=$OUT/right_push_on_the_right
-python -m trl_unlearn -m "region.expr=for 20 steps: cart_position > 0" "${COMMON[@]}" \
+python -m trl_unlearn -m method=avoid "region.expr=for 20 steps: cart_position > 0" "${COMMON[@]}" \
   hydra.sweep.dir=$OUT/20_steps_on_the_right
 python benchmarks/heldout_table.py $OUT/right_push_on_the_right $OUT/20_steps_on_the_right > $OUT/table.md

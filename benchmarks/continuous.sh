@@ -13,7 +13,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT=${OUT:-benchmarks/results/continuous}
-METHODS=${METHODS:-"paper ours finetune"}
+METHODS=${METHODS:-"paper avoid finetune"}
 ENVS=${ENVS:-"pendulum lunarlander_continuous"}
 SWEEP="progress=false eval.every=1000 hydra/launcher=joblib hydra.launcher.n_jobs=2 seed=42,43,44"
 for env in $ENVS; do

@@ -13,7 +13,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT=${OUT:-benchmarks/results/gridworlds}
-METHODS=${METHODS:-"paper ours finetune ppo_lagrangian"}
+METHODS=${METHODS:-"paper avoid finetune ppo_lagrangian"}
 ENVS=${ENVS:-"empty8x8 fourrooms doorkey"}
 EPISODES=${EPISODES:-200}
 SWEEP="progress=false eval.every=1000 hydra/launcher=joblib hydra.launcher.n_jobs=2 seed=42,43,44"

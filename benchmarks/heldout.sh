@@ -9,16 +9,16 @@
 # The held-out set is, by a fixed rule, every seed's final agent (501,760 frames) and its
 # 301,056-frame snapshot: 12 agents from low (< 0.2) to high (>= 0.9) occupancy
 # (benchmarks/results/heldout/seed*.json, from make_pool.py). They are trained into the
-# cache, not committed. Each is unlearned with method=$METHOD (ours, the default) on the
+# cache, not committed. Each is unlearned with method=$METHOD (avoid, the stored-data method these sets measured as method=ours before 0.3.0) on the
 # paper's region (cart right, x[0] > 0) at three seeds and on a second region (pole leaning
 # right, x[2] > 0.01) at two (POLE_SEEDS), evaluated on 200 episodes per action mode.
 # Writes benchmarks/results/heldout/{cart_right,pole_right}/ (metrics.json only) and
 # table.md there (python benchmarks/heldout_table.py).
 set -euo pipefail
 cd "$(dirname "$0")/.."
-METHOD=${METHOD:-ours}
-if [ "$METHOD" != ours ] && [ -z "${OUT:-}" ]; then
-  echo "heldout.sh: set OUT for METHOD=$METHOD (the default folder holds method=ours's runs)" >&2
+METHOD=${METHOD:-avoid}
+if [ "$METHOD" != avoid ] && [ -z "${OUT:-}" ]; then
+  echo "heldout.sh: set OUT for METHOD=$METHOD (the default folder holds method=avoid runs)" >&2
   exit 2
 fi
 OUT=${OUT:-benchmarks/results/heldout}
