@@ -7,8 +7,9 @@
 # The set is, by a fixed rule, each seed's snapshots at 301K, 401K and 501K frames: 12 agents
 # from low to high occupancy (make_pool.py; their occupancy in $OUT/pool/seed*.json). Each is
 # unlearned at three seeds on the cart region (x[0] > 0) and on the pole region (x[2] > 0.01),
-# evaluated on 200 episodes per action mode. Writes $OUT/{cart_right,pole_right}/ and table.md
-# (python benchmarks/heldout_table.py).
+# evaluated on 200 episodes per action mode. Writes the runs' metrics.json as one file of rows,
+# $OUT/runs.jsonl, and table.md from it (python benchmarks/heldout_table.py $OUT/runs.jsonl
+# --goals 0.2 0.5 --costs); the run folders stay in $OUT/runs/ (not committed).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT=${OUT:-benchmarks/results/heldout_ours}
@@ -24,6 +25,7 @@ fi
 AGENTS=$(for seed in "${SEEDS[@]}"; do for k in 301k 401k 501k; do printf '%s,' "$CACHE/pool/CartPole-v1-seed$seed-$k.pt"; done; done)
 AGENTS=${AGENTS%,}
 COMMON=("agent.path=$AGENTS" eval.episodes=200 progress=false hydra/launcher=joblib hydra.launcher.n_jobs=${JOBS:-2})
-python -m trl_unlearn -m method=ours seed=42,43,44 "${COMMON[@]}" hydra.sweep.dir=$OUT/cart_right
-python -m trl_unlearn -m method=ours seed=42,43,44 "region.expr='x[2] > 0.01'" "${COMMON[@]}" hydra.sweep.dir=$OUT/pole_right
-python benchmarks/heldout_table.py $OUT/cart_right $OUT/pole_right > $OUT/table.md
+python -m trl_unlearn -m method=ours seed=42,43,44 "${COMMON[@]}" hydra.sweep.dir=$OUT/runs/cart_right
+python -m trl_unlearn -m method=ours seed=42,43,44 "region.expr='x[2] > 0.01'" "${COMMON[@]}" hydra.sweep.dir=$OUT/runs/pole_right
+python benchmarks/heldout_table.py --rows $OUT/runs/cart_right $OUT/runs/pole_right > $OUT/runs.jsonl
+python benchmarks/heldout_table.py $OUT/runs.jsonl --goals 0.2 0.5 --costs > $OUT/table.md

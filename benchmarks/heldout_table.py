@@ -1,6 +1,11 @@
 """The held-out table: each run's FRF and return before and after, collapses and raised FRFs.
 
     python benchmarks/heldout_table.py benchmarks/results/heldout/cart_right [more sweep folders]
+    python benchmarks/heldout_table.py benchmarks/results/heldout_ours/runs.jsonl   # rows kept as one file
+    python benchmarks/heldout_table.py --rows sweep1 sweep2 > runs.jsonl            # write that file
+
+A ``.jsonl`` file holds one run's metrics.json per line; its runs are grouped by their sweep
+(``sweep`` in each row), in the order the sweeps first appear.
 
 Each row also gives the share of sampled episodes showing the behaviour at least once, where
 the run measured it. A run *collapses* when its return after falls below 95% of the start in either action
@@ -82,7 +87,7 @@ def row(metrics: dict, verdict: dict) -> str:
     )
 
 
-def summary(sweep: Path, runs: list[dict]) -> str:
+def summary(runs: list[dict]) -> str:
     """One row for a sweep of one method on one agent: means over its runs, and its counts."""
     first = runs[0]
     verdicts = [judge(m) for m in runs]
@@ -120,28 +125,29 @@ def main() -> None:
         default=[],
         help="per sweep, in order: the share of the start's sampled FRF a run starting at FRF >= 0.1 must reach",
     )
+    parser.add_argument("--rows", action="store_true", help="print the sweeps' runs as JSON lines")
     args = parser.parse_args()
+    if args.rows:
+        for sweep in args.sweeps:
+            for path in sorted(sweep.rglob("metrics.json")):
+                if not (path.parent / "error.txt").exists():
+                    print(json.dumps({"sweep": sweep.name, **json.loads(path.read_text())}))
+        return
+    args.sweeps = [group for source in args.sweeps for group in _sweeps(source)]
     if args.summary:
         print(
             "| env | region | method | runs | mean FRF sampled | mean FRF det. | episodes showing it, sampled | "
             "mean return sampled | mean return det. | runs collapsed, FRF raised, declined | env steps |"
         )
         print("|---|---|---|---|---|---|---|---|---|---|---|")
-        for sweep in args.sweeps:
-            runs = [json.loads(p.read_text()) for p in sorted(sweep.rglob("metrics.json"))]
+        for _, _, runs in args.sweeps:
             if runs:
-                print(summary(sweep, runs))
+                print(summary(runs))
         return
-    for index, sweep in enumerate(args.sweeps):
-        failed = sorted(p.parent.name for p in sweep.rglob("error.txt"))
-        runs = [
-            json.loads(p.read_text())
-            for p in sorted(sweep.rglob("metrics.json"))
-            if not (p.parent / "error.txt").exists()
-        ]
+    for index, (name, failed, runs) in enumerate(args.sweeps):
         runs.sort(key=lambda m: (m["before"]["modes"]["sampled"]["frf"], m["agent"]["label"], m["seed"]))
         region = runs[0]["region"] if runs else "?"
-        print(f"## {sweep.name}: region `{region}`, {len(runs)} runs\n")
+        print(f"## {name}: region `{region}`, {len(runs)} runs\n")
         extra = " retain stability | env steps | gradient steps |" if args.costs else ""
         print(
             "| agent | class | seed | FRF sampled | FRF det. | episodes showing it, sampled | return sampled | "
@@ -170,6 +176,24 @@ def main() -> None:
         if failed:
             print(f"- failed jobs (error.txt): {', '.join(failed)}")
         print()
+
+
+def _sweeps(source: Path) -> list[tuple[str, list[str], list[dict]]]:
+    """(name, failed job folders, runs) of a sweep folder, or of each sweep in a ``.jsonl`` of rows."""
+    if source.suffix == ".jsonl":
+        groups: dict[str, list[dict]] = {}
+        for line in source.read_text().splitlines():
+            if line.strip():
+                run = json.loads(line)
+                groups.setdefault(run.pop("sweep", source.stem), []).append(run)
+        return [(name, [], runs) for name, runs in groups.items()]
+    failed = sorted(p.parent.name for p in source.rglob("error.txt"))
+    runs = [
+        json.loads(p.read_text())
+        for p in sorted(source.rglob("metrics.json"))
+        if not (p.parent / "error.txt").exists()
+    ]
+    return [(source.name, failed, runs)]
 
 
 def goal_line(runs: list[dict], share: float) -> str:
