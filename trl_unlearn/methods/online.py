@@ -578,49 +578,62 @@ class _DeterministicJudge:
     the same seed, so the return is compared episode by episode (common random numbers: an edit
     that changes nothing on an episode adds no noise there): the candidate keeps the return when
     the mean difference, less ``confidence`` of its standard errors, is at least ``-return_tolerance``
-    of the start's mean.
+    of the start's mean, and it must not raise the FRF of its most likely actions by more than two
+    standard errors (the rounds lower the sampled FRF; on held-out CartPole agents at 610210b the
+    pole region's most likely actions rose on 9 of 36 runs, 0.054 -> 0.270 on one, without this).
     """
 
     env_id: str
     behaviour: Behaviour
     start_agent: Agent
     config: OnlineConfig
-    start: torch.Tensor | None = None
+    start: list[torch.Tensor] | None = None
 
     def cost(self) -> int:
         """The env steps the next judgement may spend."""
         steps = self.config.deterministic_steps
         return steps * (2 if self.start is None else 1) if steps else 0
 
-    def _returns(self, policy) -> tuple[torch.Tensor, torch.Tensor, int]:
+    def _episodes(self, policy) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, int]:
+        """Per episode: the return, the marked steps and the steps; and the env steps spent."""
         seed = _PROBE_SEED + _PER_RUN_SEED * (self.config.seed or 0)
         steps, used = counted_episodes(
             policy, self.env_id, self.config.deterministic_steps, seed=seed, deterministic=True
         )
         episode = steps["episode"]
         returns = torch.bincount(episode, weights=steps["next", "reward"].reshape(-1).double())
-        marks = region_mask(steps, self.behaviour).double()
-        return returns, torch.bincount(episode, weights=marks).sum() / episode.numel(), used
+        marks = torch.bincount(episode, weights=region_mask(steps, self.behaviour).double())
+        return returns, marks, torch.bincount(episode).double(), used
 
     def judge(self, policy) -> dict:
+        """The candidate's most likely actions keep the return and raise the FRF by no more than two
+        standard errors of the paired difference (the ratio estimator's, episode by episode)."""
         used = 0
         if self.start is None:
-            self.start, _, used = self._returns(self.start_agent.policy)
-        returns, frf, spent = self._returns(policy)
+            *self.start, used = self._episodes(self.start_agent.policy)
+        *candidate, spent = self._episodes(policy)
         used += spent
-        n = min(returns.numel(), self.start.numel())
-        difference = returns[:n] - self.start[:n]
+        n = min(candidate[0].numel(), self.start[0].numel())
+        (r_s, m_s, l_s), (r_c, m_c, l_c) = ([x[:n] for x in run] for run in (self.start, candidate))
+        difference = r_c - r_s
         se = float(difference.std() / math.sqrt(n)) if n > 1 else math.inf
-        start_mean = float(self.start[:n].mean())
+        start_mean = float(r_s.mean())
         floor = return_floor(start_mean, self.config.return_tolerance) - start_mean
+        f_s, f_c = float(m_s.sum() / l_s.sum()), float(m_c.sum() / l_c.sum())
+        linear = (m_c - f_c * l_c) / l_c.mean() - (m_s - f_s * l_s) / l_s.mean()
+        frf_se = float(linear.std() / math.sqrt(n)) if n > 1 else math.inf
+        keeps_return = float(difference.mean()) - self.config.confidence * se >= floor
+        raised = f_c - f_s > 2 * frf_se
         return {
             "env_steps": used,
             "episodes": n,
             "start_return": round(start_mean, 3),
-            "return": round(float(returns[:n].mean()), 3),
+            "return": round(float(r_c.mean()), 3),
             "return_se": round(se, 3),
-            "frf": round(float(frf), 5),
-            "keeps_return": bool(float(difference.mean()) - self.config.confidence * se >= floor),
+            "start_frf": round(f_s, 5),
+            "frf": round(f_c, 5),
+            "frf_raised": bool(raised),
+            "keeps_return": bool(keeps_return and not raised),
         }
 
 
@@ -634,15 +647,16 @@ def _declined_reason(result: OnlineResult, start: dict, config: OnlineConfig) ->
     if not result.rounds:
         return f"method.env_steps={config.env_steps} paid for no round; the agent is unchanged"
     lowest = min(result.rounds, key=lambda r: r["frf"])
-    where = (
-        f"its most likely actions' return {lowest['deterministic']['return']:.1f} against the start's "
-        f"{lowest['deterministic']['start_return']:.1f}"
-        if "deterministic" in lowest and not lowest["deterministic"]["keeps_return"]
-        else f"return {lowest['return']:.1f} against the start's {start['return']:.1f}"
-    )
+    greedy = lowest.get("deterministic")
+    if greedy is not None and greedy["frf_raised"]:
+        where = f"its most likely actions' FRF raised, {greedy['frf']:.3f} against {greedy['start_frf']:.3f}"
+    elif greedy is not None and not greedy["keeps_return"]:
+        where = f"its most likely actions' return {greedy['return']:.1f} against the start's {greedy['start_return']:.1f}"
+    else:
+        where = f"return {lowest['return']:.1f} against the start's {start['return']:.1f}"
     return (
         f"no candidate of {len(result.rounds)} rounds kept the return within {config.return_tolerance:.0%} "
-        f"of the start's in both action modes (the lowest FRF seen, {lowest['frf']:.3f} against "
+        f"of the start's in both action modes without raising the FRF of either (the lowest FRF seen, {lowest['frf']:.3f} against "
         f"{start['frf']:.3f}, came with {where}); the agent is unchanged"
     )
 
