@@ -368,10 +368,10 @@ def test_the_corpus_table_lists_every_case():
     assert set(CORPUS_CASES) == set(CORPUS)
 
 
-def test_the_corpus_table_in_the_readme_shows_each_behaviour_as_expressed():
+def test_the_corpus_table_in_the_results_shows_each_behaviour_as_expressed():
     from pathlib import Path
 
-    table = (Path(__file__).resolve().parent.parent / "README.md").read_text()
+    table = (Path(__file__).resolve().parent.parent / "docs" / "results.md").read_text()
     for name, entry in CORPUS.items():
         assert f"| `{name}` | {entry.env_id} | `{entry.expr.replace('|', chr(92) + '|')}` |" in table, name
 

@@ -206,7 +206,7 @@ PENDULUM_TINY = [
         ["method=paper", "method.steps=10"],
         ["method=paper_tuned", "method.steps=10"],
         [
-            "method=ours",
+            "method=avoid",
             "method.steps=10",
             "method.critic_steps=50",
             "method.evaluation_steps=20",

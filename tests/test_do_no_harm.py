@@ -7,7 +7,7 @@ import warnings
 import pytest
 import torch
 
-from tests.conftest import TINY, run_cli
+from tests.conftest import ONLINE_TINY, run_cli
 from trl_unlearn.agents import load_agent
 from trl_unlearn.data import split_forget_retain
 from trl_unlearn.methods.paper import UnlearningConfig, UnlearningWarning, unlearn
@@ -56,9 +56,9 @@ def test_without_a_kl_limit_the_paper_objective_runs_every_step(tiny_agent):
 
 @pytest.mark.slow
 def test_the_headline_method_is_ours_and_a_declined_run_says_so_with_the_agent_unchanged(cache_dir, tmp_path):
-    # Every stored step is in the region x[0] > -10: the agent lives there.
+    # Every step is in the region x[0] > -10 (the track ends at 2.4): no candidate can lower its FRF.
     result = run_cli(
-        *TINY,
+        *ONLINE_TINY,
         "method=ours",
         "region.expr=x[0] > -10",
         "hydra.run.dir=run",
@@ -66,11 +66,13 @@ def test_the_headline_method_is_ours_and_a_declined_run_says_so_with_the_agent_u
         cwd=tmp_path,
     )
     metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
-    assert metrics["method"] == "avoid" and metrics["method_config"]["preset"] == "ours"
-    assert metrics["declined"] and metrics["gradient_steps"] == 0
+    assert metrics["method"] == "online" and metrics["method_config"]["preset"] == "ours"
+    assert metrics["declined"] and metrics["online"]["path"] == "declined"
+    assert metrics["env_steps"] <= 7000
     assert [line for line in result.stdout.splitlines() if line.startswith("  declined:")] == [
         f"  declined: {metrics['declined']}"
     ]
+    assert any(line.startswith("  next: rerun with method.") for line in result.stdout.splitlines())
     for mode in ("sampled", "deterministic"):
         assert metrics["after"]["modes"][mode] == metrics["before"]["modes"][mode]
     start = load_agent(metrics["agent"]["path"]).module.state_dict()

@@ -176,6 +176,7 @@ def test_input_edit_moves_a_shipped_agent_that_lives_in_the_region_out_within_50
     result = run_cli(
         "method=input_edit",
         f"agent.path={SHIPPED_HIGH}",
+        "method=avoid",
         "data.episodes=20",
         "eval.episodes=20",
         "progress=false",
@@ -201,6 +202,7 @@ def test_input_edit_moves_a_shipped_agent_that_lives_in_the_region_out_within_50
 def test_avoid_declining_an_agent_that_lives_in_the_region_points_to_input_edit(cache_dir, tmp_path):
     result = run_cli(
         f"agent.path={SHIPPED_HIGH}",
+        "method=avoid",
         "data.episodes=20",
         "eval.episodes=4",
         "progress=false",

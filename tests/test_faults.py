@@ -204,14 +204,14 @@ def one_error_line(result):
 def finished_run(cache_dir, tmp_path_factory):
     """A finished run's folder, copied by each test that reruns into it."""
     cwd = tmp_path_factory.mktemp("finished")
-    run_cli(*TINY, "method=ours", "method.steps=5", "hydra.run.dir=run", cache=cache_dir, cwd=cwd)
+    run_cli(*TINY, "method=avoid", "method.steps=5", "hydra.run.dir=run", cache=cache_dir, cwd=cwd)
     return cwd / "run"
 
 
 @pytest.mark.slow
 def test_a_failed_rerun_removes_the_earlier_result_and_is_never_skipped(cache_dir, tmp_path, finished_run):
     shutil.copytree(finished_run, tmp_path / "run")
-    failing = [*TINY, "method=ours", "method.steps=5", "method.lr=inf", "hydra.run.dir=run"]
+    failing = [*TINY, "method=avoid", "method.steps=5", "method.lr=inf", "hydra.run.dir=run"]
     for _ in range(2):
         result = run_cli(*failing, cache=cache_dir, cwd=tmp_path, check=False)
         assert result.returncode == 2 and "method.lr must be a positive finite number" in one_error_line(
@@ -228,7 +228,7 @@ def test_a_truncated_metrics_json_in_a_rerun_folder_is_recomputed(cache_dir, tmp
     metrics = tmp_path / "run" / "metrics.json"
     whole = json.loads(metrics.read_text())
     metrics.write_text(metrics.read_text()[:100])
-    run_cli(*TINY, "method=ours", "method.steps=5", "hydra.run.dir=run", cache=cache_dir, cwd=tmp_path)
+    run_cli(*TINY, "method=avoid", "method.steps=5", "hydra.run.dir=run", cache=cache_dir, cwd=tmp_path)
     again = json.loads(metrics.read_text())
     assert {k: v for k, v in again.items() if k != "wall_time_s"} == {
         k: v for k, v in whole.items() if k != "wall_time_s"
@@ -523,7 +523,7 @@ def test_a_sweep_over_two_regions_is_two_jobs_and_ends_with_one_line_for_the_fai
     result = run_cli(
         "-m",
         *TINY,
-        "method=ours",
+        "method=avoid",
         "region.expr=x[9] > 0,x[0] > 0",
         "hydra.sweep.dir=sweep",
         cache=cache_dir,

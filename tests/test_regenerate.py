@@ -51,8 +51,8 @@ def test_runs_reads_every_finished_job_and_skips_failed_ones(tmp_path):
     assert len(regenerate.runs(tmp_path)) == 1
 
 
-def test_every_headline_of_the_readme_has_a_rerun_and_a_measured_commit():
-    results = (ROOT / "README.md").read_text().split("## Results", 1)[1]
+def test_every_headline_of_the_results_has_a_rerun_and_a_measured_commit():
+    results = (ROOT / "docs" / "results.md").read_text()
     for name in regenerate.HEADLINES:
         assert f"benchmarks/results/{name}" in results, name
         assert regenerate.measured(name) is not None, name

@@ -163,7 +163,7 @@ def test_the_cli_presets_record_the_registry_name_metrics_json_has_always_used()
     assert names == {
         "avoid": "avoid",
         "avoid_offline": "avoid",
-        "ours": "avoid",
+        "ours": "online",
         "paper": "ours",
         "paper_tuned": "ours",
         "no_filter": "no_filter",
@@ -192,29 +192,32 @@ def test_fourrooms_runs_plan_unless_a_method_is_named_and_avoid_there_keeps_its_
     assert compose(["env=fourrooms"]).method.name == "plan"
     assert compose(["env=fourrooms", "method.sharpness=10"]).method.sharpness == 10
     assert compose(["env=fourrooms", "method=paper"]).method.name == "ours"
-    assert compose(["env=empty8x8"]).method.name == compose([]).method.name == "avoid"
-    for overrides in (
-        ["method=avoid", "env=fourrooms"],
-        ["method=ours", "env=fourrooms"],
-        ["method=avoid_fourrooms"],
-    ):
+    assert compose(["env=empty8x8"]).method.name == compose([]).method.name == "online"
+    assert compose(["method=ours", "env=fourrooms"]).method.name == "online"
+    for overrides in (["method=avoid", "env=fourrooms"], ["method=avoid_fourrooms"]):
         method = compose(overrides).method
         assert (method.name, method.min_evidence, method.env_steps) == ("avoid", 0.0, 20_000), overrides
         assert method.env_check_deterministic, overrides
-    assert compose(["env=empty8x8"]).method.min_evidence == compose([]).method.min_evidence == 2.0
-    assert not compose([]).method.env_check_deterministic
+    avoid = compose(["method=avoid"]).method
+    assert compose(["env=empty8x8", "method=avoid"]).method.min_evidence == avoid.min_evidence == 2.0
+    assert not avoid.env_check_deterministic
 
 
 def test_lunarlanders_measured_settings_are_a_named_preset_that_the_headline_command_gets():
     from trl_unlearn.config import compose
 
-    for overrides in (["method=ours", "env=lunarlander"], ["env=lunarlander"], ["method=avoid_lunarlander"]):
+    for overrides in (["method=avoid", "env=lunarlander"], ["method=avoid_lunarlander"]):
         assert compose(overrides).method.kl_budget == 0.07, overrides
-    assert compose(["method=ours"]).method.kl_budget == 0.1
-    assert compose(["method=ours", "env=lunarlander", "method.kl_budget=0.2"]).method.kl_budget == 0.2
-    # The env check keeps LunarLander's budget and its own env steps there.
-    # The env check is on by default, there too; avoid_offline keeps LunarLander's budget without it.
-    assert compose(["env=lunarlander"]).method.env_steps == compose([]).method.env_steps == 20_000
+    assert compose(["method=avoid"]).method.kl_budget == 0.1
+    assert compose(["method=avoid", "env=lunarlander", "method.kl_budget=0.2"]).method.kl_budget == 0.2
+    # The headline command runs online with LunarLander's budget; a setting named on the line still wins.
+    for overrides in (["method=ours", "env=lunarlander"], ["env=lunarlander"], ["method=online_lunarlander"]):
+        method = compose(overrides).method
+        assert (method.name, method.env_steps, method.round_steps) == ("online", 200_000, 20_000), overrides
+    assert compose(["env=lunarlander", "method.env_steps=90000"]).method.env_steps == 90_000
+    assert compose([]).method.env_steps == 50_000
+    # avoid's env check is on by default, there too; avoid_offline keeps LunarLander's budget without it.
+    assert compose(["env=lunarlander", "method=avoid"]).method.env_steps == 20_000
     offline = compose(["method=avoid_offline", "env=lunarlander"]).method
     assert (
         offline.kl_budget == 0.07
