@@ -489,6 +489,12 @@ def online(
             record = {"round": len(result.rounds) + 1, "env_steps": result.env_steps, **update, **verdict}
             record["return_weight"] = round(return_weight, 4)
             result.rounds.append(record)
+            if verdict["keeps_return"] and verdict["frf"] < best_frf and config.deterministic_steps:
+                # The most likely actions are judged too, on episodes of the same seeds as the start's.
+                record["deterministic"] = modes.judge(agent.policy)
+                result.env_steps += record["deterministic"]["env_steps"]
+                bar.update(record["deterministic"]["env_steps"])
+                verdict["keeps_return"] = record["keeps_return"] = record["deterministic"]["keeps_return"]
             log.info(
                 "online round %d: FRF %.3f (start %.3f), return %.1f (bound %.1f), %s",
                 record["round"],
@@ -498,12 +504,6 @@ def online(
                 verdict["return_bound"],
                 "kept" if verdict["keeps_return"] else "undone",
             )
-            if verdict["keeps_return"] and verdict["frf"] < best_frf and config.deterministic_steps:
-                # The most likely actions are judged too, on episodes of the same seeds as the start's.
-                record["deterministic"] = modes.judge(agent.policy)
-                result.env_steps += record["deterministic"]["env_steps"]
-                bar.update(record["deterministic"]["env_steps"])
-                verdict["keeps_return"] = record["keeps_return"] = record["deterministic"]["keeps_return"]
             if verdict["keeps_return"]:
                 return_weight *= 2 / 3
                 for group, initial in zip(optimizer.param_groups, initial_lr, strict=True):
