@@ -154,3 +154,20 @@ def test_a_declined_run_says_what_to_paste_next():
         metrics = {"declined": "…", "method_config": config, "online": {"start": start, "check": check}}
         (line,) = next_steps(metrics)
         assert line.startswith("  next: rerun with ") and expected in line
+
+
+def test_an_interrupted_run_leaves_the_agent_as_it_came(monkeypatch):
+    import trl_unlearn.methods.online as module
+
+    agent = start_agent()
+    before = agent.content_hash()
+    data = stored(agent)
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(module, "counted_episodes", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        online(agent, data, BEHAVIOUR, ENV_ID, CONFIG)
+    assert agent.content_hash() == before
+    assert not next(m for m in agent.policy.modules() if isinstance(m, torch.nn.Linear))._forward_pre_hooks

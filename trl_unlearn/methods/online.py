@@ -11,16 +11,20 @@ inside a budget of env steps that is never exceeded:
    The stored episodes are the start policy's own, so they are also the first round's batch:
    the first candidate is proposed from stored data alone, before any env step.
 2. **Update** (:func:`improve`): a clipped policy-gradient step on the stored or fresh batch
-   whose advantage is *minus the cost's* plus ``ν`` times the reward's, each standardised;
-   epochs stop once the policy has moved ``round_kl`` from the batch's policy, or
-   ``kl_budget`` from the start (mean ``KL(π_start ‖ π)`` over the batch's states).
+   whose advantage is *minus the cost's* plus ``ν`` times the reward's, each standardised, over
+   the policy's weights and a learnt offset of what its first layer reads (:class:`InputOffset`,
+   the set-point edit). The KL from the start (mean ``KL(π_start ‖ π)`` over the batch's states)
+   is measured after every gradient step: a step past ``kl_budget`` is undone and ends the
+   update; the epoch in which the KL from the batch's policy passes ``round_kl`` is the last.
 3. **Judge**: ``round_steps`` of whole fresh episodes of the candidate (actions sampled: the
    exploration the next update needs), counted. Its return's lower bound (mean less
    ``confidence`` standard errors, the spread at least the start's) must stay at or above
-   ``1 - return_tolerance`` of the start's. A candidate that keeps it and has the lowest FRF so
-   far is kept; one that breaks it is undone (back to the best kept, or the start), ``ν``
-   doubles and the step size halves: the return is the constraint, not a penalty weight.
-   The critics are re-fitted on each round's episodes, which become the next batch.
+   ``1 - return_tolerance`` of the start's; a candidate with the lowest FRF so far is also run
+   on ``deterministic_steps`` of its most likely actions, against the start's on the same seeds
+   (:class:`_DeterministicJudge`: the return kept, the FRF not raised). One that passes is kept;
+   one that fails is undone (back to the best kept, or the start), ``ν`` doubles (+1) and the
+   step sizes halve: the return is the constraint, not a penalty weight. The critics are
+   re-fitted on each round's episodes, which become the next batch.
 4. **Stop** once a kept candidate's FRF is at most ``target`` of the start's, or when the
    steps left cannot pay for another round and the check.
 5. **Check**: the kept candidate on ``check_steps`` of fresh episodes of both action modes
@@ -526,6 +530,10 @@ def online(
             batch = _batch(episodes, fresh_marks, limit)
             for critic, values_of in ((reward_critic, batch.reward), (cost_critic, batch.cost)):
                 _fit(critic, critic_optimizer, batch, values_of, config, config.critic_epochs)
+    except BaseException:
+        # A Ctrl-C or a fault mid-round: the caller's agent goes back as it came, with no hook on it.
+        _hand_back(agent, start_state, offset)
+        raise
     finally:
         bar.close()
     if not result.stopped:
