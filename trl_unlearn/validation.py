@@ -70,6 +70,10 @@ def at_least(low: int) -> Check:
     return f"an integer of at least {low}", lambda v: _int(v) and v >= low
 
 
+def up_to(high: float) -> Check:
+    return f"a number in (0, {high:g}]", lambda v: _number(v) and 0 < v <= high
+
+
 def below(high: float) -> Check:
     return f"a number in [0, {high})", lambda v: _number(v) and 0 <= v < high
 
@@ -184,4 +188,6 @@ def composition_error(error: Exception) -> UserError:
     # Hydra's listing of the search path says nothing about the mistake.
     text = str(error).split("\nConfig search path")[0]
     text = re.sub(r":\s*\n\t", ": ", text).replace("\n\t", ", ")
+    # A method's schema (`<name>_schema`) is what its presets are checked against, not a choice.
+    text = re.sub(r"\b\w+_schema(, |\b)", "", text).rstrip(", ")
     return UserError(" ".join(text.split()))

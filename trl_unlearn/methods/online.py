@@ -57,12 +57,12 @@ from trl_unlearn.validation import (
     DISCOUNT,
     NONNEGATIVE,
     NONNEGATIVE_INT,
-    POSITIVE,
     POSITIVE_INT,
     SEED,
     SHARE,
     UNIT,
     setting,
+    up_to,
 )
 
 __all__ = ["OnlineConfig", "OnlineResult", "improve", "online", "run"]
@@ -98,24 +98,24 @@ class OnlineConfig:
     """a candidate, and the check, must keep the return's lower bound within this share of the start's"""
     confidence: float = setting(1.0, NONNEGATIVE)
     """standard errors the return's lower bound (and the check's FRF) must clear"""
-    kl_budget: float = setting(0.5, POSITIVE)
+    kl_budget: float = setting(0.5, up_to(2.0))
     """trust region: the largest mean KL(π_start ‖ π) over a batch's states"""
-    round_kl: float = setting(0.02, POSITIVE)
+    round_kl: float = setting(0.02, up_to(1.0))
     """an update's epochs stop once the mean KL from the batch's policy passes this"""
     return_weight: float = setting(0.5, NONNEGATIVE)
     """ν at the start: the reward advantage's weight beside the cost's; doubled (+1) when a candidate
     breaks the return's bound, shrunk by a third when one keeps it (the step sizes then grow by half
     again, up to their settings)"""
-    lr: float = setting(2e-3, POSITIVE)
+    lr: float = setting(2e-3, up_to(0.1))
     """Adam's step size for the policy's weights; halved when a candidate breaks the return's bound"""
-    offset_lr: float = setting(1e-2, NONNEGATIVE)
+    offset_lr: float = setting(1e-2, UNIT)
     """Adam's step size for the offset of what the policy reads (:class:`InputOffset`, in stored standard
     deviations; 0: no offset); halved with ``lr``"""
     epochs: int = setting(10, POSITIVE_INT)
     """passes over each batch, at most"""
     minibatch_size: int = setting(256, POSITIVE_INT)
     """steps per policy gradient step"""
-    clip_epsilon: float = setting(0.2, POSITIVE)
+    clip_epsilon: float = setting(0.2, up_to(1.0))
     """the surrogate's clip"""
     gamma: float = setting(0.99, DISCOUNT)
     """discount of the reward and of the cost"""
