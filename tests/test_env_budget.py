@@ -176,7 +176,6 @@ def test_input_edit_moves_a_shipped_agent_that_lives_in_the_region_out_within_50
     result = run_cli(
         "method=input_edit",
         f"agent.path={SHIPPED_HIGH}",
-        "method=avoid",
         "data.episodes=20",
         "eval.episodes=20",
         "progress=false",
