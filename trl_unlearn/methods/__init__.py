@@ -3,7 +3,8 @@
 ==================  ===================================================  =====================================
 registry name       runner                                               presets (``conf/method/*.yaml``)
 ==================  ===================================================  =====================================
-``avoid``           :func:`trl_unlearn.methods.avoid.run`                ``avoid``, ``ours``, ``avoid_lunarlander``, ``avoid_fourrooms``, ``avoid_offline``
+``online``          :func:`trl_unlearn.methods.online.run`               ``online``, ``ours`` (the default), ``online_lunarlander``
+``avoid``           :func:`trl_unlearn.methods.avoid.run`                ``avoid``, ``avoid_lunarlander``, ``avoid_fourrooms``, ``avoid_offline``
 ``ours``            :func:`trl_unlearn.methods.paper.run`                ``paper``, ``paper_tuned``
 ``no_filter``       :func:`trl_unlearn.methods.paper.run`                ``no_filter``, ``paper_no_filter``
 ``random``          :func:`trl_unlearn.methods.paper.run`                ``random``, ``paper_random``
@@ -14,8 +15,9 @@ registry name       runner                                               presets
 ``plan``            :func:`trl_unlearn.methods.plan.run`                 ``plan``
 ==================  ===================================================  =====================================
 
-The registry name is what metrics.json records as ``method`` (``ours`` is the
-paper's name for its objective); the preset, ``method=<preset>`` on the command line,
+The registry name is what metrics.json records as ``method`` (the entry ``ours`` is the
+paper's name for its objective, run by the presets ``paper`` and ``paper_tuned``; the preset
+``ours`` runs ``online``); the preset, ``method=<preset>`` on the command line,
 is recorded beside it as ``method_config.preset``, and reports name a run by both
 (:func:`run_name`). A new method is a module with its config dataclass and its
 runner, and one :func:`register` call.
