@@ -269,7 +269,7 @@ def test_the_report_counts_a_job_with_error_txt_as_missing_whatever_else_it_hold
         ("agent.clip_epsilon=abc", "agent.clip_epsilon must be a positive finite number, got 'abc'"),
         ("agent.entropy_coeff=-0.1", "agent.entropy_coeff must be a non-negative finite number"),
         ("agent.normalize_advantage=maybe", "agent.normalize_advantage must be true or false"),
-        ("method.lr=inf", "method.lr must be a positive finite number, got inf"),
+        ("method.lr=inf", "method.lr must be a number in (0, 0.1], got inf"),
         ("seed=-10001", "seed must be an integer from 0 to 2147483647, got -10001"),
         ("data.seed=-1", "data.seed must be an integer from 0 to 2147483647, got -1"),
         ("seed=99999999999999999999", "seed must be an integer from 0 to 2147483647"),
