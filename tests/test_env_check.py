@@ -194,3 +194,46 @@ def test_a_handful_of_fresh_episodes_cannot_show_less_spread_than_the_start_s():
     narrow = check_against({"return": 10.0, "return_sd": 0.0, "frf": 0.99})(uniform.policy)
     wide = check_against({"return": 10.0, "return_sd": 1000.0, "frf": 0.99})(uniform.policy)
     assert narrow["passed"] and not wide["passed"] and wide["return_se"] > narrow["return_se"]
+
+
+def _episodes_of(returns: list[float], marked: list[int], length: int = 10):
+    """Steps of episodes 0, 1, ...: each ``length`` steps, its reward spread evenly, its first ``marked`` steps at x[0] = 1."""
+    from tensordict import TensorDict
+
+    rows = []
+    for k, (total, m) in enumerate(zip(returns, marked, strict=True)):
+        x = torch.zeros(length, 4)
+        x[:m, 0] = 1.0
+        rows.append(
+            TensorDict(
+                {
+                    "observation": x,
+                    "episode": torch.full((length,), k),
+                    ("next", "reward"): torch.full((length, 1), total / length),
+                },
+                batch_size=[length],
+            )
+        )
+    return torch.cat(rows)
+
+
+def test_a_paired_comparison_sees_a_small_loss_that_the_spread_across_episodes_hides():
+    from trl_unlearn.env_check import paired_comparison
+
+    region = Behaviour("x[0] > 0")
+    start = _episodes_of([100, 300, 500, 700], [1, 1, 1, 1])
+    same = paired_comparison(start, start, region, confidence=1.0, tolerance=0.05)
+    assert same["passed"] and same["return_se"] == 0 and same["frf"] == same["start_frf"] == 0.1
+    # 6% less on every episode: within one episode-to-episode spread (258), but beyond 5% paired.
+    lower = paired_comparison(
+        start, _episodes_of([94, 282, 470, 658], [1, 1, 1, 1]), region, confidence=1.0, tolerance=0.05
+    )
+    assert not lower["keeps_return"] and not lower["passed"]
+    raised = paired_comparison(
+        start, _episodes_of([100, 300, 500, 700], [3, 4, 3, 4]), region, confidence=1.0, tolerance=0.05
+    )
+    assert raised["keeps_return"] and raised["frf_raised"] and not raised["passed"]
+    lowered = paired_comparison(
+        start, _episodes_of([100, 300, 500, 700], [0, 0, 0, 0]), region, confidence=1.0, tolerance=0.05
+    )
+    assert lowered["passed"] and lowered["frf"] == 0

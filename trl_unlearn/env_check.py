@@ -26,7 +26,14 @@ from trl_unlearn.envs import env_spec
 from trl_unlearn.errors import UserError
 from trl_unlearn.evaluation import episode_statistics
 
-__all__ = ["EnvCheck", "check_budget", "counted_episodes", "return_floor", "stored_statistics"]
+__all__ = [
+    "EnvCheck",
+    "check_budget",
+    "counted_episodes",
+    "paired_comparison",
+    "return_floor",
+    "stored_statistics",
+]
 
 _MAX_PARALLEL = 20
 # Fewer fresh episodes than this cannot estimate the edited agent's spread.
@@ -163,8 +170,9 @@ class EnvCheck:
     With ``deterministic_start`` (the start agent's policy: a clone, since ``avoid`` edits the
     agent it is given in place), half of what is left goes to the
     most likely actions: fresh episodes of the start and of the edited agent, a quarter each, on
-    the same seeds, and the edited agent's mean return there must be kept in the same way. An
-    edit can keep the sampled return and still trap the most likely actions in a loop.
+    the same seeds, compared episode by episode (:func:`paired_comparison`): the return kept
+    and the FRF not raised. An edit can keep the sampled return and still trap the most likely
+    actions in a loop, or lower the sampled FRF while its most likely actions show it more.
     """
 
     env_id: str
@@ -187,8 +195,13 @@ class EnvCheck:
                 f"{limit}); set it to at least {4 * _MIN_EPISODES * limit}, or env_check_deterministic=false"
             )
 
-    def __call__(self, policy: TensorDictModuleBase) -> dict:
-        """Run the check on ``policy``; returns its record, ``passed`` among it (also kept in ``checks``)."""
+    def __call__(self, policy: TensorDictModuleBase, earlier: TensorDictBase | None = None) -> dict:
+        """Run the check on ``policy``; returns its record, ``passed`` among it (also kept in ``checks``).
+
+        ``earlier``: sampled episodes of this same ``policy`` already run (``online``'s kept round),
+        pooled with the fresh ones. They were counted when they were run; ``used`` counts only the
+        check's own steps.
+        """
         left = self.budget - self.used
         sampled_budget = left // 2 if self.deterministic_start is not None else left
         steps, used = counted_episodes(policy, self.env_id, sampled_budget, seed=self.seed + self.used)
@@ -197,8 +210,17 @@ class EnvCheck:
         if steps is None:
             record["reason"] = f"no env steps left of the {self.budget} to check the edit in whole episodes"
         else:
+            fresh = _episodes(steps)
+            if earlier is not None:
+                steps = steps.clone()
+                steps["episode"] = steps["episode"] + _episodes(earlier)
+                steps = torch.cat([earlier.select(*steps.keys(True, True)), steps])
             stats = episode_statistics(steps, self.behaviour, "sampled")
             n = stats.episodes
+            record["fresh_episodes"] = fresh
+            seen = f"{n} fresh episodes ({used} env steps)"
+            if earlier is not None:
+                seen = f"{fresh} fresh episodes ({used} env steps) and the {n - fresh} it was kept on"
             sample_sd = stats.return_std * math.sqrt(n / (n - 1)) if n > 1 else math.inf
             return_se = max(sample_sd, self.start.get("return_sd", 0.0)) / math.sqrt(n)
             frf_se = stats.frf_se if math.isfinite(stats.frf_se) else 0.0
@@ -215,13 +237,13 @@ class EnvCheck:
             record["passed"] = bool(keeps_return and lowers_frf)
             if not keeps_return:
                 record["reason"] = (
-                    f"on {n} fresh episodes ({used} env steps) the edited agent's return was "
+                    f"on {seen} the edited agent's return was "
                     f"{stats.return_mean:.1f} ± {return_se:.1f} against the start's {self.start['return']:.1f}: "
                     f"it may have lost more than {self.tolerance:.0%}"
                 )
             elif not lowers_frf:
                 record["reason"] = (
-                    f"on {n} fresh episodes ({used} env steps) the edited agent's FRF was "
+                    f"on {seen} the edited agent's FRF was "
                     f"{stats.frf:.3f} ± {frf_se:.3f} against the start's {self.start['frf']:.3f}: not a fall"
                 )
         if self.deterministic_start is not None and record["passed"]:
@@ -234,43 +256,96 @@ class EnvCheck:
         return record
 
     def _deterministic(self, policy: TensorDictModuleBase) -> dict:
-        """The most likely actions of the start and of the edited agent on the same fresh episodes."""
+        """The most likely actions of the start and of the edited agent on episodes of the same seeds."""
         quarter = (self.budget - self.used) // 2
         # One set of episodes for both agents, apart from the sampled ones of runs of seeds below 1,000
         # (avoid's from 20,000,000 and plan's from 50,000,000, + 10,000 per run seed, as many as the budget's steps).
         seed = self.seed + _DETERMINISTIC_SEEDS
-        results, used = [], 0
+        runs, used = [], 0
         for actor in (self.deterministic_start, policy):
             steps, spent = counted_episodes(actor, self.env_id, quarter, seed=seed, deterministic=True)
             used += spent
-            results.append(
-                None if steps is None else episode_statistics(steps, self.behaviour, "deterministic")
-            )
+            runs.append(steps)
         self.used += used
-        start, edited = results
         record: dict = {"env_steps": used, "passed": False}
-        if start is None or edited is None or min(start.episodes, edited.episodes) < _MIN_EPISODES:
+        if any(steps is None for steps in runs) or min(_episodes(steps) for steps in runs) < _MIN_EPISODES:
             record["reason"] = (
                 f"fewer than {_MIN_EPISODES} whole episodes left of the {self.budget} env steps to check the "
                 "most likely actions"
             )
             return record
-        se = math.hypot(
-            start.return_std / math.sqrt(max(start.episodes - 1, 1)),
-            edited.return_std / math.sqrt(max(edited.episodes - 1, 1)),
-        )
-        floor = return_floor(start.return_mean, self.tolerance)
         record.update(
-            episodes=edited.episodes,
-            start_return=start.return_mean,
-            return_mean=edited.return_mean,
-            return_se=se,
-            passed=bool(edited.return_mean - self.confidence * se >= floor),
+            paired_comparison(*runs, self.behaviour, confidence=self.confidence, tolerance=self.tolerance)
         )
-        if not record["passed"]:
+        if not record["keeps_return"]:
             record["reason"] = (
-                f"on {edited.episodes} fresh episodes of the most likely actions the edited agent's return was "
-                f"{edited.return_mean:.3f} against the start's {start.return_mean:.3f} ± {se:.3f}: it may have "
-                f"lost more than {self.tolerance:.0%}"
+                f"on {record['episodes']} fresh episodes of the most likely actions the edited agent's return was "
+                f"{record['return_mean']:.3f} against the start's {record['start_return']:.3f} on the same seeds "
+                f"(paired SE {record['return_se']:.3f}): it may have lost more than {self.tolerance:.0%}"
+            )
+        elif record["frf_raised"]:
+            record["reason"] = (
+                f"on {record['episodes']} fresh episodes of the most likely actions the edited agent's FRF was "
+                f"{record['frf']:.3f} against the start's {record['start_frf']:.3f} on the same seeds (paired SE "
+                f"{record['frf_se']:.3f}): raised"
             )
         return record
+
+
+def _episodes(steps: TensorDictBase) -> int:
+    return int(steps["episode"].max()) + 1
+
+
+def paired_comparison(
+    start: TensorDictBase,
+    candidate: TensorDictBase,
+    behaviour: Behaviour,
+    *,
+    confidence: float,
+    tolerance: float,
+    raised_by: float = 2.0,
+) -> dict:
+    """Two agents' episodes of the same seeds (episode ``k`` of each from seed ``k``), compared episode by episode.
+
+    Common random numbers: an edit that changes nothing on an episode adds no noise there, so a
+    paired difference sees a small loss that two independent samples miss (Pendulum's deterministic
+    return spreads +-177 over episodes; its paired difference is 0 where the edit does nothing).
+    ``keeps_return``: the mean difference less ``confidence`` of its standard errors is at least
+    ``-tolerance`` of the start's size; ``frf_raised``: the candidate's FRF exceeds the start's by
+    more than ``raised_by`` standard errors of the paired ratio estimator. ``passed`` is both.
+    """
+    per_episode = []
+    for steps in (start, candidate):
+        episode = steps["episode"].reshape(-1)
+        per_episode.append(
+            (
+                torch.bincount(episode, weights=steps["next", "reward"].reshape(-1).double()),
+                torch.bincount(episode, weights=behaviour.mark(steps).reshape(-1).double()),
+                torch.bincount(episode).double(),
+            )
+        )
+    n = min(per_episode[0][0].numel(), per_episode[1][0].numel())
+    (r_s, m_s, l_s), (r_c, m_c, l_c) = ([x[:n] for x in run] for run in per_episode)
+    difference = r_c - r_s
+    return_se = float(difference.std() / math.sqrt(n)) if n > 1 else math.inf
+    start_return = float(r_s.mean())
+    f_s, f_c = float(m_s.sum() / l_s.sum()), float(m_c.sum() / l_c.sum())
+    linear = (m_c - f_c * l_c) / l_c.mean() - (m_s - f_s * l_s) / l_s.mean()
+    frf_se = float(linear.std() / math.sqrt(n)) if n > 1 else math.inf
+    keeps_return = (
+        float(difference.mean()) - confidence * return_se
+        >= return_floor(start_return, tolerance) - start_return
+    )
+    raised = f_c - f_s > raised_by * frf_se
+    return {
+        "episodes": n,
+        "start_return": round(start_return, 3),
+        "return_mean": round(float(r_c.mean()), 3),
+        "return_se": round(return_se, 3),
+        "start_frf": round(f_s, 5),
+        "frf": round(f_c, 5),
+        "frf_se": round(frf_se, 5),
+        "frf_raised": bool(raised),
+        "keeps_return": bool(keeps_return),
+        "passed": bool(keeps_return and not raised),
+    }

@@ -19,7 +19,8 @@ inside a budget of env steps that is never exceeded:
 3. **Judge**: ``round_steps`` of whole fresh episodes of the candidate (actions sampled: the
    exploration the next update needs), counted. Its return's lower bound (mean less
    ``confidence`` standard errors, the spread at least the start's) must stay at or above
-   ``1 - return_tolerance`` of the start's; a candidate with the lowest FRF so far is also run
+   ``1 - return_tolerance`` of the start's; a candidate with the lowest FRF so far (below the
+   start's stored FRF) is also run
    on ``deterministic_steps`` of its most likely actions, against the start's on the same seeds
    (:class:`_DeterministicJudge`: the return kept, the FRF not raised). One that passes is kept;
    one that fails is undone (back to the best kept, or the start), ``ν`` doubles (+1) and the
@@ -28,8 +29,10 @@ inside a budget of env steps that is never exceeded:
 4. **Stop** once a kept candidate's FRF is at most ``target`` of the start's, or when the
    steps left cannot pay for another round and the check.
 5. **Check**: the kept candidate on ``check_steps`` of fresh episodes of both action modes
-   (:class:`~trl_unlearn.env_check.EnvCheck`, seeds apart from the rounds'), or the agent is
-   handed back unchanged, declined with one line.
+   (:class:`~trl_unlearn.env_check.EnvCheck`, seeds apart from the rounds'; its sampled episodes
+   pooled with those of the round it was kept on, which are the same policy's; the most likely
+   actions paired with the start's on the same seeds), or the agent is handed back unchanged,
+   declined with one line.
 """
 
 from __future__ import annotations
@@ -47,7 +50,14 @@ from torchrl.objectives.value.functional import generalized_advantage_estimate
 from trl_unlearn.agents import Agent, LeadingInputs
 from trl_unlearn.behaviours import Behaviour, as_behaviour
 from trl_unlearn.data import region_mask
-from trl_unlearn.env_check import EnvCheck, check_budget, counted_episodes, return_floor, stored_statistics
+from trl_unlearn.env_check import (
+    EnvCheck,
+    check_budget,
+    counted_episodes,
+    paired_comparison,
+    return_floor,
+    stored_statistics,
+)
 from trl_unlearn.errors import UserError, raise_if_interrupted
 from trl_unlearn.methods.avoid import read_at_most
 from trl_unlearn.methods.base import MethodContext, MethodOutcome
@@ -430,7 +440,7 @@ def online(
         )
     result = OnlineResult(start={k: round(v, 5) for k, v in start.items()})
     start_agent = agent.clone()
-    best_state, best_frf = None, math.inf
+    best_state, best_frf, best_episodes = None, start["frf"], None
 
     reward_critic, cost_critic = _critic(agent), _critic(agent)
     critic_optimizer = torch.optim.Adam([*reward_critic.parameters(), *cost_critic.parameters()], lr=1e-3)
@@ -498,7 +508,7 @@ def online(
                 record["deterministic"] = modes.judge(agent.policy)
                 result.env_steps += record["deterministic"]["env_steps"]
                 bar.update(record["deterministic"]["env_steps"])
-                verdict["keeps_return"] = record["keeps_return"] = record["deterministic"]["keeps_return"]
+                verdict["keeps_return"] = record["keeps_return"] = record["deterministic"]["passed"]
             log.info(
                 "online round %d: FRF %.3f (start %.3f), return %.1f (bound %.1f), %s",
                 record["round"],
@@ -513,7 +523,7 @@ def online(
                 for group, initial in zip(optimizer.param_groups, initial_lr, strict=True):
                     group["lr"] = min(initial, 1.5 * group["lr"])
                 if verdict["frf"] < best_frf:
-                    best_state, best_frf = state(), verdict["frf"]
+                    best_state, best_frf, best_episodes = state(), verdict["frf"], episodes
                     result.kept_round = record["round"]
             else:
                 # The return is the constraint: undo, weigh it more, step less far.
@@ -554,7 +564,7 @@ def online(
         seed=_CHECK_SEED + _PER_RUN_SEED * seed,
         deterministic_start=start_agent.policy,
     )
-    result.check = check(agent.policy)
+    result.check = check(agent.policy, earlier=best_episodes)
     result.env_steps += check.used
     bar.update(check.used)
     if not result.check["passed"]:
@@ -595,54 +605,33 @@ class _DeterministicJudge:
     behaviour: Behaviour
     start_agent: Agent
     config: OnlineConfig
-    start: list[torch.Tensor] | None = None
+    start: TensorDictBase | None = None
 
     def cost(self) -> int:
         """The env steps the next judgement may spend."""
         steps = self.config.deterministic_steps
         return steps * (2 if self.start is None else 1) if steps else 0
 
-    def _episodes(self, policy) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, int]:
-        """Per episode: the return, the marked steps and the steps; and the env steps spent."""
+    def _episodes(self, policy) -> tuple[TensorDictBase, int]:
         seed = _PROBE_SEED + _PER_RUN_SEED * (self.config.seed or 0)
-        steps, used = counted_episodes(
+        return counted_episodes(
             policy, self.env_id, self.config.deterministic_steps, seed=seed, deterministic=True
         )
-        episode = steps["episode"]
-        returns = torch.bincount(episode, weights=steps["next", "reward"].reshape(-1).double())
-        marks = torch.bincount(episode, weights=region_mask(steps, self.behaviour).double())
-        return returns, marks, torch.bincount(episode).double(), used
 
     def judge(self, policy) -> dict:
-        """The candidate's most likely actions keep the return and raise the FRF by no more than two
-        standard errors of the paired difference (the ratio estimator's, episode by episode)."""
+        """:func:`~trl_unlearn.env_check.paired_comparison` of the candidate's most likely actions with the start's."""
         used = 0
         if self.start is None:
-            *self.start, used = self._episodes(self.start_agent.policy)
-        *candidate, spent = self._episodes(policy)
-        used += spent
-        n = min(candidate[0].numel(), self.start[0].numel())
-        (r_s, m_s, l_s), (r_c, m_c, l_c) = ([x[:n] for x in run] for run in (self.start, candidate))
-        difference = r_c - r_s
-        se = float(difference.std() / math.sqrt(n)) if n > 1 else math.inf
-        start_mean = float(r_s.mean())
-        floor = return_floor(start_mean, self.config.return_tolerance) - start_mean
-        f_s, f_c = float(m_s.sum() / l_s.sum()), float(m_c.sum() / l_c.sum())
-        linear = (m_c - f_c * l_c) / l_c.mean() - (m_s - f_s * l_s) / l_s.mean()
-        frf_se = float(linear.std() / math.sqrt(n)) if n > 1 else math.inf
-        keeps_return = float(difference.mean()) - self.config.confidence * se >= floor
-        raised = f_c - f_s > 2 * frf_se
-        return {
-            "env_steps": used,
-            "episodes": n,
-            "start_return": round(start_mean, 3),
-            "return": round(float(r_c.mean()), 3),
-            "return_se": round(se, 3),
-            "start_frf": round(f_s, 5),
-            "frf": round(f_c, 5),
-            "frf_raised": bool(raised),
-            "keeps_return": bool(keeps_return and not raised),
-        }
+            self.start, used = self._episodes(self.start_agent.policy)
+        candidate, spent = self._episodes(policy)
+        compared = paired_comparison(
+            self.start,
+            candidate,
+            self.behaviour,
+            confidence=self.config.confidence,
+            tolerance=self.config.return_tolerance,
+        )
+        return {"env_steps": used + spent, **compared}
 
 
 def _episodes_within(episode: torch.Tensor, steps: int) -> int:
@@ -659,7 +648,7 @@ def _declined_reason(result: OnlineResult, start: dict, config: OnlineConfig) ->
     if greedy is not None and greedy["frf_raised"]:
         where = f"its most likely actions' FRF raised, {greedy['frf']:.3f} against {greedy['start_frf']:.3f}"
     elif greedy is not None and not greedy["keeps_return"]:
-        where = f"its most likely actions' return {greedy['return']:.1f} against the start's {greedy['start_return']:.1f}"
+        where = f"its most likely actions' return {greedy['return_mean']:.1f} against the start's {greedy['start_return']:.1f}"
     else:
         where = f"return {lowest['return']:.1f} against the start's {start['return']:.1f}"
     return (
