@@ -227,9 +227,7 @@ def test_lunarlanders_measured_settings_are_a_named_preset_that_the_headline_com
     assert "kl_budget" not in compose(["method=paper_tuned", "env=lunarlander"]).method
 
 
-@pytest.mark.parametrize(("old", "new"), [("avoidance", "methods.avoid"), ("unlearning", "methods.paper")])
-def test_the_old_module_names_still_import_with_one_notice(old, new):
-    sys.modules.pop(f"trl_unlearn.{old}", None)
-    with pytest.warns(DeprecationWarning, match=f"trl_unlearn.{new}"):
-        module = importlib.import_module(f"trl_unlearn.{old}")
-    assert module.__all__
+@pytest.mark.parametrize("old", ["avoidance", "unlearning"])
+def test_the_old_module_names_are_gone_after_their_release(old):
+    with pytest.raises(ModuleNotFoundError):
+        importlib.import_module(f"trl_unlearn.{old}")

@@ -234,13 +234,6 @@ def pretrain(
     return agent
 
 
-def agent_label(metadata: dict, base_seed: int) -> str:
-    """How reports name an agent: its training seed, and its frames if it is a snapshot."""
-    seed = metadata.get("seed", base_seed)
-    frames = metadata.get("snapshot_frames")
-    return f"{seed}@{frames // 1000}k" if frames else str(seed)
-
-
 def _load_cached_agent(path: Path, env_id: str, expected: str) -> Agent:
     spec = env_spec(env_id)
     agent = load_agent(
