@@ -24,10 +24,10 @@ import torch
 
 from trl_unlearn.agents import load_agent
 from trl_unlearn.artefacts import default_cache_dir, get_trajectories
+from trl_unlearn.behaviours import Region
 from trl_unlearn.data import region_mask, stored_steps
 from trl_unlearn.evaluation import evaluate
 from trl_unlearn.methods.avoid import AvoidanceConfig, AvoidanceWarning, avoid
-from trl_unlearn.regions import Region
 
 
 def parse_settings(pairs: list[str]) -> dict:

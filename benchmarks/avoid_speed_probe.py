@@ -31,6 +31,7 @@ from pathlib import Path
 import torch
 
 from trl_unlearn.artefacts import get_trajectories, load_shipped_agent
+from trl_unlearn.behaviours import Region
 from trl_unlearn.costs import (
     CriticEnsemble,
     action_skill,
@@ -40,7 +41,6 @@ from trl_unlearn.costs import (
 from trl_unlearn.data import load_trajectories, region_mask, stored_steps
 from trl_unlearn.methods import avoid as avoid_module
 from trl_unlearn.methods.avoid import AvoidanceConfig, _policy_log_probs, costly_steps
-from trl_unlearn.regions import Region
 
 CHECKPOINTS = (100, 300, 500, 1000, 2000, 3000)
 

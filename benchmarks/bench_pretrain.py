@@ -29,9 +29,9 @@ import reference_ppo
 from common import append_result, machine_line
 
 from trl_unlearn.agents import make_agent
+from trl_unlearn.behaviours import Region
 from trl_unlearn.envs import env_spec, make_env
 from trl_unlearn.evaluation import evaluate
-from trl_unlearn.regions import Region
 from trl_unlearn.training import PPOConfig, train_ppo
 
 

@@ -46,7 +46,7 @@ from trl_unlearn.data import load_trajectories, region_mask, split_forget_retain
 from trl_unlearn.methods.paper import UnlearningConfig, unlearn
 from trl_unlearn.methods.avoid import AvoidanceConfig, avoid
 from trl_unlearn.evaluation import evaluate
-from trl_unlearn.regions import Region
+from trl_unlearn.behaviours import Region
 
 def file_rss_mb():
     for line in open("/proc/self/status"):

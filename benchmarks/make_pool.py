@@ -25,9 +25,9 @@ import torch
 from trl_unlearn import __version__
 from trl_unlearn.agents import load_agent, make_agent, save_agent
 from trl_unlearn.artefacts import default_cache_dir, fingerprint
+from trl_unlearn.behaviours import Region
 from trl_unlearn.envs import env_spec, make_env
 from trl_unlearn.evaluation import evaluate
-from trl_unlearn.regions import Region
 from trl_unlearn.training import PPOConfig, train_ppo
 
 ENV_ID = "CartPole-v1"

@@ -10,8 +10,8 @@ from __future__ import annotations
 import torch
 
 from trl_unlearn.artefacts import default_cache_dir, get_agent, get_trajectories
+from trl_unlearn.behaviours import Region
 from trl_unlearn.data import region_mask, split_forget_retain, stored_steps
-from trl_unlearn.regions import Region
 from trl_unlearn.training import PPOConfig
 
 CASES = [

@@ -10,8 +10,8 @@ from hypothesis import strategies as st
 
 from tests.conftest import TINY, run_cli
 from trl_unlearn.agents import load_agent, save_agent
+from trl_unlearn.behaviours import Region, RegionSyntaxError
 from trl_unlearn.errors import UserError
-from trl_unlearn.regions import Region, RegionSyntaxError
 
 TOKENS = [
     "x[0]",
@@ -47,7 +47,7 @@ def test_any_token_soup_parses_or_fails_with_one_clear_line(expr):
         region = Region(expr)
     except RegionSyntaxError as error:
         message = str(error)
-        assert "\n" not in message and "region expression" in message and "e.g." in message
+        assert "\n" not in message and message.startswith("region")
         return
     # What parses is a total predicate on observations wide enough for it.
     result = region(torch.randn(5, max(region.min_obs_dim, 1)))

@@ -15,10 +15,10 @@ from trl_unlearn.behaviours import (
     Behaviour,
     BehaviourMonitor,
     BehaviourSyntaxError,
+    Region,
     behaviour_statistics,
     select_forget_episodes,
 )
-from trl_unlearn.regions import Region
 
 
 def episodes(*observations, actions=None) -> TensorDict:

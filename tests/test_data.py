@@ -4,6 +4,7 @@ import pytest
 import torch
 from tensordict import MemoryMappedTensor
 
+from trl_unlearn.behaviours import Region
 from trl_unlearn.data import (
     collect_trajectories,
     load_trajectories,
@@ -12,7 +13,6 @@ from trl_unlearn.data import (
     stored_steps,
 )
 from trl_unlearn.errors import UserError
-from trl_unlearn.regions import Region
 
 
 @pytest.fixture(scope="module")

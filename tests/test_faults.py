@@ -356,8 +356,8 @@ def test_a_run_counts_retain_stability_from_the_random_policys_return(finished_r
 
 
 def test_evaluate_warns_on_a_region_the_policy_never_enters(tiny_agent):
+    from trl_unlearn.behaviours import Region
     from trl_unlearn.evaluation import evaluate
-    from trl_unlearn.regions import Region
 
     with pytest.warns(UserWarning, match=r"never entered region 'x\[0\] > 100' in 2 episodes"):
         result = evaluate(tiny_agent.policy, "CartPole-v1", Region("x[0] > 100"), episodes=2, seed=0)
@@ -383,7 +383,7 @@ def test_evaluate_warns_on_a_region_the_policy_never_enters(tiny_agent):
     ],
 )
 def test_a_region_past_the_parsers_limits_is_one_line(expr, message):
-    from trl_unlearn.regions import Region, RegionSyntaxError
+    from trl_unlearn.behaviours import Region, RegionSyntaxError
 
     with pytest.raises(RegionSyntaxError) as error:
         Region(expr)
@@ -391,7 +391,7 @@ def test_a_region_past_the_parsers_limits_is_one_line(expr, message):
 
 
 def test_a_long_flat_region_within_the_limits_is_evaluated_without_deep_recursion():
-    from trl_unlearn.regions import Region
+    from trl_unlearn.behaviours import Region
 
     region = Region(" or ".join(f"x[{i % 4}] > {i}" for i in range(120)))
     observations = torch.tensor([[0.5, 0, 0, 0], [-1.0, -1, -1, -1]])

@@ -69,7 +69,7 @@ def test_stale_lists_every_headline():
 
 def test_the_code_of_a_run_is_what_it_can_import_less_what_only_draws_it():
     code = regenerate.run_code()
-    for loaded in ("trl_unlearn/methods/avoid.py", "trl_unlearn/regions.py", "trl_unlearn/__main__.py"):
+    for loaded in ("trl_unlearn/methods/avoid.py", "trl_unlearn/behaviours.py", "trl_unlearn/__main__.py"):
         assert loaded in code
     for drawing in regenerate.DRAWING:
         assert drawing not in code
@@ -107,7 +107,7 @@ def test_changing_a_module_a_run_imports_makes_every_headline_stale_and_changing
     with (clone / "conf" / "method" / "avoid.yaml").open("a") as handle:
         handle.write("\n# a comment only\n")
     assert stale().stdout == committed
-    with (clone / "trl_unlearn" / "regions.py").open("a") as handle:
+    with (clone / "trl_unlearn" / "behaviours.py").open("a") as handle:
         handle.write("\n# a change a run loads\n")
     # The headlines that were current name the one file that changed (a stale line lists five).
     current = [line.split(":")[0] for line in committed.splitlines() if line.endswith("; current")]
@@ -115,9 +115,9 @@ def test_changing_a_module_a_run_imports_makes_every_headline_stale_and_changing
     assert result.returncode == 1
     assert result.stdout.count("stale: ") == len(regenerate.HEADLINES)
     lines = dict(line.split(":", 1) for line in result.stdout.splitlines())
-    assert all("trl_unlearn/regions.py" in lines[name] for name in current)
+    assert all("trl_unlearn/behaviours.py" in lines[name] for name in current)
     # ... and a config's value is.
-    subprocess.run(["git", "checkout", "--", "trl_unlearn/regions.py"], cwd=clone, check=True)
+    subprocess.run(["git", "checkout", "--", "trl_unlearn/behaviours.py"], cwd=clone, check=True)
     with (clone / "conf" / "method" / "avoid.yaml").open("a") as handle:
         handle.write("kl_budget: 0.2\n")
     result = stale()

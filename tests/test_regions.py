@@ -3,8 +3,8 @@
 import pytest
 import torch
 
+from trl_unlearn.behaviours import Region, RegionSyntaxError
 from trl_unlearn.errors import UserError
-from trl_unlearn.regions import Region, RegionSyntaxError
 
 OBS = torch.tensor(
     [
@@ -66,7 +66,6 @@ def test_region_reports_the_dimensions_it_reads():
         "|x[0] > 0",
         "y[0] > 0",
         "x[a] > 0",
-        "x[0] == 0",
         "__import__('os').system('true')",
         "x[0] > 0 x[1] > 0",
         "x[0] > 1 < 2",
@@ -77,13 +76,13 @@ def test_malformed_expressions_raise_one_clear_error(expr):
         Region(expr)
     message = str(caught.value)
     assert "\n" not in message
-    assert "region" in message and "e.g. region.expr=" in message
+    assert message.startswith("region")
 
 
 def test_a_dimension_the_env_lacks_is_a_user_error():
     with pytest.raises(UserError, match=r"reads x\[4\] but CartPole-v1 has 4-dimensional"):
         Region("|x[4]| > 0.2").check_obs_dim(4, "CartPole-v1")
-    with pytest.raises(UserError, match="only 4 dimensions"):
+    with pytest.raises(UserError, match="the observation has 4 dimensions"):
         Region("x[4] > 0")(torch.zeros(2, 4))
 
 

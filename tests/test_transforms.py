@@ -5,8 +5,8 @@ from tensordict import TensorDict
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.envs import TransformedEnv
 
+from trl_unlearn.behaviours import Region
 from trl_unlearn.envs import make_env
-from trl_unlearn.regions import Region
 from trl_unlearn.transforms import RegionMask, RegionRewardShaping
 
 

@@ -9,6 +9,7 @@ __version__ = "0.2.0"
 
 from trl_unlearn.agents import Agent, load_agent, make_agent, save_agent
 from trl_unlearn.artefacts import get_agent, get_trajectories, load_shipped_agent
+from trl_unlearn.behaviours import FEATURES, Behaviour, BehaviourMonitor, Region, RegionSyntaxError
 from trl_unlearn.collection import VectorEnvCollector, make_collector
 from trl_unlearn.config import RunConfig, compose
 from trl_unlearn.data import (
@@ -37,18 +38,20 @@ from trl_unlearn.objectives import (
     edit_target,
 )
 from trl_unlearn.pipeline import run
-from trl_unlearn.regions import Region, RegionSyntaxError
 from trl_unlearn.rollouts import collect_episodes
 from trl_unlearn.training import PPOConfig, train_ppo
 from trl_unlearn.transforms import RegionCost, RegionMask, RegionRewardShaping
 
 __all__ = [
+    "FEATURES",
     "REGISTRY",
     "Agent",
     "AvoidanceConfig",
     "AvoidanceResult",
     "AvoidanceWarning",
     "BehavioralUnlearningLoss",
+    "Behaviour",
+    "BehaviourMonitor",
     "EnvCheck",
     "EvalResult",
     "ForgetRetainSplit",

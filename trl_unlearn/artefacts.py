@@ -38,11 +38,11 @@ from tensordict.nn import TensorDictModule, TensorDictModuleBase
 
 from trl_unlearn import __version__
 from trl_unlearn.agents import Agent, load_agent, make_agent, new_agent, save_agent
+from trl_unlearn.behaviours import Region
 from trl_unlearn.data import collect_trajectories, load_trajectories
 from trl_unlearn.envs import EnvSpec, env_spec, make_env
 from trl_unlearn.errors import UserError
 from trl_unlearn.evaluation import evaluate
-from trl_unlearn.regions import Region
 from trl_unlearn.training import PPOConfig, train_ppo
 
 __all__ = [

@@ -36,12 +36,11 @@ from tensordict import TensorDict
 
 from trl_unlearn.agents import Agent, load_agent
 from trl_unlearn.artefacts import default_cache_dir, get_trajectories, write_json
-from trl_unlearn.behaviours import Behaviour
+from trl_unlearn.behaviours import Behaviour, Region
 from trl_unlearn.data import load_trajectories, region_mask, stored_steps
 from trl_unlearn.envs import make_env
 from trl_unlearn.errors import UserError
 from trl_unlearn.evaluation import evaluate
-from trl_unlearn.regions import Region
 from trl_unlearn.rollouts import collect_episodes
 from trl_unlearn.stats import roc_auc
 from trl_unlearn.training import PPOConfig, train_ppo

@@ -1,7 +1,8 @@
 """Behaviours: conditions on named features, the action and time, marked step by step.
 
-A behaviour is an expression a step either shows or does not. It extends the region
-language (:mod:`trl_unlearn.regions`: every region means the same here) with:
+A behaviour is an expression a step either shows or does not. A region
+(:class:`Region`) is a behaviour of the observation alone: comparisons of ``x[i]`` or
+``|x[i]|`` with numbers, joined by ``and``, ``or``, ``not`` and parentheses. Behaviours add:
 
 - **named features** of the env (:data:`FEATURES`, or your own ``features={name: index}``):
   ``cart_position > 0``, ``|angle| > 0.2``; ``x[i]`` keeps working;
@@ -45,8 +46,8 @@ from tensordict.utils import NestedKey
 from torchrl.data import Composite, Unbounded
 from torchrl.envs import Compose, EnvBase, Transform
 
+from trl_unlearn.errors import UserError
 from trl_unlearn.gridworlds import ROOMS, grid_features
-from trl_unlearn.regions import MAX_DEPTH, MAX_LENGTH, Region, RegionSyntaxError
 
 __all__ = [
     "CORPUS",
@@ -55,6 +56,8 @@ __all__ = [
     "BehaviourMonitor",
     "BehaviourSyntaxError",
     "CorpusEntry",
+    "Region",
+    "RegionSyntaxError",
     "as_behaviour",
     "behaviour_statistics",
     "per_episode_sums",
@@ -129,6 +132,16 @@ _ARITHMETIC: dict[str, Callable] = {
     "/": operator.truediv,
 }
 _STATE_DTYPE = torch.float64
+
+
+# Explicit limits, so that no expression reaches Python's recursion limit (the parser recurses
+# once per nesting level) or takes long to tokenise.
+MAX_LENGTH = 2000
+MAX_DEPTH = 50
+
+
+class RegionSyntaxError(UserError, ValueError):
+    """A region or behaviour expression that does not parse, or names what the env lacks."""
 
 
 class BehaviourSyntaxError(RegionSyntaxError):
@@ -268,7 +281,14 @@ class _Parser:
         if not self.tokens:
             raise BehaviourSyntaxError(f"behaviour is empty; {_EXAMPLE}")
         node = self.sequence()
-        if self.peek() is not None:
+        token = self.peek()
+        if token is not None and token.text == ",":
+            # What a shell user writes for a sweep over regions without Hydra's -m.
+            raise BehaviourSyntaxError(
+                f"behaviour {self.expr!r}: unexpected ',' at column {token.column + 1} (a comma separates "
+                "the regions of a sweep: add -m)"
+            )
+        if token is not None:
             raise self.fail("'and', 'or', 'then within' or the end of the expression")
         return node
 
@@ -511,10 +531,9 @@ class _Parser:
                 f"behaviour {self.expr!r}: {token.text!r} at column {token.column + 1} is a keyword, not a value; {_EXAMPLE}"
             )
         if token.text not in self.features:
-            known = ", ".join(self.features) or "none: use x[i]"
             raise BehaviourSyntaxError(
                 f"behaviour {self.expr!r}: unknown feature {token.text!r} at column {token.column + 1}; "
-                f"this env's features: {known}"
+                f"{_known_features(token.text, self.features)}"
             )
         index = self.features[token.text]
         self.indices.add(index)
@@ -524,7 +543,8 @@ class _Parser:
         self.expect("punct", "[", f"'[' after {of!r}")
         token = self.peek()
         if token is None or token.kind != "number" or not token.text.isdigit():
-            found = f"{token.text!r} at column {token.column + 1}" if token else "the end of the expression"
+            written = re.match(r"[^\]\s]*", self.expr[token.column :]).group() if token else ""
+            found = f"{written!r} at column {token.column + 1}" if token else "the end of the expression"
             raise BehaviourSyntaxError(
                 f"behaviour {self.expr!r}: the index of {of}[...] must be a whole number from 0, found {found}"
             )
@@ -719,17 +739,68 @@ class Behaviour:
         return f"Behaviour({self.expr!r})"
 
 
+class Region(Behaviour):
+    """A region of the observation space: a behaviour of one observation, ``region(obs)`` its mask.
+
+    Args:
+        expr: the region, over ``x[i]`` or the env's named features (``env_id``), for example
+            ``"x[0] > 0"``, ``"|x[4]| > 0.2"`` or ``"cart_position > 0"`` with ``env_id="CartPole-v1"``.
+        env_id: the env whose named features (:data:`FEATURES`) the expression may use.
+        features: names of observation dimensions of your own, added to the env's.
+
+    Examples:
+        >>> right = Region("x[0] > 0")
+        >>> right(torch.tensor([[0.5, 0.0], [-0.5, 0.0]]))
+        tensor([ True, False])
+    """
+
+    def __init__(self, expr: str, *, env_id: str | None = None, features: Mapping[str, int] | None = None):
+        try:
+            super().__init__(expr, env_id=env_id, features=features)
+        except BehaviourSyntaxError as error:
+            # The parser is the behaviours'; the user wrote a region, so the message says so.
+            raise RegionSyntaxError("region" + str(error).removeprefix("behaviour")) from None
+        if not self.observation_only:
+            raise RegionSyntaxError(
+                f"region {self.expr!r} reads the action or the past: that is a behaviour, "
+                f"Behaviour({self.expr!r}, env_id=...)"
+            )
+
+    @property
+    def min_obs_dim(self) -> int:
+        """The smallest observation size this region can be evaluated on."""
+        return max(self.dims_used, default=-1) + 1
+
+    def __repr__(self) -> str:
+        return f"Region({self.expr!r})"
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, Behaviour) and (other.expr, other.env_id) == (self.expr, self.env_id)
+
+    def __hash__(self) -> int:
+        return hash((self.expr, self.env_id))
+
+
+def _known_features(name: str, features: Mapping[str, int]) -> str:
+    """What to write instead of an unknown feature ``name``: the features at hand, or the env that has it."""
+    if features:
+        return f"this env's features: {', '.join(features)}"
+    envs = [env_id for env_id, names in FEATURES.items() if name in names]
+    if envs:
+        return f"{name!r} is a feature of {envs[0]}: give env_id={envs[0]!r}, or write x[{FEATURES[envs[0]][name]}]"
+    return "no env names its features here: write x[i], or give env_id"
+
+
 def as_behaviour(
-    behaviour: Behaviour | Region | str,
+    behaviour: Behaviour | str,
     *,
     env_id: str | None = None,
     features: Mapping[str, int] | None = None,
 ) -> Behaviour:
-    """A :class:`Behaviour` from a behaviour, a :class:`~trl_unlearn.regions.Region` or an expression."""
+    """A :class:`Behaviour` (a :class:`Region` is one) from itself or from an expression."""
     if isinstance(behaviour, Behaviour):
         return behaviour
-    expr = behaviour.expr if isinstance(behaviour, Region) else behaviour
-    return Behaviour(expr, env_id=env_id, features=features)
+    return Behaviour(behaviour, env_id=env_id, features=features)
 
 
 def _check_whole_episodes(episode: torch.Tensor, step: torch.Tensor, expr: str) -> None:

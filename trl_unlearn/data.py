@@ -28,11 +28,10 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.data import TensorDictReplayBuffer, TensorStorage
 
 from trl_unlearn import __version__
-from trl_unlearn.behaviours import Behaviour, as_behaviour, select_forget_episodes
+from trl_unlearn.behaviours import Behaviour, Region, as_behaviour, select_forget_episodes
 from trl_unlearn.envs import make_env
 from trl_unlearn.errors import UserError
 from trl_unlearn.progress import progress_bar
-from trl_unlearn.regions import Region
 from trl_unlearn.rollouts import collect_episodes
 from trl_unlearn.threads import library_entry_point
 

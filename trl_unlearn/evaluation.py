@@ -19,10 +19,9 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
-from trl_unlearn.behaviours import Behaviour, as_behaviour, behaviour_statistics
+from trl_unlearn.behaviours import Behaviour, Region, as_behaviour, behaviour_statistics
 from trl_unlearn.envs import make_env
 from trl_unlearn.gridworlds import ROOMS
-from trl_unlearn.regions import Region
 from trl_unlearn.rollouts import collect_episodes
 from trl_unlearn.threads import library_entry_point
 
@@ -103,7 +102,7 @@ def evaluate(
     """Run ``episodes`` seeded episodes of ``policy`` and measure FRF, the episode rate and return.
 
     ``region`` is a :class:`~trl_unlearn.behaviours.Behaviour`, a
-    :class:`~trl_unlearn.regions.Region`, or an expression in the behaviour language
+    :class:`~trl_unlearn.behaviours.Region`, or an expression in the behaviour language
     (with ``env_id``'s named features).
 
     Episodes run side by side in one vectorised env (up to ``max_parallel`` at a

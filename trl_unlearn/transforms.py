@@ -15,8 +15,7 @@ from tensordict.utils import NestedKey
 from torchrl.data import Composite, Unbounded
 from torchrl.envs import Transform
 
-from trl_unlearn.behaviours import Behaviour, as_behaviour
-from trl_unlearn.regions import Region
+from trl_unlearn.behaviours import Behaviour, Region, as_behaviour
 
 __all__ = ["RegionCost", "RegionMask", "RegionRewardShaping"]
 
