@@ -232,3 +232,28 @@ def test_lunarlander_runs_ours_with_its_measured_budget(cache_dir, tmp_path):
 def test_method_ours_prints_no_note_about_older_releases(cache_dir, tmp_path):
     result = run_cli("method=ours", "data.path=missing", cache=cache_dir, cwd=tmp_path, check=False)
     assert "note:" not in result.stderr
+
+
+def test_help_names_every_preset_a_user_picks_and_every_env_and_nothing_else(tmp_path):
+    from trl_unlearn.validation import CONFIG_DIR, user_presets
+
+    shown = run_cli("--help", cache=tmp_path, cwd=tmp_path).stdout
+    words = set(shown.replace(",", " ").replace(";", " ").replace("(", " ").split())
+    for preset in user_presets("method") + user_presets("env"):
+        assert preset in words, preset
+    hidden = {path.stem for path in (CONFIG_DIR / "method").glob("*.yaml")} - set(user_presets("method"))
+    assert hidden and not hidden & words
+    assert "method:\n  name: online" in shown  # the composed config follows
+
+
+def test_the_features_command_lists_an_envs_names_and_refuses_an_unknown_env_in_one_line(tmp_path):
+    listed = run_cli("cartpole", module="trl_unlearn.features", cache=tmp_path, cwd=tmp_path).stdout
+    assert listed.splitlines() == [
+        "CartPole-v1:",
+        "  cart_position = x[0]",
+        "  cart_velocity = x[1]",
+        "  pole_angle = x[2]",
+        "  pole_angular_velocity = x[3]",
+    ]
+    refused = run_cli("Foo-v0", module="trl_unlearn.features", cache=tmp_path, cwd=tmp_path, check=False)
+    assert refused.returncode == 2 and refused.stderr.count("\n") == 1 and "CartPole-v1" in refused.stderr

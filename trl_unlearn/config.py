@@ -14,7 +14,6 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field, fields
-from pathlib import Path
 from typing import Any
 
 from hydra import compose as hydra_compose
@@ -28,6 +27,7 @@ from trl_unlearn.behaviours import FORGET_RULES
 from trl_unlearn.training import PPOConfig
 from trl_unlearn.validation import (
     BOOL,
+    CONFIG_DIR,
     FEATURE_NAMES,
     FRACTION,
     LOGGER,
@@ -53,9 +53,6 @@ __all__ = [
     "compose",
 ]
 
-# Configs ship inside the wheel (trl_unlearn/conf); in a checkout they are ../conf.
-_PACKAGE_DIR = Path(__file__).resolve().parent
-CONFIG_DIR = _PACKAGE_DIR / "conf" if (_PACKAGE_DIR / "conf").is_dir() else _PACKAGE_DIR.parent / "conf"
 
 EXPRESSION = ("a string expression such as 'x[0] > 0'", lambda v: isinstance(v, str))
 

@@ -17,9 +17,27 @@ import re
 import types
 import typing
 from collections.abc import Callable, Iterator
+from pathlib import Path
 from typing import Any
 
 from trl_unlearn.errors import UserError
+
+# Configs ship inside the wheel (trl_unlearn/conf); in a checkout they are ../conf.
+_PACKAGE_DIR = Path(__file__).resolve().parent
+CONFIG_DIR = _PACKAGE_DIR / "conf" if (_PACKAGE_DIR / "conf").is_dir() else _PACKAGE_DIR.parent / "conf"
+
+
+def user_presets(group: str) -> list[str]:
+    """The options of a config group a user picks: not a schema (``<name>_schema``, what presets
+    are checked against) and not an env's tuning (``<method>_<env>``, applied by ``conf/tuning/``)."""
+    envs = {path.stem for path in (CONFIG_DIR / "env").glob("*.yaml")}
+    names = sorted(path.stem for path in (CONFIG_DIR / group).glob("*.yaml"))
+    return [
+        name
+        for name in names
+        if not name.endswith("_schema") and not any(name.endswith(f"_{e}") for e in envs)
+    ]
+
 
 __all__ = ["Check", "check_config", "composition_error", "schema", "setting"]
 
@@ -188,6 +206,11 @@ def composition_error(error: Exception) -> UserError:
     # Hydra's listing of the search path says nothing about the mistake.
     text = str(error).split("\nConfig search path")[0]
     text = re.sub(r":\s*\n\t", ": ", text).replace("\n\t", ", ")
-    # A method's schema (`<name>_schema`) is what its presets are checked against, not a choice.
-    text = re.sub(r"\b\w+_schema(, |\b)", "", text).rstrip(", ")
+    # Hydra lists every file of a group; a user picks among the presets.
+    listed = re.search(r"Available options in '(\w+)': (.*)$", text)
+    if listed and (CONFIG_DIR / listed.group(1)).is_dir():
+        shown = ", ".join(
+            name for name in listed.group(2).split(", ") if name in user_presets(listed.group(1))
+        )
+        text = text[: listed.start(2)] + shown
     return UserError(" ".join(text.split()))
