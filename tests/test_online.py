@@ -154,6 +154,17 @@ def test_a_declined_run_says_what_to_paste_next():
         metrics = {"declined": "…", "method_config": config, "online": {"start": start, "check": check}}
         (line,) = next_steps(metrics)
         assert line.startswith("  next: rerun with ") and expected in line
+    # An agent that lives in the region, which the rounds hardly moved, is sent to the set-point edit.
+    lives_in = {
+        "start": {"return": 500.0, "frf": 0.96},
+        "check": lost,
+        "rounds": [{"frf": 0.95}, {"frf": 0.9}],
+    }
+    (line,) = next_steps({"declined": "…", "method_config": config, "online": lives_in})
+    assert line.startswith("  next: rerun with method=input_edit method.env_steps=50000")
+    moved = {**lives_in, "rounds": [{"frf": 0.5}]}
+    (line,) = next_steps({"declined": "…", "method_config": config, "online": moved})
+    assert "method.env_steps=100000" in line
 
 
 def test_an_interrupted_run_leaves_the_agent_as_it_came(monkeypatch):

@@ -33,6 +33,15 @@ def _online_next(config: dict, online: dict) -> str:
             f"method.check_steps={4 * check} method.env_steps={budget + 3 * check} "
             "(a check of more episodes tells a kept return from a lost one)"
         )
+    start_frf = online["start"]["frf"]
+    lowest = min((r["frf"] for r in online.get("rounds", [])), default=start_frf)
+    if start_frf >= 0.5 and lowest > 0.8 * start_frf:
+        # An agent that lives in the region gives its rounds no steps outside to learn from;
+        # input_edit moved such CartPole agents by shifting the set-point they hold (docs/results.md).
+        return (
+            "method=input_edit method.env_steps=50000 (the agent lives in the region and the rounds "
+            "hardly moved it; input_edit shifts the set-point it holds)"
+        )
     return (
         f"method.env_steps={2 * budget} (more rounds), or method.return_tolerance=0.1 to accept a "
         "return down to 90% of the start's"
