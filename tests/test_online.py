@@ -196,3 +196,48 @@ def test_a_kl_budget_off_the_cliff_is_refused_and_the_method_list_holds_presets_
         compose(["method=our"])
     assert "ours" in str(listing.value) and "_schema" not in str(listing.value)
     assert "online_lunarlander" not in str(listing.value)  # an env's tuning, applied by itself
+
+
+def test_a_runs_curve_draws_each_round_with_its_error_and_ends_at_the_summarys_numbers(tmp_path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib import pyplot as plt
+
+    from trl_unlearn.artefacts import write_curve
+    from trl_unlearn.behaviours import Region
+    from trl_unlearn.evaluation import EvalResult
+    from trl_unlearn.figures import read_curve, run_figures
+
+    rows = [
+        {"step": k, "env_steps": 4000 * k, "frf": f, "frf_se": 0.01, "return_mean": 500.0, "return_se": 5.0,
+         "episodes": 8, "kept": kept}
+        for k, (f, kept) in enumerate([(0.3, 1), (0.35, 0), (0.1, 1)], start=1)
+    ]  # fmt: skip
+    write_curve(rows, tmp_path / "curve.csv")
+    curve = read_curve(tmp_path)  # what the report reads back: numbers, kept as 1 / 0
+    assert [row["kept"] for row in curve] == [1.0, 0.0, 1.0]
+    before = EvalResult(500.0, 0.0, 0.4, 0.02, [0.0] * 4, 100, 500.0, "sampled")
+    after = EvalResult(498.0, 10.0, 0.12, 0.01, [0.0] * 4, 100, 500.0, "sampled")
+    drawn = []
+    real_savefig = plt.Figure.savefig
+
+    def keep(fig, *args, **kwargs):
+        drawn.append(fig)
+        return real_savefig(fig, *args, **kwargs)
+
+    plt.Figure.savefig = keep
+    try:
+        assert run_figures(tmp_path, curve, before, after, Region("x[0] > 0"), "CartPole-v1", "online") == [
+            "curve.png"
+        ]
+    finally:
+        plt.Figure.savefig = real_savefig
+    top = drawn[0].axes[0]
+    labels = [text.get_text() for text in top.get_legend().get_texts()]
+    assert labels[0].startswith("kept (about 8 fresh episodes each, ± 1 SE)") and labels[1].startswith(
+        "undone"
+    )
+    assert "100 / 100 evaluation episodes" in labels[2]
+    summary_points = [line for line in top.lines if line.get_marker() == "s"]
+    assert list(summary_points[-1].get_ydata()) == [0.4, 0.12]  # before and after, as the summary says

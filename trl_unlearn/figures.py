@@ -253,15 +253,43 @@ def run_figures(
 
     made = []
     if curve:
-        x_key = "step" if "step" in curve[0] else "frames"
-        fig, (top, bottom) = plt.subplots(2, 1, figsize=(6, 4.5), sharex=True)
-        xs = [row[x_key] for row in curve]
-        top.plot(xs, [row["frf"] for row in curve], marker=".", color=colour(method))
+        x_key = "env_steps" if "env_steps" in curve[0] else "step" if "step" in curve[0] else "frames"
+        fig, (top, bottom) = plt.subplots(2, 1, figsize=(6.4, 4.8), sharex=True)
+        xs = np.array([row[x_key] for row in curve], dtype=float)
+        kept = np.array([bool(row.get("kept", 1)) for row in curve])
+        what = f"about {int(curve[0]['episodes'])} fresh episodes each" if "episodes" in curve[0] else ""
+        # The after point follows the last one: the run's check came after it.
+        after_x = xs[-1] + (0.5 * (xs[-1] - xs[-2]) if len(xs) > 1 else 1.0)
+        for ax, key, se_key, color, start, end in (
+            (top, "frf", "frf_se", colour(method), before.frf, after.frf),
+            (bottom, "return_mean", "return_se", "tab:gray", before.return_mean, after.return_mean),
+        ):
+            ys = np.array([row[key] for row in curve], dtype=float)
+            errors = np.array([row.get(se_key, np.nan) for row in curve], dtype=float)
+            ax.plot(xs, ys, color=color, lw=0.8, alpha=0.6)
+            for mask, face, label in ((kept, color, "kept"), (~kept, "white", "undone")):
+                if mask.any():
+                    ax.errorbar(
+                        xs[mask], ys[mask], yerr=None if np.isnan(errors).all() else errors[mask], fmt="o",
+                        ms=4, color=color, mfc=face, capsize=2, lw=0.8,
+                        label=f"{label} ({what}, ± 1 SE)" if what else label if "kept" in curve[0] else "the run",
+                    )  # fmt: skip
+            # The summary's numbers: the evaluation before and after, on their own episodes.
+            se = (before.frf_se, after.frf_se) if key == "frf" else (
+                before.return_std / max(np.sqrt(before.episodes), 1.0),
+                after.return_std / max(np.sqrt(after.episodes), 1.0),
+            )  # fmt: skip
+            ax.errorbar(
+                [0.0, after_x], [start, end], yerr=se, fmt="s", ms=5, color="black", mfc="none", capsize=3,
+                label=f"before / after ({before.episodes} / {after.episodes} evaluation episodes, {before.mode})",
+            )  # fmt: skip
         top.set_ylabel("FRF")
-        bottom.plot(xs, [row["return_mean"] for row in curve], marker=".", color="tab:gray")
         bottom.set_ylabel("return")
-        bottom.set_xlabel("unlearning step" if x_key == "step" else "environment frames")
+        bottom.set_xlabel(
+            {"env_steps": "env steps spent", "step": "unlearning step"}.get(x_key, "environment frames")
+        )
         top.set_title(f"{env_id}: region {region.expr}")
+        top.legend(fontsize=6, loc="best")
         fig.tight_layout()
         fig.savefig(output_dir / "curve.png", dpi=100)
         plt.close(fig)

@@ -393,6 +393,7 @@ def _judge(steps: TensorDictBase, marks: torch.Tensor, start: dict, config: Onli
         "episodes": n,
         "return": round(stats["return"], 3),
         "return_bound": round(bound, 3),
+        "return_se": round(sd / math.sqrt(n), 3),
         "frf": round(stats["frf"], 5),
         "frf_se": round(stats["frf_se"], 5),
         "keeps_return": bool(bound >= return_floor(start["return"], config.return_tolerance)),
@@ -668,7 +669,16 @@ def run(ctx: MethodContext) -> MethodOutcome:
     if result.declined:
         log.warning("online declined: %s", result.declined)
     curve = [
-        {"step": r["round"], "env_steps": r["env_steps"], "frf": r["frf"], "return_mean": r["return"]}
+        {
+            "step": r["round"],
+            "env_steps": r["env_steps"],
+            "frf": r["frf"],
+            "frf_se": r["frf_se"],
+            "return_mean": r["return"],
+            "return_se": r["return_se"],
+            "episodes": r["episodes"],
+            "kept": int(r["keeps_return"]),
+        }
         for r in result.rounds
     ]
     extra = {
