@@ -48,6 +48,8 @@ def agent_label(metadata: dict, base_seed: int) -> str:
 def evaluate_both_modes(
     agent: Agent, env_id: str, region: Behaviour, config: EvalConfig, seed: int
 ) -> dict[str, EvalResult]:
+    # A sweep job shows no progress bar: each long stage says it starts.
+    log.info("evaluating %d episodes per action mode (sampled, deterministic)", config.episodes)
     # A region the agent never enters is refused by the methods, with the data in hand.
     return {
         mode: evaluate(

@@ -443,6 +443,7 @@ def online(
     start_agent = agent.clone()
     best_state, best_frf, best_episodes = None, start["frf"], None
 
+    log.info("online: fitting reward and cost critics on %d stored steps", stored.shape[0])
     reward_critic, cost_critic = _critic(agent), _critic(agent)
     critic_optimizer = torch.optim.Adam([*reward_critic.parameters(), *cost_critic.parameters()], lr=1e-3)
     stored_batch = _batch(stored, marks, limit)
@@ -555,6 +556,9 @@ def online(
         result.declined = _declined_reason(result, start, config)
         return result
     restore(best_state)
+    log.info(
+        "online: checking round %d's candidate on %d fresh env steps", result.kept_round, config.check_steps
+    )
     check = EnvCheck(
         env_id,
         behaviour,
