@@ -241,3 +241,23 @@ def test_a_runs_curve_draws_each_round_with_its_error_and_ends_at_the_summarys_n
     assert "100 / 100 evaluation episodes" in labels[2]
     summary_points = [line for line in top.lines if line.get_marker() == "s"]
     assert list(summary_points[-1].get_ydata()) == [0.4, 0.12]  # before and after, as the summary says
+
+
+def test_the_episodes_gae_is_torchrls_bit_for_bit_on_whole_episodes_with_truncations():
+    from torchrl.objectives.value.functional import generalized_advantage_estimate
+
+    from trl_unlearn.methods.online import episode_gae
+
+    torch.manual_seed(0)
+    lengths = torch.randint(1, 40, (60,))
+    done = torch.zeros(int(lengths.sum()), dtype=torch.bool)
+    done[lengths.cumsum(0) - 1] = True
+    terminated = done & (torch.rand(done.shape) < 0.5)  # the rest ran to a time limit
+    value, next_value, reward = (torch.randn(done.numel()) for _ in range(3))
+    shape = (1, -1, 1)
+    expected, _ = generalized_advantage_estimate(
+        0.99, 0.95, *(x.reshape(shape) for x in (value, next_value, reward, done, terminated)), time_dim=-2
+    )
+    assert torch.equal(
+        episode_gae(0.99, 0.95, value, next_value, reward, done, terminated), expected.reshape(-1)
+    )

@@ -45,7 +45,6 @@ from dataclasses import dataclass, field
 import torch
 from tensordict import TensorDict, TensorDictBase
 from torch import nn
-from torchrl.objectives.value.functional import generalized_advantage_estimate
 
 from trl_unlearn.agents import Agent, LeadingInputs
 from trl_unlearn.behaviours import Behaviour, as_behaviour
@@ -291,18 +290,45 @@ def _advantages(batch: _Batch, critic: nn.Module, values_of: torch.Tensor, confi
         value = critic(batch.observation).reshape(-1)
     next_value = torch.roll(value, -1)
     next_value[batch.done] = value[batch.done]  # a truncated end: its own state's value
-    shape = (1, -1, 1)
-    advantage, target = generalized_advantage_estimate(
-        config.gamma,
-        config.gae_lambda,
-        value.reshape(shape),
-        next_value.reshape(shape),
-        values_of.reshape(shape),
-        batch.done.reshape(shape),
-        batch.terminated.reshape(shape),
-        time_dim=-2,
+    advantage = episode_gae(
+        config.gamma, config.gae_lambda, value, next_value, values_of, batch.done, batch.terminated
     )
-    return advantage.reshape(-1), target.reshape(-1)
+    return advantage, advantage + value
+
+
+def episode_gae(
+    gamma: float,
+    lmbda: float,
+    value: torch.Tensor,
+    next_value: torch.Tensor,
+    reward: torch.Tensor,
+    done: torch.Tensor,
+    terminated: torch.Tensor,
+) -> torch.Tensor:
+    """GAE of flat, ordered whole episodes (each ending at a ``done``), all episodes at once.
+
+    The arithmetic of torchrl's ``generalized_advantage_estimate``, term by term and in its
+    order, so the advantages are bit for bit its own; but where it steps back through the
+    store's 100,000 steps one at a time (75 s of the default run's 143 here), this steps
+    back through the longest episode's steps, every episode side by side.
+    """
+    not_done, not_terminated = (~done).int(), (~terminated).int()
+    delta = reward + (gamma * not_terminated * next_value) - value
+    discount = lmbda * gamma * not_done
+    ends = torch.nonzero(done).reshape(-1)
+    starts = torch.cat([ends.new_zeros(1), ends[:-1] + 1])
+    lengths = ends - starts + 1
+    episode = torch.repeat_interleave(torch.arange(lengths.numel()), lengths)
+    position = torch.arange(done.numel()) - starts[episode]
+    padded_delta = delta.new_zeros(lengths.numel(), int(lengths.max()))
+    padded_discount = torch.zeros_like(padded_delta)
+    padded_delta[episode, position] = delta
+    padded_discount[episode, position] = discount.to(delta.dtype)
+    padded = torch.empty_like(padded_delta)
+    previous = 0
+    for t in reversed(range(padded.shape[1])):
+        previous = padded[:, t] = padded_delta[:, t] + (previous * padded_discount[:, t])
+    return padded[episode, position]
 
 
 def _fit(critic: nn.Module, optimizer, batch: _Batch, values_of: torch.Tensor, config, epochs: int) -> None:
