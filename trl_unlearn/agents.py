@@ -47,13 +47,17 @@ __all__ = [
     "new_agent",
     "policy_kl",
     "policy_parameters",
+    "record_hash",
     "save_agent",
     "weights_hash",
 ]
 
 log = logging.getLogger("trl_unlearn")
 
-AGENT_FORMAT = 1
+# 2: the file's record_hash covers the metadata as well as the weights (issue 38).
+AGENT_FORMAT = 2
+# What an agent's metadata decides about how it acts, which its weights do not pin down.
+_SPEC_KEYS = ("obs_dim", "n_actions", "action_low", "action_high", "policy_inputs")
 
 
 def _layer(n_in: int, n_out: int, gain: float) -> nn.Linear:
@@ -412,6 +416,55 @@ def weights_hash(state_dict: dict[str, torch.Tensor]) -> str:
     return digest.hexdigest()
 
 
+def record_hash(state_dict: dict[str, torch.Tensor], metadata: dict) -> str:
+    """sha256 of the metadata (action bounds, sizes, what made the agent) together with :func:`weights_hash`.
+
+    An agent acts through its metadata too (a ``Box`` action's bounds are read from it), so
+    an agent file's hash must cover both: one changed bound or size changes it.
+    """
+    text = json.dumps(metadata, sort_keys=True, default=repr)
+    return hashlib.sha256(f"{weights_hash(state_dict)}|{text}".encode()).hexdigest()
+
+
+def _unvouched_metadata(metadata: dict, path: Path, rebuild: str) -> None:
+    """Check the metadata of a format-1 file, whose hash covers its weights only, against its env.
+
+    Such files (the shipped agents among them) are accepted only where what the metadata
+    says about acting is exactly what the env says; their weights are checked by their hash.
+    """
+    from trl_unlearn.envs import env_spec
+
+    env_id = metadata.get("env_id")
+    try:
+        spec = env_spec(env_id)
+    except Exception:
+        if metadata.get("action_low") is None:
+            log.warning(
+                "agent file %s is an older file whose hash does not cover its metadata, and its env %r "
+                "cannot be made to check it: its sizes are checked by its weights' shapes only",
+                path,
+                env_id,
+            )
+            return
+        raise UserError(
+            f"agent file {path} is an older file whose hash does not cover its action bounds, and its env "
+            f"{env_id!r} cannot be made to check them; load it with that env registered, or {rebuild}"
+        ) from None
+    expected = {
+        "obs_dim": spec.obs_dim,
+        "n_actions": spec.n_actions,
+        "action_low": None if spec.action_low is None else [float(v) for v in spec.action_low],
+        "action_high": None if spec.action_high is None else [float(v) for v in spec.action_high],
+        "policy_inputs": spec.policy_inputs,
+    }
+    for key in _SPEC_KEYS:
+        if metadata.get(key) != expected[key]:
+            raise UserError(
+                f"agent file {path} was modified: its {key} is {metadata.get(key)!r} but {env_id} has "
+                f"{expected[key]!r}, and an older file's hash does not cover its metadata; {rebuild}"
+            )
+
+
 def atomic_save(obj: Any, path: Path) -> None:
     """``torch.save`` to a temporary file in the same folder, then rename over ``path``.
 
@@ -432,7 +485,11 @@ def atomic_save(obj: Any, path: Path) -> None:
 
 
 def save_agent(agent: Agent, path: str | Path) -> Path:
-    """Write the agent's weights, their hash and metadata to ``path`` atomically."""
+    """Write the agent's weights and metadata to ``path`` atomically, with their hashes.
+
+    ``content_hash`` is the weights' (:meth:`Agent.content_hash`, which keys stores and
+    results); ``record_hash`` covers the metadata as well (:func:`record_hash`).
+    """
     path = Path(path)
     state_dict = agent.module.state_dict()
     payload = {
@@ -441,6 +498,7 @@ def save_agent(agent: Agent, path: str | Path) -> Path:
         "metadata": agent.metadata,
         "state_dict": state_dict,
         "content_hash": weights_hash(state_dict),
+        "record_hash": record_hash(state_dict, agent.metadata),
     }
     atomic_save(payload, path)
     return path
@@ -467,6 +525,8 @@ def load_agent(
         payload = torch.load(path, map_location="cpu", weights_only=True)
         metadata = payload["metadata"]
         state_dict = payload["state_dict"]
+        if not isinstance(metadata, dict):
+            raise TypeError("the metadata is not a dict")
         if not all(isinstance(tensor, torch.Tensor) for tensor in state_dict.values()):
             raise TypeError("a state_dict entry is not a tensor")
     except Exception as error:
@@ -483,6 +543,15 @@ def load_agent(
         raise UserError(
             f"agent file {path} was modified: its weights do not match their saved hash; {rebuild}"
         )
+    saved_record = payload.get("record_hash")
+    if saved_record is not None or payload.get("format", 1) >= 2:
+        if saved_record != record_hash(state_dict, metadata):
+            raise UserError(
+                f"agent file {path} was modified: its metadata (action bounds, sizes, what made it) does "
+                f"not match its saved hash; {rebuild}"
+            )
+    else:
+        _unvouched_metadata(metadata, path, rebuild)
     for name, tensor in state_dict.items():
         if tensor.is_floating_point() and not bool(torch.isfinite(tensor).all()):
             raise UserError(f"agent file {path} holds non-finite weights (NaN or inf in {name}); {rebuild}")

@@ -10,6 +10,8 @@ per-sample machinery, and that update is where PPO spends its time on a CPU (see
 
 from __future__ import annotations
 
+import copy
+import hashlib
 import logging
 import os
 import shutil
@@ -17,6 +19,7 @@ import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Any
 
 import torch
 from tensordict import TensorDictBase
@@ -123,11 +126,9 @@ def train_ppo(
     optimizer = torch.optim.Adam(agent.module.parameters(), lr=config.lr, fused=True)
     frames_done, gradient_steps = 0, 0
     state = _read_checkpoint(checkpoint_path)
-    if state is not None and state["config"] == asdict(config) and state["seed"] == seed:
-        agent.module.load_state_dict(state["module"])
-        optimizer.load_state_dict(state["optimizer"])
+    same_run = state is not None and state["config"] == asdict(config) and state["seed"] == seed
+    if same_run and _resume(state, agent, optimizer, Path(checkpoint_path)):
         frames_done, gradient_steps = state["frames"], state["gradient_steps"]
-        torch.set_rng_state(state["torch_rng"])
         log.info(
             "resuming %s from its checkpoint at frame %d (%s)", description, frames_done, checkpoint_path
         )
@@ -227,16 +228,118 @@ def _update(
     return steps
 
 
+_CHECKPOINT_KEYS = {
+    "config": dict,
+    "seed": int,
+    "frames": int,
+    "gradient_steps": int,
+    "module": dict,
+    "optimizer": dict,
+    "torch_rng": torch.Tensor,
+}
+
+
+def checkpoint_hash(state: dict) -> str:
+    """sha256 of everything a checkpoint holds but its own hash: names, plain values and tensor bytes.
+
+    One flipped bit in a weight, the optimiser's moments or the frame count changes it.
+    """
+    digest = hashlib.sha256()
+
+    def feed(value: Any) -> None:
+        if isinstance(value, torch.Tensor):
+            tensor = value.detach().cpu().contiguous()
+            digest.update(f"tensor|{tensor.dtype}|{tuple(tensor.shape)}|".encode())
+            digest.update(tensor.reshape(-1).view(torch.uint8).numpy().tobytes())
+        elif isinstance(value, dict):
+            digest.update(f"dict|{len(value)}|".encode())
+            # The optimiser's state is keyed by parameter index (ints), the rest by names.
+            for key in sorted(value, key=repr):
+                digest.update(f"{key!r}=".encode())
+                feed(value[key])
+        elif isinstance(value, list | tuple):
+            digest.update(f"{type(value).__name__}|{len(value)}|".encode())
+            for item in value:
+                feed(item)
+        else:
+            digest.update(f"{type(value).__name__}|{value!r}|".encode())
+
+    feed({key: value for key, value in state.items() if key != "content_hash"})
+    return digest.hexdigest()
+
+
+def _damage(state: Any) -> str | None:
+    """What is wrong with a loaded checkpoint, or None when it is whole and its hash vouches for it."""
+    if not isinstance(state, dict):
+        return f"it holds a {type(state).__name__}, not a checkpoint"
+    for key, kind in _CHECKPOINT_KEYS.items():
+        if not isinstance(state.get(key), kind) or isinstance(state.get(key), bool):
+            return f"its {key!r} is missing or not a {kind.__name__}"
+    if state.get("content_hash") != checkpoint_hash(state):
+        return "its content does not match its saved hash"
+    for name, tensor in state["module"].items():
+        if not isinstance(tensor, torch.Tensor):
+            return f"its weight {name} is not a tensor"
+        if tensor.is_floating_point() and not bool(torch.isfinite(tensor).all()):
+            return f"its weight {name} holds NaN or inf"
+    return None
+
+
+def _set_aside(path: Path, reason: str) -> None:
+    """Move a damaged checkpoint out of the way under a name of its own, so no rerun trips on it again."""
+    aside = path.with_name(f"{path.name}.damaged")
+    number = 1
+    while aside.exists():
+        number += 1
+        aside = path.with_name(f"{path.name}.damaged{number}")
+    try:
+        os.replace(path, aside)
+    except OSError:
+        path.unlink(missing_ok=True)
+        aside = None
+    log.warning(
+        "the checkpoint %s is damaged (%s): %s; training from the start",
+        path,
+        reason,
+        f"set aside as {aside.name}" if aside is not None else "removed",
+    )
+
+
 def _read_checkpoint(path: Path | None) -> dict | None:
-    """The checkpoint at ``path`` (tensors and plain values only: it cannot run code), or None."""
+    """The checkpoint at ``path`` if it is whole and its hash vouches for it, else None.
+
+    Only tensors and plain values are read (it cannot run code). A damaged one is set
+    aside (:func:`_set_aside`): it is never resumed, and training starts over.
+    """
     if path is None or not Path(path).is_file():
         return None
+    path = Path(path)
     try:
-        return torch.load(path, map_location="cpu", weights_only=True)
+        state = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as error:
-        # Only progress is lost: training starts over and overwrites it.
-        log.warning("ignoring the unreadable checkpoint %s (%s): training from the start", path, error)
+        _set_aside(path, f"unreadable: {type(error).__name__}")
         return None
+    reason = _damage(state)
+    if reason is not None:
+        _set_aside(path, reason)
+        return None
+    return state
+
+
+def _resume(state: dict, agent: Agent, optimizer: torch.optim.Optimizer, path: Path) -> bool:
+    """Load a vouched-for checkpoint into ``agent`` and ``optimizer``; False (both as they were) if it does not fit them."""
+    module_before = {name: tensor.clone() for name, tensor in agent.module.state_dict().items()}
+    optimizer_before = copy.deepcopy(optimizer.state_dict())
+    try:
+        agent.module.load_state_dict(state["module"])
+        optimizer.load_state_dict(state["optimizer"])
+        torch.set_rng_state(state["torch_rng"])
+    except (RuntimeError, KeyError, TypeError, ValueError) as error:
+        agent.module.load_state_dict(module_before)
+        optimizer.load_state_dict(optimizer_before)
+        _set_aside(path, f"it does not fit this agent: {type(error).__name__}")
+        return False
+    return True
 
 
 def _save_checkpoint(
@@ -248,15 +351,14 @@ def _save_checkpoint(
     frames: int,
     gradient_steps: int,
 ) -> None:
-    atomic_save(
-        {
-            "config": asdict(config),
-            "seed": seed,
-            "frames": frames,
-            "gradient_steps": gradient_steps,
-            "module": agent.module.state_dict(),
-            "optimizer": optimizer.state_dict(),
-            "torch_rng": torch.get_rng_state(),
-        },
-        Path(path),
-    )
+    state = {
+        "config": asdict(config),
+        "seed": seed,
+        "frames": frames,
+        "gradient_steps": gradient_steps,
+        "module": agent.module.state_dict(),
+        "optimizer": optimizer.state_dict(),
+        "torch_rng": torch.get_rng_state(),
+    }
+    state["content_hash"] = checkpoint_hash(state)
+    atomic_save(state, Path(path))
