@@ -15,8 +15,10 @@ they are read, so one store serves every region.
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import json
+import os
 import shutil
 import tempfile
 from dataclasses import dataclass
@@ -78,6 +80,7 @@ def collect_trajectories(
         steps = collect_episodes(env, policy, episodes, seed=seed, on_episode=lambda: bar.update(1))
         bar.close()
         env.close()
+        _preallocate(steps, tmp / "storage")
         # tensordict's own memmap layout, as LazyMemmapStorage writes it, without the
         # replay buffer's pickled state around it.
         steps.memmap(prefix=tmp / "storage")
@@ -105,6 +108,38 @@ def collect_trajectories(
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     return load_trajectories(path)
+
+
+def _preallocate(steps: TensorDictBase, prefix: Path) -> None:
+    """Reserve the disk blocks of every ``.memmap`` file ``steps.memmap(prefix=...)`` will write.
+
+    A write through a memory map past the free space is a SIGBUS that kills the process
+    before any clean-up runs (issue 38); space reserved up front fails as an ``OSError``
+    (ENOSPC) instead, and the memory map then writes into blocks the disk already holds.
+    """
+    files = {
+        prefix.joinpath(*key[:-1], f"{key[-1]}.memmap"): tensor.numel() * tensor.element_size()
+        for key, tensor in steps.items(include_nested=True, leaves_only=True)
+        for key in [(key,) if isinstance(key, str) else key]
+    }
+    prefix.mkdir(parents=True, exist_ok=True)
+    needed, free = sum(files.values()), shutil.disk_usage(prefix).free
+    if needed > free:
+        raise OSError(
+            errno.ENOSPC,
+            f"No space left on device: the store needs {needed / 1e6:.1f} MB, {free / 1e6:.1f} MB are free",
+            str(prefix.parent),
+        )
+    for file, size in files.items():
+        file.parent.mkdir(parents=True, exist_ok=True)
+        handle = os.open(file, os.O_WRONLY | os.O_CREAT, 0o644)
+        try:
+            if size:
+                os.posix_fallocate(handle, 0, size)
+        except OSError as error:
+            raise OSError(error.errno, error.strerror, str(file)) from None
+        finally:
+            os.close(handle)
 
 
 def _sha256(path: Path) -> str:
