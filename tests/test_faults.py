@@ -3,6 +3,7 @@
 Every test here failed before the fix it names.
 """
 
+import errno
 import importlib.util
 import inspect
 import json
@@ -122,7 +123,7 @@ def test_an_agent_with_non_finite_weights_is_refused(tmp_path, tiny_agent):
         load_agent(path)
 
 
-def test_every_shipped_agent_carries_the_hash_of_its_weights():
+def test_every_shipped_agent_carries_the_hash_of_its_weights_and_loads():
     from trl_unlearn.agents import weights_hash
     from trl_unlearn.artefacts import SHIPPED_AGENTS
 
@@ -131,6 +132,79 @@ def test_every_shipped_agent_carries_the_hash_of_its_weights():
     for path in shipped:
         payload = torch.load(path, weights_only=True)
         assert payload["content_hash"] == weights_hash(payload["state_dict"]), path.name
+        # Their hash is over the weights only (format 1): their metadata is checked against the env.
+        assert load_agent(path).content_hash() == payload["content_hash"]
+
+
+@pytest.fixture(scope="module")
+def pendulum_agent():
+    from trl_unlearn.artefacts import load_shipped_agent
+
+    return load_shipped_agent("Pendulum-v1")
+
+
+@pytest.mark.parametrize(
+    ("key", "value"),
+    [
+        ("action_high", [1e30]),  # accepted before: the return fell from -357.7 to -1409.6
+        ("action_high", [-2.0]),  # a traceback before
+        ("action_low", [-1.0]),
+        ("obs_dim", 4),
+        ("fingerprint", "99f76a2c1199"),
+        ("seed", 7),
+    ],
+)
+def test_an_agent_whose_metadata_was_edited_is_refused(tmp_path, pendulum_agent, key, value):
+    path = save_agent(pendulum_agent, tmp_path / "agent.pt")
+    payload = torch.load(path, weights_only=True)
+    payload["metadata"][key] = value
+    torch.save(payload, path)
+    with pytest.raises(UserError) as error:
+        load_agent(path)
+    message = str(error.value)
+    assert "was modified: its metadata" in message and "does not match its saved hash" in message
+    assert "\n" not in message
+
+
+def test_a_saved_agents_file_hash_covers_its_metadata_and_its_content_hash_its_weights(
+    tmp_path, pendulum_agent
+):
+    from trl_unlearn.agents import record_hash
+
+    path = save_agent(pendulum_agent, tmp_path / "agent.pt")
+    payload = torch.load(path, weights_only=True)
+    assert payload["format"] == 2
+    assert payload["record_hash"] == record_hash(payload["state_dict"], payload["metadata"])
+    loaded = load_agent(path, env_id="Pendulum-v1")
+    # Stores and results stay keyed by the weights: the shipped agents' committed results keep their hash.
+    assert loaded.content_hash() == pendulum_agent.content_hash()
+    assert loaded.metadata == pendulum_agent.metadata
+
+
+@pytest.mark.parametrize(
+    ("key", "value"),
+    [("action_high", [1e30]), ("action_high", [-2.0]), ("action_low", [-3.0]), ("obs_dim", 4)],
+)
+def test_an_older_agent_file_whose_metadata_differs_from_its_env_is_refused(tmp_path, key, value):
+    from trl_unlearn.artefacts import SHIPPED_AGENTS
+
+    (shipped,) = SHIPPED_AGENTS.glob("Pendulum-v1-seed42-*.pt")
+    path = tmp_path / shipped.name
+    payload = torch.load(shipped, weights_only=True)
+    assert "record_hash" not in payload, "the shipped files are format 1: this test covers them"
+    payload["metadata"][key] = value
+    torch.save(payload, path)
+    with pytest.raises(UserError, match=rf"was modified: its {key} is .* but Pendulum-v1 has"):
+        load_agent(path)
+
+
+def test_an_older_agent_file_cannot_shed_its_record_hash_by_claiming_format_2(tmp_path, pendulum_agent):
+    path = save_agent(pendulum_agent, tmp_path / "agent.pt")
+    payload = torch.load(path, weights_only=True)
+    del payload["record_hash"]
+    torch.save(payload, path)
+    with pytest.raises(UserError, match=r"its metadata .* does not match its saved hash"):
+        load_agent(path)
 
 
 def test_an_edited_agent_does_not_reuse_the_store_of_the_agent_it_came_from(tmp_path, tiny_agent):
@@ -145,6 +219,142 @@ def test_an_edited_agent_does_not_reuse_the_store_of_the_agent_it_came_from(tmp_
     assert edited_store != original_store
     info = json.loads((edited_store / "trl_unlearn.json").read_text())
     assert info["agent_content_hash"] == edited.content_hash()
+
+
+# --- 1b. training checkpoints: hashed, and a damaged one is set aside ------------------
+
+
+def short_training(agent, checkpoint, frames):
+    """``frames`` PPO frames on CartPole, checkpointing after every batch of 256 at ``checkpoint``."""
+    from trl_unlearn.envs import make_env
+    from trl_unlearn.training import PPOConfig, train_ppo
+
+    env = make_env("CartPole-v1", 2)
+    try:
+        return train_ppo(
+            agent,
+            env,
+            PPOConfig(total_frames=frames, frames_per_batch=256, num_envs=2, epochs=1),
+            seed=0,
+            progress=False,
+            checkpoint_path=checkpoint,
+            checkpoint_every=256,
+        )
+    finally:
+        env.close()
+
+
+@pytest.fixture(scope="module")
+def whole_checkpoint(tiny_agent, tmp_path_factory):
+    """The last checkpoint of a 768-frame training: rerun, it is resumed at its end."""
+    checkpoint = tmp_path_factory.mktemp("checkpoint") / "agent.ckpt"
+    short_training(tiny_agent.clone(), checkpoint, 768)
+    assert checkpoint.is_file()
+    return checkpoint
+
+
+def flip_an_exponent_bit(state):
+    weight = state["module"]["module.0.module.0.weight"]
+    weight.view(torch.int32)[0, 0] ^= 1 << 29  # 0.3 becomes ~1e19: still a finite number
+
+
+def nan_weight(state):
+    from trl_unlearn.training import checkpoint_hash
+
+    state["module"]["module.0.module.0.weight"][0, 0] = float("nan")
+    state["content_hash"] = checkpoint_hash(state)  # a hash that vouches for NaN: refused all the same
+
+
+def without_hash(state):
+    del state["content_hash"]  # a checkpoint of an older trl_unlearn, or a forged one
+
+
+@pytest.mark.parametrize(
+    "damage",
+    [
+        flip_an_exponent_bit,
+        nan_weight,
+        without_hash,
+        lambda state: state.clear(),  # {}
+        lambda state: state.update(frames=10**9),  # would end training at once
+        "a list",
+        "truncated",
+    ],
+    ids=["bit_flip", "nan", "no_hash", "empty_dict", "frames", "list", "truncated"],
+)
+def test_a_damaged_training_checkpoint_is_set_aside_with_one_line_and_training_starts_over(
+    tiny_agent, whole_checkpoint, tmp_path, caplog, damage
+):
+    checkpoint = tmp_path / "agent.ckpt"
+    if damage == "truncated":
+        shutil.copy(whole_checkpoint, checkpoint)
+        truncate(checkpoint)
+    else:
+        state = torch.load(whole_checkpoint, weights_only=True)
+        if damage == "a list":
+            state = [state["module"], 512]
+        else:
+            damage(state)
+        torch.save(state, checkpoint)
+    damaged = checkpoint.read_bytes()
+    caplog.set_level("INFO", logger="trl_unlearn")
+    result = short_training(tiny_agent.clone(), checkpoint, 768)
+    lines = [r.getMessage() for r in caplog.records if "checkpoint" in r.getMessage()]
+    assert len(lines) == 1 and "is damaged" in lines[0] and "training from the start" in lines[0], lines
+    assert "set aside as agent.ckpt.damaged" in lines[0] and "resuming" not in caplog.text
+    assert (tmp_path / "agent.ckpt.damaged").read_bytes() == damaged, "kept for a look, under a new name"
+    assert result.env_steps == 768
+    assert all(bool(torch.isfinite(p).all()) for p in result.agent.module.parameters())
+    # The rerun's own checkpoint is whole: a further rerun resumes it.
+    assert short_training(tiny_agent.clone(), checkpoint, 768).gradient_steps == result.gradient_steps
+    assert "resuming" in caplog.text
+
+
+def test_a_second_damaged_checkpoint_is_set_aside_beside_the_first(tiny_agent, tmp_path):
+    checkpoint = tmp_path / "agent.ckpt"
+    for _ in range(2):
+        torch.save({}, checkpoint)
+        short_training(tiny_agent.clone(), checkpoint, 256)
+        checkpoint.unlink()
+    assert {p.name for p in tmp_path.iterdir()} == {"agent.ckpt.damaged", "agent.ckpt.damaged2"}
+
+
+def test_a_whole_checkpoint_is_resumed_where_it_stopped(tiny_agent, whole_checkpoint, tmp_path, caplog):
+    checkpoint = tmp_path / "agent.ckpt"
+    shutil.copy(whole_checkpoint, checkpoint)
+    caplog.set_level("INFO", logger="trl_unlearn")
+    short_training(tiny_agent.clone(), checkpoint, 768)
+    assert "from its checkpoint at frame 768" in caplog.text and "damaged" not in caplog.text
+
+
+@pytest.mark.slow
+def test_pretraining_over_a_damaged_checkpoint_sets_it_aside_and_trains(tmp_path):
+    from trl_unlearn.artefacts import agent_filename
+    from trl_unlearn.training import PPOConfig
+
+    cache = tmp_path / "cache"
+    name = agent_filename("CartPole-v1", 5, PPOConfig(total_frames=2048))
+    checkpoint = (cache / "agents" / name).with_suffix(".ckpt")
+    checkpoint.parent.mkdir(parents=True)
+    for attempt in range(2):  # before, every rerun failed the same way
+        torch.save({}, checkpoint)
+        result = run_cli(
+            "stage=pretrain",
+            "seed=5",
+            "agent.total_frames=2048",
+            "progress=false",
+            f"hydra.run.dir=pretrain{attempt}",
+            cache=cache,
+            cwd=tmp_path,
+        )
+        assert "Traceback" not in result.stderr
+        log = (tmp_path / f"pretrain{attempt}" / "__main__.log").read_text()
+        assert log.count("is damaged") == 1 and "resuming" not in log
+        (cache / "agents" / name).unlink()
+    assert sorted(p.name for p in (cache / "agents").glob("*.damaged*")) == [
+        f"{checkpoint.name}.damaged",
+        f"{checkpoint.name}.damaged2",
+    ]
 
 
 # --- 3. safe loading ------------------------------------------------------------
@@ -469,6 +679,63 @@ def test_a_full_disk_is_one_line_and_leaves_nothing_half_written(tmp_path):
     assert not list((cache / "trajectories").iterdir()) or all(
         p.suffix == ".lock" for p in (cache / "trajectories").iterdir()
     ), "no store, no temporary folder"
+
+
+def test_a_store_larger_than_the_free_space_is_refused_before_a_byte_is_written(
+    tiny_agent, tmp_path, monkeypatch
+):
+    usage = shutil.disk_usage(tmp_path)
+    monkeypatch.setattr(shutil, "disk_usage", lambda path: usage._replace(free=10_000))
+    with pytest.raises(OSError, match=r"the store needs 0\.\d MB, 0\.0 MB are free") as error:
+        collect_trajectories(tiny_agent.policy, "CartPole-v1", tmp_path / "store", episodes=6, progress=False)
+    assert error.value.errno == errno.ENOSPC
+    assert list(tmp_path.iterdir()) == [], "no store, no temporary folder"
+
+
+@pytest.fixture
+def small_disk(tmp_path):
+    """A 600 KB tmpfs: a real full disk (needs root, as the issue's repro does)."""
+    disk = tmp_path / "disk"
+    disk.mkdir()
+    mounted = subprocess.run(
+        ["mount", "-t", "tmpfs", "-o", "size=600k", "tmpfs", str(disk)], capture_output=True
+    )
+    if mounted.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here: {mounted.stderr.decode().strip()}")
+    yield disk
+    subprocess.run(["umount", str(disk)], check=True)
+
+
+def test_a_disk_that_fills_while_a_store_is_written_raises_enospc_not_sigbus(small_disk, monkeypatch):
+    from trl_unlearn.artefacts import load_shipped_agent
+
+    agent = load_shipped_agent("CartPole-v1", 42)
+    # Free space that looks ample (a check that raced another writer): the reserved blocks still run out.
+    usage = shutil.disk_usage(small_disk)
+    monkeypatch.setattr(shutil, "disk_usage", lambda path: usage._replace(free=10**12))
+    with pytest.raises(OSError) as error:
+        collect_trajectories(agent.policy, "CartPole-v1", small_disk / "store", episodes=50, progress=False)
+    assert error.value.errno == errno.ENOSPC and ".memmap" in error.value.filename
+    assert list(small_disk.iterdir()) == [], "no store, no temporary folder"
+
+
+@pytest.mark.slow
+def test_a_full_disk_while_a_store_is_collected_is_one_line_exit_1_and_no_temporary_folder(
+    small_disk, tmp_path
+):
+    result = run_cli(
+        "stage=collect",
+        "data.episodes=50",
+        f"cache_dir={small_disk}",
+        "progress=false",
+        cache=tmp_path / "cache",
+        cwd=tmp_path,
+        check=False,
+    )
+    assert result.returncode == 1, result.stderr[-3000:]  # 135 (SIGBUS) before
+    line = one_error_line(result)
+    assert "the disk is full" in line and "the store needs" in line and "free some space" in line
+    assert [p.name for p in (small_disk / "trajectories").iterdir() if p.suffix != ".lock"] == []
 
 
 @pytest.mark.slow
