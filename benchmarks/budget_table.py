@@ -2,7 +2,8 @@
 
     python benchmarks/budget_table.py benchmarks/results/env_budget > benchmarks/results/env_budget/table.md
 
-Reads every run folder under the given folder (``benchmarks/env_budget.sh`` writes them). A run
+Reads the rows of the given folder (its ``runs.jsonl.gz``, or the run folders
+``benchmarks/env_budget.sh`` writes, ``compact_results.py``). A run
 *collapses* by ``heldout_table.py``'s rule (its return below 95% of the start in either action
 mode); it *reaches the goal* of issue 18 when it does not collapse and its sampled FRF is at
 most 0.05 (CartPole) or, for LunarLander, at most 0.10 at a retain stability of at least 0.98.
@@ -15,8 +16,6 @@ for the 50K-step runs with curve points the FRF along the way (20-50 episodes a 
 from __future__ import annotations
 
 import argparse
-import csv
-import json
 import math
 import statistics
 import sys
@@ -24,6 +23,7 @@ from collections import defaultdict
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from compact_results import quantise_figure, read_rows
 from heldout_table import MODES, judge
 
 PARTS = {
@@ -36,11 +36,10 @@ PARTS = {
 
 def load(root: Path) -> list[dict]:
     runs = []
-    for path in sorted(root.rglob("metrics.json")):
-        metrics = json.loads(path.read_text())
-        parts = path.relative_to(root).parts
+    for metrics in read_rows(root):
+        parts = metrics["run"].split("/")
         # The sweep folder names the series: one method at one setting (ppo_lagrangian_kl0.1).
-        metrics["_part"], metrics["_series"], metrics["_path"] = parts[0], parts[1], path.parent
+        metrics["_part"], metrics["_series"] = parts[0], parts[1]
         metrics["_budget"] = metrics["method_config"].get("env_steps", 0)
         runs.append(metrics)
     return runs
@@ -125,14 +124,11 @@ def curves(runs: list[dict]) -> dict[tuple, dict[int, list[float]]]:
     """FRF along the way of the largest-budget runs that have curve points between their ends."""
     along: dict[tuple, dict[int, list[float]]] = defaultdict(lambda: defaultdict(list))
     for metrics in runs:
-        path = metrics["_path"] / "curve.csv"
-        if metrics["_budget"] < 50_000 or not path.is_file():
+        curve = metrics.get("curve") or {}
+        if metrics["_budget"] < 50_000 or len(curve.get("frames", ())) <= 2:
             continue
-        rows = list(csv.DictReader(path.open()))
-        if len(rows) <= 2 or "frames" not in rows[0]:
-            continue
-        for row in rows:
-            along[(metrics["_part"], metrics["_series"])][int(row["frames"])].append(float(row["frf"]))
+        for frames, frf in zip(curve["frames"], curve["frf"], strict=True):
+            along[(metrics["_part"], metrics["_series"])][int(frames)].append(float(frf))
     return along
 
 
@@ -196,6 +192,7 @@ def figure(runs: list[dict], path: Path) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+    quantise_figure(path)
 
 
 def main() -> None:
@@ -204,7 +201,7 @@ def main() -> None:
     parser.add_argument("--no-figure", action="store_true")
     args = parser.parse_args()
     runs = load(args.root)
-    failed = sorted(str(p.parent.relative_to(args.root)) for p in args.root.rglob("error.txt"))
+    failed = sorted(row["run"] for row in read_rows(args.root, failed=True) if "error" in row)
     print("# Env-budget methods: FRF and return against env steps\n")
     print(
         "Made by `python benchmarks/budget_table.py "

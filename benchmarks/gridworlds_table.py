@@ -1,6 +1,7 @@
 """The gridworld table: per run, FRF, the episodes showing the behaviour, goals reached and return, before and after.
 
-    python benchmarks/gridworlds_table.py benchmarks/results/gridworlds/* > table.md
+    python benchmarks/gridworlds_table.py benchmarks/results/gridworlds > table.md   # its rows
+    python benchmarks/gridworlds_table.py OUT/runs/* > table.md                      # fresh sweeps
 
 A run *collapses* when its return after falls below 95% of the start in either action mode
 (``heldout_table.judge``); its FRF is *raised* when it ends above the start by more than the
@@ -11,10 +12,12 @@ its runs, collapses, raised FRFs, declines and mean sampled FRF and success afte
 from __future__ import annotations
 
 import argparse
-import json
+import sys
 from collections import defaultdict
 from pathlib import Path
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from compact_results import read_rows
 from heldout_table import MODES, judge
 
 
@@ -57,6 +60,7 @@ def summary_row(env: str, label: str, method: str, runs: list[dict]) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("sweeps", type=Path, nargs="+")
+    parser.add_argument("--skip", nargs="+", default=[], metavar="SWEEP", help="leave these sweeps' rows out")
     parser.add_argument(
         "--summary", action="store_true", help="one row per room, agent and method (the README's)"
     )
@@ -64,10 +68,12 @@ def main() -> None:
     rooms: dict[tuple[str, str], list[dict]] = defaultdict(list)
     failed = []
     for sweep in args.sweeps:
-        failed += [f"{sweep.name}/{p.parent.name}" for p in sorted(sweep.rglob("error.txt"))]
-        for path in sorted(sweep.rglob("metrics.json")):
-            if not (path.parent / "error.txt").exists():
-                metrics = json.loads(path.read_text())
+        for metrics in read_rows(sweep, failed=True):
+            if metrics["sweep"] in args.skip:
+                continue
+            if "error" in metrics:
+                failed.append(metrics["run"])
+            else:
                 rooms[metrics["env"], metrics["agent"]["label"]].append(metrics)
     if args.summary:
         print(

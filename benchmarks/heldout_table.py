@@ -1,11 +1,13 @@
 """The held-out table: each run's FRF and return before and after, collapses and raised FRFs.
 
-    python benchmarks/heldout_table.py benchmarks/results/heldout/cart_right [more sweep folders]
-    python benchmarks/heldout_table.py benchmarks/results/heldout_ours/runs.jsonl   # rows kept as one file
-    python benchmarks/heldout_table.py --rows sweep1 sweep2 > runs.jsonl            # write that file
+    python benchmarks/heldout_table.py benchmarks/results/heldout_ours/runs.jsonl   # a folder's rows
+    python benchmarks/heldout_table.py OUT/runs/cart_right [more sweep folders]      # a fresh sweep's runs
+    python benchmarks/heldout_table.py benchmarks/results/speed --only pool_dd96d54 --summary   # some sweeps
+    python benchmarks/heldout_table.py --rows sweep1 sweep2 > runs.jsonl            # write the rows
 
-A ``.jsonl`` file holds one run's metrics.json per line; its runs are grouped by their sweep
-(``sweep`` in each row), in the order the sweeps first appear.
+A rows file (``runs.jsonl``, or ``runs.jsonl.gz``; ``compact_results.py``) holds one run's
+metrics.json per line; its runs are grouped by their sweep (``sweep`` in each row), in the order
+the sweeps first appear. A folder holding a rows file is read as that file.
 
 Each row also gives the share of sampled episodes showing the behaviour at least once, where
 the run measured it. A run *collapses* when its return after falls below 95% of the start in either action
@@ -20,8 +22,12 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 from collections import Counter
 from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from compact_results import format_rows, read_rows, rows_file, rows_of
 
 MODES = ("sampled", "deterministic")
 
@@ -126,14 +132,20 @@ def main() -> None:
         help="per sweep, in order: the share of the start's sampled FRF a run starting at FRF >= 0.1 must reach",
     )
     parser.add_argument("--rows", action="store_true", help="print the sweeps' runs as JSON lines")
+    parser.add_argument(
+        "--only", nargs="+", metavar="SWEEP", help="only these sweeps of a rows file, in this order"
+    )
     args = parser.parse_args()
     if args.rows:
-        for sweep in args.sweeps:
-            for path in sorted(sweep.rglob("metrics.json")):
-                if not (path.parent / "error.txt").exists():
-                    print(json.dumps({"sweep": sweep.name, **json.loads(path.read_text())}))
+        sys.stdout.write(format_rows(rows_of(args.sweeps)))
         return
     args.sweeps = [group for source in args.sweeps for group in _sweeps(source)]
+    if args.only:
+        by_name = {group[0]: group for group in args.sweeps}
+        missing = [name for name in args.only if name not in by_name]
+        if missing:
+            parser.error(f"no sweep named {', '.join(missing)}; there are {', '.join(by_name)}")
+        args.sweeps = [by_name[name] for name in args.only]
     if args.summary:
         print(
             "| env | region | method | runs | mean FRF sampled | mean FRF det. | episodes showing it, sampled | "
@@ -179,14 +191,16 @@ def main() -> None:
 
 
 def _sweeps(source: Path) -> list[tuple[str, list[str], list[dict]]]:
-    """(name, failed job folders, runs) of a sweep folder, or of each sweep in a ``.jsonl`` of rows."""
-    if source.suffix == ".jsonl":
-        groups: dict[str, list[dict]] = {}
-        for line in source.read_text().splitlines():
-            if line.strip():
-                run = json.loads(line)
-                groups.setdefault(run.pop("sweep", source.stem), []).append(run)
-        return [(name, [], runs) for name, runs in groups.items()]
+    """(name, failed jobs, runs) of a sweep folder, or of each sweep in a rows file (or a folder holding one)."""
+    if source.is_file() or rows_file(source):
+        groups: dict[str, tuple[list[str], list[dict]]] = {}
+        for run in read_rows(source, failed=True):
+            failed, runs = groups.setdefault(run["sweep"], ([], []))
+            if "error" in run:
+                failed.append(run["run"].split("/")[-1])
+            else:
+                runs.append(run)
+        return [(name, failed, runs) for name, (failed, runs) in groups.items()]
     failed = sorted(p.parent.name for p in source.rglob("error.txt"))
     runs = [
         json.loads(p.read_text())
