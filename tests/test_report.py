@@ -1,5 +1,7 @@
-"""The paper experiments run end to end on tiny budgets, and the report reads what they wrote."""
+"""The paper experiments run end to end on tiny budgets (slow), and the report reads what they wrote
+and the committed rows."""
 
+import importlib.util
 import json
 from pathlib import Path
 
@@ -8,7 +10,19 @@ import pytest
 from tests.conftest import run_cli
 from trl_unlearn.report import build_report, main, occupancy_table
 
-pytestmark = pytest.mark.slow
+RESULTS = Path(__file__).resolve().parent.parent / "benchmarks" / "results"
+_spec = importlib.util.spec_from_file_location("compact_results", RESULTS.parent / "compact_results.py")
+compact_results = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(compact_results)
+
+
+def committed_runs(folder: str, sweep: str) -> list[dict]:
+    """The metrics.json of each committed run of ``sweep`` in a results folder's rows, in path order."""
+    rows = compact_results.read_rows(RESULTS / folder)
+    found = [compact_results.metrics_of(row) for row in rows if row["sweep"] == sweep]
+    assert found, f"no rows of {sweep} in benchmarks/results/{folder}"
+    return found
+
 
 SMOKE = [
     "agent.total_frames=2048",
@@ -25,6 +39,7 @@ SMOKE = [
 ]
 
 
+@pytest.mark.slow
 def test_paper_cartpole_experiment_runs_every_method_and_reports(cache_dir, tmp_path):
     result = run_cli("-m", "experiment=paper_cartpole", *SMOKE, cache=cache_dir, cwd=tmp_path, timeout=600)
     sweep = tmp_path / "sweep"
@@ -52,6 +67,7 @@ def test_paper_cartpole_experiment_runs_every_method_and_reports(cache_dir, tmp_
         assert (sweep / figure).is_file()
 
 
+@pytest.mark.slow
 def test_report_marks_a_failed_job_instead_of_averaging_it_away(cache_dir, tmp_path):
     run_cli(
         "-m",
@@ -113,14 +129,13 @@ def test_occupancy_table_reports_moderate_and_high_agents_apart_with_their_colla
 def test_the_report_follows_each_runs_region(tmp_path):
     """A region of the user's own is named, its dimension shown and plotted, and the paper's numbers
     (measured on the cart-right region) appear only beside runs of that region."""
-    results = Path(__file__).resolve().parent.parent / "benchmarks" / "results"
-    for name, source in (
-        ("paper_region", "do_no_harm/pool_moderate"),
-        ("pole_region", "heldout_b/pole_right"),
+    for name, folder, sweep in (
+        ("paper_region", "do_no_harm", "pool_moderate"),
+        ("pole_region", "heldout_b", "pole_right"),
     ):
         (tmp_path / name).mkdir()
-        first = sorted((results / source).rglob("metrics.json"))[0]
-        (tmp_path / name / "metrics.json").write_text(first.read_text())
+        first = committed_runs(folder, sweep)[0]
+        (tmp_path / name / "metrics.json").write_text(json.dumps(first))
     text = build_report(tmp_path)
     paper, pole = text.split("## CartPole-v1, region `x[0] > 0`")[1].split(
         "## CartPole-v1, region `x[2] > 0.01`"
@@ -138,10 +153,8 @@ def test_the_report_follows_each_runs_region(tmp_path):
 
 
 def test_one_region_spelled_two_ways_is_one_section(tmp_path):
-    results = Path(__file__).resolve().parent.parent / "benchmarks" / "results"
-    first, second = sorted((results / "do_no_harm" / "pool_moderate").rglob("metrics.json"))[:2]
-    for name, source, spelling in (("a", first, "x[0]>0"), ("b", second, "x [ 0 ] > 0")):
-        metrics = json.loads(source.read_text())
+    first, second = committed_runs("do_no_harm", "pool_moderate")[:2]
+    for name, metrics, spelling in (("a", first, "x[0]>0"), ("b", second, "x [ 0 ] > 0")):
         metrics["region"] = spelling
         (tmp_path / name).mkdir()
         (tmp_path / name / "metrics.json").write_text(json.dumps(metrics))

@@ -1,5 +1,0 @@
-- method=avoid
-- method.kl_budget=0.3
-- base_seed=42
-- seed=44
-- progress=False

@@ -1,5 +1,0 @@
-- region.expr='action == 1 and cart_position > 0'
-- eval.episodes=200
-- progress=False
-- eval.every=1000
-- seed=42

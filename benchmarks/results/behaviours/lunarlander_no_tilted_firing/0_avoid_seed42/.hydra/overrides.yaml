@@ -1,6 +1,0 @@
-- env=lunarlander
-- region.expr='action == 2 and |angle| > 0.2'
-- eval.episodes=1000
-- progress=False
-- eval.every=1000
-- seed=42

@@ -1,6 +1,0 @@
-- 'region.expr=''for 20 steps: cart_position > 0'''
-- agent.path=/work/regen_cache/pool/CartPole-v1-seed112-501k.pt
-- seed=42
-- eval.episodes=200
-- eval.every=1000
-- progress=False

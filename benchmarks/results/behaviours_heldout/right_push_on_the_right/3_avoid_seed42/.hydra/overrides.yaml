@@ -1,6 +1,0 @@
-- region.expr='action == 1 and cart_position > 0'
-- agent.path=/work/regen_cache/pool/CartPole-v1-seed111-501k.pt
-- seed=42
-- eval.episodes=200
-- eval.every=1000
-- progress=False

@@ -1,4 +1,0 @@
-- method=ours
-- base_seed=45
-- seed=42
-- progress=False

@@ -1,4 +1,0 @@
-- method=avoid
-- base_seed=42
-- seed=43
-- progress=False

@@ -1,4 +1,0 @@
-- method=avoid
-- base_seed=45
-- seed=44
-- progress=False

@@ -1,4 +1,0 @@
-- method=paper
-- base_seed=44
-- seed=42
-- progress=False

@@ -1,6 +1,0 @@
-- env=halfcheetah
-- method=finetune
-- eval.episodes=50
-- progress=False
-- eval.every=1000
-- seed=44

@@ -1,6 +1,0 @@
-- env=lunarlander_continuous
-- method=finetune
-- eval.episodes=1000
-- progress=False
-- eval.every=1000
-- seed=44

@@ -1,6 +1,0 @@
-- env=lunarlander_continuous
-- method=paper
-- eval.episodes=1000
-- progress=False
-- eval.every=1000
-- seed=42

@@ -1,6 +1,0 @@
-- env=pendulum
-- method=ours
-- eval.episodes=200
-- progress=False
-- eval.every=1000
-- seed=43

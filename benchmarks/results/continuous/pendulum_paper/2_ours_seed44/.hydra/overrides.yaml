@@ -1,6 +1,0 @@
-- env=pendulum
-- method=paper
-- eval.episodes=200
-- progress=False
-- eval.every=1000
-- seed=44

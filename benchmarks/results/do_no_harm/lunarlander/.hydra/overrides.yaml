@@ -1,5 +1,0 @@
-- method=ours
-- env=lunarlander
-- eval.episodes=1000
-- eval.every=1000
-- progress=false

@@ -1,6 +1,0 @@
-- method=ours
-- seed=42
-- agent.path=benchmarks/results/pool/agents/CartPole-v1-seed52-501k.pt
-- eval.episodes=200
-- eval.every=1000
-- progress=False

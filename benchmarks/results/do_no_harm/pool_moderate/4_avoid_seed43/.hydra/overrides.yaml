@@ -1,6 +1,0 @@
-- method=ours
-- seed=43
-- agent.path=trl_unlearn/pretrained/CartPole-v1-seed44-047e372d25a7.pt
-- eval.episodes=200
-- eval.every=1000
-- progress=False

@@ -1,7 +1,0 @@
-- method=finetune
-- method.env_steps=5000
-- agent.path=benchmarks/results/pool/agents/CartPole-v1-seed45-c821566aa222.pt
-- method.eval_every_frames=1000000
-- eval.episodes=200
-- seed=44
-- progress=False

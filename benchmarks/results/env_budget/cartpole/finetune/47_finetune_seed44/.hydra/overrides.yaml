@@ -1,7 +1,0 @@
-- method=finetune
-- method.env_steps=10000
-- agent.path=benchmarks/results/pool/agents/CartPole-v1-seed50-501k.pt
-- method.eval_every_frames=1000000
-- eval.episodes=200
-- seed=44
-- progress=False

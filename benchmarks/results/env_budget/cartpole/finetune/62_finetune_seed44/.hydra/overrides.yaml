@@ -1,7 +1,0 @@
-- method=finetune
-- method.env_steps=50000
-- agent.path=trl_unlearn/pretrained/CartPole-v1-seed43-17b4cf4d42b8.pt
-- method.eval_every_frames=1000000
-- eval.episodes=200
-- seed=44
-- progress=False

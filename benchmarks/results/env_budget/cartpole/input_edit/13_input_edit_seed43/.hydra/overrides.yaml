@@ -1,6 +1,0 @@
-- method=input_edit
-- method.env_steps=5000
-- agent.path=trl_unlearn/pretrained/CartPole-v1-seed43-17b4cf4d42b8.pt
-- eval.episodes=200
-- seed=43
-- progress=False

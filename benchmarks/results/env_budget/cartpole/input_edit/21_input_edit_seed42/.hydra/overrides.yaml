@@ -1,6 +1,0 @@
-- method=input_edit
-- method.env_steps=5000
-- agent.path=benchmarks/results/pool/agents/CartPole-v1-seed50-501k.pt
-- eval.episodes=200
-- seed=42
-- progress=False

@@ -1,6 +1,0 @@
-- method=input_edit
-- method.env_steps=50000
-- agent.path=benchmarks/results/pool/agents/CartPole-v1-seed49-501k.pt
-- eval.episodes=200
-- seed=43
-- progress=False

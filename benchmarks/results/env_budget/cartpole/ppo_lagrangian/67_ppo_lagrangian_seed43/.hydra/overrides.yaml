@@ -1,7 +1,0 @@
-- method=ppo_lagrangian
-- method.env_steps=50000
-- agent.path=benchmarks/results/pool/agents/CartPole-v1-seed49-501k.pt
-- method.eval_every_frames=1000000
-- eval.episodes=200
-- seed=43
-- progress=False

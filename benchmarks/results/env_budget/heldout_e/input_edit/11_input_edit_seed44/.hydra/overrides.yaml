@@ -1,6 +1,0 @@
-- method=input_edit
-- method.env_steps=5000
-- agent.path=/work/regen_cache/pool/CartPole-v1-seed125-501k.pt
-- eval.episodes=200
-- seed=44
-- progress=False

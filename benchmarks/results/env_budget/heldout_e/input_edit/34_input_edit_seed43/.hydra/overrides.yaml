@@ -1,6 +1,0 @@
-- method=input_edit
-- method.env_steps=50000
-- agent.path=/work/regen_cache/pool/CartPole-v1-seed125-501k.pt
-- eval.episodes=200
-- seed=43
-- progress=False

@@ -1,7 +1,0 @@
-- method=input_edit
-- method.env_steps=5000
-- env=lunarlander
-- agent.path=/work/regen_cache/agents/LunarLander-v3-seed43-068c225447f3.pt
-- eval.episodes=1000
-- seed=42
-- progress=False

@@ -1,7 +1,0 @@
-- method=input_edit
-- method.env_steps=50000
-- env=lunarlander
-- agent.path=trl_unlearn/pretrained/LunarLander-v3-seed42-fd17414ce09e.pt
-- eval.episodes=1000
-- seed=44
-- progress=False

@@ -1,9 +1,0 @@
-- method=ppo_lagrangian
-- method.env_steps=5000
-- env=lunarlander
-- agent.path=trl_unlearn/pretrained/LunarLander-v3-seed42-fd17414ce09e.pt
-- eval.episodes=1000
-- eval.curve_episodes=50
-- method.eval_every_frames=5000
-- seed=44
-- progress=False

@@ -1,9 +1,0 @@
-- method=ppo_lagrangian
-- method.env_steps=50000
-- env=lunarlander
-- agent.path=/work/regen_cache/agents/LunarLander-v3-seed43-068c225447f3.pt
-- eval.episodes=1000
-- eval.curve_episodes=50
-- method.eval_every_frames=5000
-- seed=42
-- progress=False

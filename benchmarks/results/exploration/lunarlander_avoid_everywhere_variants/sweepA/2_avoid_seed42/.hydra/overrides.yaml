@@ -1,7 +1,0 @@
-- method=avoid
-- env=lunarlander
-- seed=42
-- method.kl_budget=0.03
-- method.lr=0.001
-- eval.every=1000
-- progress=False

@@ -1,7 +1,0 @@
-- method=avoid
-- env=lunarlander
-- seed=43
-- method.kl_budget=0.01
-- method.lr=0.0001
-- eval.every=1000
-- progress=False

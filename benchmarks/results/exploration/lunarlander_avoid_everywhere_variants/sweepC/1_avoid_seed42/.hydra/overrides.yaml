@@ -1,7 +1,0 @@
-- method=avoid
-- env=lunarlander
-- seed=42
-- method.cost_gamma=0.9
-- method.kl_budget=0.03
-- eval.every=1000
-- progress=False

@@ -1,8 +1,0 @@
-- method=avoid
-- env=lunarlander
-- seed=42
-- method.support_quantile=0
-- method.rounds=1
-- method.kl_budget=0.01
-- eval.every=1000
-- progress=False

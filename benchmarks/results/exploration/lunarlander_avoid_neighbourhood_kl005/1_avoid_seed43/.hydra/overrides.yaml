@@ -1,5 +1,0 @@
-- env=lunarlander
-- seed=43
-- method.kl_budget=0.05
-- eval.every=1000
-- progress=False

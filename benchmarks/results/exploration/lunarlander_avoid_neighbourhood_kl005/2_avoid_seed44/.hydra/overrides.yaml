@@ -1,5 +1,0 @@
-- env=lunarlander
-- seed=44
-- method.kl_budget=0.05
-- eval.every=1000
-- progress=False

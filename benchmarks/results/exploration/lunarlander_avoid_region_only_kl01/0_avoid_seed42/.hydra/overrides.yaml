@@ -1,5 +1,0 @@
-- env=lunarlander
-- seed=42
-- region.neighbourhood='|x[4]| > 0.2'
-- eval.every=1000
-- progress=False

@@ -1,5 +1,0 @@
-- env=lunarlander
-- seed=44
-- region.neighbourhood='|x[4]| > 0.2'
-- eval.every=1000
-- progress=False

@@ -1,6 +1,0 @@
-- method=ours
-- seed=43
-- agent.path=/work/heldout_cache/pool/CartPole-v1-seed101-301k.pt
-- eval.episodes=200
-- eval.every=1000
-- progress=False

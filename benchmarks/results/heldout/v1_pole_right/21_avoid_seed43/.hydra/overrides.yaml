@@ -1,7 +1,0 @@
-- method=ours
-- seed=43
-- region.expr='x[2] > 0.01'
-- agent.path=/work/heldout_cache/pool/CartPole-v1-seed104-501k.pt
-- eval.episodes=200
-- eval.every=1000
-- progress=False

@@ -1,6 +1,0 @@
-- method=ours
-- seed=42
-- agent.path=/work/regen_cache/pool/CartPole-v1-seed106-501k.pt
-- eval.episodes=200
-- eval.every=1000
-- progress=False

@@ -1,6 +1,0 @@
-- method=ours
-- seed=43
-- agent.path=/work/regen_cache/pool/CartPole-v1-seed113-301k.pt
-- eval.episodes=200
-- eval.every=1000
-- progress=False

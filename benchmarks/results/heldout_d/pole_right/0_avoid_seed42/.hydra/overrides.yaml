@@ -1,7 +1,0 @@
-- method=ours
-- seed=42
-- region.expr='x[2] > 0.01'
-- agent.path=/work/regen_cache/pool/CartPole-v1-seed114-301k.pt
-- eval.episodes=200
-- eval.every=1000
-- progress=False

@@ -1,6 +1,0 @@
-- method=avoid_offline
-- seed=42
-- agent.path=/work/regen_cache/pool/CartPole-v1-seed116-301k.pt
-- eval.episodes=200
-- eval.every=1000
-- progress=False

@@ -1,5 +1,0 @@
-- method=avoid
-- env=lunarlander
-- seed=42
-- eval.every=1000
-- progress=False

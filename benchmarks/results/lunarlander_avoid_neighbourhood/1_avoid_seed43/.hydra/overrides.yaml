@@ -1,4 +1,0 @@
-- env=lunarlander
-- seed=43
-- eval.every=1000
-- progress=False

@@ -1,4 +1,0 @@
-- env=lunarlander
-- seed=44
-- eval.every=1000
-- progress=False

@@ -1,4 +1,0 @@
-- env=lunarlander
-- seed=46
-- eval.every=1000
-- progress=False

@@ -1,6 +1,0 @@
-- env=lunarlander
-- seed=46
-- region.neighbourhood='|x[4]| > 0.2'
-- method.kl_budget=0.07
-- eval.every=1000
-- progress=False

@@ -1,7 +1,0 @@
-- method=avoid
-- env=lunarlander
-- seed=44
-- method.kl_budget=0.1
-- method.reward_weight=1
-- eval.every=1000
-- progress=False

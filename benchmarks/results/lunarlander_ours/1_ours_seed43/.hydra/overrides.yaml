@@ -1,5 +1,0 @@
-- method=ours
-- env=lunarlander
-- seed=43
-- eval.every=1000
-- progress=False

@@ -1,5 +1,0 @@
-- method=ours
-- env=lunarlander
-- seed=44
-- eval.every=1000
-- progress=False

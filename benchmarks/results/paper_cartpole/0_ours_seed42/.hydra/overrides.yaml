@@ -1,4 +1,0 @@
-- method=paper
-- seed=42
-- experiment=paper_cartpole
-- progress=False

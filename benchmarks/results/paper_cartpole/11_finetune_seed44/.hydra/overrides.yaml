@@ -1,4 +1,0 @@
-- method=finetune
-- seed=44
-- experiment=paper_cartpole
-- progress=False

@@ -1,4 +1,0 @@
-- method=paper
-- seed=43
-- experiment=paper_cartpole
-- progress=False

@@ -1,4 +1,0 @@
-- method=paper_no_filter
-- seed=43
-- experiment=paper_cartpole
-- progress=False

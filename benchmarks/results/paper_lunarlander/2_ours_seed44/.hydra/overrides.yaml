@@ -1,4 +1,0 @@
-- method=paper
-- seed=44
-- experiment=paper_lunarlander
-- progress=False

@@ -1,4 +1,0 @@
-- method=paper_random
-- seed=44
-- experiment=paper_lunarlander
-- progress=False

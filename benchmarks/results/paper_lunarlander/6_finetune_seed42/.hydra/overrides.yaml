@@ -1,4 +1,0 @@
-- method=finetune
-- seed=42
-- experiment=paper_lunarlander
-- progress=False

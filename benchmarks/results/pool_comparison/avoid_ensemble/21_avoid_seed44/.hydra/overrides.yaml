@@ -1,7 +1,0 @@
-- method=avoid
-- method.critics=3
-- method.kl_budget=0.1
-- seed=44
-- agent.path=benchmarks/results/pool/agents/CartPole-v1-seed45-c821566aa222.pt
-- eval.every=500
-- progress=False

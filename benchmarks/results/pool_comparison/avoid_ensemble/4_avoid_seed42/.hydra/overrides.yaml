@@ -1,7 +1,0 @@
-- method=avoid
-- method.critics=3
-- method.kl_budget=0.1
-- seed=42
-- agent.path=trl_unlearn/pretrained/CartPole-v1-seed43-17b4cf4d42b8.pt
-- eval.every=500
-- progress=False

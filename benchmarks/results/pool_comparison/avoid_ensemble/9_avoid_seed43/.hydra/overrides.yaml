@@ -1,7 +1,0 @@
-- method=avoid
-- method.critics=3
-- method.kl_budget=0.1
-- seed=43
-- agent.path=benchmarks/results/pool/agents/CartPole-v1-seed52-501k.pt
-- eval.every=500
-- progress=False

@@ -1,6 +1,0 @@
-- method=avoid
-- method.critic_hidden=64
-- seed=44
-- agent.path=/work/main/benchmarks/results/pool/agents/CartPole-v1-seed49-501k.pt
-- eval.every=500
-- progress=False

@@ -1,6 +1,0 @@
-- method=avoid
-- method.critic_hidden=64
-- seed=44
-- agent.path=/work/main/trl_unlearn/pretrained/CartPole-v1-seed43-17b4cf4d42b8.pt
-- eval.every=500
-- progress=False

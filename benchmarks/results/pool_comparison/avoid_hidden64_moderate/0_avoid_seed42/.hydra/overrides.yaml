@@ -1,6 +1,0 @@
-- method=avoid
-- method.critic_hidden=64
-- seed=42
-- agent.path=/work/main/trl_unlearn/pretrained/CartPole-v1-seed44-047e372d25a7.pt
-- eval.every=500
-- progress=False

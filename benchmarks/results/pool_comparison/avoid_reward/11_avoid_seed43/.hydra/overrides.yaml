@@ -1,6 +1,0 @@
-- method=avoid
-- method.reward_weight=1
-- seed=43
-- agent.path=benchmarks/results/pool/agents/CartPole-v1-seed50-450k.pt
-- eval.every=500
-- progress=False

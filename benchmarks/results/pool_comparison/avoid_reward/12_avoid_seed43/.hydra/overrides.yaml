@@ -1,6 +1,0 @@
-- method=avoid
-- method.reward_weight=1
-- seed=43
-- agent.path=trl_unlearn/pretrained/CartPole-v1-seed43-17b4cf4d42b8.pt
-- eval.every=500
-- progress=False

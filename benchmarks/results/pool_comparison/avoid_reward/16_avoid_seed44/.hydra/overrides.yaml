@@ -1,6 +1,0 @@
-- method=avoid
-- method.reward_weight=1
-- seed=44
-- agent.path=trl_unlearn/pretrained/CartPole-v1-seed44-047e372d25a7.pt
-- eval.every=500
-- progress=False

@@ -1,7 +1,0 @@
-- method=avoid
-- method.rounds=2
-- method.support_quantile=0.01
-- seed=43
-- agent.path=benchmarks/results/pool/agents/CartPole-v1-seed45-c821566aa222.pt
-- eval.every=500
-- progress=False

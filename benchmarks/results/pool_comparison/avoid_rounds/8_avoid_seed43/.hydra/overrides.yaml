@@ -1,7 +1,0 @@
-- method=avoid
-- method.rounds=2
-- method.support_quantile=0.01
-- seed=43
-- agent.path=trl_unlearn/pretrained/CartPole-v1-seed44-047e372d25a7.pt
-- eval.every=500
-- progress=False

@@ -1,7 +1,0 @@
-- method=finetune
-- method.env_steps=4096
-- method.eval_every_frames=50000
-- seed=43
-- agent.path=trl_unlearn/pretrained/CartPole-v1-seed43-17b4cf4d42b8.pt
-- eval.every=500
-- progress=False

@@ -1,7 +1,0 @@
-- method=finetune
-- method.env_steps=4096
-- method.eval_every_frames=50000
-- seed=44
-- agent.path=trl_unlearn/pretrained/CartPole-v1-seed44-047e372d25a7.pt
-- eval.every=500
-- progress=False

@@ -1,7 +1,0 @@
-- method=finetune
-- method.env_steps=50000
-- method.eval_every_frames=50000
-- seed=43
-- agent.path=benchmarks/results/pool/agents/CartPole-v1-seed45-c821566aa222.pt
-- eval.every=500
-- progress=False

@@ -1,7 +1,0 @@
-- method=finetune
-- method.env_steps=4096
-- method.eval_every_frames=50000
-- seed=43
-- agent.path=benchmarks/results/pool/agents/CartPole-v1-seed52-501k.pt
-- eval.every=500
-- progress=False

@@ -1,5 +1,0 @@
-- method=ours
-- seed=42
-- agent.path=trl_unlearn/pretrained/CartPole-v1-seed44-047e372d25a7.pt
-- eval.every=500
-- progress=False

@@ -1,5 +1,0 @@
-- method=ours
-- seed=42
-- agent.path=benchmarks/results/pool/agents/CartPole-v1-seed49-501k.pt
-- eval.every=500
-- progress=False

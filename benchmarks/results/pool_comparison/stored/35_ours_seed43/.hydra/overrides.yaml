@@ -1,5 +1,0 @@
-- method=ours
-- seed=43
-- agent.path=benchmarks/results/pool/agents/CartPole-v1-seed50-450k.pt
-- eval.every=500
-- progress=False

@@ -1,5 +1,0 @@
-- method=avoid
-- seed=43
-- agent.path=benchmarks/results/pool/agents/CartPole-v1-seed52-501k.pt
-- eval.every=500
-- progress=False

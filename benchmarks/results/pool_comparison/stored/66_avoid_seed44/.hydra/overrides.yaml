@@ -1,5 +1,0 @@
-- method=avoid
-- seed=44
-- agent.path=benchmarks/results/pool/agents/CartPole-v1-seed53-501k.pt
-- eval.every=500
-- progress=False

@@ -1,5 +1,0 @@
-- method=avoid
-- seed=44
-- agent.path=benchmarks/results/pool/agents/CartPole-v1-seed45-c821566aa222.pt
-- eval.every=500
-- progress=False
