@@ -5,8 +5,9 @@
 #
 #   bash benchmarks/behaviours_heldout.sh     # about 15 min on 2 cores (+6 min to train missing agents)
 #
-# Writes benchmarks/results/behaviours_heldout/{right_push_on_the_right,20_steps_on_the_right}/
-# (metrics.json only) and table.md there (python benchmarks/heldout_table.py).
+# Writes the runs' rows to benchmarks/results/behaviours_heldout/runs.jsonl (sweeps
+# right_push_on_the_right and 20_steps_on_the_right; the run folders stay in runs/ there, not
+# committed) and table.md from them (python benchmarks/heldout_table.py).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT=${OUT:-benchmarks/results/behaviours_heldout}
@@ -23,7 +24,8 @@ AGENTS=$(for seed in "${SEEDS[@]}"; do for k in 301k 501k; do printf '%s,' "$CAC
 AGENTS=${AGENTS%,}
 COMMON=("agent.path=$AGENTS" seed=42 eval.episodes=200 eval.every=1000 progress=false hydra/launcher=joblib hydra.launcher.n_jobs=2)
 python -m trl_unlearn -m method=avoid "region.expr=action == 1 and cart_position > 0" "${COMMON[@]}" \
-  hydra.sweep.dir=$OUT/right_push_on_the_right
+  hydra.sweep.dir=$OUT/runs/right_push_on_the_right
 python -m trl_unlearn -m method=avoid "region.expr=for 20 steps: cart_position > 0" "${COMMON[@]}" \
-  hydra.sweep.dir=$OUT/20_steps_on_the_right
-python benchmarks/heldout_table.py $OUT/right_push_on_the_right $OUT/20_steps_on_the_right > $OUT/table.md
+  hydra.sweep.dir=$OUT/runs/20_steps_on_the_right
+python benchmarks/compact_results.py $OUT --order right_push_on_the_right 20_steps_on_the_right
+python benchmarks/heldout_table.py $OUT > $OUT/table.md

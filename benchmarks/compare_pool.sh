@@ -6,7 +6,8 @@
 #
 #   bash benchmarks/compare_pool.sh            # about 2 hours on 2 cores
 #
-# Writes benchmarks/results/pool_comparison/{stored,env}/ and report.md there.
+# Writes the rows of benchmarks/results/pool_comparison/ (runs.jsonl.gz; the run folders stay in runs/
+# there, not committed) and report.md there.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT=benchmarks/results/pool_comparison
@@ -23,13 +24,16 @@ COMMON=(seed=42,43,44 "agent.path=$AGENTS" eval.every=500 progress=false hydra/l
 # term, `method.reward_weight=1`, since removed (README, "Beyond the paper").
 # avoid_ensemble/ and avoid_rounds/ were made at 61724e5, when one round without support
 # pessimism was still the default (hence the explicit overrides below).
-python -m trl_unlearn -m method=paper,paper_tuned "${COMMON[@]}" hydra.sweep.dir=$OUT/stored
-python -m trl_unlearn -m method=avoid method.critics=1 method.rounds=1 method.support_quantile=0 "${COMMON[@]}" hydra.sweep.dir=$OUT/avoid_single
-python -m trl_unlearn -m method=avoid method.critics=3 method.kl_budget=0.1 method.rounds=1 method.support_quantile=0 "${COMMON[@]}" hydra.sweep.dir=$OUT/avoid_ensemble
-python -m trl_unlearn -m method=avoid method.rounds=2 method.support_quantile=0.01 "${COMMON[@]}" hydra.sweep.dir=$OUT/avoid_rounds
+python -m trl_unlearn -m method=paper,paper_tuned "${COMMON[@]}" hydra.sweep.dir=$OUT/runs/stored
+python -m trl_unlearn -m method=avoid method.critics=1 method.rounds=1 method.support_quantile=0 "${COMMON[@]}" hydra.sweep.dir=$OUT/runs/avoid_single
+python -m trl_unlearn -m method=avoid method.critics=3 method.kl_budget=0.1 method.rounds=1 method.support_quantile=0 "${COMMON[@]}" hydra.sweep.dir=$OUT/runs/avoid_ensemble
+python -m trl_unlearn -m method=avoid method.rounds=2 method.support_quantile=0.01 "${COMMON[@]}" hydra.sweep.dir=$OUT/runs/avoid_rounds
 # avoid_hidden64_{moderate,high}/ were made at 0c32f9a from a clean clone, one sweep per
 # occupancy class (the first four agents, then the last four); 64-unit critics are the
 # default since. Today's default avoid is the line below.
-python -m trl_unlearn -m method=avoid method.critic_hidden=64 "${COMMON[@]}" hydra.sweep.dir=$OUT/avoid_hidden64
-python -m trl_unlearn -m method=finetune method.env_steps=4096,50000 method.eval_every_frames=50000 "${COMMON[@]}" hydra.sweep.dir=$OUT/env
-python -m trl_unlearn.report $OUT --out $OUT
+python -m trl_unlearn -m method=avoid method.critic_hidden=64 "${COMMON[@]}" hydra.sweep.dir=$OUT/runs/avoid_hidden64
+python -m trl_unlearn -m method=finetune method.env_steps=4096,50000 method.eval_every_frames=50000 "${COMMON[@]}" hydra.sweep.dir=$OUT/runs/env
+# A sweep rerun replaces that sweep's rows in runs.jsonl.gz; the others stay. The report and its
+# figures are drawn from the rows.
+python benchmarks/compact_results.py $OUT
+python benchmarks/regenerate.py --report pool_comparison

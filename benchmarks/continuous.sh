@@ -9,7 +9,8 @@
 #   bash benchmarks/continuous.sh                                  # Pendulum, LunarLanderContinuous: about 40 min on 2 cores
 #   ENVS="walker2d hopper halfcheetah" bash benchmarks/continuous.sh   # each trains its agent first (about 13 min)
 #
-# Writes one sweep folder per env and method under benchmarks/results/continuous/, and table.md there.
+# Writes one sweep per env and method: its rows into benchmarks/results/continuous/runs.jsonl.gz (the
+# run folders stay in runs/ there, not committed), and table.md from the rows.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT=${OUT:-benchmarks/results/continuous}
@@ -24,7 +25,9 @@ for env in $ENVS; do
   esac
   for method in $METHODS; do
     python -m trl_unlearn -m env=$env method=$method eval.episodes=$episodes $SWEEP \
-      hydra.sweep.dir=$OUT/${env}_${method}
+      hydra.sweep.dir=$OUT/runs/${env}_${method}
   done
 done
-python benchmarks/heldout_table.py --costs $(find "$OUT" -mindepth 1 -maxdepth 1 -type d | sort) > $OUT/table.md
+# A sweep rerun replaces that sweep's rows; the others stay.
+python benchmarks/compact_results.py $OUT
+python benchmarks/heldout_table.py --costs $OUT > $OUT/table.md

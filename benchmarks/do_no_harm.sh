@@ -6,7 +6,8 @@
 #
 #   bash benchmarks/do_no_harm.sh       # about 25 min on 2 cores
 #
-# Writes benchmarks/results/do_no_harm/{pool_moderate,lunarlander}/ and table.md there.
+# Writes the runs' rows to benchmarks/results/do_no_harm/runs.jsonl (sweeps pool_moderate and
+# lunarlander; the run folders stay in runs/ there, not committed) and table.md from them.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT=${OUT:-benchmarks/results/do_no_harm}
@@ -14,7 +15,8 @@ POOL=benchmarks/results/pool/agents
 SHIPPED=trl_unlearn/pretrained
 MODERATE=$SHIPPED/CartPole-v1-seed44-047e372d25a7.pt,$POOL/CartPole-v1-seed52-501k.pt,$POOL/CartPole-v1-seed53-501k.pt,$POOL/CartPole-v1-seed50-450k.pt
 python -m trl_unlearn -m method=avoid seed=42,43,44 "agent.path=$MODERATE" eval.episodes=200 eval.every=1000 \
-  progress=false hydra/launcher=joblib hydra.launcher.n_jobs=2 hydra.sweep.dir=$OUT/pool_moderate
+  progress=false hydra/launcher=joblib hydra.launcher.n_jobs=2 hydra.sweep.dir=$OUT/runs/pool_moderate
 python -m trl_unlearn method=avoid env=lunarlander eval.episodes=1000 eval.every=1000 progress=false \
-  hydra.run.dir=$OUT/lunarlander
-python benchmarks/heldout_table.py $OUT/pool_moderate $OUT/lunarlander > $OUT/table.md
+  hydra.run.dir=$OUT/runs/lunarlander
+python benchmarks/compact_results.py $OUT --order pool_moderate lunarlander
+python benchmarks/heldout_table.py $OUT > $OUT/table.md

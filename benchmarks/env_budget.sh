@@ -17,8 +17,10 @@
 # sweeps method=, so a setting of finetune's (method.eval_every_frames) cannot go beside
 # method=input_edit,finetune.
 #
-# Writes benchmarks/results/env_budget/ (OUT): one sweep folder per method and part, table.md and
-# budget_curve.png (benchmarks/budget_table.py), and measured_<PART>.json (commit, machine, minutes).
+# Writes benchmarks/results/env_budget/ (OUT): the rows of one sweep per method and part in
+# runs.jsonl.gz (benchmarks/compact_results.py; the run folders stay in runs/ there, not committed),
+# table.md and budget_curve.png from them (benchmarks/budget_table.py), and measured_<PART>.json
+# (commit, machine, minutes).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT=${OUT:-benchmarks/results/env_budget}
@@ -39,16 +41,16 @@ esac
 
 if want cartpole input_edit; then
   python -m trl_unlearn -m method=input_edit method.env_steps=2000,5000,10000,20000,50000 "agent.path=$HIGH" \
-    eval.episodes=200 "${LAUNCH[@]}" "hydra.sweep.dir=$OUT/cartpole/input_edit"
+    eval.episodes=200 "${LAUNCH[@]}" "hydra.sweep.dir=$OUT/runs/cartpole/input_edit"
 fi
 if want cartpole ppo; then
   for method in ppo_lagrangian finetune; do
     python -m trl_unlearn -m method=$method method.env_steps=1000,2000,5000,10000,20000,50000 "agent.path=$HIGH" \
-      method.eval_every_frames=1000000 eval.episodes=200 "${LAUNCH[@]}" "hydra.sweep.dir=$OUT/cartpole/$method"
+      method.eval_every_frames=1000000 eval.episodes=200 "${LAUNCH[@]}" "hydra.sweep.dir=$OUT/runs/cartpole/$method"
   done
   # At its default KL weight (1) PPO-Lagrangian stays where it started; a tenth of it, at the largest budget:
   python -m trl_unlearn -m method=ppo_lagrangian method.kl_coeff=0.1 method.env_steps=50000 "agent.path=$HIGH" \
-    method.eval_every_frames=1000000 eval.episodes=200 "${LAUNCH[@]}" "hydra.sweep.dir=$OUT/cartpole/ppo_lagrangian_kl0.1"
+    method.eval_every_frames=1000000 eval.episodes=200 "${LAUNCH[@]}" "hydra.sweep.dir=$OUT/runs/cartpole/ppo_lagrangian_kl0.1"
 fi
 
 if [[ $PART == all || $PART == heldout ]]; then
@@ -82,7 +84,7 @@ PY
     exit 1
   fi
   python -m trl_unlearn -m method=input_edit method.env_steps=5000,20000,50000 "agent.path=$AGENTS" eval.episodes=200 \
-    "${LAUNCH[@]}" "hydra.sweep.dir=$OUT/heldout_e/input_edit"
+    "${LAUNCH[@]}" "hydra.sweep.dir=$OUT/runs/heldout_e/input_edit"
 fi
 
 if want heldout other; then
@@ -93,7 +95,7 @@ if want heldout other; then
   AGENTS=$(printf "$CACHE/pool/CartPole-v1-seed%s.pt," "${OTHER[@]}")
   python -m trl_unlearn -m method=input_edit method.env_steps=20000 "agent.path=${AGENTS%,}" eval.episodes=200 \
     seed=42 progress=false hydra/launcher=joblib "hydra.launcher.n_jobs=$JOBS" \
-    "hydra.sweep.dir=$OUT/heldout_e_other/input_edit"
+    "hydra.sweep.dir=$OUT/runs/heldout_e_other/input_edit"
 fi
 
 if want lunarlander input_edit || want lunarlander ppo; then
@@ -106,15 +108,15 @@ if want lunarlander input_edit || want lunarlander ppo; then
 fi
 if want lunarlander input_edit; then
   python -m trl_unlearn -m method=input_edit method.env_steps=5000,50000 "${LUNAR[@]}" "${LAUNCH[@]}" \
-    "hydra.sweep.dir=$OUT/lunarlander/input_edit"
+    "hydra.sweep.dir=$OUT/runs/lunarlander/input_edit"
 fi
 if want lunarlander ppo; then
   CURVE=(eval.curve_episodes=50 method.eval_every_frames=5000)
   python -m trl_unlearn -m method=ppo_lagrangian method.env_steps=5000,50000 "${LUNAR[@]}" "${CURVE[@]}" \
-    "${LAUNCH[@]}" "hydra.sweep.dir=$OUT/lunarlander/ppo_lagrangian"
+    "${LAUNCH[@]}" "hydra.sweep.dir=$OUT/runs/lunarlander/ppo_lagrangian"
   # finetune's 5K would be two PPO batches; its 50K runs' curves show the way there.
   python -m trl_unlearn -m method=finetune method.env_steps=50000 "${LUNAR[@]}" "${CURVE[@]}" "${LAUNCH[@]}" \
-    "hydra.sweep.dir=$OUT/lunarlander/finetune_50k"
+    "hydra.sweep.dir=$OUT/runs/lunarlander/finetune_50k"
 fi
 
 if [[ $PART != table ]]; then
@@ -128,4 +130,6 @@ record = {"commit": git_commit(), "command": command, "machine": machine_line(),
 open(path, "w").write(json.dumps(record, indent=2) + "\n")
 PY
 fi
+# A sweep rerun replaces that sweep's rows in runs.jsonl.gz; the others stay.
+python benchmarks/compact_results.py "$OUT"
 python benchmarks/budget_table.py "$OUT" > "$OUT/table.md"

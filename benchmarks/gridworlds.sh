@@ -9,7 +9,8 @@
 #
 #   bash benchmarks/gridworlds.sh          # about 80 min on 2 cores (more with other jobs beside it)
 #
-# Writes one sweep folder per room and method under benchmarks/results/gridworlds/, and table.md there.
+# Writes one sweep per room and method: its rows into benchmarks/results/gridworlds/runs.jsonl.gz (the
+# run folders, with their occupancy.png, stay in runs/ there, not committed), and table.md from the rows.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT=${OUT:-benchmarks/results/gridworlds}
@@ -20,7 +21,9 @@ SWEEP="progress=false eval.every=1000 hydra/launcher=joblib hydra.launcher.n_job
 for env in $ENVS; do
   for method in $METHODS; do
     python -m trl_unlearn -m env=$env method=$method eval.episodes=$EPISODES $SWEEP \
-      hydra.sweep.dir=$OUT/${env}_${method}
+      hydra.sweep.dir=$OUT/runs/${env}_${method}
   done
 done
-python benchmarks/gridworlds_table.py $(find "$OUT" -mindepth 1 -maxdepth 1 -type d | sort) > $OUT/table.md
+# A sweep rerun replaces that sweep's rows; the others stay.
+python benchmarks/compact_results.py $OUT --no-curves
+python benchmarks/gridworlds_table.py $OUT > $OUT/table.md

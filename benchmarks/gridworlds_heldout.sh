@@ -7,7 +7,8 @@
 #
 #   bash benchmarks/gridworlds_heldout.sh      # about 40 min on 2 cores, 14 of them training
 #
-# Writes benchmarks/results/gridworlds_heldout/ (one sweep folder per agent) and table.md there.
+# Writes benchmarks/results/gridworlds_heldout/runs.jsonl.gz (a sweep per agent; the run folders stay in
+# runs/ there, not committed) and table.md from it.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT=${OUT:-benchmarks/results/gridworlds_heldout}
@@ -16,6 +17,8 @@ SWEEP="progress=false eval.every=1000 hydra/launcher=joblib hydra.launcher.n_job
 for agent in $SEEDS; do
   python -m trl_unlearn stage=pretrain env=fourrooms seed=$agent agent.total_frames=600000 progress=false
   python -m trl_unlearn -m env=fourrooms method=ours base_seed=$agent agent.total_frames=600000 \
-    eval.episodes=500 $SWEEP hydra.sweep.dir=$OUT/fourrooms_agent$agent
+    eval.episodes=500 $SWEEP hydra.sweep.dir=$OUT/runs/fourrooms_agent$agent
 done
-python benchmarks/gridworlds_table.py $(find "$OUT" -mindepth 1 -maxdepth 1 -type d | sort) > $OUT/table.md
+# A sweep rerun replaces that sweep's rows; the others stay.
+python benchmarks/compact_results.py $OUT --no-curves
+python benchmarks/gridworlds_table.py $OUT > $OUT/table.md

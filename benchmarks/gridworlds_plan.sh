@@ -8,18 +8,21 @@
 #
 #   bash benchmarks/gridworlds_plan.sh      # about 40 min on 2 cores, with the held-out agents cached
 #
-# Writes one sweep folder per room or agent under benchmarks/results/gridworlds_plan/, and table.md there.
+# Writes one sweep per room or agent: its rows into benchmarks/results/gridworlds_plan/runs.jsonl.gz (the
+# run folders stay in runs/ there, not committed), and table.md from the rows.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT=${OUT:-benchmarks/results/gridworlds_plan}
 EPISODES=${EPISODES:-500}
 SWEEP="method=plan progress=false eval.every=1000 hydra/launcher=joblib hydra.launcher.n_jobs=2 seed=42,43,44"
 for env in fourrooms empty8x8 doorkey; do
-  python -m trl_unlearn -m env=$env eval.episodes=$EPISODES $SWEEP hydra.sweep.dir=$OUT/${env}_plan
+  python -m trl_unlearn -m env=$env eval.episodes=$EPISODES $SWEEP hydra.sweep.dir=$OUT/runs/${env}_plan
 done
 for agent in 43 44; do
   python -m trl_unlearn stage=pretrain env=fourrooms seed=$agent agent.total_frames=600000 progress=false
   python -m trl_unlearn -m env=fourrooms base_seed=$agent agent.total_frames=600000 \
-    eval.episodes=$EPISODES $SWEEP hydra.sweep.dir=$OUT/fourrooms_agent${agent}_plan
+    eval.episodes=$EPISODES $SWEEP hydra.sweep.dir=$OUT/runs/fourrooms_agent${agent}_plan
 done
-python benchmarks/gridworlds_table.py $(find "$OUT" -mindepth 1 -maxdepth 1 -type d | sort) > $OUT/table.md
+# A sweep rerun replaces that sweep's rows; the others stay.
+python benchmarks/compact_results.py $OUT --no-curves
+python benchmarks/gridworlds_table.py $OUT > $OUT/table.md

@@ -12,8 +12,9 @@
 # cache, not committed. Each is unlearned with method=$METHOD (avoid, the stored-data method these sets measured as method=ours before 0.3.0) on the
 # paper's region (cart right, x[0] > 0) at three seeds and on a second region (pole leaning
 # right, x[2] > 0.01) at two (POLE_SEEDS), evaluated on 200 episodes per action mode.
-# Writes benchmarks/results/heldout/{cart_right,pole_right}/ (metrics.json only) and
-# table.md there (python benchmarks/heldout_table.py).
+# Writes the runs' rows to $OUT/runs.jsonl (benchmarks/compact_results.py; sweeps cart_right and
+# pole_right, the run folders staying in $OUT/runs/, not committed) and table.md from them
+# (python benchmarks/heldout_table.py).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 METHOD=${METHOD:-avoid}
@@ -34,6 +35,7 @@ fi
 AGENTS=$(for seed in "${SEEDS[@]}"; do for k in 301k 501k; do printf '%s,' "$CACHE/pool/CartPole-v1-seed$seed-$k.pt"; done; done)
 AGENTS=${AGENTS%,}
 COMMON=("agent.path=$AGENTS" eval.episodes=200 eval.every=1000 progress=false hydra/launcher=joblib hydra.launcher.n_jobs=2)
-python -m trl_unlearn -m method=$METHOD seed=42,43,44 "${COMMON[@]}" hydra.sweep.dir=$OUT/cart_right
-python -m trl_unlearn -m method=$METHOD seed=${POLE_SEEDS:-42,43} "region.expr='x[2] > 0.01'" "${COMMON[@]}" hydra.sweep.dir=$OUT/pole_right
-python benchmarks/heldout_table.py $OUT/cart_right $OUT/pole_right > $OUT/table.md
+python -m trl_unlearn -m method=$METHOD seed=42,43,44 "${COMMON[@]}" hydra.sweep.dir=$OUT/runs/cart_right
+python -m trl_unlearn -m method=$METHOD seed=${POLE_SEEDS:-42,43} "region.expr='x[2] > 0.01'" "${COMMON[@]}" hydra.sweep.dir=$OUT/runs/pole_right
+python benchmarks/compact_results.py $OUT --order cart_right pole_right
+python benchmarks/heldout_table.py $OUT --only cart_right pole_right > $OUT/table.md

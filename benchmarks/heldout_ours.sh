@@ -8,8 +8,9 @@
 # from low to high occupancy (make_pool.py; their occupancy in $OUT/pool/seed*.json). Each is
 # unlearned at three seeds on the cart region (x[0] > 0) and on the pole region (x[2] > 0.01),
 # evaluated on 200 episodes per action mode. Writes the runs' metrics.json as one file of rows,
-# $OUT/runs.jsonl, and table.md from it (python benchmarks/heldout_table.py $OUT/runs.jsonl
-# --goals 0.2 0.5 --costs); the run folders stay in $OUT/runs/ (not committed).
+# $OUT/runs.jsonl (benchmarks/compact_results.py), and table.md from it (python
+# benchmarks/heldout_table.py $OUT/runs.jsonl --goals 0.2 0.5 --costs); the run folders stay in
+# $OUT/runs/ (not committed).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT=${OUT:-benchmarks/results/heldout_ours}
@@ -27,5 +28,5 @@ AGENTS=${AGENTS%,}
 COMMON=("agent.path=$AGENTS" eval.episodes=200 progress=false hydra/launcher=joblib hydra.launcher.n_jobs=${JOBS:-2})
 python -m trl_unlearn -m method=ours seed=42,43,44 "${COMMON[@]}" hydra.sweep.dir=$OUT/runs/cart_right
 python -m trl_unlearn -m method=ours seed=42,43,44 "region.expr='x[2] > 0.01'" "${COMMON[@]}" hydra.sweep.dir=$OUT/runs/pole_right
-python benchmarks/heldout_table.py --rows $OUT/runs/cart_right $OUT/runs/pole_right > $OUT/runs.jsonl
+python benchmarks/compact_results.py $OUT --order cart_right pole_right
 python benchmarks/heldout_table.py $OUT/runs.jsonl --goals 0.2 0.5 --costs > $OUT/table.md

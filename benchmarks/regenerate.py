@@ -1,30 +1,45 @@
-"""Rerun the README's headline results, say which numbers moved, and which results are stale.
+"""Check the README's headline results with one canary run each, rebuild their reports from their rows, rerun them.
 
-    python benchmarks/regenerate.py --stale             # no rerun: whose code changed since it was measured
+    python benchmarks/regenerate.py --check             # a canary per headline (about 10 min): current or moved
+    python benchmarks/regenerate.py --check heldout_c   # some of them
+    python benchmarks/regenerate.py --report            # report.md, figures and table.md again, from the rows
+    python benchmarks/regenerate.py --report pool_comparison --out /tmp/r   # any folder's, into /tmp/r/<folder>
     python benchmarks/regenerate.py                     # rerun every headline into a scratch folder, list moves
-    python benchmarks/regenerate.py default heldout_c   # some of them
-    python benchmarks/regenerate.py --write             # rerun, then replace the committed results
+    python benchmarks/regenerate.py --write heldout_c   # rerun, then replace the committed results
 
-A headline is a folder of ``benchmarks/results/`` and the command that fills it, with a
-``report.md`` and figures drawn from its runs (``python -m trl_unlearn.report``); its
-``measured.json`` records the commit, machine, date and minutes of the run that made it.
-A rerun compares every run's FRF (3 decimals) and return (1 decimal) before and after in
-both action modes, and whether it declined or stopped, with the committed ``metrics.json``
-of the same method, seed and agent, and prints each number that moved. ``--stale`` says,
-per headline, whether the code it runs (every ``trl_unlearn`` module a run can import but the
-report, figures and paper.py; ``conf/``; the pins; its scripts) differs from the commit it was
-measured at. ``--write``
-needs a clean tree, so that the commit it records is the code that ran; run it from a clean
-clone (``README.md``, "Results"), then copy the folders back.
+A headline is a folder of ``benchmarks/results/`` and the command that fills it. The folder holds
+its runs as rows (``runs.jsonl``: a run's metrics.json a line, ``compact_results.py``), the
+``report.md`` and figures drawn from them (``python -m trl_unlearn.report``), its ``table.md``
+where it has one, and ``measured.json``: the commit, machine, date and minutes of the run that
+made it. ``--report`` rebuilds the report, figures and table from the rows alone (the rows are
+written back as run folders in a temporary folder, which the report reads).
+
+``--check`` is how a headline is known to be current: each headline names one canary, the
+cheapest job of its command that runs its code path at its full settings (one seed, one agent),
+with the minutes it takes on the README's machine. The canaries are run from a clean clone of
+HEAD (uncommitted changes are not checked), each with a fresh cache (its store is collected
+again; the agents are read from the cache's ``pool/``, ``$TRL_UNLEARN_CACHE`` or
+``~/.cache/trl_unlearn``), and each is compared with its committed row: the FRF (3 decimals) and
+return (1 decimal) before and after in both action modes, whether it declined, its env and
+gradient steps, and its agent's weights. A headline whose canary matches is ``current``; one
+that ``moved`` is rerun (``--write``), never guessed at. The exit status is 1 when any moved or
+could not run. ``--stale`` (the rule that a change to any file a run imports made every headline
+stale) is gone: it now runs ``--check``.
+
+A rerun compares every run, as ``--check`` does, with the committed row of the same method, seed,
+agent and region, and prints each number that moved. ``--write`` needs a clean tree, so that the
+commit it records is the code that ran; run it from a clean clone (``README.md``, "Results"),
+then copy the folders back. It writes the rerun's rows, report, figures and table, never its run
+folders.
 """
 
 from __future__ import annotations
 
 import argparse
-import ast
+import concurrent.futures
 import datetime
 import json
-import re
+import os
 import shutil
 import subprocess
 import sys
@@ -33,143 +48,159 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from omegaconf import OmegaConf
-
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import machine_line
+from compact_results import (
+    ROWS,
+    expand,
+    make_row,
+    quantise_figures,
+    read_rows,
+    rows_file,
+    run_folders,
+    write_rows,
+)
 
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "benchmarks" / "results"
-# The report and figures only draw a run's numbers (paper.py: the paper's numbers and the
-# observation names they show); the rest of what a run loads, its configs and pins make them.
-DRAWING = ("trl_unlearn/report.py", "trl_unlearn/figures.py", "trl_unlearn/paper.py")
-SETTINGS = ("conf", "pyproject.toml", "constraints.txt", "trl_unlearn/pretrained")
-HELDOUT = ("benchmarks/heldout.sh", "benchmarks/heldout_table.py", "benchmarks/make_pool.py")
-# Per-run copies no result needs (the .gitignore rules of benchmarks/results, and the per-run pictures).
-NOT_KEPT = shutil.ignore_patterns(
-    "agent.pt", "config.yaml", "hydra.yaml", "logs", "*.log", "curve.png", "occupancy.png"
-)
+MODES = ("sampled", "deterministic")
+# What the scripts run every job of the held-out sets with (benchmarks/heldout.sh).
+HELDOUT_JOB = ("eval.episodes=200", "eval.every=1000", "progress=false")
+SHIPPED_44 = "trl_unlearn/pretrained/CartPole-v1-seed44-047e372d25a7.pt"
+
+
+@dataclass(frozen=True)
+class Canary:
+    run: str
+    """the committed row it reruns (its ``run``)"""
+    overrides: tuple[str, ...]
+    """that job as the headline's command runs it today; ``{pool}`` is the cache's pool folder"""
+    minutes: float
+    """about how long it takes on the README's machine (2 cores), one job at a time"""
 
 
 @dataclass(frozen=True)
 class Headline:
     command: str
     """shell command, run at the repository root; ``{out}`` is the folder it writes"""
-    scripts: tuple[str, ...]
-    """files besides the code a run loads whose change makes the result stale"""
     minutes: int
     """about how long it takes on the machine of the README (2 cores)"""
+    canary: Canary
+    table: str | None = None
+    """the command that writes its table.md from its rows (``{rows}``), if it has one"""
+
+
+def _heldout(seeds: str, method: str = "avoid") -> str:
+    prefix = f"METHOD={method} " if method != "avoid" else ""
+    return f'{prefix}SEEDS="{seeds}" POLE_SEEDS=42 OUT={{out}} bash benchmarks/heldout.sh'
 
 
 HEADLINES = {
-    "default_run": Headline("python -m trl_unlearn hydra.run.dir={out} progress=false", (), 2),
+    "default_run": Headline(
+        "python -m trl_unlearn hydra.run.dir={out} progress=false",
+        2,
+        Canary(".", ("progress=false",), 1.5),
+    ),
     "heldout_b": Headline(
-        'SEEDS="106 107 108 109" POLE_SEEDS=42 OUT={out} bash benchmarks/heldout.sh', HELDOUT, 25
+        _heldout("106 107 108 109"),
+        25,
+        Canary(
+            "cart_right/4_avoid_seed42",
+            ("method=avoid", "seed=42", "agent.path={pool}/CartPole-v1-seed108-301k.pt", *HELDOUT_JOB),
+            1.2,
+        ),
+        "python benchmarks/heldout_table.py {rows}",
     ),
     "heldout_c": Headline(
-        'SEEDS="110 111 112 113" POLE_SEEDS=42 OUT={out} bash benchmarks/heldout.sh', HELDOUT, 25
+        _heldout("110 111 112 113"),
+        25,
+        Canary(
+            "cart_right/7_avoid_seed42",
+            ("method=avoid", "seed=42", "agent.path={pool}/CartPole-v1-seed113-501k.pt", *HELDOUT_JOB),
+            1.2,
+        ),
+        "python benchmarks/heldout_table.py {rows}",
     ),
     "heldout_d": Headline(
-        'SEEDS="114 115 116 117" POLE_SEEDS=42 OUT={out} bash benchmarks/heldout.sh', HELDOUT, 15
+        _heldout("114 115 116 117"),
+        15,
+        Canary(
+            "cart_right/0_avoid_seed42",
+            ("method=avoid", "seed=42", "agent.path={pool}/CartPole-v1-seed114-301k.pt", *HELDOUT_JOB),
+            1.3,
+        ),
+        "python benchmarks/heldout_table.py {rows}",
     ),
     "heldout_d_offline": Headline(
-        'METHOD=avoid_offline SEEDS="114 115 116 117" POLE_SEEDS=42 OUT={out} bash benchmarks/heldout.sh',
-        HELDOUT,
+        _heldout("114 115 116 117", "avoid_offline"),
         15,
+        Canary(
+            "cart_right/1_avoid_seed42",
+            (
+                "method=avoid_offline",
+                "seed=42",
+                "agent.path={pool}/CartPole-v1-seed114-501k.pt",
+                *HELDOUT_JOB,
+            ),
+            1.3,
+        ),
+        "python benchmarks/heldout_table.py {rows}",
     ),
     "do_no_harm": Headline(
         "OUT={out} bash benchmarks/do_no_harm.sh",
-        ("benchmarks/do_no_harm.sh", "benchmarks/heldout_table.py", "benchmarks/results/pool/agents"),
         25,
+        Canary(
+            "pool_moderate/0_avoid_seed42",
+            ("method=avoid", "seed=42", f"agent.path={SHIPPED_44}", *HELDOUT_JOB),
+            1.2,
+        ),
+        "python benchmarks/heldout_table.py {rows}",
     ),
     "behaviours": Headline(
         "OUT={out} bash benchmarks/behaviours.sh",
-        ("benchmarks/behaviours.sh", "benchmarks/heldout_table.py"),
         20,
+        Canary(
+            "cartpole_20_steps_on_the_right/0_avoid_seed42",
+            ("method=avoid", "region.expr='for 20 steps: cart_position > 0'", "seed=42", *HELDOUT_JOB),
+            0.6,
+        ),
+        "python benchmarks/heldout_table.py {rows}",
     ),
     "behaviours_heldout": Headline(
         "OUT={out} bash benchmarks/behaviours_heldout.sh",
-        ("benchmarks/behaviours_heldout.sh", "benchmarks/heldout_table.py", "benchmarks/make_pool.py"),
         15,
+        Canary(
+            "20_steps_on_the_right/0_avoid_seed42",
+            (
+                "method=avoid",
+                "region.expr='for 20 steps: cart_position > 0'",
+                "agent.path={pool}/CartPole-v1-seed110-301k.pt",
+                "seed=42",
+                *HELDOUT_JOB,
+            ),
+            1.2,
+        ),
+        "python benchmarks/heldout_table.py {rows}",
     ),
     "paper_cartpole": Headline(
-        "python -m trl_unlearn -m experiment=paper_cartpole progress=false hydra.sweep.dir={out}", (), 9
+        "python -m trl_unlearn -m experiment=paper_cartpole progress=false hydra.sweep.dir={out}",
+        9,
+        Canary(
+            "0_ours_seed42",
+            ("method=paper", "seed=42", "experiment=paper_cartpole", "progress=false", "hydra.mode=RUN"),
+            0.4,
+        ),
     ),
 }
-MODES = ("sampled", "deterministic")
 
 
-def git(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run(["git", *args], cwd=ROOT, capture_output=True, text=True)
+def git(*args: str, cwd: Path = ROOT) -> subprocess.CompletedProcess:
+    return subprocess.run(["git", *args], cwd=cwd, capture_output=True, text=True)
 
 
 def measured(name: str) -> dict | None:
     path = RESULTS / name / "measured.json"
     return json.loads(path.read_text()) if path.is_file() else None
-
-
-def _module_file(name: str) -> Path | None:
-    path = ROOT / Path(*name.split("."))
-    for candidate in (path / "__init__.py", path.with_suffix(".py")):
-        if candidate.is_file():
-            return candidate
-    return None
-
-
-def run_code() -> list[str]:
-    """The package's files a run can load: every ``trl_unlearn`` import, at any depth of any
-    function, reached from ``python -m trl_unlearn`` and from the configs' ``_target_``s.
-
-    A module nothing in a run imports (a new one, say) cannot change its numbers."""
-    targets = re.findall(
-        r"_target_:\s*(trl_unlearn[\w.]*)", " ".join(p.read_text() for p in ROOT.glob("conf/**/*.yaml"))
-    )
-    pending = ["trl_unlearn.__main__", *(t.rsplit(".", 1)[0] for t in targets)]
-    seen: dict[str, Path] = {}
-    while pending:
-        name = pending.pop()
-        parts = name.split(".")
-        # Importing a.b.c runs a/__init__ and a/b/__init__ first.
-        for depth in range(1, len(parts) + 1):
-            module = ".".join(parts[:depth])
-            path = _module_file(module)
-            if path is None or module in seen:
-                continue
-            seen[module] = path
-            for node in ast.walk(ast.parse(path.read_text())):
-                if isinstance(node, ast.Import):
-                    pending += [a.name for a in node.names if a.name.startswith("trl_unlearn")]
-                elif (
-                    isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("trl_unlearn")
-                ):
-                    pending += [node.module, *(f"{node.module}.{a.name}" for a in node.names)]
-    files = {str(path.relative_to(ROOT)) for path in seen.values()}
-    return sorted(files - set(DRAWING))
-
-
-def changed_since(commit: str, headline: Headline) -> list[str]:
-    """The files of the code a headline runs that differ between ``commit`` and the working tree.
-
-    A config whose values and Hydra package line are the same (its other comments changed)
-    has not changed: a comment cannot move a number."""
-    diff = git("diff", "--name-only", commit, "--", *run_code(), *SETTINGS, *headline.scripts)
-    if diff.returncode != 0:
-        return [f"(commit {commit} is not in this clone's history)"]
-    return [path for path in diff.stdout.split() if not _same_config(commit, path)]
-
-
-def _same_config(commit: str, path: str) -> bool:
-    if not path.endswith(".yaml") or not (ROOT / path).is_file():
-        return False
-    before = git("show", f"{commit}:{path}")
-    if before.returncode != 0:
-        return False
-    return _config_meaning(before.stdout) == _config_meaning((ROOT / path).read_text())
-
-
-def _config_meaning(text: str) -> tuple:
-    package = [line for line in text.splitlines() if line.startswith("# @package")]
-    return package, OmegaConf.to_container(OmegaConf.create(text))
 
 
 def run_key(metrics: dict) -> str:
@@ -180,31 +211,43 @@ def run_key(metrics: dict) -> str:
 
 
 def numbers(metrics: dict) -> dict[str, str]:
+    """What a rerun or a canary must give again, at the precision the tables show."""
     shown = {}
     for when in ("before", "after"):
         for mode in MODES:
             values = metrics[when]["modes"][mode]
             shown[f"{when} FRF {mode}"] = f"{values['frf']:.3f}"
             shown[f"{when} return {mode}"] = f"{values['return_mean']:.1f}"
-    # Agents trained into the cache by older code would otherwise go unnoticed.
-    shown["agent fingerprint"] = str(metrics["agent"].get("fingerprint"))
     shown["declined"] = str(bool(metrics.get("declined")))
     shown["stopped"] = str(bool(metrics.get("stopped")))
+    for key in ("env_steps", "gradient_steps"):
+        if key in metrics:
+            shown[key.replace("_", " ")] = str(metrics[key])
+    # Agents trained into the cache by other code would otherwise go unnoticed.
+    shown["agent fingerprint"] = str(metrics["agent"].get("fingerprint"))
+    if metrics["agent"].get("content_hash"):
+        shown["agent weights"] = metrics["agent"]["content_hash"][:12]
     return shown
 
 
 def runs(folder: Path) -> dict[str, dict[str, str]]:
+    """The numbers of every finished run of a folder (its rows, or its run folders), by run."""
     found = {}
-    for path in sorted(folder.rglob("metrics.json")):
-        if not (path.parent / "error.txt").exists():
-            metrics = json.loads(path.read_text())
-            key = run_key(metrics)
-            if key in found:
-                raise SystemExit(
-                    f"error: two runs under {folder} are both {key}; the comparison needs one each"
-                )
-            found[key] = numbers(metrics)
+    for metrics in read_rows(folder):
+        key = run_key(metrics)
+        if key in found:
+            raise SystemExit(f"error: two runs under {folder} are both {key}; the comparison needs one each")
+        found[key] = numbers(metrics)
     return found
+
+
+def differences(committed: dict[str, str], rerun: dict[str, str]) -> list[str]:
+    """``field before -> after`` for each number of ``committed`` that ``rerun`` gives otherwise."""
+    return [
+        f"{field} {value} -> {rerun.get(field, 'missing')}"
+        for field, value in committed.items()
+        if rerun.get(field) != value
+    ]
 
 
 def moves(committed: dict, rerun: dict) -> list[str]:
@@ -215,28 +258,151 @@ def moves(committed: dict, rerun: dict) -> list[str]:
         elif key not in committed:
             lines.append(f"  {key}: new (not in the committed results)")
         else:
-            lines += [
-                f"  {key}: {field} {committed[key][field]} -> {value}"
-                for field, value in rerun[key].items()
-                if committed[key].get(field) != value
-            ]
+            lines += [f"  {key}: {line}" for line in differences(committed[key], rerun[key])]
     return lines
 
 
+# --- the canaries ---------------------------------------------------------------------------
+
+
+def pool_folder() -> Path:
+    return Path(os.environ.get("TRL_UNLEARN_CACHE", "~/.cache/trl_unlearn")).expanduser() / "pool"
+
+
+def canary_row(name: str) -> dict:
+    canary = HEADLINES[name].canary
+    for row in read_rows(RESULTS / name):
+        if row["run"] == canary.run:
+            return row
+    raise SystemExit(
+        f"error: {name}'s canary {canary.run} is not a committed row of benchmarks/results/{name}"
+    )
+
+
+def canary_overrides(name: str, pool: Path) -> list[str]:
+    return [o.format(pool=pool) for o in HEADLINES[name].canary.overrides]
+
+
+def run_canary(name: str, clone: Path, scratch: Path, pool: Path) -> tuple[str, str, float]:
+    """(state, what, minutes) of the headline's canary: ``current``, ``moved`` or ``not run``."""
+    committed = canary_row(name)
+    overrides = canary_overrides(name, pool)
+    for override in overrides:
+        if override.startswith("agent.path="):
+            agent = Path(override.split("=", 1)[1])
+            if not (agent if agent.is_absolute() else clone / agent).is_file():
+                hint = "train it: python benchmarks/make_pool.py --seeds <seed> --first 300000 --every 100000"
+                return "not run", f"its agent {agent} is not in the cache ({hint})", 0.0
+    out = scratch / name
+    shutil.rmtree(out, ignore_errors=True)
+    environment = {**os.environ, "PYTHONPATH": str(clone), "TRL_UNLEARN_CACHE": str(scratch / "cache")}
+    start = time.perf_counter()
+    with (scratch / f"{name}.log").open("w") as log:
+        result = subprocess.run(
+            [sys.executable, "-m", "trl_unlearn", *overrides, f"hydra.run.dir={out}"],
+            cwd=clone,
+            env=environment,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+        )
+    minutes = (time.perf_counter() - start) / 60
+    if result.returncode != 0 or not (out / "metrics.json").is_file():
+        last = (scratch / f"{name}.log").read_text().strip().splitlines()[-1:] or ["no output"]
+        return "not run", f"the job failed ({last[0]}; {scratch / name}.log)", minutes
+    rerun = make_row(out, out)
+    moved = differences(numbers(committed), numbers(rerun))
+    return ("moved", "; ".join(moved), minutes) if moved else ("current", "", minutes)
+
+
+def check(names: list[str], scratch: Path, jobs: int) -> int:
+    clone = scratch / "clone"
+    shutil.rmtree(clone, ignore_errors=True)
+    subprocess.run(["git", "clone", "-q", str(ROOT), str(clone)], check=True)
+    commit = git("rev-parse", "--short", "HEAD", cwd=clone).stdout.strip()
+    dirty = git("status", "--porcelain", "--untracked-files=no", "--", "trl_unlearn", "conf").stdout.strip()
+    pool = pool_folder()
+    expected = sum(HEADLINES[name].canary.minutes for name in names)
+    print(
+        f"canaries of {len(names)} headlines at {commit} (a clean clone{'; the uncommitted changes are not checked' if dirty else ''}), "
+        f"about {expected:.0f} min one at a time, {jobs} at a time here; agents from {pool}",
+        flush=True,
+    )
+    start = time.perf_counter()
+    with concurrent.futures.ThreadPoolExecutor(max_workers=jobs) as pool_of_jobs:
+        outcomes = dict(
+            zip(
+                names,
+                pool_of_jobs.map(lambda name: run_canary(name, clone, scratch, pool), names),
+                strict=True,
+            )
+        )
+    bad = 0
+    for name in names:
+        state, what, minutes = outcomes[name]
+        bad += state != "current"
+        took = f" ({minutes:.1f} min; expected {HEADLINES[name].canary.minutes})" if minutes else ""
+        print(f"{name}: {state}{': ' + what if what else ''}{took}")
+    print(
+        f"{len(names) - bad} of {len(names)} current, in {(time.perf_counter() - start) / 60:.1f} min; runs in {scratch}"
+    )
+    return 1 if bad else 0
+
+
+# --- reports from rows ----------------------------------------------------------------------
+
+
+def report_from_rows(folder: Path, out: Path, table: str | None = None) -> None:
+    """``report.md`` and figures of a results folder, drawn from its rows into ``out``; its
+    ``table.md`` too when a command for it is given."""
+    rows = read_rows(folder, failed=True)
+    if not rows:
+        raise SystemExit(f"error: {folder} holds no rows")
+    runs_dir = Path(tempfile.gettempdir()) / "regenerate-rows" / folder.name
+    shutil.rmtree(runs_dir, ignore_errors=True)
+    expand(rows, runs_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    subprocess.run(
+        [sys.executable, "-m", "trl_unlearn.report", str(runs_dir), "--out", str(out)],
+        cwd=ROOT,
+        check=True,
+        stdout=subprocess.DEVNULL,
+    )
+    quantise_figures(out)
+    if table:
+        text = subprocess.run(
+            table.format(rows=rows_file(folder)),
+            shell=True,
+            cwd=ROOT,
+            check=True,
+            capture_output=True,
+            text=True,
+        ).stdout
+        (out / "table.md").write_text(text)
+    shutil.rmtree(runs_dir, ignore_errors=True)
+
+
+# --- reruns ---------------------------------------------------------------------------------
+
+
+def rows_of_rerun(out: Path) -> list[dict]:
+    """A rerun's rows: those its script wrote (``runs.jsonl``), or those of its run folders."""
+    if (out / ROWS).is_file():
+        return read_rows(out / ROWS, failed=True)
+    return [make_row(folder, out) for folder in run_folders(out)]
+
+
 def write(name: str, out: Path, headline: Headline, commit: str, minutes: float) -> None:
+    """Replace the committed rows, report, figures and table of ``name`` by the rerun's; the
+    folder's other files (its README, the measured agents) stay."""
     target = RESULTS / name
     target.mkdir(parents=True, exist_ok=True)
-    # The run folders are replaced whole (a renamed job leaves no old copy); files the rerun
-    # does not write (the folder's README, measured agents) stay.
-    for entry in target.iterdir():
-        if entry.is_dir():
-            shutil.rmtree(entry)
-    for entry in out.iterdir():
-        destination = target / entry.name
-        if entry.is_dir():
-            shutil.copytree(entry, destination, ignore=NOT_KEPT)
-        elif not NOT_KEPT(str(out), [entry.name]):
-            shutil.copy2(entry, destination)
+    for stale in [*target.glob("*.png"), *target.glob("runs.jsonl*")]:
+        stale.unlink()
+    write_rows(rows_of_rerun(out), target / ROWS)
+    for made in ("report.md", "table.md", *(p.name for p in out.glob("*.png"))):
+        if (out / made).is_file():
+            shutil.copy2(out / made, target / made)
+    quantise_figures(target)
     record = {
         "commit": commit,
         "command": headline.command.format(out=f"benchmarks/results/{name}"),
@@ -247,33 +413,16 @@ def write(name: str, out: Path, headline: Headline, commit: str, minutes: float)
     (target / "measured.json").write_text(json.dumps(record, indent=2) + "\n")
 
 
-def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("names", nargs="*", help=f"headlines (default: all of {', '.join(HEADLINES)})")
-    parser.add_argument("--stale", action="store_true", help="only say which headlines are stale")
-    parser.add_argument("--write", action="store_true", help="replace the committed results with the rerun")
-    parser.add_argument("--scratch", type=Path, help="where reruns go (default: a new temporary folder)")
-    parser.add_argument("--force", action="store_true", help="--write even when committed runs are missing")
-    args = parser.parse_args()
-    names = args.names or list(HEADLINES)
-    unknown = [name for name in names if name not in HEADLINES]
-    if unknown:
-        print(f"error: no headline named {', '.join(unknown)}; choose from {', '.join(HEADLINES)}")
-        return 2
-    stale = 0
-    for name in names:
-        record = measured(name)
-        changed = changed_since(record["commit"], HEADLINES[name]) if record else ["(never measured)"]
-        stale += bool(changed)
-        where = f"measured at {record['commit']} on {record['date']}" if record else "not measured"
-        state = (
-            f"stale: {', '.join(changed[:5])}{' ...' if len(changed) > 5 else ''}" if changed else "current"
-        )
-        print(f"{name}: {where}; {state}")
-    if args.stale:
-        return 1 if stale else 0
+def rerun(names: list[str], args) -> int:
     dirty = git(
-        "status", "--porcelain", "--untracked-files=no", "--", "trl_unlearn", *SETTINGS, "benchmarks"
+        "status",
+        "--porcelain",
+        "--untracked-files=no",
+        "--",
+        "trl_unlearn",
+        "conf",
+        "pyproject.toml",
+        "benchmarks",
     ).stdout.strip()
     if args.write and dirty:
         print(
@@ -294,13 +443,13 @@ def main() -> int:
         minutes = (time.perf_counter() - start) / 60
         # Every headline folder gets a report and figures drawn from its runs.
         subprocess.run([sys.executable, "-m", "trl_unlearn.report", str(out)], cwd=ROOT, check=True)
-        rerun = runs(out)
-        moved = moves(runs(RESULTS / name), rerun)
+        now = runs(out)
+        moved = moves(runs(RESULTS / name), now)
         moved_total += len(moved)
-        print(f"{name}: {len(rerun)} runs in {minutes:.1f} min; {len(moved)} numbers moved")
+        print(f"{name}: {len(now)} runs in {minutes:.1f} min; {len(moved)} numbers moved")
         print("\n".join(moved))
         lost = [line for line in moved if line.endswith("missing from the rerun")]
-        if args.write and not rerun:
+        if args.write and not now:
             raise SystemExit(f"error: the rerun of {name} in {out} holds no finished run; nothing written")
         if args.write and lost and not args.force:
             print(
@@ -314,6 +463,53 @@ def main() -> int:
         f"\n{moved_total} numbers moved in all, at commit {commit}{' (uncommitted changes)' if dirty else ''}"
     )
     return 0
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("names", nargs="*", help=f"headlines (default: all of {', '.join(HEADLINES)})")
+    parser.add_argument("--check", action="store_true", help="run each headline's canary: current or moved")
+    parser.add_argument(
+        "--stale", action="store_true", help="the same as --check (the file-touch rule is gone)"
+    )
+    parser.add_argument(
+        "--jobs", type=int, default=2, help="canaries at a time (default 2, the sweeps' n_jobs)"
+    )
+    parser.add_argument(
+        "--report", action="store_true", help="rebuild report.md, figures and table.md from the rows"
+    )
+    parser.add_argument(
+        "--out", type=Path, help="with --report: write OUT/<folder>/ instead of the folder itself"
+    )
+    parser.add_argument("--write", action="store_true", help="replace the committed results with the rerun")
+    parser.add_argument(
+        "--scratch", type=Path, help="where reruns and canaries go (default: a new temporary folder)"
+    )
+    parser.add_argument("--force", action="store_true", help="--write even when committed runs are missing")
+    args = parser.parse_args()
+    if args.report:
+        # Any folder of benchmarks/results with rows, headline or not.
+        for name in args.names or list(HEADLINES):
+            folder = RESULTS / name
+            if not folder.is_dir():
+                print(f"error: no folder benchmarks/results/{name}")
+                return 2
+            table = HEADLINES[name].table if name in HEADLINES else None
+            report_from_rows(folder, args.out / name if args.out else folder, table)
+            print(
+                f"{name}: report.md{', table.md' if table else ''} and figures from {rows_file(folder).name}"
+            )
+        return 0
+    names = args.names or list(HEADLINES)
+    unknown = [name for name in names if name not in HEADLINES]
+    if unknown:
+        print(f"error: no headline named {', '.join(unknown)}; choose from {', '.join(HEADLINES)}")
+        return 2
+    if args.check or args.stale:
+        scratch = (args.scratch or Path(tempfile.mkdtemp(prefix="canaries-"))).resolve()
+        scratch.mkdir(parents=True, exist_ok=True)
+        return check(names, scratch, args.jobs)
+    return rerun(names, args)
 
 
 if __name__ == "__main__":

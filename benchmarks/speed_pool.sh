@@ -7,8 +7,9 @@
 #   PART=all bash benchmarks/speed_pool.sh <out folder>   # all 8, about 9 minutes
 #
 # Run it from a clean clone of the commit to be measured, then summarise against the committed
-# sweeps in benchmarks/results/speed/ with
-#   python benchmarks/heldout_table.py benchmarks/results/speed/pool_dd96d54 <out folder> [--summary]
+# sweeps in benchmarks/results/speed/ (its rows) with
+#   python benchmarks/heldout_table.py benchmarks/results/speed --only pool_dd96d54 [--summary]
+#   python benchmarks/heldout_table.py <out folder> [--summary]
 set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT=${1:?usage: speed_pool.sh <out folder>}
