@@ -195,13 +195,8 @@ class EnvCheck:
                 f"{limit}); set it to at least {4 * _MIN_EPISODES * limit}, or env_check_deterministic=false"
             )
 
-    def __call__(self, policy: TensorDictModuleBase, earlier: TensorDictBase | None = None) -> dict:
-        """Run the check on ``policy``; returns its record, ``passed`` among it (also kept in ``checks``).
-
-        ``earlier``: sampled episodes of this same ``policy`` already run (``online``'s kept round),
-        pooled with the fresh ones. They were counted when they were run; ``used`` counts only the
-        check's own steps.
-        """
+    def __call__(self, policy: TensorDictModuleBase) -> dict:
+        """Run the check on ``policy``; returns its record, ``passed`` among it (also kept in ``checks``)."""
         left = self.budget - self.used
         sampled_budget = left // 2 if self.deterministic_start is not None else left
         steps, used = counted_episodes(policy, self.env_id, sampled_budget, seed=self.seed + self.used)
@@ -210,17 +205,9 @@ class EnvCheck:
         if steps is None:
             record["reason"] = f"no env steps left of the {self.budget} to check the edit in whole episodes"
         else:
-            fresh = _episodes(steps)
-            if earlier is not None:
-                steps = steps.clone()
-                steps["episode"] = steps["episode"] + _episodes(earlier)
-                steps = torch.cat([earlier.select(*steps.keys(True, True)), steps])
             stats = episode_statistics(steps, self.behaviour, "sampled")
             n = stats.episodes
-            record["fresh_episodes"] = fresh
             seen = f"{n} fresh episodes ({used} env steps)"
-            if earlier is not None:
-                seen = f"{fresh} fresh episodes ({used} env steps) and the {n - fresh} it was kept on"
             sample_sd = stats.return_std * math.sqrt(n / (n - 1)) if n > 1 else math.inf
             return_se = max(sample_sd, self.start.get("return_sd", 0.0)) / math.sqrt(n)
             frf_se = stats.frf_se if math.isfinite(stats.frf_se) else 0.0

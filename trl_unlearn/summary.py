@@ -88,8 +88,7 @@ def summary(metrics: dict, output_dir: Path) -> str:
         kept, check = online["rounds"][online["kept_round"] - 1], online["check"]
         lines.append(
             f"  online rounds: round {online['kept_round']} of {len(online['rounds'])} kept (FRF {kept['frf']:.3f} "
-            f"on its own {kept['episodes']} episodes); checked on {check.get('fresh_episodes', check['episodes'])} "
-            "fresh episodes more: passed"
+            f"on its own {kept['episodes']} episodes); checked on {check['episodes']} fresh episodes: passed"
         )
     if metrics.get("declined"):
         lines.append(f"  declined: {metrics['declined']}")

@@ -29,10 +29,10 @@ inside a budget of env steps that is never exceeded:
 4. **Stop** once a kept candidate's FRF is at most ``target`` of the start's, or when the
    steps left cannot pay for another round and the check.
 5. **Check**: the kept candidate on ``check_steps`` of fresh episodes of both action modes
-   (:class:`~trl_unlearn.env_check.EnvCheck`, seeds apart from the rounds'; its sampled episodes
-   pooled with those of the round it was kept on, which are the same policy's; the most likely
+   (:class:`~trl_unlearn.env_check.EnvCheck`, seeds apart from the rounds'; the most likely
    actions paired with the start's on the same seeds), or the agent is handed back unchanged,
-   declined with one line.
+   declined with one line. Only the check's own episodes judge it: the kept round's were chosen
+   for their low FRF and kept return, so they read both too well.
 """
 
 from __future__ import annotations
@@ -467,7 +467,7 @@ def online(
         )
     result = OnlineResult(start={k: round(v, 5) for k, v in start.items()})
     start_agent = agent.clone()
-    best_state, best_frf, best_episodes = None, start["frf"], None
+    best_state, best_frf = None, start["frf"]
 
     log.info("online: fitting reward and cost critics on %d stored steps", stored.shape[0])
     reward_critic, cost_critic = _critic(agent), _critic(agent)
@@ -551,7 +551,7 @@ def online(
                 for group, initial in zip(optimizer.param_groups, initial_lr, strict=True):
                     group["lr"] = min(initial, 1.5 * group["lr"])
                 if verdict["frf"] < best_frf:
-                    best_state, best_frf, best_episodes = state(), verdict["frf"], episodes
+                    best_state, best_frf = state(), verdict["frf"]
                     result.kept_round = record["round"]
             else:
                 # The return is the constraint: undo, weigh it more, step less far.
@@ -595,7 +595,7 @@ def online(
         seed=_CHECK_SEED + _PER_RUN_SEED * seed,
         deterministic_start=start_agent.policy,
     )
-    result.check = check(agent.policy, earlier=best_episodes)
+    result.check = check(agent.policy)
     result.env_steps += check.used
     bar.update(check.used)
     if not result.check["passed"]:
