@@ -99,7 +99,7 @@ HEADLINES = {
     "default_run": Headline(
         "python -m trl_unlearn hydra.run.dir={out} progress=false",
         2,
-        Canary(".", ("progress=false",), 1.5),
+        Canary(".", ("progress=false",), 1.0),
     ),
     "heldout_b": Headline(
         _heldout("106 107 108 109"),
@@ -107,7 +107,7 @@ HEADLINES = {
         Canary(
             "cart_right/4_avoid_seed42",
             ("method=avoid", "seed=42", "agent.path={pool}/CartPole-v1-seed108-301k.pt", *HELDOUT_JOB),
-            1.2,
+            1.1,
         ),
         "python benchmarks/heldout_table.py {rows}",
     ),
@@ -117,7 +117,7 @@ HEADLINES = {
         Canary(
             "cart_right/7_avoid_seed42",
             ("method=avoid", "seed=42", "agent.path={pool}/CartPole-v1-seed113-501k.pt", *HELDOUT_JOB),
-            1.2,
+            1.1,
         ),
         "python benchmarks/heldout_table.py {rows}",
     ),
@@ -127,7 +127,7 @@ HEADLINES = {
         Canary(
             "cart_right/0_avoid_seed42",
             ("method=avoid", "seed=42", "agent.path={pool}/CartPole-v1-seed114-301k.pt", *HELDOUT_JOB),
-            1.3,
+            1.1,
         ),
         "python benchmarks/heldout_table.py {rows}",
     ),
@@ -142,7 +142,7 @@ HEADLINES = {
                 "agent.path={pool}/CartPole-v1-seed114-501k.pt",
                 *HELDOUT_JOB,
             ),
-            1.3,
+            1.2,
         ),
         "python benchmarks/heldout_table.py {rows}",
     ),
@@ -162,7 +162,7 @@ HEADLINES = {
         Canary(
             "cartpole_20_steps_on_the_right/0_avoid_seed42",
             ("method=avoid", "region.expr='for 20 steps: cart_position > 0'", "seed=42", *HELDOUT_JOB),
-            0.6,
+            0.8,
         ),
         "python benchmarks/heldout_table.py {rows}",
     ),
@@ -188,7 +188,7 @@ HEADLINES = {
         Canary(
             "0_ours_seed42",
             ("method=paper", "seed=42", "experiment=paper_cartpole", "progress=false", "hydra.mode=RUN"),
-            0.4,
+            0.5,
         ),
     ),
 }
@@ -311,6 +311,9 @@ def run_canary(name: str, clone: Path, scratch: Path, pool: Path) -> tuple[str, 
         return "not run", f"the job failed ({last[0]}; {scratch / name}.log)", minutes
     rerun = make_row(out, out)
     moved = differences(numbers(committed), numbers(rerun))
+    if moved and rerun["method"] != committed["method"]:
+        # Which method the command runs changed (a new default): what moved says so first.
+        moved.insert(0, f"ran {rerun['method']} (measured: {committed['method']})")
     return ("moved", "; ".join(moved), minutes) if moved else ("current", "", minutes)
 
 
