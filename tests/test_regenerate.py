@@ -209,3 +209,33 @@ def test_the_committed_rows_give_back_the_committed_report(tmp_path):
     committed = regenerate.RESULTS / "default_run"
     assert body((tmp_path / "report.md").read_text()) == body((committed / "report.md").read_text())
     assert sorted(p.name for p in tmp_path.glob("*.png")) == sorted(p.name for p in committed.glob("*.png"))
+
+
+def test_write_keeps_a_reruns_rows_report_figures_and_table_not_its_run_folders(tmp_path, monkeypatch):
+    results, out = tmp_path / "results", tmp_path / "out"
+    (results / "heldout_b").mkdir(parents=True)
+    for name in ("README.md", "seed106.json", "figure9_gone.png", "runs.jsonl"):
+        (results / "heldout_b" / name).write_text("committed\n")
+    # What heldout.sh leaves in OUT: run folders in runs/, their rows, the table; the report after it.
+    write_run(out / "runs" / "cart_right" / "0_avoid_seed42")
+    compact_results.compact(out, order=["cart_right"])
+    (out / "table.md").write_text("table\n")
+    (out / "report.md").write_text("report\n")
+    from PIL import Image
+
+    Image.new("RGBA", (8, 8), "white").save(out / "figure1_cartpole.png")
+    monkeypatch.setattr(regenerate, "RESULTS", results)
+    regenerate.write("heldout_b", out, regenerate.HEADLINES["heldout_b"], "abc1234", 1.5)
+    target = results / "heldout_b"
+    assert sorted(p.name for p in target.iterdir()) == [
+        "README.md",
+        "figure1_cartpole.png",
+        "measured.json",
+        "report.md",
+        "runs.jsonl",
+        "seed106.json",
+        "table.md",
+    ]
+    assert [row["run"] for row in compact_results.read_rows(target)] == ["cart_right/0_avoid_seed42"]
+    assert json.loads((target / "measured.json").read_text())["commit"] == "abc1234"
+    assert Image.open(target / "figure1_cartpole.png").mode == "P"  # quantised
