@@ -60,6 +60,7 @@ def test_the_headline_method_is_ours_and_a_declined_run_says_so_with_the_agent_u
     result = run_cli(
         *ONLINE_TINY,
         "method=ours",
+        "method.set_point_share=null",  # the rounds, not the set-point search an agent living there gets
         "region.expr=x[0] > -10",
         "hydra.run.dir=run",
         cache=cache_dir,
@@ -72,9 +73,27 @@ def test_the_headline_method_is_ours_and_a_declined_run_says_so_with_the_agent_u
     assert [line for line in result.stdout.splitlines() if line.startswith("  declined:")] == [
         f"  declined: {metrics['declined']}"
     ]
-    assert any(line.startswith("  next: rerun with method.") for line in result.stdout.splitlines())
+    assert any(line.startswith("  next: rerun with method=input_edit") for line in result.stdout.splitlines())
     for mode in ("sampled", "deterministic"):
         assert metrics["after"]["modes"][mode] == metrics["before"]["modes"][mode]
     start = load_agent(metrics["agent"]["path"]).module.state_dict()
     handed_back = load_agent(tmp_path / "run" / "agent.pt").module.state_dict()
     assert all(torch.equal(value, handed_back[key]) for key, value in start.items())
+
+
+@pytest.mark.slow
+def test_an_agent_that_lives_in_the_region_gets_the_set_point_search_within_the_same_budget(
+    cache_dir, tmp_path
+):
+    result = run_cli(
+        *ONLINE_TINY, "region.expr=x[0] > -10", "hydra.run.dir=run", cache=cache_dir, cwd=tmp_path
+    )
+    metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    assert metrics["route"]["path"] == "set-point edit (input_edit)" and metrics["route"]["stored_frf"] == 1.0
+    assert "online" not in metrics and "input_edit" in metrics
+    assert metrics["env_steps"] <= 7000 and metrics["declined"]  # the whole track: nothing can lower it
+    assert metrics["after"]["frf"] == metrics["before"]["frf"]
+    assert any(
+        line.startswith("  path: the region holds 1.000 of the stored steps")
+        for line in result.stdout.splitlines()
+    )

@@ -90,6 +90,12 @@ def summary(metrics: dict, output_dir: Path) -> str:
             f"  online rounds: round {online['kept_round']} of {len(online['rounds'])} kept (FRF {kept['frf']:.3f} "
             f"on its own {kept['episodes']} episodes); checked on {check['episodes']} fresh episodes: passed"
         )
+    route = metrics.get("route")
+    if route is not None:
+        lines.append(
+            f"  path: the region holds {route['stored_frf']:.3f} of the stored steps (at least "
+            f"method.set_point_share={route['set_point_share']:g}): input_edit's set-point search"
+        )
     if metrics.get("declined"):
         lines.append(f"  declined: {metrics['declined']}")
     lines.extend(next_steps(metrics))

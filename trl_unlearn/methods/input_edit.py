@@ -126,7 +126,7 @@ class InputEdit:
         return f"x[{self.dim}] seen offset by {self.offset:+.3g}"
 
 
-def _first_layer(agent: Agent) -> nn.Linear:
+def first_layer(agent: Agent) -> nn.Linear:
     """The linear layer through which the policy reads the observation (the scaled one, for a Box agent)."""
     obs_dim = agent.obs_dim
     if agent.metadata.get("policy_inputs") is not None:
@@ -153,7 +153,7 @@ def _layer_input(agent: Agent, observation: torch.Tensor) -> torch.Tensor:
 @torch.no_grad()
 def apply_edit(agent: Agent, edit: InputEdit) -> Agent:
     """``agent`` (in place) seeing ``edit``'s re-mapped dimension: an exact change of its first layer."""
-    layer = _first_layer(agent)
+    layer = first_layer(agent)
     column = layer.weight[:, edit.dim].clone()
     layer.weight[:, edit.dim] = column * edit.gain
     layer.bias += column * ((1.0 - edit.gain) * edit.mean + edit.offset)
@@ -371,7 +371,7 @@ def run(ctx: MethodContext) -> MethodOutcome:
         raise UserError(
             f"{env_id} has no time limit, so input_edit cannot keep its budget to whole episodes; wrap it in a TimeLimit"
         )
-    _first_layer(ctx.agent)  # refuses an actor it cannot edit before any data is read
+    first_layer(ctx.agent)  # refuses an actor it cannot edit before any data is read
     steps, data_record = ctx.stored_data()
     marks = region_mask(steps, ctx.region)
     if not bool(marks.any()):
@@ -389,7 +389,7 @@ def run(ctx: MethodContext) -> MethodOutcome:
             "would be tried; lower first_step or raise max_step"
         )
     agent = ctx.agent.clone()
-    _first_layer(agent)
+    first_layer(agent)
     start = stored_statistics(steps, marks)
     if not math.isfinite(start["return_sd"]):
         raise UserError(
