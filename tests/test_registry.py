@@ -57,7 +57,7 @@ def test_a_registered_method_runs_from_the_cli_and_shows_in_the_report_and_a_fig
     common = [*TINY_BUDGET, "method=toy", "hydra.run.dir=run"]
     result = run_cli(*common, "method.steps=abc", cache=cache_dir, cwd=tmp_path, script=launcher, check=False)
     # The toy's own schema checks its settings, in the same one line as every other setting.
-    assert "error: method.steps must be a positive integer, got 'abc'" in result.stderr
+    assert "error: method.steps must be a positive integer up to 1000000000, got 'abc'" in result.stderr
     run_cli(*common, "method.steps=2", cache=cache_dir, cwd=tmp_path, script=launcher)
     metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
     assert metrics["method"] == "toy" and metrics["gradient_steps"] == 2

@@ -113,8 +113,13 @@ _TOKEN = re.compile(
     r"\s*(?:(?P<number>(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)"
     r"|(?P<op>>=|<=|==|!=|>|<)"
     r"|(?P<name>[A-Za-z_][A-Za-z_0-9]*)"
-    r"|(?P<punct>[-+*/()|\[\],:]))"
+    r"|(?P<punct>[-+*/()|\[\],:]))",
+    # ASCII digits only: Python's int() reads '٠' (an Arabic-Indic zero) as 0, which no user wrote.
+    re.ASCII,
 )
+# The largest count or index an expression may hold: far beyond any episode or observation,
+# and within the int64 a tensor compares it as.
+_MAX_COUNT = 10**9
 # Python's operators, so that a number stays a Python float: compared with an observation, it
 # takes the observation's dtype, as in regions.py.
 _COMPARE = {
@@ -161,8 +166,9 @@ def _tokenize(expr: str) -> list[_Token]:
         match = _TOKEN.match(expr, position)
         if match is None or match.end() == position:
             column = position + len(expr[position:]) - len(expr[position:].lstrip())
+            digits = " (numbers are written with the digits 0-9)" if expr[column].isdigit() else ""
             raise BehaviourSyntaxError(
-                f"behaviour {expr!r}: unexpected {expr[column]!r} at column {column + 1}; {_EXAMPLE}"
+                f"behaviour {expr!r}: unexpected {expr[column]!r} at column {column + 1}{digits}; {_EXAMPLE}"
             )
         kind = match.lastgroup
         tokens.append(_Token(kind, match.group(kind), match.start(kind)))
@@ -270,7 +276,22 @@ class _Parser:
                     f"at column {token.column + 1}; {_EXAMPLE}"
                 )
             )
+        if int(token.text) > _MAX_COUNT:
+            raise BehaviourSyntaxError(
+                f"behaviour {self.expr!r}: {token.text} steps at column {token.column + 1} is more than "
+                f"{_MAX_COUNT}; write a number of steps an episode can hold"
+            )
         return int(token.text)
+
+    def number(self, token: _Token, sign: float = 1.0) -> float:
+        """The value of a number token; a number beyond a float's range is refused, not read as inf."""
+        value = sign * float(token.text)
+        if not math.isfinite(value):
+            raise BehaviourSyntaxError(
+                f"behaviour {self.expr!r}: the number {token.text} at column {token.column + 1} is beyond a "
+                "float's range (about 1.8e308); write a finite number"
+            )
+        return value
 
     def slot(self, initial: float) -> int:
         self.initial.append(initial)
@@ -411,7 +432,7 @@ class _Parser:
         token = self.take("number")
         if token is None:
             raise self.fail("a number")
-        return sign * float(token.text)
+        return self.number(token, sign)
 
     # -- values ---------------------------------------------------------------------
     def value(self) -> _Node:
@@ -425,6 +446,17 @@ class _Parser:
         node = self.unary()
         while (token := self.peek()) is not None and token.kind == "punct" and token.text in "*/":
             self.position += 1
+            divisor = self.peek()
+            if (
+                token.text == "/"
+                and divisor is not None
+                and divisor.kind == "number"
+                and not self.number(divisor)
+            ):
+                raise BehaviourSyntaxError(
+                    f"behaviour {self.expr!r}: '/ {divisor.text}' at column {token.column + 1} divides by zero; "
+                    "write another divisor"
+                )
             node = _binary(_ARITHMETIC[token.text], node, self.unary())
         return node
 
@@ -437,7 +469,7 @@ class _Parser:
         ):
             # A negative number, one token in regions.py: no nesting level.
             self.position += 1
-            number = -float(self.take("number").text)
+            number = self.number(self.take("number"), -1.0)
             return lambda step: number
         if self.take("punct", "-"):
             self.deeper()
@@ -454,7 +486,7 @@ class _Parser:
             raise self.fail("a value")
         if token.kind == "number":
             self.position += 1
-            number = float(token.text)
+            number = self.number(token)
             return lambda step: number
         if token.text == "|":
             self.position += 1
@@ -547,6 +579,11 @@ class _Parser:
             found = f"{written!r} at column {token.column + 1}" if token else "the end of the expression"
             raise BehaviourSyntaxError(
                 f"behaviour {self.expr!r}: the index of {of}[...] must be a whole number from 0, found {found}"
+            )
+        if int(token.text) > _MAX_COUNT:
+            raise BehaviourSyntaxError(
+                f"behaviour {self.expr!r}: the index {of}[{token.text}] at column {token.column + 1} is beyond "
+                f"any observation (more than {_MAX_COUNT}); write the index of a feature"
             )
         self.position += 1
         self.expect("punct", "]", "']'")

@@ -24,6 +24,7 @@ from trl_unlearn.envs import make_env
 from trl_unlearn.gridworlds import ROOMS
 from trl_unlearn.rollouts import collect_episodes
 from trl_unlearn.threads import library_entry_point
+from trl_unlearn.validation import check_count
 
 __all__ = ["EvalResult", "episode_statistics", "evaluate"]
 
@@ -111,6 +112,8 @@ def evaluate(
     CLI refuses such a region before unlearning); ``warn_unvisited=False`` is for
     callers that expect an FRF of 0, after unlearning.
     """
+    check_count("episodes", episodes, "an evaluation needs at least one episode")
+    check_count("max_parallel", max_parallel, "at least one episode runs at a time")
     region = as_behaviour(region, env_id=env_id)
     keys = ("observation", "action") if region.reads_action else ("observation",)
     env = make_env(env_id, min(episodes, max_parallel), seed=seed)

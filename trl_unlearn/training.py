@@ -33,7 +33,7 @@ from trl_unlearn.collection import make_collector
 from trl_unlearn.errors import UserError, raise_if_interrupted
 from trl_unlearn.progress import progress_bar
 from trl_unlearn.threads import library_entry_point
-from trl_unlearn.validation import BOOL, DISCOUNT, NONNEGATIVE, POSITIVE, POSITIVE_INT, UNIT, setting
+from trl_unlearn.validation import BOOL, DISCOUNT, NONNEGATIVE, POSITIVE, POSITIVE_INT, UNIT, setting, up_to
 
 __all__ = ["PPOConfig", "TrainingResult", "train_ppo"]
 
@@ -54,8 +54,8 @@ class PPOConfig:
     """passes over each batch"""
     minibatch_size: int = setting(64, POSITIVE_INT)
     """frames per gradient step"""
-    lr: float = setting(3e-4, POSITIVE)
-    """Adam's learning rate"""
+    lr: float = setting(3e-4, up_to(1.0))
+    """Adam's learning rate (above 1 the first updates leave the policy's probabilities NaN)"""
     gamma: float = setting(0.99, DISCOUNT)
     """discount"""
     gae_lambda: float = setting(0.95, UNIT)

@@ -39,7 +39,7 @@ def user_presets(group: str) -> list[str]:
     ]
 
 
-__all__ = ["Check", "check_config", "composition_error", "schema", "setting"]
+__all__ = ["Check", "check_config", "check_count", "composition_error", "schema", "setting"]
 
 Check = tuple[str, Callable[[Any], bool]]
 
@@ -53,8 +53,14 @@ def _number(v: Any) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
 
 
-POSITIVE_INT: Check = ("a positive integer", lambda v: _int(v) and v > 0)
-NONNEGATIVE_INT: Check = ("a non-negative integer", lambda v: _int(v) and v >= 0)
+# Far beyond any budget a run on one machine finishes (a CPU steps CartPole ~1e4 times a
+# second), and well inside the int64 that tensors and numpy hold a count as.
+MAX_COUNT = 10**9
+POSITIVE_INT: Check = (f"a positive integer up to {MAX_COUNT}", lambda v: _int(v) and 0 < v <= MAX_COUNT)
+NONNEGATIVE_INT: Check = (
+    f"a non-negative integer up to {MAX_COUNT}",
+    lambda v: _int(v) and 0 <= v <= MAX_COUNT,
+)
 POSITIVE: Check = ("a positive finite number", lambda v: _number(v) and v > 0)
 NONNEGATIVE: Check = ("a non-negative finite number", lambda v: _number(v) and v >= 0)
 NUMBER: Check = ("a finite number", _number)
@@ -85,7 +91,13 @@ def one_of(*choices: str) -> Check:
 
 
 def at_least(low: int) -> Check:
-    return f"an integer of at least {low}", lambda v: _int(v) and v >= low
+    return f"an integer from {low} to {MAX_COUNT}", lambda v: _int(v) and low <= v <= MAX_COUNT
+
+
+def check_count(name: str, value: Any, what: str) -> None:
+    """:class:`UserError` unless ``value`` is a positive integer (up to :data:`MAX_COUNT`), for the Python API."""
+    if not POSITIVE_INT[1](value):
+        raise UserError(f"{name} must be {POSITIVE_INT[0]}, got {value!r}; {what}")
 
 
 def up_to(high: float) -> Check:
