@@ -11,16 +11,17 @@ missing, never silently averaged away.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import math
 import platform
 import statistics
 import subprocess
 import sys
+import tempfile
 from collections import defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from trl_unlearn.behaviours import Behaviour
 from trl_unlearn.errors import UserError
@@ -51,6 +52,99 @@ class Run:
     overrides: list[str] = field(default_factory=list)
     # The overrides that tell this run's group apart (not seeds, not shared by every run).
     variant: str = ""
+    # Why its metrics.json cannot be read as a run's (metrics is then None), or None.
+    invalid: str | None = None
+
+
+def _is_number(value: Any, *, finite: bool = True) -> bool:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        return False
+    return not finite or math.isfinite(value)
+
+
+def _result_problem(result: Any, where: str) -> str | None:
+    if not isinstance(result, dict):
+        return f"{where} is not an object"
+    for key in ("frf", "return_mean"):
+        if not _is_number(result.get(key)):
+            return f"{where}.{key} is not a finite number (got {result.get(key)!r})"
+    return None
+
+
+def metrics_problem(metrics: Any) -> str | None:
+    """What keeps ``metrics`` (a parsed ``metrics.json``) from being read as a run's, or None.
+
+    The report reads these entries of every finished run; one check here, before any of
+    them is read, makes a file of the wrong shape one line of the report, not a traceback.
+    """
+    if not isinstance(metrics, dict):
+        return f"it holds {type(metrics).__name__} {str(metrics)[:40]}, not an object"
+    for key in ("env", "region", "method"):
+        if not isinstance(metrics.get(key), str):
+            return f"{key} is not a string (got {metrics.get(key)!r})"
+    for key in ("seed", "base_seed", "gradient_steps", "env_steps"):
+        value = metrics.get(key)
+        if isinstance(value, bool) or not isinstance(value, int):
+            return f"{key} is not a whole number (got {value!r})"
+    if not _is_number(metrics.get("wall_time_s")):
+        return f"wall_time_s is not a finite number (got {metrics.get('wall_time_s')!r})"
+    # NaN is a retain stability's value where the agent had no skill over chance.
+    if not _is_number(metrics.get("retain_stability"), finite=False):
+        return f"retain_stability is not a number (got {metrics.get('retain_stability')!r})"
+    agent = metrics.get("agent")
+    if not isinstance(agent, dict) or "fingerprint" not in agent:
+        return "agent is not an object with a fingerprint"
+    if not isinstance(agent.get("label", ""), str):
+        return f"agent.label is not a string (got {agent.get('label')!r})"
+    for when in ("before", "after"):
+        problem = _result_problem(metrics.get(when), when)
+        if problem:
+            return problem
+        modes = metrics[when].get("modes")
+        if not isinstance(modes, dict):
+            return f"{when}.modes is missing or not an object"
+        for mode in ("sampled", "deterministic"):
+            problem = _result_problem(modes.get(mode), f"{when}.modes.{mode}")
+            if problem:
+                return problem
+        if "episode_rate" in metrics[when] and not _is_number(metrics[when]["episode_rate"]):
+            return f"{when}.episode_rate is not a finite number"
+    for key in ("method_config", "versions", "features"):
+        if metrics.get(key) is not None and not isinstance(metrics[key], dict):
+            return f"{key} is not an object"
+    try:
+        dims = region_dims(metrics["region"], metrics["env"], [metrics])
+    except Exception as error:
+        return f"its region {metrics['region']!r} does not parse ({error})"
+    for when in ("before", "after"):
+        means = metrics[when].get("obs_mean")
+        if dims and not (
+            isinstance(means, list) and len(means) > max(dims) and all(_is_number(v) for v in means)
+        ):
+            return f"{when}.obs_mean is not a list of numbers covering x[{max(dims)}], which the region reads"
+    return None
+
+
+def _read_metrics(folder: Path, overrides: list[str] | None) -> tuple[dict | None, str | None]:
+    """A run folder's metrics and why they are invalid (one of the two None); (None, None): none yet."""
+    metrics_file = folder / "metrics.json"
+    # A job that wrote error.txt failed, whatever else its folder holds.
+    if not metrics_file.is_file() or (folder / "error.txt").is_file():
+        return None, None
+    try:
+        metrics = json.loads(metrics_file.read_text())
+    except (OSError, ValueError) as error:
+        return None, f"{metrics_file} is not readable JSON ({type(error).__name__})"
+    problem = metrics_problem(metrics)
+    if problem is not None:
+        return None, f"{metrics_file}: {problem}"
+    recorded = metrics.get("job_overrides")
+    if recorded is not None and overrides is not None and recorded != overrides:
+        return None, (
+            f"{metrics_file} is an earlier run's: it was made with other overrides than "
+            f"{folder / '.hydra' / 'overrides.yaml'} (a later run into this folder did not finish)"
+        )
+    return metrics, None
 
 
 def _set_variants(runs: list[Run]) -> None:
@@ -63,6 +157,17 @@ def _set_variants(runs: list[Run]) -> None:
     shared = set.intersection(*(set(r.overrides) for r in runs)) if runs else set()
     for run in runs:
         run.variant = ", ".join(o for o in run.overrides if relevant(o) and o not in shared)
+
+
+def _hydra_overrides(path: Path) -> list[str] | None:
+    """The overrides ``.hydra/overrides.yaml`` holds, as the job received them; None without one."""
+    import yaml
+
+    try:
+        listed = yaml.safe_load(path.read_text())
+    except (OSError, yaml.YAMLError):
+        return None
+    return [str(item) for item in listed] if isinstance(listed, list) else None
 
 
 def load_runs(root: str | Path) -> list[Run]:
@@ -78,16 +183,10 @@ def load_runs(root: str | Path) -> list[Run]:
             overrides = [
                 line[2:].strip() for line in overrides_file.read_text().splitlines() if line.startswith("- ")
             ]
-        metrics_file = folder / "metrics.json"
-        metrics = None
-        # A job that wrote error.txt failed, whatever else its folder holds.
-        if metrics_file.is_file() and not (folder / "error.txt").is_file():
-            # A corrupted file leaves metrics None: the run is reported as missing.
-            with contextlib.suppress(ValueError):
-                metrics = json.loads(metrics_file.read_text())
+        metrics, invalid = _read_metrics(folder, _hydra_overrides(overrides_file))
         if metrics is None and any(o.startswith("stage=") and o != "stage=unlearn" for o in overrides):
             continue  # pretrain and collect jobs write no metrics
-        runs.append(Run(folder, metrics, overrides))
+        runs.append(Run(folder, metrics, overrides, invalid=invalid))
     if not runs:
         raise UserError(f"no runs under {root}: expected folders with metrics.json")
     _set_variants(runs)
@@ -415,6 +514,11 @@ def per_seed_rows(runs: list[Run]) -> list[str]:
     ]
     for run in sorted(runs, key=lambda r: str(r.path)):
         m = run.metrics
+        if run.invalid is not None:
+            lines.append(
+                f"| {run.path.name} | | | **invalid ({run.invalid})** | {' '.join(run.overrides)} | | | | | | | | |"
+            )
+            continue
         if m is None:
             error_file = run.path / "error.txt"
             why = (
@@ -464,17 +568,31 @@ def build_report(root: str | Path, out_dir: str | Path | None = None, *, figures
     """Write ``report.md`` (and figures) for the runs under ``root``; return the Markdown."""
     root = Path(root)
     out_dir = Path(out_dir) if out_dir is not None else root
-    out_dir.mkdir(parents=True, exist_ok=True)
     runs = load_runs(root)
+    try:
+        # Before the figures take their seconds: an unusable --out is found at once.
+        out_dir.mkdir(parents=True, exist_ok=True)
+        tempfile.TemporaryFile(dir=out_dir).close()
+    except OSError as error:
+        raise _unwritable(out_dir, error) from None
     groups = group_runs(runs)
     finished = [r for r in runs if r.metrics is not None]
-    missing = [r for r in runs if r.metrics is None]
+    missing = [r for r in runs if r.metrics is None and r.invalid is None]
+    invalid = [r for r in runs if r.invalid is not None]
     sections = sorted({section_of(r.metrics) for r in finished})
     lines = [f"# trl_unlearn report: {root}", ""]
     if missing:
         lines += [
             f"**{len(missing)} of {len(runs)} runs are missing** (an error.txt or no metrics.json: "
             "failed or unfinished); the tables average only the finished ones, listed per seed below.",
+            "",
+        ]
+    if invalid:
+        lines += [
+            f"**{len(invalid)} of {len(runs)} runs are invalid** (a metrics.json the report cannot read "
+            "as a run's); the tables leave them out:",
+            "",
+            *(f"- {run.invalid}" for run in invalid),
             "",
         ]
     for section in sections:
@@ -551,19 +669,29 @@ def build_report(root: str | Path, out_dir: str | Path | None = None, *, figures
         f"- summed wall time of the runs: {wall:.0f} s",
         "",
     ]
-    if figures and finished:
-        from trl_unlearn import figures as figs
+    try:
+        if figures and finished:
+            from trl_unlearn import figures as figs
 
-        # A figure draws the report's groups: one line, marker or bar per table row.
-        row_of = {id(m): key[2] for key, members in groups.items() for m in members}
-        made = figs.report_figures(
-            [r.metrics | {"_path": str(r.path), "_group": row_of[id(r.metrics)]} for r in finished], out_dir
-        )
-        if made:
-            lines += ["## Figures", ""] + [f"![{name}]({name})" for name in made] + [""]
-    text = "\n".join(lines)
-    (out_dir / "report.md").write_text(text)
+            # A figure draws the report's groups: one line, marker or bar per table row.
+            row_of = {id(m): key[2] for key, members in groups.items() for m in members}
+            made = figs.report_figures(
+                [r.metrics | {"_path": str(r.path), "_group": row_of[id(r.metrics)]} for r in finished],
+                out_dir,
+            )
+            if made:
+                lines += ["## Figures", ""] + [f"![{name}]({name})" for name in made] + [""]
+        text = "\n".join(lines)
+        (out_dir / "report.md").write_text(text)
+    except OSError as error:
+        raise _unwritable(out_dir, error) from None
     return text
+
+
+def _unwritable(out_dir: Path, error: OSError) -> UserError:
+    return UserError(
+        f"cannot write the report into {out_dir} ({error.strerror or error}); pass --out a writable folder"
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
