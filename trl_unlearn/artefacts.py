@@ -47,6 +47,7 @@ from trl_unlearn.training import PPOConfig, train_ppo
 
 __all__ = [
     "SHIPPED_AGENTS",
+    "agent_file",
     "agent_filename",
     "agent_fingerprint",
     "check_cache_dir",
@@ -58,6 +59,7 @@ __all__ = [
     "pretrain",
     "random_return",
     "remove_stale_temporaries",
+    "run_folder_lock",
     "train_agent",
     "write_curve",
     "write_json",
@@ -151,6 +153,34 @@ def writer_lock(target: Path, doing: str) -> Iterator[None]:
             lock.acquire()
     except OSError as error:
         raise _unwritable(target.parent, error) from None
+    try:
+        yield
+    finally:
+        lock.release()
+
+
+RUN_FOLDER_LOCK = ".trl_unlearn.lock"
+
+
+@contextmanager
+def run_folder_lock(folder: Path) -> Iterator[None]:
+    """Hold ``folder`` for a whole run: a second run into it waits until the first has ended.
+
+    Two runs writing one folder leave one's ``metrics.json`` beside the other's config;
+    waiting, the second one clears the first one's outputs before it starts.
+    """
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        lock = FileLock(folder / RUN_FOLDER_LOCK)
+        try:
+            lock.acquire(timeout=0)
+        except Timeout:
+            log.info("waiting for another run writing into %s to end (one run per folder)", folder)
+            lock.acquire()
+    except OSError as error:
+        raise UserError(
+            f"run folder {folder} is not usable ({error.strerror or error}); point hydra.run.dir at a writable folder"
+        ) from None
     try:
         yield
     finally:
@@ -280,6 +310,23 @@ def train_agent(
         )
 
 
+def agent_file(
+    env_id: str, ppo: PPOConfig, seed: int, *, cache_dir: Path, path: str | None = None
+) -> Path | None:
+    """The file :func:`get_agent` would load (given, shipped or cached), or None where it would train one."""
+    if path:
+        return Path(path)
+    name = agent_filename(env_id, seed, ppo)
+    return next(
+        (
+            candidate
+            for candidate in (SHIPPED_AGENTS / name, cache_dir / "agents" / name)
+            if candidate.is_file()
+        ),
+        None,
+    )
+
+
 def get_agent(
     env_id: str, ppo: PPOConfig, seed: int, *, cache_dir: Path, path: str | None = None, progress: bool = True
 ) -> tuple[Agent, Path]:
@@ -293,12 +340,10 @@ def get_agent(
             n_actions=spec.n_actions,
             policy_inputs=spec.policy_inputs,
         ), Path(path)
-    name = agent_filename(env_id, seed, ppo)
-    expected = agent_fingerprint(env_id, seed, ppo)
-    for candidate in (SHIPPED_AGENTS / name, cache_dir / "agents" / name):
-        if candidate.is_file():
-            return _load_cached_agent(candidate, env_id, expected), candidate
-    target = cache_dir / "agents" / name
+    found = agent_file(env_id, ppo, seed, cache_dir=cache_dir)
+    if found is not None:
+        return _load_cached_agent(found, env_id, agent_fingerprint(env_id, seed, ppo)), found
+    target = cache_dir / "agents" / agent_filename(env_id, seed, ppo)
     log.info(
         "no agent for %s seed %d with these settings: training one (%d frames) into %s",
         env_id,
@@ -341,9 +386,13 @@ def get_trajectories(
     """
     expect = {"agent_content_hash": agent.content_hash(), "episodes": episodes, "seed": seed}
     if path:
-        return load_trajectories(path, env_id=agent.env_id, expect=expect), Path(path)
+        return load_trajectories(path, env_id=agent.env_id, expect=expect, given=True), Path(path)
     key = fingerprint(expect)
     target = cache_dir / "trajectories" / f"{agent.env_id}-{key}"
+    if target.exists() and not target.is_dir():
+        raise UserError(
+            f"cached store {target} is a file, not a store folder; delete it and rerun to collect it"
+        )
     if not target.is_dir():
         with writer_lock(target, "collecting"):
             if not target.is_dir():

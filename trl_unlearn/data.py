@@ -36,6 +36,7 @@ from trl_unlearn.errors import UserError
 from trl_unlearn.progress import progress_bar
 from trl_unlearn.rollouts import collect_episodes
 from trl_unlearn.threads import library_entry_point
+from trl_unlearn.validation import check_count
 
 __all__ = [
     "SPLIT_RULES",
@@ -45,6 +46,7 @@ __all__ = [
     "load_trajectories",
     "region_mask",
     "split_forget_retain",
+    "store_hash",
 ]
 
 METADATA_FILE = "trl_unlearn.json"
@@ -71,6 +73,8 @@ def collect_trajectories(
     place when complete, so an interrupted collection never leaves a store that
     a later run would trust.
     """
+    check_count("episodes", episodes, "a store needs at least one episode")
+    check_count("num_envs", num_envs, "at least one env collects")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp"))
@@ -158,13 +162,21 @@ def _describe_files(folder: Path) -> dict[str, dict]:
     }
 
 
-def _rebuild(path: Path) -> str:
+def _rebuild(path: Path, given: bool = False) -> str:
+    if given:
+        # Rerunning with data.path set reads the same folder again: it collects nothing.
+        return "point data.path at a whole store (stage=collect makes one), or drop data.path to collect one"
     return f"delete the folder {path} and rerun to collect it again"
 
 
-def check_store(path: str | Path) -> set[str]:
-    """The files the store's manifest lists; :class:`UserError` unless each has its size and sha256."""
+def check_store(path: str | Path, *, given: bool = False) -> set[str]:
+    """The files the store's manifest lists; :class:`UserError` unless each has its size and sha256.
+
+    ``given``: the store is the user's (``data.path``), so the fix named is another store, not a rerun.
+    """
     path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise UserError(f"trajectory store {path} is a file, not a store folder; {_rebuild(path, given)}")
     if not path.is_dir():
         raise UserError(f"trajectory store {path} does not exist; check data.path, or drop it to collect one")
     try:
@@ -172,41 +184,65 @@ def check_store(path: str | Path) -> set[str]:
     except OSError:
         raise UserError(
             f"trajectory store {path} has no {MANIFEST_FILE} (its collection did not finish, or an "
-            f"older trl_unlearn wrote it), so its content cannot be checked; {_rebuild(path)}"
+            f"older trl_unlearn wrote it), so its content cannot be checked; {_rebuild(path, given)}"
         ) from None
     except ValueError:
-        raise UserError(f"trajectory store {path}: {MANIFEST_FILE} is corrupted; {_rebuild(path)}") from None
+        raise UserError(
+            f"trajectory store {path}: {MANIFEST_FILE} is corrupted; {_rebuild(path, given)}"
+        ) from None
     if not isinstance(manifest, dict) or METADATA_FILE not in manifest:
         raise UserError(
-            f"trajectory store {path}: {MANIFEST_FILE} is not a store's manifest; {_rebuild(path)}"
+            f"trajectory store {path}: {MANIFEST_FILE} is not a store's manifest; {_rebuild(path, given)}"
         )
     for name, expected in manifest.items():
         file = path / name
         # A manifest entry naming a file outside the store is a forged manifest, not a store.
         if ".." in Path(name).parts or Path(name).is_absolute() or not isinstance(expected, dict):
-            raise UserError(f"trajectory store {path}: {MANIFEST_FILE} lists {name!r}; {_rebuild(path)}")
+            raise UserError(
+                f"trajectory store {path}: {MANIFEST_FILE} lists {name!r}; {_rebuild(path, given)}"
+            )
         if not file.is_file():
-            raise UserError(f"trajectory store {path} is corrupted: {name} is missing; {_rebuild(path)}")
+            raise UserError(
+                f"trajectory store {path} is corrupted: {name} is missing; {_rebuild(path, given)}"
+            )
         size = file.stat().st_size
         if size != expected.get("size"):
             raise UserError(
                 f"trajectory store {path} is corrupted: {name} is {size} bytes, not {expected.get('size')}; "
-                f"{_rebuild(path)}"
+                f"{_rebuild(path, given)}"
             )
         if _sha256(file) != expected.get("sha256"):
             raise UserError(
                 f"trajectory store {path} is corrupted: {name} was modified (its sha256 differs from "
-                f"the manifest's); {_rebuild(path)}"
+                f"the manifest's); {_rebuild(path, given)}"
             )
     return set(manifest)
 
 
-def read_metadata(path: str | Path) -> dict:
+def store_hash(path: str | Path, *, check: bool = True) -> str:
+    """The store's content hash: the sha256 of its manifest, which holds every file's sha256.
+
+    With ``check``, the files are first checked against the manifest (:func:`check_store`);
+    without, the caller has just loaded the store, which checked them.
+    """
+    path = Path(path)
+    if check:
+        check_store(path)
+    return hashlib.sha256((path / MANIFEST_FILE).read_bytes()).hexdigest()
+
+
+def read_metadata(path: str | Path, *, given: bool = False) -> dict:
     path = Path(path)
     try:
-        return json.loads((path / METADATA_FILE).read_text())
+        info = json.loads((path / METADATA_FILE).read_text())
     except (OSError, ValueError):
-        raise UserError(f"trajectory store {path} is missing or corrupted; {_rebuild(path)}") from None
+        raise UserError(f"trajectory store {path} is missing or corrupted; {_rebuild(path, given)}") from None
+    if not isinstance(info, dict) or not isinstance(info.get("steps"), int):
+        raise UserError(
+            f"trajectory store {path}: {METADATA_FILE} is not a store's record (it holds "
+            f"{type(info).__name__ if not isinstance(info, dict) else 'no step count'}); {_rebuild(path, given)}"
+        )
+    return info
 
 
 def _map_tensordict(root: Path, folder: str, checked: set[str]) -> TensorDict:
@@ -244,12 +280,15 @@ def _map_tensordict(root: Path, folder: str, checked: set[str]) -> TensorDict:
 
 
 def load_trajectories(
-    path: str | Path, *, env_id: str | None = None, expect: dict | None = None
+    path: str | Path, *, env_id: str | None = None, expect: dict | None = None, given: bool = False
 ) -> TensorDictReplayBuffer:
-    """Memory-map the store at ``path``, checking its content and that it was made for ``env_id`` and ``expect``."""
+    """Memory-map the store at ``path``, checking its content and that it was made for ``env_id`` and ``expect``.
+
+    ``given``: a store the user named (``data.path``); the fix a refusal names is then another store.
+    """
     path = Path(path)
-    checked = check_store(path)
-    info = read_metadata(path)
+    checked = check_store(path, given=given)
+    info = read_metadata(path, given=given)
     if env_id is not None and info.get("env_id") != env_id:
         raise UserError(
             f"trajectory store {path} holds {info.get('env_id')} data, not {env_id}; "
@@ -267,7 +306,7 @@ def load_trajectories(
             raise ValueError(f"{steps.shape[0]} steps stored, {info['steps']} expected")
     except Exception as error:
         raise UserError(
-            f"trajectory store {path} is corrupted ({type(error).__name__}: {error}); {_rebuild(path)}"
+            f"trajectory store {path} is corrupted ({type(error).__name__}: {error}); {_rebuild(path, given)}"
         ) from None
     return TensorDictReplayBuffer(storage=TensorStorage(steps), batch_size=256)
 

@@ -10,8 +10,10 @@ is a thin layer over this module.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import logging
+import shutil
 import time
 from pathlib import Path
 from typing import Any
@@ -23,7 +25,7 @@ from trl_unlearn.agents import Agent, save_agent
 from trl_unlearn.artefacts import default_cache_dir, get_agent, random_return, write_curve, write_json
 from trl_unlearn.behaviours import Behaviour
 from trl_unlearn.config import EvalConfig, RunConfig
-from trl_unlearn.data import SPLIT_RULES
+from trl_unlearn.data import SPLIT_RULES, store_hash
 from trl_unlearn.envs import EnvSpec, env_spec
 from trl_unlearn.errors import UserError
 from trl_unlearn.evaluation import EvalResult, evaluate
@@ -33,9 +35,37 @@ from trl_unlearn.summary import RunMetrics
 from trl_unlearn.threads import library_entry_point
 from trl_unlearn.validation import check_config
 
-__all__ = ["agent_label", "evaluate_both_modes", "make_logger", "run"]
+__all__ = ["RUN_OUTPUTS", "agent_label", "clear_outputs", "evaluate_both_modes", "make_logger", "run"]
 
 log = logging.getLogger("trl_unlearn")
+
+# Everything :func:`run` writes into its folder (metrics.json last).
+RUN_OUTPUTS = (
+    "metrics.json",
+    "agent.pt",
+    "curve.csv",
+    "curve.png",
+    "occupancy.png",
+    "before.gif",
+    "after.gif",
+    "logs",
+)
+
+
+def clear_outputs(output_dir: Path) -> None:
+    """Remove what an earlier run wrote into ``output_dir`` (:data:`RUN_OUTPUTS`), before this one writes.
+
+    A rerun that fails half-way would otherwise leave the earlier run's agent, curve and
+    figures beside this run's config, read as this run's.
+    """
+    for name in RUN_OUTPUTS:
+        target = output_dir / name
+        if target.is_dir() and not target.is_symlink():
+            shutil.rmtree(target)
+        else:
+            target.unlink(missing_ok=True)
+        for tmp in output_dir.glob(f".{name}.*.tmp"):
+            tmp.unlink(missing_ok=True)
 
 
 def agent_label(metadata: dict, base_seed: int) -> str:
@@ -123,7 +153,12 @@ def build_region(expr: str, spec: EnvSpec, features: dict[str, int] | None = Non
 
 @library_entry_point
 def run(
-    config: RunConfig, output_dir: str | Path, *, preset: str | None = None, plots: bool = True
+    config: RunConfig,
+    output_dir: str | Path,
+    *,
+    preset: str | None = None,
+    plots: bool = True,
+    overrides: list[str] | None = None,
 ) -> RunMetrics:
     """One run of ``config.method``; writes ``metrics.json``, ``curve.csv`` and the agent to ``output_dir``.
 
@@ -132,7 +167,9 @@ def run(
     ``name`` picks the runner, and a ``seed`` left at None is the run's ``seed``.
     ``preset`` is what metrics.json records as the method's preset (the CLI's
     ``method=<preset>``; by default the method's name). ``metrics.json`` is written
-    last, so a run folder with one is a finished run.
+    last, so a run folder with one is a finished run; every output an earlier run left
+    there is removed first (:func:`clear_outputs`). ``overrides`` (the CLI's) are recorded,
+    so a report can tell a ``metrics.json`` from the overrides of a later run into its folder.
     """
     started = time.perf_counter()
     check_config(dataclasses.asdict(config))
@@ -157,8 +194,7 @@ def run(
     )
     output_dir = Path(output_dir)
     output_dir.mkdir(parents=True, exist_ok=True)
-    # An earlier run's result must not outlive this run's start in its folder.
-    (output_dir / "metrics.json").unlink(missing_ok=True)
+    clear_outputs(output_dir)
 
     base_seed = config.agent_seed
     agent, agent_file = get_agent(
@@ -231,6 +267,13 @@ def run(
         "eval": dataclasses.asdict(eval_config),
         "versions": {"trl_unlearn": __version__, "torch": str(torch.__version__)},
     }
+    if overrides is not None:
+        metrics["job_overrides"] = list(overrides)
+    data = metrics.get("data")
+    if isinstance(data, dict) and data.get("path"):
+        # What a rerun must find again to be skipped: the very store this run read.
+        with contextlib.suppress(OSError):
+            metrics["data"] = {**data, "content_hash": store_hash(data["path"], check=False)}
     save_agent(outcome.agent, output_dir / "agent.pt")
     write_curve(outcome.curve, output_dir / "curve.csv")
     log_metrics(
