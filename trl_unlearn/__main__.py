@@ -22,7 +22,7 @@ from omegaconf.errors import OmegaConfBaseException
 # Importing the config and the registry stores their schemas in Hydra's ConfigStore.
 import trl_unlearn.methods  # noqa: F401
 from trl_unlearn.config import CONFIG_DIR
-from trl_unlearn.errors import UserError, request_interrupt
+from trl_unlearn.errors import UserError, exit_interrupted, interrupt_requested, request_interrupt
 from trl_unlearn.validation import composition_error
 
 __all__ = ["CONFIG_DIR", "cli", "main"]
@@ -61,8 +61,24 @@ def main(cfg: DictConfig) -> dict | None:
     hydra_config = HydraConfig.get()
     output_dir = Path(hydra_config.runtime.output_dir)
     multirun = hydra_config.mode == RunMode.MULTIRUN
+    with contextlib.ExitStack() as held:
+        try:
+            # Held until error.txt is written: a run waiting for this folder clears it only afterwards.
+            held.enter_context(cli.artefacts.run_folder_lock(output_dir))
+        except UserError as error:
+            _fail(output_dir, str(error), 2, multirun)
+            return None
+        return _run(cfg, cli, hydra_config, output_dir, multirun)
+
+
+def _run(cfg: DictConfig, cli, hydra_config, output_dir: Path, multirun: bool) -> dict | None:
     try:
-        return cli.dispatch(cfg, output_dir, preset=hydra_config.runtime.choices.get("method"))
+        return cli.dispatch(
+            cfg,
+            output_dir,
+            preset=hydra_config.runtime.choices.get("method"),
+            overrides=list(hydra_config.overrides.task),
+        )
     except UserError as error:
         _fail(output_dir, str(error), 2, multirun)
     except (OSError, RuntimeError) as error:
@@ -123,8 +139,15 @@ def quote_region_overrides(argv: list[str]) -> list[str]:
 
 
 def _on_interrupt(signum, frame) -> None:
+    if interrupt_requested():
+        # A second Ctrl-C while the first one's clean-up runs: a temporary it leaves is removed next time.
+        exit_interrupted(INTERRUPTED)
     request_interrupt()
     raise KeyboardInterrupt
+
+
+def _on_interrupt_after_the_run(signum, frame) -> None:
+    exit_interrupted("interrupted after the run had ended: everything it wrote is whole")
 
 
 def cli() -> None:
@@ -141,13 +164,15 @@ def cli() -> None:
         main()
     except KeyboardInterrupt:
         # Ctrl-C outside a job: while Hydra starts, or between the jobs of a sweep.
-        print(f"error: {INTERRUPTED}", file=sys.stderr)
-        sys.exit(130)
+        exit_interrupted(INTERRUPTED)
     except (HydraException, OmegaConfBaseException) as error:
         if asked_for_traceback:
             raise
         print(f"error: {composition_error(error)}", file=sys.stderr)
         sys.exit(2)
+    finally:
+        # Hydra's exit and the interpreter's shutdown run outside any handler of ours.
+        signal.signal(signal.SIGINT, _on_interrupt_after_the_run)
 
 
 if __name__ == "__main__":

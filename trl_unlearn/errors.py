@@ -1,4 +1,14 @@
-"""The one exception type that reaches the user as a one-line message."""
+"""The one exception type that reaches the user as a one-line message, and how a Ctrl-C ends the CLI.
+
+Nothing heavy is imported here: the package imports this before torch, to catch a Ctrl-C
+in the seconds those imports take.
+"""
+
+import contextlib
+import os
+import signal
+import sys
+from pathlib import Path
 
 
 class UserError(Exception):
@@ -26,3 +36,50 @@ def request_interrupt() -> None:
 def raise_if_interrupted() -> None:
     if _interrupted:
         raise KeyboardInterrupt
+
+
+def interrupt_requested() -> bool:
+    return _interrupted
+
+
+def exit_interrupted(message: str) -> None:
+    """Print ``error: <message>`` and end the process with status 130, now.
+
+    For a Ctrl-C where no clean-up is pending (while starting, or after the run has
+    ended): ``os._exit`` runs no handlers that a second Ctrl-C could interrupt again.
+    """
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(OSError, ValueError):
+            stream.flush()
+    try:
+        os.write(2, f"error: {message}\n".encode())
+    finally:
+        os._exit(130)
+
+
+STARTING = (
+    "interrupted while starting, before any work: nothing was written; rerun the command to start again"
+)
+
+
+def _interrupted_while_starting(signum, frame) -> None:
+    exit_interrupted(STARTING)
+
+
+def _starting_the_cli() -> bool:
+    """Whether this process is ``python -m trl_unlearn`` or ``trl-unlearn``, still importing."""
+    if sys.argv[:1] == ["-m"]:
+        # Python's -m: argv[0] is "-m" while the module named after it is found (and its package imported).
+        return bool({"trl_unlearn", "trl_unlearn.__main__"} & set(getattr(sys, "orig_argv", ())))
+    return bool(sys.argv) and Path(sys.argv[0]).name == "trl-unlearn"
+
+
+def install_early_interrupt_handler() -> None:
+    """Make a Ctrl-C during the CLI's imports one line and exit 130 (the CLI installs its own next).
+
+    Only in the CLI's own process, and only over Python's default handler: a program that
+    imports the library keeps its Ctrl-C.
+    """
+    if _starting_the_cli() and signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+        with contextlib.suppress(ValueError):  # not the main thread
+            signal.signal(signal.SIGINT, _interrupted_while_starting)
