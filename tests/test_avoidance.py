@@ -190,6 +190,7 @@ def walk_store(episodes=200, length=30, seed=0):
     )
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("rounds", [1, 2])
 def test_avoid_turns_the_policy_away_from_the_action_that_enters_the_region(rounds):
     torch.manual_seed(0)
@@ -211,6 +212,7 @@ def test_avoid_turns_the_policy_away_from_the_action_that_enters_the_region(roun
     assert result.critic_gradient_steps == 600 + (rounds + 1) * 300
 
 
+@pytest.mark.slow
 def test_a_second_round_moves_the_policy_further_from_the_region():
     steps = walk_store()
     in_region = steps["observation"][:, 0] > 0
@@ -258,6 +260,7 @@ def test_fitted_q_evaluation_finds_the_cost_of_another_policy():
     torch.testing.assert_close(q, expected, atol=0.03, rtol=0)
 
 
+@pytest.mark.slow
 def test_the_offline_estimate_of_the_return_matches_a_hand_solved_chain():
     # Reward 1 in A, 0 in B; action 1 moves A -> B (absorbing), action 0 stays. A policy taking
     # action 1 in A with probability p has V(A) = (1 - g) / (1 - g (1 - p)) in (1 - g)-units, V(B) = 0;
@@ -302,6 +305,7 @@ def test_support_pessimism_makes_the_data_s_fringes_cost_like_the_region():
     assert torch.equal(costly_steps(observation, in_region, 0.0), in_region)
 
 
+@pytest.mark.slow
 def test_a_neighbourhood_confines_the_edit_to_the_states_near_the_region():
     steps = walk_store()
     x = steps["observation"][:, 0]

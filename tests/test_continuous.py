@@ -280,6 +280,7 @@ def _two_step_store(agent, episodes: int, seed: int = 0):
     return steps, in_region
 
 
+@pytest.mark.slow
 def test_avoid_moves_a_box_action_away_from_the_actions_that_lead_into_the_region():
     torch.manual_seed(5)
     agent = make_continuous_agent("TwoStep-v0", 2, [-1.0], [1.0])

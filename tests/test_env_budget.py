@@ -156,6 +156,7 @@ def test_the_search_and_its_refinement_never_take_more_env_steps_than_their_budg
     assert sum(c.env_steps for c in found) == scorer.used and found
 
 
+@pytest.mark.slow
 def test_the_refinement_gives_the_promising_edits_more_episodes_in_turn():
     torch.manual_seed(0)
     agent = make_agent("BudgetCountedCartPole-v0", 4, 2)
@@ -169,6 +170,7 @@ def test_the_refinement_gives_the_promising_edits_more_episodes_in_turn():
     assert small.env_steps > 4_000 and abs(small.episodes - large.episodes) <= 1
 
 
+@pytest.mark.slow
 def test_input_edit_moves_a_shipped_agent_that_lives_in_the_region_out_within_5000_env_steps(
     cache_dir, tmp_path
 ):
@@ -213,6 +215,7 @@ def test_avoid_declining_an_agent_that_lives_in_the_region_points_to_input_edit(
     assert "next: the agent lives in the region; method=input_edit" in result.stdout
 
 
+@pytest.mark.slow
 def test_input_edit_declines_in_one_line_when_its_budget_cannot_pay_for_a_candidate_and_a_check(
     cache_dir, tmp_path
 ):
@@ -245,6 +248,7 @@ def test_input_edit_declines_in_one_line_when_its_budget_cannot_pay_for_a_candid
         ("data.episodes=1", "set data.episodes to at least 2"),
     ],
 )
+@pytest.mark.slow
 def test_input_edit_settings_that_could_try_nothing_are_refused_in_one_line(
     cache_dir, tmp_path, override, message
 ):
@@ -344,6 +348,7 @@ def test_the_cost_is_one_exactly_at_the_steps_that_land_in_the_region():
     env.close()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("budget", "taken"), [(1000, 1000), (5000, 4096)])
 def test_ppo_lagrangian_through_the_cli_never_exceeds_its_budget(cache_dir, tmp_path, budget, taken):
     run_cli(
@@ -360,6 +365,7 @@ def test_ppo_lagrangian_through_the_cli_never_exceeds_its_budget(cache_dir, tmp_
     assert (tmp_path / "run" / "curve.csv").read_text().startswith("frames,")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("budget", "taken"), [(333, 328), (2048, 2048), (5000, 4096)])
 def test_ppo_lagrangian_s_env_steps_are_counted_through_the_env_and_never_exceed_its_budget(
     tmp_path, budget, taken

@@ -173,6 +173,7 @@ def test_an_edit_the_env_check_accepts_is_handed_back_edited():
     assert result.summary()["env_check"] == {"env_steps": 7, "passed": True}
 
 
+@pytest.mark.slow
 def test_avoid_through_the_cli_counts_its_env_steps(cache_dir, tmp_path):
     run_cli(
         *TINY,

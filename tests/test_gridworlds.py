@@ -189,6 +189,7 @@ def test_a_fresh_agent_its_clone_and_its_saved_copy_stay_blind_to_the_features(t
             )
 
 
+@pytest.mark.slow
 def test_a_minigrid_id_of_its_own_is_refused_with_the_rooms_that_work():
     # In a fresh process, where nothing has imported MiniGrid (which registers its ids).
     code = "from trl_unlearn.envs import env_spec; env_spec('MiniGrid-FourRooms-v0')"
@@ -219,6 +220,7 @@ def test_a_tiny_grid_unlearns_through_the_cli_and_draws_the_grid(cache_dir, tmp_
     assert agent.metadata["policy_inputs"] == POLICY_INPUTS
 
 
+@pytest.mark.slow
 def test_a_tiny_grid_is_planned_on_through_the_cli_and_reports_its_estimates(cache_dir, tmp_path):
     result = run_cli(
         f"env.id={SMALL}",
@@ -240,6 +242,7 @@ def test_a_tiny_grid_is_planned_on_through_the_cli_and_reports_its_estimates(cac
         assert f"declined: {metrics['declined']}" in result.stdout
 
 
+@pytest.mark.slow
 def test_a_room_drawn_anew_each_episode_is_declined_by_plan_in_one_line(cache_dir, tmp_path):
     result = run_cli(
         "env=doorkey",
