@@ -19,6 +19,12 @@ from trl_unlearn.validation import check_config
 log = logging.getLogger("trl_unlearn")
 
 
+# The overrides of the job that wrote this folder's config.yaml and metrics.json: the report
+# tells a metrics.json from a later job's .hydra/overrides.yaml by it (a job killed before it
+# cleared the folder).
+JOB_OVERRIDES = "job_overrides.json"
+
+
 def finished_result(output_dir: Path, config_text: str, agent_hash: str | None) -> dict | None:
     """The metrics of a run of this very config, agent and store that finished in ``output_dir``, or None.
 
@@ -51,7 +57,8 @@ def forget_result(output_dir: Path, config_text: str | None = None) -> None:
     The checkpoint a killed run of this very config left is kept, to be resumed; another
     config's is not.
     """
-    (output_dir / "error.txt").unlink(missing_ok=True)
+    for name in ("error.txt", JOB_OVERRIDES):
+        (output_dir / name).unlink(missing_ok=True)
     pipeline.clear_outputs(output_dir)
     try:
         same_config = config_text is not None and (output_dir / "config.yaml").read_text() == config_text
@@ -123,6 +130,9 @@ def dispatch(
         if finished is not None:
             # A rerun of a sweep in its old folder: this job already finished with this config.
             log.info("skipping: %s already holds a finished run of this config, agent and store", output_dir)
+            if overrides is not None:
+                # Other overrides may spell the same config: they are this folder's now.
+                artefacts.write_json({"overrides": list(overrides)}, output_dir / JOB_OVERRIDES)
             return finished
     forget_result(output_dir, config_text)
     check_config(resolved)
@@ -172,6 +182,8 @@ def dispatch(
         return None
     (output_dir / "config.yaml").write_text(config_text)
     # Which conf/method/*.yaml made the run: method=paper and method=paper_tuned share a name.
-    metrics = pipeline.run(config, output_dir, preset=preset, overrides=overrides)
+    if overrides is not None:
+        artefacts.write_json({"overrides": list(overrides)}, output_dir / JOB_OVERRIDES)
+    metrics = pipeline.run(config, output_dir, preset=preset)
     print(summary(metrics, output_dir))
     return metrics

@@ -153,12 +153,7 @@ def build_region(expr: str, spec: EnvSpec, features: dict[str, int] | None = Non
 
 @library_entry_point
 def run(
-    config: RunConfig,
-    output_dir: str | Path,
-    *,
-    preset: str | None = None,
-    plots: bool = True,
-    overrides: list[str] | None = None,
+    config: RunConfig, output_dir: str | Path, *, preset: str | None = None, plots: bool = True
 ) -> RunMetrics:
     """One run of ``config.method``; writes ``metrics.json``, ``curve.csv`` and the agent to ``output_dir``.
 
@@ -168,8 +163,7 @@ def run(
     ``preset`` is what metrics.json records as the method's preset (the CLI's
     ``method=<preset>``; by default the method's name). ``metrics.json`` is written
     last, so a run folder with one is a finished run; every output an earlier run left
-    there is removed first (:func:`clear_outputs`). ``overrides`` (the CLI's) are recorded,
-    so a report can tell a ``metrics.json`` from the overrides of a later run into its folder.
+    there is removed first (:func:`clear_outputs`).
     """
     started = time.perf_counter()
     check_config(dataclasses.asdict(config))
@@ -267,8 +261,6 @@ def run(
         "eval": dataclasses.asdict(eval_config),
         "versions": {"trl_unlearn": __version__, "torch": str(torch.__version__)},
     }
-    if overrides is not None:
-        metrics["job_overrides"] = list(overrides)
     data = metrics.get("data")
     if isinstance(data, dict) and data.get("path"):
         # What a rerun must find again to be skipped: the very store this run read.

@@ -138,7 +138,10 @@ def _read_metrics(folder: Path, overrides: list[str] | None) -> tuple[dict | Non
     problem = metrics_problem(metrics)
     if problem is not None:
         return None, f"{metrics_file}: {problem}"
-    recorded = metrics.get("job_overrides")
+    try:
+        recorded = json.loads((folder / "job_overrides.json").read_text())["overrides"]
+    except (OSError, ValueError, KeyError, TypeError):
+        recorded = None  # a run of the Python API, or of an older trl_unlearn
     if recorded is not None and overrides is not None and recorded != overrides:
         return None, (
             f"{metrics_file} is an earlier run's: it was made with other overrides than "
