@@ -1,4 +1,4 @@
-"""Real faults on real files (issue 16): each is refused with one line, and nothing on disk is lost.
+"""Real faults on real files (issues 16 and 38): each is refused with one line, and nothing on disk is lost.
 
 Every test here failed before the fix it names.
 """
@@ -421,13 +421,18 @@ def finished_run(cache_dir, tmp_path_factory):
 @pytest.mark.slow
 def test_a_failed_rerun_removes_the_earlier_result_and_is_never_skipped(cache_dir, tmp_path, finished_run):
     shutil.copytree(finished_run, tmp_path / "run")
+    from trl_unlearn.pipeline import RUN_OUTPUTS
+
+    left = {name for name in RUN_OUTPUTS if (tmp_path / "run" / name).exists()}
+    assert {"metrics.json", "agent.pt", "curve.csv", "curve.png"} <= left
     failing = [*TINY, "method=avoid", "method.steps=5", "method.lr=inf", "hydra.run.dir=run"]
     for _ in range(2):
         result = run_cli(*failing, cache=cache_dir, cwd=tmp_path, check=False)
         assert result.returncode == 2 and "method.lr must be a positive finite number" in one_error_line(
             result
         )
-        assert not (tmp_path / "run" / "metrics.json").exists()
+        # Not metrics.json alone: the earlier run's agent, curve and figures are gone too.
+        assert [name for name in RUN_OUTPUTS if (tmp_path / "run" / name).exists()] == []
         assert (tmp_path / "run" / "error.txt").is_file()
     assert "skipping" not in (tmp_path / "run" / "__main__.log").read_text()
 
@@ -445,15 +450,214 @@ def test_a_truncated_metrics_json_in_a_rerun_folder_is_recomputed(cache_dir, tmp
     }
 
 
-def test_a_finished_run_counts_only_without_an_error_and_with_the_same_config(tmp_path):
+def test_a_finished_run_counts_only_with_the_same_config_agent_and_store_and_no_error(tmp_path, store):
     from trl_unlearn.cli import finished_result
+    from trl_unlearn.data import store_hash
 
-    (tmp_path / "config.yaml").write_text("seed: 1\n")
-    (tmp_path / "metrics.json").write_text('{"seed": 1}')
-    assert finished_result(tmp_path, "seed: 1\n") == {"seed": 1}
-    assert finished_result(tmp_path, "seed: 2\n") is None
-    (tmp_path / "error.txt").write_text("it failed\n")
-    assert finished_result(tmp_path, "seed: 1\n") is None
+    run, agent = tmp_path / "run", "a" * 64
+    run.mkdir()
+    metrics = {"seed": 1, "agent": {"content_hash": agent}, "data": {"path": str(store)}}
+    metrics["data"]["content_hash"] = store_hash(store)
+    (run / "config.yaml").write_text("seed: 1\n")
+    (run / "metrics.json").write_text(json.dumps(metrics))
+    assert finished_result(run, "seed: 1\n", agent) == metrics
+    assert finished_result(run, "seed: 2\n", agent) is None
+    # Another file behind agent.path, or no agent yet: not this run.
+    assert finished_result(run, "seed: 1\n", "b" * 64) is None
+    assert finished_result(run, "seed: 1\n", None) is None
+    # Another store behind data.path (a valid one), or the same one damaged.
+    (store / "storage" / "action.memmap").write_bytes(
+        bytes((store / "storage" / "action.memmap").stat().st_size)
+    )
+    assert finished_result(run, "seed: 1\n", agent) is None
+    from trl_unlearn.data import _describe_files
+
+    (store / MANIFEST).write_text(json.dumps(_describe_files(store)))
+    assert finished_result(run, "seed: 1\n", agent) is None
+    (run / "metrics.json").write_text(
+        json.dumps(metrics | {"data": {**metrics["data"], "content_hash": store_hash(store)}})
+    )
+    assert finished_result(run, "seed: 1\n", agent) is not None
+    (run / "error.txt").write_text("it failed\n")
+    assert finished_result(run, "seed: 1\n", agent) is None
+
+
+def test_a_run_clears_every_output_it_writes_before_it_starts_and_another_configs_checkpoint(tmp_path):
+    from trl_unlearn.cli import forget_result
+    from trl_unlearn.pipeline import RUN_OUTPUTS
+
+    def earlier_run():
+        for name in RUN_OUTPUTS:
+            (tmp_path / name).mkdir() if name == "logs" else (tmp_path / name).write_text("old")
+        for name in ("error.txt", "config.yaml", "training.ckpt", ".agent.pt.x1y2.tmp", "job_overrides.json"):
+            (tmp_path / name).write_text("seed: 1\n")
+        (tmp_path / ".hydra").mkdir(exist_ok=True)
+
+    earlier_run()
+    forget_result(tmp_path, "seed: 1\n")  # a rerun of the same config: its checkpoint is resumed
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".hydra", "config.yaml", "training.ckpt"]
+    earlier_run()
+    forget_result(tmp_path, "seed: 2\n")
+    assert [p.name for p in tmp_path.iterdir()] == [".hydra"]
+
+
+def cli_process(*overrides, cache, cwd):
+    return subprocess.Popen(
+        [sys.executable, "-m", "trl_unlearn", *overrides],
+        cwd=cwd,
+        env=cli_env(cache),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+
+
+@pytest.mark.slow
+def test_a_second_run_into_a_busy_run_folder_waits_for_the_first_and_keeps_only_its_own_result(
+    cache_dir, tmp_path, finished_run
+):
+    from filelock import FileLock
+
+    from trl_unlearn.artefacts import RUN_FOLDER_LOCK
+
+    run = tmp_path / "run"
+    shutil.copytree(finished_run, run)
+    first = (run / "metrics.json").read_bytes()
+    holder = FileLock(run / RUN_FOLDER_LOCK)
+    holder.acquire()  # as the first run holds it for its whole length
+    try:
+        second = cli_process(
+            *TINY,
+            "method=avoid",
+            "method.steps=5",
+            "seed=3",
+            "hydra.run.dir=run",
+            cache=cache_dir,
+            cwd=tmp_path,
+        )
+        deadline = time.monotonic() + 120
+        while "waiting for another run writing into" not in (run / "__main__.log").read_text():
+            assert second.poll() is None, second.communicate()[1][-3000:]
+            assert time.monotonic() < deadline, "the second run did not wait"
+            time.sleep(0.2)
+        time.sleep(1)
+        assert (run / "metrics.json").read_bytes() == first, "nothing touched while the folder is held"
+        assert second.poll() is None
+    finally:
+        holder.release()
+    _, stderr = second.communicate(timeout=300)
+    assert second.returncode == 0, stderr[-3000:]
+    metrics = json.loads((run / "metrics.json").read_text())
+    assert metrics["seed"] == 3 and "seed: 3" in (run / "config.yaml").read_text()
+    assert "seed=3" in json.loads((run / "job_overrides.json").read_text())["overrides"]
+
+
+@pytest.mark.slow
+def test_a_rerun_with_another_agent_behind_agent_path_is_run_again_not_skipped(
+    cache_dir, tmp_path, finished_run
+):
+    (cached,) = cache_dir.glob("agents/CartPole-v1-seed*.pt")
+    given = tmp_path / "given.pt"
+    shutil.copy(cached, given)
+    args = [*TINY, "method=avoid", "method.steps=5", f"agent.path={given}", "hydra.run.dir=run"]
+    run_cli(*args, cache=cache_dir, cwd=tmp_path)
+    first = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    edited = load_agent(given)
+    with torch.no_grad():
+        next(edited.module.parameters()).mul_(-1)
+    save_agent(edited, given)
+    run_cli(*args, cache=cache_dir, cwd=tmp_path)
+    again = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    assert "skipping" not in (tmp_path / "run" / "__main__.log").read_text()
+    assert again["agent"]["content_hash"] == edited.content_hash() != first["agent"]["content_hash"]
+    run_cli(*args, cache=cache_dir, cwd=tmp_path)  # nothing changed now: skipped
+    assert "skipping" in (tmp_path / "run" / "__main__.log").read_text()
+
+
+def valid_metrics():
+    """The least a run's metrics.json holds that the report reads."""
+    result = {"frf": 0.5, "return_mean": 100.0, "obs_mean": [0.1, 0.0, 0.0, 0.0]}
+    result["modes"] = {mode: dict(result) for mode in ("sampled", "deterministic")}
+    return {
+        "env": "CartPole-v1",
+        "region": "x[0] > 0",
+        "method": "avoid",
+        "seed": 0,
+        "base_seed": 42,
+        "gradient_steps": 10,
+        "env_steps": 0,
+        "wall_time_s": 1.0,
+        "retain_stability": 1.0,
+        "agent": {"fingerprint": "99f76a2c1199", "label": "42"},
+        "before": result,
+        "after": json.loads(json.dumps(result)),
+    }
+
+
+def without_modes(metrics):
+    del metrics["before"]["modes"]
+    return metrics
+
+
+@pytest.mark.parametrize(
+    ("content", "problem"),
+    [
+        ("[]", "it holds list [], not an object"),
+        ("{}", "env is not a string"),
+        ('{"env": 1}', "env is not a string (got 1)"),
+        ("NaN", "it holds float nan, not an object"),
+        (json.dumps(without_modes(valid_metrics())), "before.modes is missing or not an object"),
+        (json.dumps(valid_metrics() | {"after": {"frf": float("nan")}}), "after.frf is not a finite number"),
+        (json.dumps(valid_metrics() | {"seed": "0"}), "seed is not a whole number"),
+        (json.dumps(valid_metrics() | {"region": "x[9] >"}), "its region 'x[9] >' does not parse"),
+        (json.dumps(valid_metrics())[:60], "is not readable JSON"),
+    ],
+    ids=["list", "empty", "env_number", "nan", "no_modes", "nan_frf", "seed_string", "region", "truncated"],
+)
+def test_the_report_lists_a_metrics_json_of_the_wrong_shape_as_invalid_with_its_path(
+    tmp_path, capsys, content, problem
+):
+    from trl_unlearn.report import main
+
+    for job in ("0_good", "1_bad"):
+        (tmp_path / job).mkdir()
+        (tmp_path / job / "metrics.json").write_text(json.dumps(valid_metrics()))
+    (tmp_path / "1_bad" / "metrics.json").write_text(content)
+    assert main([str(tmp_path), "--no-figures"]) == 0
+    out = capsys.readouterr()
+    assert "Traceback" not in out.err
+    assert "**1 of 2 runs are invalid**" in out.out
+    (listed,) = [line for line in out.out.splitlines() if line.startswith("- ") and "metrics.json" in line]
+    assert str(tmp_path / "1_bad" / "metrics.json") in listed and problem in listed
+    assert "| 0_good | CartPole-v1 |" in out.out
+
+
+def test_the_report_lists_a_metrics_json_left_by_an_earlier_run_into_the_folder_as_invalid(tmp_path):
+    from trl_unlearn.report import build_report
+
+    # Killed after Hydra wrote the new run's overrides, before the old metrics.json was removed.
+    (tmp_path / "run" / ".hydra").mkdir(parents=True)
+    (tmp_path / "run" / ".hydra" / "overrides.yaml").write_text("- seed=2\n")
+    (tmp_path / "run" / "metrics.json").write_text(json.dumps(valid_metrics()))
+    (tmp_path / "run" / "job_overrides.json").write_text('{"overrides": ["seed=1"]}')
+    text = build_report(tmp_path, figures=False)
+    assert "**1 of 1 runs are invalid**" in text and "is an earlier run's" in text
+    (tmp_path / "run" / ".hydra" / "overrides.yaml").write_text("- seed=1\n")
+    assert "invalid" not in build_report(tmp_path, figures=False)
+
+
+def test_a_report_into_an_unwritable_out_folder_is_one_line(tmp_path, capsys):
+    from trl_unlearn.report import main
+
+    (tmp_path / "run").mkdir()
+    (tmp_path / "run" / "metrics.json").write_text(json.dumps(valid_metrics()))
+    (tmp_path / "a-file").write_text("")
+    assert main([str(tmp_path), "--out", str(tmp_path / "a-file" / "report")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith(
+        f"error: cannot write the report into {tmp_path / 'a-file'}"
+    )
+    assert "pass --out a writable folder" in err
 
 
 def test_the_report_counts_a_job_with_error_txt_as_missing_whatever_else_it_holds(tmp_path):
@@ -462,7 +666,7 @@ def test_the_report_counts_a_job_with_error_txt_as_missing_whatever_else_it_hold
     for job in ("0_ok", "1_failed"):
         (tmp_path / job / ".hydra").mkdir(parents=True)
         (tmp_path / job / ".hydra" / "overrides.yaml").write_text(f"- seed={job[0]}\n")
-        (tmp_path / job / "metrics.json").write_text('{"method": "ours", "env": "CartPole-v1"}')
+        (tmp_path / job / "metrics.json").write_text(json.dumps(valid_metrics()))
     (tmp_path / "1_failed" / "error.txt").write_text("method.lr must be a positive finite number\n")
     runs = {run.path.name: run for run in load_runs(tmp_path)}
     assert runs["0_ok"].metrics is not None
@@ -484,6 +688,15 @@ def test_the_report_counts_a_job_with_error_txt_as_missing_whatever_else_it_hold
         ("data.seed=-1", "data.seed must be an integer from 0 to 2147483647, got -1"),
         ("seed=99999999999999999999", "seed must be an integer from 0 to 2147483647"),
         ("eval.seed=null", "eval.seed must be an integer"),
+        # Accepted before, and run until killed (or a RuntimeError from NaN probabilities).
+        (
+            "method.env_steps=99999999999999999999",
+            "method.env_steps must be a positive integer up to 1000000000, got 99999999999999999999",
+        ),
+        ("method.check_steps=10000000000", "method.check_steps must be a positive integer up to 1000000000"),
+        ("agent.total_frames=10000000000", "agent.total_frames must be a positive integer up to 1000000000"),
+        ("data.episodes=0", "data.episodes must be a positive integer up to 1000000000, got 0"),
+        ("agent.lr=1e308", "agent.lr must be a number in (0, 1], got 1e+308"),
     ],
 )
 def test_every_setting_is_checked_with_one_line(override, message):
@@ -590,6 +803,19 @@ def test_evaluate_warns_on_a_region_the_policy_never_enters(tiny_agent):
             "x[0] > 0,x[9] > 0",
             "unexpected ',' at column 9 (a comma separates the regions of a sweep: add -m)",
         ),
+        # Accepted before: an Arabic-Indic zero read as x[0], a number read as inf, a division by zero.
+        ("x[\u0660] > 0", "unexpected '\u0660' at column 3 (numbers are written with the digits 0-9)"),
+        ("x[0] > 1e400", "the number 1e400 at column 8 is beyond a float's range"),
+        ("x[0] > -1e400", "the number 1e400 at column 9 is beyond a float's range"),
+        ("x[0]/0 > 1", "'/ 0' at column 5 divides by zero"),
+        ("x[0] / 0.0 > 1", "'/ 0.0' at column 6 divides by zero"),
+        # An OverflowError before.
+        (
+            "x[0] > 0 then within 99999999999999999999 steps: x[1] > 0",
+            "steps at column 22 is more than 1000000000",
+        ),
+        ("for 99999999999999999999 steps: x[0] > 0", "steps at column 5 is more than 1000000000"),
+        ("x[99999999999999999999] > 0", "is beyond any observation (more than 1000000000)"),
     ],
 )
 def test_a_region_past_the_parsers_limits_is_one_line(expr, message):
@@ -598,6 +824,83 @@ def test_a_region_past_the_parsers_limits_is_one_line(expr, message):
     with pytest.raises(RegionSyntaxError) as error:
         Region(expr)
     assert message in str(error.value) and "\n" not in str(error.value)
+
+
+def test_ascii_finite_numbers_and_divisions_by_a_number_other_than_zero_are_read_as_before():
+    from trl_unlearn.behaviours import Region
+
+    observations = torch.tensor([[3.0, 0, 0, 0], [1.0, 0, 0, 0]])
+    assert Region("x[0] / 2 > 1e0")(observations).tolist() == [True, False]
+    assert Region("x[0] > 1e300 or x[0] > 2.5")(observations).tolist() == [True, False]
+
+
+@pytest.mark.parametrize(
+    ("call", "message"),
+    [
+        ("evaluate", "episodes must be a positive integer up to 1000000000, got 0; an evaluation needs"),
+        ("collect", "episodes must be a positive integer up to 1000000000, got 0; a store needs"),
+    ],
+)
+def test_zero_episodes_from_python_is_one_line(tiny_agent, tmp_path, call, message):
+    from trl_unlearn.evaluation import evaluate
+
+    with pytest.raises(UserError, match=re.escape(message)):
+        if call == "evaluate":
+            evaluate(tiny_agent.policy, "CartPole-v1", "x[0] > 0", episodes=0)
+        else:
+            collect_trajectories(tiny_agent.policy, "CartPole-v1", tmp_path / "store", episodes=0)
+    assert not list(tmp_path.iterdir())
+
+
+def test_a_store_whose_record_is_not_an_object_is_one_line(store):
+    from trl_unlearn.data import _describe_files
+
+    (store / "trl_unlearn.json").write_text("[]")  # an AttributeError before
+    (store / MANIFEST).write_text(json.dumps(_describe_files(store)))
+    with pytest.raises(UserError, match=r"trl_unlearn\.json is not a store's record \(it holds list\)"):
+        load_trajectories(store)
+
+
+def test_a_bad_store_behind_data_path_names_another_store_as_the_fix_not_a_rerun(store, tiny_agent):
+    from trl_unlearn.artefacts import get_trajectories
+
+    truncate(store / "storage" / "action.memmap")
+    with pytest.raises(UserError) as error:
+        get_trajectories(tiny_agent, episodes=6, seed=1, cache_dir=store.parent, path=str(store))
+    message = str(error.value)
+    assert "point data.path at a whole store" in message and "rerun to collect it again" not in message
+
+
+def test_a_cached_store_that_is_a_file_is_one_line(tiny_agent, tmp_path):
+    from trl_unlearn.artefacts import fingerprint, get_trajectories
+
+    expect = {"agent_content_hash": tiny_agent.content_hash(), "episodes": 2, "seed": 0}
+    target = tmp_path / "trajectories" / f"CartPole-v1-{fingerprint(expect)}"
+    target.parent.mkdir()
+    target.write_text("not a store")  # a NotADirectoryError before
+    with pytest.raises(UserError, match=r"is a file, not a store folder; delete it and rerun"):
+        get_trajectories(tiny_agent, episodes=2, seed=0, cache_dir=tmp_path, progress=False)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    ("override", "message"),
+    [
+        ("agent.path={folder}", "agent.path={folder} is a folder; point it at an agent file"),
+        ("agent.path=/dev/null", "agent.path=/dev/null is not a regular file"),
+        ("data.path={file}", "data.path={file} is a file; point it at a store folder"),
+    ],
+)
+def test_a_given_path_of_the_wrong_kind_says_what_it_is(tmp_path, override, message):
+    (tmp_path / "folder").mkdir()
+    (tmp_path / "file").write_text("")
+    paths = {"folder": tmp_path / "folder", "file": tmp_path / "file"}
+    result = run_cli(
+        "stage=collect", "data.episodes=3", "progress=false", override.format(**paths),
+        cache=tmp_path / "cache", cwd=tmp_path, check=False,
+    )  # fmt: skip
+    assert result.returncode == 2 and message.format(**paths) in one_error_line(result)
+    assert "does not exist" not in result.stderr
 
 
 def test_a_long_flat_region_within_the_limits_is_evaluated_without_deep_recursion():
@@ -656,6 +959,46 @@ def test_ctrl_c_exits_130_with_one_line_and_keeps_the_checkpoint(tmp_path):
     assert "interrupted" in line and "checkpoint is kept" in line and "Traceback" not in stderr
     assert len(list(cache.glob("agents/*.ckpt"))) == 1 and not list(cache.glob("agents/*.pt"))
     assert not list(cache.rglob("*.tmp"))
+
+
+def torch_is_loading(pid):
+    try:
+        return "libtorch" in Path(f"/proc/{pid}/maps").read_text()
+    except OSError:
+        return False
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("moment", ["importing_torch", "hydra_started"])
+def test_ctrl_c_while_the_cli_starts_is_one_line_and_130(tmp_path, moment):
+    if not Path("/proc/self/maps").is_file():
+        pytest.skip("needs /proc to see what the process is doing")
+    cache = tmp_path / "cache"
+    process = cli_process(
+        "stage=pretrain",
+        "agent.total_frames=1000000",
+        "progress=false",
+        "hydra.run.dir=run",
+        cache=cache,
+        cwd=tmp_path,
+    )
+    # Before: KeyboardInterrupt tracebacks from the imports (the handler came after them) or Hydra.
+    ready = {
+        "importing_torch": lambda: torch_is_loading(process.pid),
+        "hydra_started": lambda: (tmp_path / "run" / ".hydra" / "overrides.yaml").is_file(),
+    }[moment]
+    deadline = time.monotonic() + 120
+    while not ready():
+        assert process.poll() is None, process.communicate()[1][-3000:]
+        assert time.monotonic() < deadline
+        time.sleep(0.005)
+    process.send_signal(signal.SIGINT)
+    _, stderr = process.communicate(timeout=120)
+    assert process.returncode == 130, stderr[-3000:]
+    (line,) = [line for line in stderr.splitlines() if line.startswith("error:")]
+    assert "interrupted" in line and "rerun" in line
+    assert "Traceback" not in stderr and "KeyboardInterrupt" not in stderr
+    assert not list(cache.rglob("*.pt")) and not list(cache.rglob("*.tmp"))
 
 
 @pytest.mark.slow
