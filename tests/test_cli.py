@@ -49,7 +49,7 @@ def test_default_run_writes_every_output(cache_dir, tmp_path):
     assert online["rounds"] and online["start"]["episodes"] > 0
     assert metrics["before"]["episodes"] == 4
     curve = (run / "curve.csv").read_text().splitlines()
-    assert curve[0].startswith("step,env_steps,frf,return_mean")
+    assert curve[0] == "step,env_steps,frf,frf_se,return_mean,return_se,episodes,kept"
     assert len(curve) == 1 + len(online["rounds"])
     assert "FRF, sampled" in result.stdout and "outputs:" in result.stdout
     # TorchRL's CSVLogger, the default logger, has the curve and the summary.
