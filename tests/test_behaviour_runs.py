@@ -14,12 +14,12 @@ from tests.test_avoidance import walk_store
 from trl_unlearn.__main__ import quote_region_overrides
 from trl_unlearn.agents import make_agent
 from trl_unlearn.behaviours import Behaviour, BehaviourMonitor
+from trl_unlearn.config import check_config
 from trl_unlearn.data import region_mask, split_forget_retain
 from trl_unlearn.envs import make_env
 from trl_unlearn.errors import UserError
 from trl_unlearn.methods.avoid import AvoidanceConfig, avoid
 from trl_unlearn.transforms import RegionRewardShaping
-from trl_unlearn.validation import check_config
 
 
 def right_probability(agent, xs=(-0.25, -0.05, 0.05, 0.25)) -> torch.Tensor:

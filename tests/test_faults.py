@@ -702,8 +702,7 @@ def test_the_report_counts_a_job_with_error_txt_as_missing_whatever_else_it_hold
 def test_every_setting_is_checked_with_one_line(override, message):
     from omegaconf import OmegaConf
 
-    from trl_unlearn.config import compose
-    from trl_unlearn.validation import check_config
+    from trl_unlearn.config import check_config, compose
 
     # A wrong type stops the composition (the schema), a wrong range the check: the same line either way.
     with pytest.raises(UserError, match=re.escape(message)):

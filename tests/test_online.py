@@ -187,8 +187,7 @@ def test_an_interrupted_run_leaves_the_agent_as_it_came(monkeypatch):
 def test_a_kl_budget_off_the_cliff_is_refused_and_the_method_list_holds_presets_only():
     from omegaconf import OmegaConf
 
-    from trl_unlearn.config import compose
-    from trl_unlearn.validation import check_config
+    from trl_unlearn.config import check_config, compose
 
     with pytest.raises(UserError, match=r"method.kl_budget must be a number in \(0, 2\], got 5"):
         check_config(OmegaConf.to_container(compose(["method.kl_budget=5"]), resolve=True))

@@ -5,10 +5,9 @@ The public API; the CLI (``python -m trl_unlearn``) is a thin layer over it:
 the config the CLI composes from the same overrides.
 """
 
-__version__ = "0.2.0"
-
 # First, before torch and Hydra take their seconds to import: a Ctrl-C meanwhile is one line.
 from trl_unlearn import _startup  # noqa: F401  (isort keeps it first)
+from trl_unlearn._version import __version__  # noqa: F401  (re-exported)
 from trl_unlearn.agents import Agent, load_agent, make_agent, save_agent
 from trl_unlearn.artefacts import get_agent, get_trajectories, load_shipped_agent
 from trl_unlearn.behaviours import FEATURES, Behaviour, BehaviourMonitor, Region, RegionSyntaxError

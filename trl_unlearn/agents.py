@@ -33,7 +33,7 @@ from torch import nn
 from torch.distributions import Categorical, kl_divergence
 from torchrl.modules import ActorValueOperator, ProbabilisticActor, TanhNormal, ValueOperator
 
-from trl_unlearn import __version__
+from trl_unlearn._version import __version__
 from trl_unlearn.errors import UserError
 
 __all__ = [

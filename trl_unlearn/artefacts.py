@@ -36,7 +36,7 @@ import torch
 from filelock import FileLock, Timeout
 from tensordict.nn import TensorDictModule, TensorDictModuleBase
 
-from trl_unlearn import __version__
+from trl_unlearn._version import __version__
 from trl_unlearn.agents import Agent, load_agent, make_agent, new_agent, save_agent
 from trl_unlearn.behaviours import Region
 from trl_unlearn.data import collect_trajectories, load_trajectories

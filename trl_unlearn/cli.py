@@ -10,11 +10,10 @@ from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
 from trl_unlearn import artefacts, pipeline
-from trl_unlearn.config import RunConfig
+from trl_unlearn.config import RunConfig, check_config
 from trl_unlearn.data import store_hash
 from trl_unlearn.errors import UserError
 from trl_unlearn.summary import summary
-from trl_unlearn.validation import check_config
 
 log = logging.getLogger("trl_unlearn")
 

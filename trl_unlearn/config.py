@@ -12,6 +12,7 @@ run of the CLI's.
 
 from __future__ import annotations
 
+import importlib.util
 from collections.abc import Sequence
 from dataclasses import dataclass, field, fields
 from typing import Any
@@ -24,6 +25,8 @@ from omegaconf import MISSING, DictConfig
 from omegaconf.errors import OmegaConfBaseException
 
 from trl_unlearn.behaviours import FORGET_RULES
+from trl_unlearn.errors import UserError
+from trl_unlearn.methods import REGISTRY
 from trl_unlearn.training import PPOConfig
 from trl_unlearn.validation import (
     BOOL,
@@ -31,12 +34,18 @@ from trl_unlearn.validation import (
     FEATURE_NAMES,
     FRACTION,
     LOGGER,
+    LOGGER_PACKAGES,
     NONNEGATIVE,
     PATH,
     POSITIVE_INT,
     SEED,
+    Check,
     at_least,
+    bad_value,
     composition_error,
+    dotted_value,
+    fields_of,
+    is_number,
     one_of,
     setting,
 )
@@ -50,7 +59,9 @@ __all__ = [
     "LoggerConfig",
     "RegionConfig",
     "RunConfig",
+    "check_config",
     "compose",
+    "schema",
 ]
 
 
@@ -205,11 +216,51 @@ def compose(overrides: Sequence[str] = ()) -> DictConfig:
     config Hydra cannot compose raises :class:`~trl_unlearn.errors.UserError` with the
     CLI's one line.
     """
-    # The registry stores the method schemas the method presets list.
-    import trl_unlearn.methods  # noqa: F401
-
     try:
         with initialize_config_dir(config_dir=str(CONFIG_DIR), version_base="1.3"):
             return hydra_compose("config", overrides=list(overrides))
     except (HydraException, OmegaConfBaseException) as error:
         raise composition_error(error) from None
+
+
+def schema(method: type) -> dict[str, tuple[Check, bool]]:
+    """The checks of a run's config, ``(check, nullable)`` by dotted key: the run's fields, and ``method.*``
+    from the method's config class."""
+    return {
+        key: (check, nullable)
+        for key, check, nullable in [*fields_of(RunConfig), *fields_of(method, "method.")]
+    }
+
+
+def check_config(config: dict) -> None:
+    """Raise :class:`UserError` for the first value of the wrong type or range in a resolved config."""
+    method = config.get("method")
+    name = method.get("name") if isinstance(method, dict) else None
+    if name not in REGISTRY:
+        raise UserError(f"method.name must be one of {', '.join(REGISTRY)}, got {name!r}; pick a method=")
+    for key, ((expected, accepts), nullable) in schema(REGISTRY[name].config).items():
+        present, value = dotted_value(config, key)
+        if present and not (value is None and nullable) and not accepts(value):
+            raise bad_value(key, expected, value)
+    agent = config.get("agent", {})
+    frames, envs = agent.get("frames_per_batch"), agent.get("num_envs")
+    if isinstance(frames, int) and isinstance(envs, int) and envs > 0 and frames % envs:
+        raise UserError(
+            f"agent.frames_per_batch={frames} is not a multiple of agent.num_envs={envs}; "
+            f"pick a multiple, e.g. agent.frames_per_batch={frames // envs * envs or envs}"
+        )
+    data = config.get("data", {})
+    rule, threshold = data.get("forget_rule"), data.get("forget_threshold")
+    bound = {"proportion": 1, "top_percentile": 100}.get(rule)
+    if bound is not None and is_number(threshold) and not 0 < threshold <= bound:
+        raise UserError(
+            f"data.forget_rule={rule} needs data.forget_threshold in (0, {bound}], got {threshold}; "
+            f"e.g. data.forget_threshold={0.5 if bound == 1 else 10}"
+        )
+    backend = config.get("logger", {}).get("backend")
+    package = LOGGER_PACKAGES.get(backend)
+    if package is not None and importlib.util.find_spec(package) is None:
+        raise UserError(
+            f"logger={backend} needs the {package} package, which is not installed; "
+            f"pip install {package}, or use logger=csv or logger=none"
+        )

@@ -29,7 +29,7 @@ from tensordict import MemoryMappedTensor, TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.data import TensorDictReplayBuffer, TensorStorage
 
-from trl_unlearn import __version__
+from trl_unlearn._version import __version__
 from trl_unlearn.behaviours import Behaviour, Region, as_behaviour, select_forget_episodes
 from trl_unlearn.envs import make_env
 from trl_unlearn.errors import UserError

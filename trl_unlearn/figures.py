@@ -15,8 +15,7 @@ import numpy as np
 
 from trl_unlearn.gridworlds import ROOMS, grid_features
 from trl_unlearn.methods import colour, order, run_name
-from trl_unlearn.paper import observation_label, section_of
-from trl_unlearn.report import region_dims
+from trl_unlearn.paper import observation_label, region_dims, section_of
 
 __all__ = ["read_curve", "report_figures"]
 

@@ -1,4 +1,5 @@
-"""The paper's reported numbers (its CartPole and LunarLander tables), for side-by-side reports.
+"""The paper's reported numbers (its CartPole and LunarLander tables), and what the observations are,
+for side-by-side reports.
 
 Values are (mean, std) where the paper gives a spread, else (mean, None); None
 where the paper reports nothing ("n/a").
@@ -7,6 +8,8 @@ where the paper reports nothing ("n/a").
 from __future__ import annotations
 
 import re
+
+from trl_unlearn.behaviours import Behaviour
 
 # The regions of the paper's two experiments: its numbers are set beside ours only for these.
 PAPER_REGIONS = {"CartPole-v1": "x[0] > 0", "LunarLander-v3": "|x[4]| > 0.2"}
@@ -118,3 +121,12 @@ PAPER_TABLES: dict[str, dict[str, dict[str, tuple[float, float | None] | None]]]
         },
     },
 }
+
+
+def region_dims(region: str, env: str | None = None, runs: list[dict] = ()) -> tuple[int, ...]:
+    """The observation dimensions a region or behaviour reads: the report shows and plots their means.
+
+    Feature names of the runs' own (``env.features``, kept in metrics.json) are read as they were.
+    """
+    features = next((m["features"] for m in runs if m.get("features")), None)
+    return Behaviour(region, env_id=env, features=features).dims_used

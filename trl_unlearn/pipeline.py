@@ -20,11 +20,11 @@ from typing import Any
 
 import torch
 
-from trl_unlearn import __version__
+from trl_unlearn._version import __version__
 from trl_unlearn.agents import Agent, save_agent
 from trl_unlearn.artefacts import default_cache_dir, get_agent, random_return, write_curve, write_json
 from trl_unlearn.behaviours import Behaviour
-from trl_unlearn.config import EvalConfig, RunConfig
+from trl_unlearn.config import EvalConfig, RunConfig, check_config
 from trl_unlearn.data import SPLIT_RULES, store_hash
 from trl_unlearn.envs import EnvSpec, env_spec
 from trl_unlearn.errors import UserError
@@ -33,7 +33,6 @@ from trl_unlearn.methods import REGISTRY, MethodContext
 from trl_unlearn.stats import retain_stability
 from trl_unlearn.summary import RunMetrics
 from trl_unlearn.threads import library_entry_point
-from trl_unlearn.validation import check_config
 
 __all__ = ["RUN_OUTPUTS", "agent_label", "clear_outputs", "evaluate_both_modes", "make_logger", "run"]
 

@@ -23,10 +23,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from trl_unlearn.behaviours import Behaviour
 from trl_unlearn.errors import UserError
 from trl_unlearn.methods import label, order, run_name
-from trl_unlearn.paper import PAPER_TABLES, is_paper_setting, observation_label, section_of
+from trl_unlearn.paper import PAPER_TABLES, is_paper_setting, observation_label, region_dims, section_of
 from trl_unlearn.stats import retain_stability
 
 __all__ = ["build_report", "load_runs", "main"]
@@ -235,15 +234,6 @@ def _row_values(runs: list[dict], column: str, when: str = "after") -> list[floa
     if isinstance(column, int):
         return [m[when]["obs_mean"][column] for m in runs]
     raise KeyError(column)
-
-
-def region_dims(region: str, env: str | None = None, runs: list[dict] = ()) -> tuple[int, ...]:
-    """The observation dimensions a region or behaviour reads: the report shows and plots their means.
-
-    Feature names of the runs' own (``env.features``, kept in metrics.json) are read as they were.
-    """
-    features = next((m["features"] for m in runs if m.get("features")), None)
-    return Behaviour(region, env_id=env, features=features).dims_used
 
 
 def preset_of(run: Run) -> str:

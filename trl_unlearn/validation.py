@@ -11,7 +11,6 @@ reformatted into the same one line by :func:`composition_error`.
 from __future__ import annotations
 
 import dataclasses
-import importlib.util
 import math
 import re
 import types
@@ -39,7 +38,17 @@ def user_presets(group: str) -> list[str]:
     ]
 
 
-__all__ = ["Check", "check_config", "check_count", "composition_error", "schema", "setting"]
+__all__ = [
+    "Check",
+    "bad_value",
+    "check_count",
+    "composition_error",
+    "dotted_value",
+    "fields_of",
+    "is_number",
+    "setting",
+    "user_presets",
+]
 
 Check = tuple[str, Callable[[Any], bool]]
 
@@ -48,7 +57,7 @@ def _int(v: Any) -> bool:
     return isinstance(v, int) and not isinstance(v, bool)
 
 
-def _number(v: Any) -> bool:
+def is_number(v: Any) -> bool:
     # inf and nan are numbers to YAML, and no setting here means anything with them.
     return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
 
@@ -61,12 +70,12 @@ NONNEGATIVE_INT: Check = (
     f"a non-negative integer up to {MAX_COUNT}",
     lambda v: _int(v) and 0 <= v <= MAX_COUNT,
 )
-POSITIVE: Check = ("a positive finite number", lambda v: _number(v) and v > 0)
-NONNEGATIVE: Check = ("a non-negative finite number", lambda v: _number(v) and v >= 0)
-NUMBER: Check = ("a finite number", _number)
-FRACTION: Check = ("a number in [0, 1)", lambda v: _number(v) and 0 <= v < 1)
-UNIT: Check = ("a number in [0, 1]", lambda v: _number(v) and 0 <= v <= 1)
-SHARE: Check = ("a number in (0, 1]", lambda v: _number(v) and 0 < v <= 1)
+POSITIVE: Check = ("a positive finite number", lambda v: is_number(v) and v > 0)
+NONNEGATIVE: Check = ("a non-negative finite number", lambda v: is_number(v) and v >= 0)
+NUMBER: Check = ("a finite number", is_number)
+FRACTION: Check = ("a number in [0, 1)", lambda v: is_number(v) and 0 <= v < 1)
+UNIT: Check = ("a number in [0, 1]", lambda v: is_number(v) and 0 <= v <= 1)
+SHARE: Check = ("a number in (0, 1]", lambda v: is_number(v) and 0 < v <= 1)
 FEATURE_NAMES: Check = (
     "a mapping of names to observation indices, such as {speed: 3}",
     lambda v: isinstance(v, dict) and all(isinstance(k, str) and _int(i) and i >= 0 for k, i in v.items()),
@@ -75,7 +84,7 @@ NAMES: Check = (
     "a non-empty list of feature names, such as [agent_x, agent_y]",
     lambda v: isinstance(v, list) and len(v) > 0 and all(isinstance(name, str) and name for name in v),
 )
-DISCOUNT: Check = ("a number in (0, 1)", lambda v: _number(v) and 0 < v < 1)
+DISCOUNT: Check = ("a number in (0, 1)", lambda v: is_number(v) and 0 < v < 1)
 BOOL: Check = ("true or false", lambda v: isinstance(v, bool))
 # Env seeds must be non-negative (numpy); each seed below 2**31 keeps the sums the
 # pipeline seeds with (eval.seed + seed, seed + frames) in range as well.
@@ -101,11 +110,11 @@ def check_count(name: str, value: Any, what: str) -> None:
 
 
 def up_to(high: float) -> Check:
-    return f"a number in (0, {high:g}]", lambda v: _number(v) and 0 < v <= high
+    return f"a number in (0, {high:g}]", lambda v: is_number(v) and 0 < v <= high
 
 
 def below(high: float) -> Check:
-    return f"a number in [0, {high})", lambda v: _number(v) and 0 <= v < high
+    return f"a number in [0, {high})", lambda v: is_number(v) and 0 <= v < high
 
 
 def setting(default: Any, check: Check) -> Any:
@@ -133,18 +142,7 @@ def fields_of(cls: type, prefix: str = "") -> Iterator[tuple[str, Check, bool]]:
             yield f"{prefix}{f.name}", f.metadata["check"], _nullable(hint)
 
 
-def schema(method: type) -> dict[str, tuple[Check, bool]]:
-    """The checks of a run's config, ``(check, nullable)`` by dotted key: the run's fields, and ``method.*``
-    from the method's config class."""
-    from trl_unlearn.config import RunConfig
-
-    return {
-        key: (check, nullable)
-        for key, check, nullable in [*fields_of(RunConfig), *fields_of(method, "method.")]
-    }
-
-
-def _get(config: dict, dotted: str) -> tuple[bool, Any]:
+def dotted_value(config: dict, dotted: str) -> tuple[bool, Any]:
     node: Any = config
     for part in dotted.split("."):
         if not isinstance(node, dict) or part not in node:
@@ -153,44 +151,8 @@ def _get(config: dict, dotted: str) -> tuple[bool, Any]:
     return True, node
 
 
-def _bad_value(key: str, expected: str, value: Any) -> UserError:
+def bad_value(key: str, expected: str, value: Any) -> UserError:
     return UserError(f"{key} must be {expected}, got {value!r}; fix the override or the config file")
-
-
-def check_config(config: dict) -> None:
-    """Raise :class:`UserError` for the first value of the wrong type or range in a resolved config."""
-    from trl_unlearn.methods import REGISTRY
-
-    method = config.get("method")
-    name = method.get("name") if isinstance(method, dict) else None
-    if name not in REGISTRY:
-        raise UserError(f"method.name must be one of {', '.join(REGISTRY)}, got {name!r}; pick a method=")
-    for key, ((expected, accepts), nullable) in schema(REGISTRY[name].config).items():
-        present, value = _get(config, key)
-        if present and not (value is None and nullable) and not accepts(value):
-            raise _bad_value(key, expected, value)
-    agent = config.get("agent", {})
-    frames, envs = agent.get("frames_per_batch"), agent.get("num_envs")
-    if isinstance(frames, int) and isinstance(envs, int) and envs > 0 and frames % envs:
-        raise UserError(
-            f"agent.frames_per_batch={frames} is not a multiple of agent.num_envs={envs}; "
-            f"pick a multiple, e.g. agent.frames_per_batch={frames // envs * envs or envs}"
-        )
-    data = config.get("data", {})
-    rule, threshold = data.get("forget_rule"), data.get("forget_threshold")
-    bound = {"proportion": 1, "top_percentile": 100}.get(rule)
-    if bound is not None and _number(threshold) and not 0 < threshold <= bound:
-        raise UserError(
-            f"data.forget_rule={rule} needs data.forget_threshold in (0, {bound}], got {threshold}; "
-            f"e.g. data.forget_threshold={0.5 if bound == 1 else 10}"
-        )
-    backend = config.get("logger", {}).get("backend")
-    package = LOGGER_PACKAGES.get(backend)
-    if package is not None and importlib.util.find_spec(package) is None:
-        raise UserError(
-            f"logger={backend} needs the {package} package, which is not installed; "
-            f"pip install {package}, or use logger=csv or logger=none"
-        )
 
 
 def composition_error(error: Exception) -> UserError:
@@ -209,7 +171,7 @@ def composition_error(error: Exception) -> UserError:
         declared = {f.name: f for f in dataclasses.fields(cls)} if dataclasses.is_dataclass(cls) else {}
         field = declared.get(key.rsplit(".", 1)[-1])
         if field is not None and "check" in field.metadata:
-            return _bad_value(key, field.metadata["check"][0], cause.value)
+            return bad_value(key, field.metadata["check"][0], cause.value)
         return UserError(f"{key}: {first}; fix the override or the config file")
     if type(cause).__name__ == "ConfigAttributeError" and key:
         return UserError(

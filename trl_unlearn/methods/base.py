@@ -6,15 +6,17 @@ import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from tensordict import TensorDictBase
 
 from trl_unlearn.agents import Agent
 from trl_unlearn.artefacts import get_trajectories
 from trl_unlearn.behaviours import Behaviour
-from trl_unlearn.config import RunConfig
 from trl_unlearn.data import stored_steps
+
+if TYPE_CHECKING:  # the run's config is composed above the methods (config imports the registry)
+    from trl_unlearn.config import RunConfig
 
 __all__ = ["Method", "MethodContext", "MethodOutcome"]
 
