@@ -745,9 +745,10 @@ def _lives_in(ctx: MethodContext, steps: TensorDictBase, config: OnlineConfig) -
 def _set_point_edit(ctx: MethodContext, config: OnlineConfig, share: float) -> MethodOutcome:
     """``input_edit`` on ``env_steps``, as ``method=input_edit method.env_steps=<env_steps>`` runs it.
 
-    On held-out CartPole agents that live in the cart region (seeds 204 and 207, stored FRF
-    0.94-0.97, 3 seeds each), the rounds lowered the FRF to at most a fifth on 2 of 15 runs and
-    declined 7; ``input_edit`` at 50,000 steps on 10 of 10 (benchmarks/results/heldout_ours_fresh).
+    On held-out CartPole agents that live in the cart region (seeds 204 and 207, FRF 0.94-0.97,
+    3 seeds each), the rounds lowered the FRF to at most a fifth on 2 of 15 runs and declined 7;
+    ``input_edit`` at 50,000 steps on 15 of 15, one of them with the return down to 92%
+    (benchmarks/results/heldout_ours_204_207).
     """
     log.info(
         "online: the region holds %.3f of the stored steps (at least method.set_point_share=%g): "
