@@ -97,3 +97,6 @@ def test_an_agent_that_lives_in_the_region_gets_the_set_point_search_within_the_
         line.startswith("  path: the region holds 1.000 of the stored steps")
         for line in result.stdout.splitlines()
     )
+    assert any(
+        line.startswith("  next: rerun with method.env_steps=14000") for line in result.stdout.splitlines()
+    )

@@ -110,6 +110,12 @@ def next_steps(metrics: dict) -> list[str]:
     online = metrics.get("online")
     if online is not None and metrics.get("declined"):
         return [f"  next: rerun with {_online_next(metrics['method_config'], online)}"]
+    if metrics.get("route") is not None and metrics.get("declined"):
+        budget = metrics["method_config"]["env_steps"]
+        return [
+            f"  next: rerun with method.env_steps={2 * budget} (a longer search and check), or "
+            "method.set_point_share=null for the online rounds instead"
+        ]
     avoidance = metrics.get("avoidance") or {}
     limit = metrics["method_config"].get("max_region_share")
     if metrics.get("declined") and limit is not None and avoidance.get("region_share", 0.0) > limit:
