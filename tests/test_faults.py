@@ -1182,3 +1182,18 @@ def test_a_run_started_while_its_agent_trains_waits_and_reuses_the_saved_agent(t
     assert "waiting for another process training" in log and "reusing" in log and "resuming" not in log
     assert (agent.read_bytes(), agent.stat().st_mtime_ns) == saved, "the finished agent is never rewritten"
     assert load_agent(agent).metadata["env_steps"] == 24_576
+
+
+def test_avoid_on_no_steps_or_on_marks_of_another_length_is_one_line_and_takes_an_expression():
+    from tensordict import TensorDict
+
+    from trl_unlearn import AvoidanceConfig, avoid, load_shipped_agent
+
+    agent = load_shipped_agent("CartPole-v1", seed=44)
+    empty = TensorDict({"observation": torch.zeros(0, 4), "action": torch.zeros(0, dtype=torch.long)}, [0])
+    with pytest.raises(UserError, match=r"^avoid got no stored steps; give it") as error:
+        avoid(agent.clone(), empty, "x[0] > 0", AvoidanceConfig())
+    assert "\n" not in str(error.value)
+    two = TensorDict({"observation": torch.zeros(2, 4), "action": torch.zeros(2, dtype=torch.long)}, [2])
+    with pytest.raises(UserError, match=r"^in_region holds 3 marks for 2 stored steps"):
+        avoid(agent.clone(), two, torch.ones(3, dtype=torch.bool), AvoidanceConfig())

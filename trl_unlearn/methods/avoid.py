@@ -70,7 +70,7 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
 from trl_unlearn.agents import Agent, as_agent, policy_kl, policy_parameters
-from trl_unlearn.behaviours import READ_CHUNK, Behaviour, per_episode_sums
+from trl_unlearn.behaviours import READ_CHUNK, Behaviour, as_behaviour, per_episode_sums
 from trl_unlearn.costs import (
     action_skill,
     bootstrap_pools,
@@ -381,7 +381,7 @@ def _decline(reason: str) -> str:
 def avoid(
     agent: Agent | TensorDictModuleBase,
     steps: TensorDictBase,
-    in_region: torch.Tensor | Behaviour,
+    in_region: torch.Tensor | Behaviour | str,
     config: AvoidanceConfig,
     *,
     on_step: Callable[[int, Agent, dict], None] | None = None,
@@ -411,6 +411,18 @@ def avoid(
     agent is handed back unchanged and declined.
     """
     agent = as_agent(agent)
+    if steps.shape[0] == 0:
+        raise UserError(
+            "avoid got no stored steps; give it the agent's stored episodes "
+            "(stored_steps(collect_trajectories(agent.policy, env_id, folder)))"
+        )
+    if isinstance(in_region, str):
+        in_region = as_behaviour(in_region, env_id=agent.metadata.get("env_id"))
+    if isinstance(in_region, torch.Tensor) and in_region.shape[0] != steps.shape[0]:
+        raise UserError(
+            f"in_region holds {in_region.shape[0]} marks for {steps.shape[0]} stored steps; give one per "
+            "step (region_mask(steps, region)), or the Behaviour itself"
+        )
     if config.seed is None:
         config = replace(config, seed=0)
     start = time.perf_counter()
