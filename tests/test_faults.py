@@ -1197,3 +1197,15 @@ def test_avoid_on_no_steps_or_on_marks_of_another_length_is_one_line_and_takes_a
     two = TensorDict({"observation": torch.zeros(2, 4), "action": torch.zeros(2, dtype=torch.long)}, [2])
     with pytest.raises(UserError, match=r"^in_region holds 3 marks for 2 stored steps"):
         avoid(agent.clone(), two, torch.ones(3, dtype=torch.bool), AvoidanceConfig())
+
+
+def test_evaluating_a_box_actor_on_a_discrete_env_is_one_line_before_any_episode():
+    from trl_unlearn import evaluate
+    from trl_unlearn.agents import make_continuous_agent
+
+    box = make_continuous_agent("Pendulum-v1", 4, low=[-2.0], high=[2.0])
+    with pytest.raises(
+        UserError, match=r"^the policy's actions are real vectors, and CartPole-v1 takes one of 2"
+    ) as error:
+        evaluate(box.policy, "CartPole-v1", "x[0] > 0", episodes=2)
+    assert "\n" not in str(error.value)

@@ -16,11 +16,13 @@ import warnings
 from dataclasses import asdict, dataclass, field
 
 import torch
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
+from torchrl.envs import ExplorationType, set_exploration_type
 
 from trl_unlearn.behaviours import Behaviour, Region, as_behaviour, behaviour_statistics
-from trl_unlearn.envs import make_env
+from trl_unlearn.envs import env_spec, make_env
+from trl_unlearn.errors import UserError
 from trl_unlearn.gridworlds import ROOMS
 from trl_unlearn.rollouts import collect_episodes
 from trl_unlearn.threads import library_entry_point
@@ -116,6 +118,7 @@ def evaluate(
     check_count("max_parallel", max_parallel, "at least one episode runs at a time")
     region = as_behaviour(region, env_id=env_id)
     keys = ("observation", "action") if region.reads_action else ("observation",)
+    _check_actions_fit(policy, env_id)
     env = make_env(env_id, min(episodes, max_parallel), seed=seed)
     try:
         steps = collect_episodes(
@@ -145,3 +148,22 @@ def evaluate(
             stacklevel=2,
         )
     return result
+
+
+@torch.no_grad()
+def _check_actions_fit(policy: TensorDictModuleBase, env_id: str) -> None:
+    """One line, before any episode, for a policy whose actions the env cannot take (a ``Box``
+    actor on a ``Discrete`` env or the reverse): the env itself would stop on an assertion."""
+    spec = env_spec(env_id)
+    probe = TensorDict({"observation": torch.zeros(1, spec.obs_dim)}, [1])
+    # The probe must not move the random stream the evaluation's episodes draw from.
+    with torch.random.fork_rng(devices=[]), set_exploration_type(ExplorationType.DETERMINISTIC):
+        action = policy(probe).get("action")
+    if spec.continuous == action.is_floating_point():
+        return
+    kind, wanted = ("real vectors", f"one of {spec.n_actions} actions") if action.is_floating_point() else (
+        "whole numbers", f"a vector of {spec.action_dim} reals"
+    )  # fmt: skip
+    raise UserError(
+        f"the policy's actions are {kind}, and {env_id} takes {wanted}; evaluate it on the env it was trained on"
+    )
