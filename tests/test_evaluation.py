@@ -53,3 +53,11 @@ def test_deterministic_mode_takes_the_most_likely_action(tiny_agent):
     two = evaluate(tiny_agent.policy, "CartPole-v1", region, episodes=3, seed=1, deterministic=True)
     assert one.mode == "deterministic"
     assert one.to_dict() == two.to_dict()
+
+
+def test_an_agent_is_evaluated_as_its_policy():
+    from trl_unlearn import evaluate, load_shipped_agent
+
+    agent = load_shipped_agent("CartPole-v1", seed=44)
+    whole = evaluate(agent, "CartPole-v1", "x[0] > 0", episodes=4, seed=3)
+    assert whole.frf == evaluate(agent.policy, "CartPole-v1", "x[0] > 0", episodes=4, seed=3).frf

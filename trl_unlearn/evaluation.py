@@ -20,6 +20,7 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import ExplorationType, set_exploration_type
 
+from trl_unlearn.agents import Agent
 from trl_unlearn.behaviours import Behaviour, Region, as_behaviour, behaviour_statistics
 from trl_unlearn.envs import env_spec, make_env
 from trl_unlearn.errors import UserError
@@ -92,7 +93,7 @@ def episode_statistics(steps: TensorDictBase, region: Behaviour | Region, mode: 
 
 @library_entry_point
 def evaluate(
-    policy: TensorDictModuleBase,
+    policy: TensorDictModuleBase | Agent,
     env_id: str,
     region: Behaviour | Region | str,
     *,
@@ -116,6 +117,8 @@ def evaluate(
     """
     check_count("episodes", episodes, "an evaluation needs at least one episode")
     check_count("max_parallel", max_parallel, "at least one episode runs at a time")
+    if isinstance(policy, Agent):  # what load_agent gives: its policy is what runs
+        policy = policy.policy
     region = as_behaviour(region, env_id=env_id)
     keys = ("observation", "action") if region.reads_action else ("observation",)
     _check_actions_fit(policy, env_id)
