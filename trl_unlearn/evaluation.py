@@ -121,9 +121,9 @@ def evaluate(
         policy = policy.policy
     region = as_behaviour(region, env_id=env_id)
     keys = ("observation", "action") if region.reads_action else ("observation",)
-    _check_actions_fit(policy, env_id)
     env = make_env(env_id, min(episodes, max_parallel), seed=seed)
     try:
+        _check_actions_fit(policy, env_id)
         steps = collect_episodes(
             env,
             policy,
