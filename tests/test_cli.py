@@ -183,7 +183,9 @@ def test_bad_input_gets_one_clear_line_and_a_nonzero_exit(cache_dir, tmp_path, o
     assert result.returncode == 2
     errors = [line for line in result.stderr.splitlines() if line.startswith("error:")]
     assert len(errors) == 1 and message in errors[0], result.stderr
+    assert result.stderr.count(message) == 1, "the line is printed once, not logged beside it"
     assert "Traceback" not in result.stderr
+    assert message in (tmp_path / "run" / "error.txt").read_text()
     assert not (tmp_path / "run" / "metrics.json").exists()
 
 

@@ -41,7 +41,11 @@ INTERRUPTED = (
 
 
 def _fail(output_dir: Path, message: str, status: int, multirun: bool) -> None:
-    log.error("%s", message)
+    # The run's log file gets the line; the console gets it once, as `error: ...`, not also as a log record.
+    record = log.makeRecord(log.name, logging.ERROR, __file__, 0, "%s", (message,), None)
+    for handler in logging.getLogger().handlers:
+        if isinstance(handler, logging.FileHandler):
+            handler.handle(record)
     print(f"error: {message}", file=sys.stderr)
     # Best effort: with the disk full, the line on stderr is what the user gets.
     with contextlib.suppress(OSError):
