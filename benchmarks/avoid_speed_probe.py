@@ -30,6 +30,7 @@ from pathlib import Path
 
 import torch
 
+from trl_unlearn.agents import policy_parameters
 from trl_unlearn.artefacts import get_trajectories, load_shipped_agent
 from trl_unlearn.behaviours import Region
 from trl_unlearn.costs import (
@@ -40,7 +41,7 @@ from trl_unlearn.costs import (
 )
 from trl_unlearn.data import load_trajectories, region_mask, stored_steps
 from trl_unlearn.methods import avoid as avoid_module
-from trl_unlearn.methods.avoid import AvoidanceConfig, _policy_log_probs, costly_steps
+from trl_unlearn.methods.avoid import AvoidanceConfig, costly_steps
 
 CHECKPOINTS = (100, 300, 500, 1000, 2000, 3000)
 
@@ -70,7 +71,7 @@ def probe_fit(args) -> None:
     action, episode = steps["action"].clone(), steps["episode"]
     pools = bootstrap_pools(episode, 5, seed=args.seed)
     out_of_bag = [~torch.isin(episode, episode[pool].unique()) for pool in pools]
-    policy = _policy_log_probs(agent, steps["observation"]).exp()
+    policy = policy_parameters(agent, steps["observation"]).exp()
     generator = torch.Generator().manual_seed(args.seed)
     critics = CriticEnsemble(4, 2, signals=2, hidden=64, members=5, seed=args.seed)
     optimizer = torch.optim.Adam(critics.parameters(), lr=args.lr)
@@ -175,7 +176,7 @@ PARTS = {
     "Monte-Carlo fit": "fit_critics",
     "ensemble predictions": "predict",
     "edit temperature": "edit_target",
-    "policy log-probabilities": "_policy_log_probs",
+    "policy log-probabilities": "policy_parameters",
 }
 
 

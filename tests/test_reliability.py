@@ -8,7 +8,8 @@ import torch
 from tests.conftest import TINY, run_cli
 from trl_unlearn.data import split_forget_retain
 from trl_unlearn.envs import make_env
-from trl_unlearn.methods.paper import NonFiniteError, UnlearningConfig, unlearn
+from trl_unlearn.errors import NonFiniteError
+from trl_unlearn.methods.paper import UnlearningConfig, unlearn
 from trl_unlearn.training import PPOConfig, train_ppo
 
 

@@ -30,10 +30,11 @@ import torch
 from tensordict import TensorDict
 from tensordict.nn import AddStateIndependentNormalScale, TensorDictModule, TensorDictModuleBase
 from torch import nn
-from torch.distributions import Categorical, kl_divergence
+from torch.distributions import Categorical
 from torchrl.modules import ActorValueOperator, ProbabilisticActor, TanhNormal, ValueOperator
 
 from trl_unlearn._version import __version__
+from trl_unlearn.distributions import distribution_parameters, parameters_kl
 from trl_unlearn.errors import UserError
 
 __all__ = [
@@ -328,29 +329,24 @@ def make_continuous_agent(env_id: str, obs_dim: int, low: Any, high: Any, hidden
 
 @torch.no_grad()
 def policy_kl(agent: Agent, observation: torch.Tensor, start: Any) -> torch.Tensor:
-    """Per-state ``KL(π_start ‖ π)`` at ``observation``, ``start`` being :func:`policy_parameters` of the start.
-
-    For a ``TanhNormal`` this is the KL of the pre-tanh normals: a KL is unchanged by a
-    bijection of the action such as tanh.
-    """
-    current = policy_parameters(agent, observation)
-    if agent.continuous:
-        return kl_divergence(_normal(*start), _normal(*current))
-    return (start.exp() * (start - current)).sum(-1)
+    """Per-state ``KL(π_start ‖ π)`` at ``observation``, ``start`` being :func:`policy_parameters` of the start."""
+    return parameters_kl(start, policy_parameters(agent, observation))
 
 
 @torch.no_grad()
-def policy_parameters(agent: Agent, observation: torch.Tensor) -> Any:
-    """What fixes the policy at each state: log-probabilities ``[N, n_actions]``, or ``(loc, scale)`` of a ``TanhNormal``."""
-    td = TensorDict({"observation": observation}, [observation.shape[0]])
-    if agent.continuous:
-        params = agent.policy.get_dist_params(td)
-        return params["loc"], params["scale"]
-    return torch.log_softmax(agent.policy.get_dist(td).logits, dim=-1)
-
-
-def _normal(loc: torch.Tensor, scale: torch.Tensor) -> torch.distributions.Distribution:
-    return torch.distributions.Independent(torch.distributions.Normal(loc, scale), 1)
+def policy_parameters(agent: Agent, observation: torch.Tensor, chunk: int = 65_536) -> Any:
+    """What fixes the policy at each state (:func:`~trl_unlearn.distributions.distribution_parameters`):
+    log-probabilities ``[N, n_actions]``, or ``(loc, scale)`` of a ``TanhNormal``; ``chunk`` states at a
+    time, so that a store of millions of steps needs no more memory than this many."""
+    parts = [
+        distribution_parameters(agent.policy.get_dist(TensorDict({"observation": part}, [part.shape[0]])))
+        for part in observation.split(chunk)
+    ]
+    if len(parts) == 1:
+        return parts[0]
+    if isinstance(parts[0], torch.Tensor):
+        return torch.cat(parts)
+    return tuple(torch.cat(values) for values in zip(*parts, strict=True))
 
 
 class LeadingInputs(nn.Module):

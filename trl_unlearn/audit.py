@@ -32,9 +32,8 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from tensordict import TensorDict
 
-from trl_unlearn.agents import Agent, load_agent
+from trl_unlearn.agents import Agent, load_agent, policy_parameters
 from trl_unlearn.artefacts import default_cache_dir, get_trajectories, write_json
 from trl_unlearn.behaviours import Behaviour, Region
 from trl_unlearn.data import load_trajectories, region_mask, stored_steps
@@ -55,8 +54,7 @@ def _log_probs(agent: Agent, observation: torch.Tensor) -> torch.Tensor:
             "the audit compares action probabilities of a Discrete policy; this agent acts in a Box "
             "(continuous actions), which the audit does not cover yet"
         )
-    dist = agent.policy.get_dist(TensorDict({"observation": observation}, [observation.shape[0]]))
-    return torch.log_softmax(dist.logits, dim=-1)
+    return policy_parameters(agent, observation)
 
 
 def membership_inference(

@@ -19,6 +19,10 @@ class UserError(Exception):
     """
 
 
+class NonFiniteError(UserError):
+    """A loss or parameter went NaN or Inf during an edit: the agent is put back, and the fix is a lower step size."""
+
+
 _interrupted = False
 
 

@@ -12,6 +12,8 @@ from tensordict.nn import ProbabilisticTensorDictSequential, dispatch
 from tensordict.utils import NestedKey
 from torchrl.objectives import ClipPPOLoss, LossModule
 
+from trl_unlearn.distributions import distribution_parameters, parameters_kl
+
 __all__ = [
     "BehavioralUnlearningLoss",
     "LagrangianPPOLoss",
@@ -447,11 +449,7 @@ class LagrangianPPOLoss(LossModule):
 
     def _parameters_at(self, actor, observation: torch.Tensor):
         td = TensorDict({self.tensor_keys.observation: observation}, observation.shape[:-1])
-        dist = actor.get_dist(td)
-        if hasattr(dist, "logits"):
-            return torch.log_softmax(dist.logits, -1)
-        params = actor.get_dist_params(td)
-        return params["loc"], params["scale"]
+        return distribution_parameters(actor.get_dist(td))
 
     def anchor(self) -> None:
         r"""Take the policy as it is now as :math:`\pi_0`, the start the KL is measured from (a frozen copy)."""
@@ -465,10 +463,7 @@ class LagrangianPPOLoss(LossModule):
         current = self._parameters_at(self.actor_network, observation)
         with torch.no_grad():
             start = self._parameters_at(self._start, observation)
-        if isinstance(current, torch.Tensor):
-            return (start.exp() * (start - current)).sum(-1)
-        normal = torch.distributions.Normal
-        return torch.distributions.kl_divergence(normal(*start), normal(*current)).sum(-1)
+        return parameters_kl(start, current)
 
     @dispatch
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:

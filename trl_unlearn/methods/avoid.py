@@ -62,7 +62,7 @@ from __future__ import annotations
 import logging
 import time
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field, replace
 
 import torch
@@ -80,10 +80,11 @@ from trl_unlearn.costs import (
     policy_value,
 )
 from trl_unlearn.data import region_mask
+from trl_unlearn.distributions import parameters_kl
 from trl_unlearn.env_check import EnvCheck, stored_statistics
 from trl_unlearn.errors import UserError
 from trl_unlearn.methods.base import MethodContext, MethodOutcome
-from trl_unlearn.methods.paper import NonFiniteError
+from trl_unlearn.methods.common import distil
 from trl_unlearn.objectives import RegionAvoidanceLoss, edit_target, tilt
 from trl_unlearn.progress import progress_bar
 from trl_unlearn.threads import library_entry_point
@@ -242,18 +243,6 @@ class AvoidanceWarning(UserWarning):
     """:func:`avoid` declined, or kept fewer rounds than asked: the agent moved less, or not at all."""
 
 
-@torch.no_grad()
-def _policy_log_probs(agent: Agent, observation: torch.Tensor) -> torch.Tensor:
-    return torch.cat(
-        [
-            torch.log_softmax(
-                agent.policy.get_dist(TensorDict({"observation": chunk}, [chunk.shape[0]])).logits, dim=-1
-            )
-            for chunk in observation.split(_CHUNK)
-        ]
-    )
-
-
 @dataclass
 class _Candidates:
     """The actions weighed at each stored state of a ``Box``-action agent, which cannot all be listed.
@@ -366,10 +355,6 @@ def _effect(q: torch.Tensor, old_log_prob: torch.Tensor, new_log_prob: torch.Ten
     """Each member's mean ``Σ_a (π_new - π_old)(a|s) Q_m(s, a, ·)`` over the states: ``[members, signals]``."""
     delta = (new_log_prob.exp() - old_log_prob.exp()).unsqueeze(-2)
     return (q * delta).sum(-1).mean(1)
-
-
-def _kl(target: torch.Tensor, log_prob: torch.Tensor) -> torch.Tensor:
-    return (target.exp() * (target - log_prob)).sum(-1)
 
 
 def _decline(reason: str) -> str:
@@ -524,7 +509,7 @@ def avoid(
         at: torch.Tensor, which: str = "now", rows: torch.Tensor | None = None
     ) -> torch.Tensor:
         if candidates is None:
-            return _policy_log_probs(agent, at)
+            return policy_parameters(agent, at)
         return candidates.log_probs(agent, at, which, rows)
 
     critics, mse = fit_critics(
@@ -550,9 +535,7 @@ def avoid(
     if on_step is not None:
         on_step(0, agent, {})
     recorded = 0
-    start_policy = (
-        policy_parameters(agent, observation) if agent.continuous else _policy_log_probs(agent, observation)
-    )
+    start_policy = policy_parameters(agent, observation)
     first = steps["step"] == 0
     start_states, start_inputs = observation[first], now_input[first]
     start_known = known[first] if known is not None else None
@@ -619,7 +602,7 @@ def avoid(
         _, temperature = edit_target(log_prob[mask], mean_advantage[mask], config.kl_budget)
         target = log_prob.clone()
         target[mask] = tilt(log_prob[mask], advantage[mask], temperature)
-        kl_target = float(_kl(target[mask], log_prob[mask]).mean())
+        kl_target = float(parameters_kl(target[mask], log_prob[mask]).mean())
         value = (q * log_prob.exp().unsqueeze(-2)).sum(-1).mean(1)
         record = {
             "round": round_index + 1,
@@ -634,31 +617,34 @@ def avoid(
             record["kept"] = False
             break
 
-        loss_module = RegionAvoidanceLoss(agent.policy, beta=config.beta)
-        optimizer = torch.optim.Adam(agent.module.parameters(), lr=config.lr)
-        for _ in range(round_steps):
-            result.gradient_steps += 1
-            index = torch.randint(n, (config.batch_size,), generator=generator)
-            entries = {"observation": observation[index], "target_log_prob": target[index]}
-            if candidates is not None:
-                entries.update(
-                    target_action=candidates.now[index], sample_log_prob=candidates.now_log_prob[index]
-                )
-            batch = TensorDict(entries, [config.batch_size])
-            out = loss_module(batch)
-            total = out["loss_distill"] + out["loss_anchor"]
-            if not torch.isfinite(total):
-                agent.module.load_state_dict(kept_state)
-                raise NonFiniteError(
-                    f"the avoidance loss became {total.item()} at step {result.gradient_steps}; lower method.lr"
-                )
-            optimizer.zero_grad(set_to_none=True)
-            total.backward()
-            optimizer.step()
+        def minibatches(count: int, target: torch.Tensor) -> Iterator[TensorDict]:
+            for _ in range(count):
+                index = torch.randint(n, (config.batch_size,), generator=generator)
+                entries = {"observation": observation[index], "target_log_prob": target[index]}
+                if candidates is not None:
+                    entries.update(
+                        target_action=candidates.now[index], sample_log_prob=candidates.now_log_prob[index]
+                    )
+                yield TensorDict(entries, [config.batch_size])
+
+        def after_step(step: int, out: TensorDict) -> None:
+            nonlocal recorded
             bar.update(1)
-            if on_step is not None and (result.gradient_steps % every == 0):
-                on_step(result.gradient_steps, agent, {k: float(v.detach()) for k, v in out.items()})
-                recorded = result.gradient_steps
+            if on_step is not None and step % every == 0:
+                on_step(step, agent, {k: float(v.detach()) for k, v in out.items()})
+                recorded = step
+
+        distil(
+            agent.module,
+            RegionAvoidanceLoss(agent.policy, beta=config.beta),
+            torch.optim.Adam(agent.module.parameters(), lr=config.lr),
+            minibatches(round_steps, target),
+            restore=kept_state,
+            what="the avoidance loss",
+            first_step=result.gradient_steps + 1,
+            after_step=after_step,
+        )
+        result.gradient_steps += round_steps
 
         effect = _effect(q, log_prob, policy_log_probs(observation))
         if config.evaluation_steps:
@@ -730,10 +716,7 @@ def avoid(
             AvoidanceWarning,
             stacklevel=2,
         )
-    if agent.continuous:
-        result.kl_to_start = float(policy_kl(agent, observation, start_policy).mean())
-    else:
-        result.kl_to_start = float(_kl(start_policy, _policy_log_probs(agent, observation)).mean())
+    result.kl_to_start = float(policy_kl(agent, observation, start_policy).mean())
     if on_step is not None and (recorded != result.gradient_steps or result.rounds_kept < len(result.rounds)):
         # The agent handed back: after the last step, or the last kept round when a later one was undone.
         on_step(result.gradient_steps, agent, {})

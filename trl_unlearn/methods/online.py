@@ -50,6 +50,7 @@ from torch import nn
 from trl_unlearn.agents import Agent, LeadingInputs
 from trl_unlearn.behaviours import Behaviour, as_behaviour
 from trl_unlearn.data import region_mask
+from trl_unlearn.distributions import distribution_parameters, parameters_kl
 from trl_unlearn.env_check import (
     EnvCheck,
     check_budget,
@@ -244,15 +245,6 @@ def _distribution(agent: Agent, observation: torch.Tensor):
     return agent.policy.get_dist(TensorDict({"observation": observation}, [observation.shape[0]]))
 
 
-def _kl_from(start, current) -> torch.Tensor:
-    """Per-state ``KL(start ‖ current)``: categorical, or the pre-tanh normals of a ``TanhNormal``."""
-    if isinstance(start, torch.distributions.Categorical):
-        p = start.logits.log_softmax(-1)
-        return (p.exp() * (p - current.logits.log_softmax(-1))).sum(-1)
-    base = (torch.distributions.Normal(d.loc, d.scale) for d in (start, current))
-    return torch.distributions.kl_divergence(*base).sum(-1)
-
-
 def _log_prob(distribution, action: torch.Tensor) -> torch.Tensor:
     log_prob = distribution.log_prob(action)
     return log_prob.sum(-1) if log_prob.dim() > 1 else log_prob
@@ -378,7 +370,8 @@ def improve(
     with torch.no_grad():
         old = _distribution(agent, observation)
         old_log_prob = _log_prob(old, action)
-        start = _distribution(start_policy, observation)
+        start = distribution_parameters(_distribution(start_policy, observation))
+        old_parameters = distribution_parameters(old)
     steps, kl_round, kl_start, bound = 0, 0.0, 0.0, False
     parameters = [p for group in optimizer.param_groups for p in group["params"]]
     for _ in range(config.epochs):
@@ -397,14 +390,14 @@ def improve(
             torch.nn.utils.clip_grad_norm_(parameters, 0.5)
             optimizer.step()
             with torch.no_grad():
-                now = _distribution(agent, observation)
-                to_start = float(_kl_from(start, now).mean())
+                now = distribution_parameters(_distribution(agent, observation))
+                to_start = float(parameters_kl(start, now).mean())
                 if to_start > config.kl_budget:
                     for p, value in zip(parameters, saved, strict=True):
                         p.copy_(value)
                     bound = True
                     break
-                kl_start, kl_round = to_start, float(_kl_from(old, now).mean())
+                kl_start, kl_round = to_start, float(parameters_kl(old_parameters, now).mean())
             steps += 1
         if bound or kl_round > config.round_kl:
             break

@@ -32,7 +32,7 @@ from torchrl.objectives.value import GAE
 
 from trl_unlearn.agents import Agent, as_agent, policy_kl, policy_parameters
 from trl_unlearn.data import SPLIT_RULES, ForgetRetainSplit, region_mask, split_forget_retain
-from trl_unlearn.errors import UserError
+from trl_unlearn.errors import NonFiniteError
 from trl_unlearn.methods.base import MethodContext, MethodOutcome
 from trl_unlearn.objectives import BehavioralUnlearningLoss
 from trl_unlearn.progress import progress_bar
@@ -50,7 +50,6 @@ from trl_unlearn.validation import (
 )
 
 __all__ = [
-    "NonFiniteError",
     "UnlearningConfig",
     "UnlearningResult",
     "UnlearningWarning",
@@ -126,10 +125,6 @@ _PROBE = 4096
 
 def _kl_to_start(agent: Agent, probe: torch.Tensor, start) -> float:
     return float(policy_kl(agent, probe, start).mean())
-
-
-class NonFiniteError(UserError):
-    """A loss or parameter went NaN or Inf during unlearning."""
 
 
 @torch.no_grad()

@@ -35,6 +35,7 @@ What was estimated and why an edit was declined are returned in :class:`PlanResu
 
 from __future__ import annotations
 
+import itertools
 import logging
 import math
 import time
@@ -46,14 +47,14 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
-from trl_unlearn.agents import Agent, as_agent
+from trl_unlearn.agents import Agent, as_agent, policy_parameters
 from trl_unlearn.behaviours import FEATURES
 from trl_unlearn.data import region_mask
 from trl_unlearn.envs import env_spec
 from trl_unlearn.errors import UserError
-from trl_unlearn.methods.avoid import CURVE_LOSSES, _policy_log_probs, counted_check, neighbourhood_mask
+from trl_unlearn.methods.avoid import CURVE_LOSSES, counted_check, neighbourhood_mask
 from trl_unlearn.methods.base import MethodContext, MethodOutcome
-from trl_unlearn.methods.paper import NonFiniteError
+from trl_unlearn.methods.common import distil
 from trl_unlearn.objectives import RegionAvoidanceLoss
 from trl_unlearn.threads import library_entry_point
 from trl_unlearn.validation import (
@@ -489,7 +490,7 @@ def graph_rollout(graph: StateGraph, policy: torch.Tensor, horizon: int) -> dict
 def _policy(agent: Agent, observation: torch.Tensor) -> torch.Tensor:
     """The agent's action probabilities at each of ``observation``'s states."""
     with torch.no_grad():
-        return _policy_log_probs(agent, observation).exp()
+        return policy_parameters(agent, observation).exp()
 
 
 def _most_likely(policy: torch.Tensor) -> torch.Tensor:
@@ -594,22 +595,21 @@ def plan(
         {"observation": graph.observation[acting], "target_log_prob": target_log_prob[acting]},
         [int(acting.sum())],
     )
-    loss_module = RegionAvoidanceLoss(agent.policy)
-    optimizer = torch.optim.Adam(agent.module.parameters(), lr=config.lr)
-    for step in range(1, config.steps + 1):
-        out = loss_module(batch)
-        loss = out["loss_distill"] + out["loss_anchor"]
-        if not torch.isfinite(loss):
-            agent.module.load_state_dict(start_state)
-            raise NonFiniteError(
-                f"the plan's distillation loss became {loss.item()} at step {step}; lower method.lr"
-            )
-        optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        optimizer.step()
+
+    def after_step(step: int, out: TensorDict) -> None:
         result.gradient_steps = step
         if step % every == 0:
             record(step, {k: float(v.detach()) for k, v in out.items()})
+
+    distil(
+        agent.module,
+        RegionAvoidanceLoss(agent.policy),
+        torch.optim.Adam(agent.module.parameters(), lr=config.lr),
+        itertools.repeat(batch, config.steps),
+        restore=start_state,
+        what="the plan's distillation loss",
+        after_step=after_step,
+    )
 
     edited = result.estimates["edited"] = _estimates(graph, _policy(agent, graph.observation), horizon)
     reasons = [
