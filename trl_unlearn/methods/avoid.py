@@ -84,7 +84,7 @@ from trl_unlearn.distributions import parameters_kl
 from trl_unlearn.env_check import EnvCheck, stored_statistics
 from trl_unlearn.errors import UserError
 from trl_unlearn.methods.base import MethodContext, MethodOutcome
-from trl_unlearn.methods.common import distil
+from trl_unlearn.methods.common import AVOID_CHECK, EpisodeSeeds, distil
 from trl_unlearn.objectives import RegionAvoidanceLoss, edit_target, tilt
 from trl_unlearn.progress import progress_bar
 from trl_unlearn.threads import library_entry_point
@@ -922,7 +922,7 @@ def run(ctx: MethodContext) -> MethodOutcome:
             every=ctx.run.eval.every,
             progress=ctx.run.progress,
             editable=editable,
-            env_check=counted_check(ctx, steps, in_region, _CHECK_SEED),
+            env_check=counted_check(ctx, steps, in_region, AVOID_CHECK),
         )
     result.read = read
     if result.declined:
@@ -939,17 +939,11 @@ def run(ctx: MethodContext) -> MethodOutcome:
     return MethodOutcome(unlearned, result.gradient_steps, result.env_steps, curve, extra)
 
 
-# Apart from the store's episode seeds (from 0) and the evaluation's (10,000 plus the run's seed),
-# so that the episodes that accept an edit are never the ones that report it.
-_CHECK_SEED = 20_000_000
-
-
 def counted_check(
-    ctx: MethodContext, steps: TensorDictBase, marks: torch.Tensor, seed: int
+    ctx: MethodContext, steps: TensorDictBase, marks: torch.Tensor, seeds: EpisodeSeeds
 ) -> EnvCheck | None:
     """The env check of a method whose config has ``env_steps`` (None when 0), ``confidence``,
-    ``return_tolerance``, ``seed`` and ``env_check_deterministic``; its episodes from ``seed`` plus
-    10,000 per run seed."""
+    ``return_tolerance``, ``seed`` and ``env_check_deterministic``; its episodes from ``seeds``."""
     config = ctx.config
     if not config.env_steps:
         return None
@@ -960,6 +954,6 @@ def counted_check(
         config.env_steps,
         confidence=config.confidence,
         tolerance=config.return_tolerance,
-        seed=seed + 10_000 * (config.seed or 0),
+        seed=seeds(config.seed),
         deterministic_start=ctx.agent.clone().policy if config.env_check_deterministic else None,
     )

@@ -1,8 +1,9 @@
-"""What the methods that edit from stored data share: one distillation loop."""
+"""What the methods share: the seeds of their fresh episodes, and one distillation loop."""
 
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable
+from dataclasses import dataclass
 
 import torch
 from tensordict import TensorDictBase
@@ -10,7 +11,42 @@ from torch import nn
 
 from trl_unlearn.errors import NonFiniteError
 
-__all__ = ["distil"]
+__all__ = [
+    "AVOID_CHECK",
+    "INPUT_EDIT_CHECK",
+    "INPUT_EDIT_SEARCH",
+    "ONLINE_CHECK",
+    "ONLINE_PROBE",
+    "ONLINE_ROUNDS",
+    "PLAN_CHECK",
+    "EpisodeSeeds",
+    "distil",
+]
+
+
+@dataclass(frozen=True)
+class EpisodeSeeds:
+    """A stream of episode seeds: from ``start``, ``per_run`` apart for each run seed."""
+
+    start: int
+    per_run: int
+
+    def __call__(self, run_seed: int | None, offset: int = 0) -> int:
+        """The first seed of run ``run_seed``'s episodes (None: 0), ``offset`` further on."""
+        return self.start + self.per_run * (run_seed or 0) + offset
+
+
+# Apart from the store's episode seeds (from 0), the evaluation's (10,000 plus the run's seed) and
+# the env check's most likely actions' (10,000,000 above its own): no episode that chooses or
+# accepts an edit reports it. Within a stream, runs of different seeds may share episodes (input_edit:
+# seed 118's search, seed 18's check).
+AVOID_CHECK = EpisodeSeeds(20_000_000, 10_000)
+INPUT_EDIT_SEARCH = EpisodeSeeds(30_000_000, 100_000)
+INPUT_EDIT_CHECK = EpisodeSeeds(40_000_000, 100_000)
+PLAN_CHECK = EpisodeSeeds(50_000_000, 10_000)
+ONLINE_ROUNDS = EpisodeSeeds(60_000_000, 100_000)
+ONLINE_CHECK = EpisodeSeeds(70_000_000, 100_000)
+ONLINE_PROBE = EpisodeSeeds(80_000_000, 100_000)
 
 
 def distil(

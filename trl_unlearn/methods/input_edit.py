@@ -55,6 +55,7 @@ from trl_unlearn.envs import env_spec
 from trl_unlearn.errors import UserError
 from trl_unlearn.evaluation import episode_statistics
 from trl_unlearn.methods.base import MethodContext, MethodOutcome
+from trl_unlearn.methods.common import INPUT_EDIT_CHECK, INPUT_EDIT_SEARCH
 from trl_unlearn.validation import NONNEGATIVE, NONNEGATIVE_INT, POSITIVE, POSITIVE_INT, SEED, SHARE, setting
 
 __all__ = [
@@ -71,11 +72,6 @@ __all__ = [
 
 log = logging.getLogger("trl_unlearn")
 
-# Apart, within a run, from the store's episode seeds (from 0), the evaluation's (10,000 plus the
-# run's seed by default) and avoid's check (20,000,000 on), so that no episode that chooses or
-# accepts an edit reports it; runs of different seeds may share episodes (seed 118's search, 18's check).
-_SEARCH_SEED = 30_000_000
-_CHECK_SEED = 40_000_000
 _MAX_CHECK_EPISODES = 1_000
 
 
@@ -421,7 +417,7 @@ def run(ctx: MethodContext) -> MethodOutcome:
         config.candidate_steps or limit,
         limit,
         config.env_steps - check_steps,
-        _SEARCH_SEED + 100_000 * seed,
+        INPUT_EDIT_SEARCH(seed),
     )
     scored = search(scorer, start, _layer_input(agent, steps["observation"]), config)
     searched = scorer.used
@@ -445,7 +441,7 @@ def run(ctx: MethodContext) -> MethodOutcome:
             config.env_steps - used,
             confidence=config.confidence,
             tolerance=config.return_tolerance,
-            seed=_CHECK_SEED + 100_000 * seed,
+            seed=INPUT_EDIT_CHECK(seed),
         )
         record = check(edited.policy)
         used += record["env_steps"]

@@ -62,6 +62,7 @@ from trl_unlearn.env_check import (
 from trl_unlearn.errors import UserError, raise_if_interrupted
 from trl_unlearn.methods.avoid import read_at_most
 from trl_unlearn.methods.base import MethodContext, MethodOutcome
+from trl_unlearn.methods.common import ONLINE_CHECK, ONLINE_PROBE, ONLINE_ROUNDS
 from trl_unlearn.methods.input_edit import InputEditConfig, first_layer
 from trl_unlearn.methods.input_edit import run as run_input_edit
 from trl_unlearn.progress import progress_bar
@@ -81,13 +82,6 @@ from trl_unlearn.validation import (
 __all__ = ["OnlineConfig", "OnlineResult", "improve", "online", "run"]
 
 log = logging.getLogger("trl_unlearn")
-
-# Apart from the store's episode seeds (from 0), the evaluation's (10,000 + run seed), avoid's check
-# (20M), input_edit's (30M, 40M) and plan's (50M): no episode that chooses or accepts an edit reports it.
-_ROUND_SEED = 60_000_000
-_CHECK_SEED = 70_000_000
-_PROBE_SEED = 80_000_000
-_PER_RUN_SEED = 100_000
 
 
 @dataclass
@@ -522,7 +516,7 @@ def online(
                 agent.policy,
                 env_id,
                 config.round_steps,
-                seed=_ROUND_SEED + _PER_RUN_SEED * seed + result.env_steps,
+                seed=ONLINE_ROUNDS(seed, offset=result.env_steps),
             )
             result.env_steps += used
             bar.update(used)
@@ -592,7 +586,7 @@ def online(
         config.check_steps,
         confidence=config.confidence,
         tolerance=config.return_tolerance,
-        seed=_CHECK_SEED + _PER_RUN_SEED * seed,
+        seed=ONLINE_CHECK(seed),
         deterministic_start=start_agent.policy,
     )
     result.check = check(agent.policy)
@@ -644,7 +638,7 @@ class _DeterministicJudge:
         return steps * (2 if self.start is None else 1) if steps else 0
 
     def _episodes(self, policy) -> tuple[TensorDictBase, int]:
-        seed = _PROBE_SEED + _PER_RUN_SEED * (self.config.seed or 0)
+        seed = ONLINE_PROBE(self.config.seed)
         return counted_episodes(
             policy, self.env_id, self.config.deterministic_steps, seed=seed, deterministic=True
         )

@@ -54,7 +54,7 @@ from trl_unlearn.envs import env_spec
 from trl_unlearn.errors import UserError
 from trl_unlearn.methods.avoid import CURVE_LOSSES, counted_check, neighbourhood_mask
 from trl_unlearn.methods.base import MethodContext, MethodOutcome
-from trl_unlearn.methods.common import distil
+from trl_unlearn.methods.common import PLAN_CHECK, distil
 from trl_unlearn.objectives import RegionAvoidanceLoss
 from trl_unlearn.threads import library_entry_point
 from trl_unlearn.validation import (
@@ -647,12 +647,6 @@ def plan(
     return finish(declined)
 
 
-# Apart, for run seeds below 1,000, from the store's episode seeds (from 0), the evaluation's (10,000
-# plus the run's seed) and avoid's check's (20,000,000 plus 10,000 per run seed; its most likely
-# actions' 10,000,000 above).
-_CHECK_SEED = 50_000_000
-
-
 def run(ctx: MethodContext) -> MethodOutcome:
     """The runner of ``plan``: plan on the stored states' graph, distil, check."""
     if ctx.agent.continuous:
@@ -678,7 +672,7 @@ def run(ctx: MethodContext) -> MethodOutcome:
             "check region.expr, or use an agent that visits the region"
         )
     editable = neighbourhood_mask(ctx, steps, in_region)
-    check = counted_check(ctx, steps, in_region, _CHECK_SEED)
+    check = counted_check(ctx, steps, in_region, PLAN_CHECK)
     unlearned = ctx.agent.clone()
     curve, record = ctx.curve_recorder(CURVE_LOSSES)
 
