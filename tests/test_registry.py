@@ -65,7 +65,10 @@ def test_a_registered_method_runs_from_the_cli_and_shows_in_the_report_and_a_fig
 
     report = build_report(tmp_path / "run", tmp_path / "report")
     assert "\n| toy | 1 |" in report
-    assert "![figure3_cartpole.png]" in report and (tmp_path / "report" / "figure3_cartpole.png").is_file()
+    assert (
+        "(frf_vs_return_cartpole.png)" in report
+        and (tmp_path / "report" / "frf_vs_return_cartpole.png").is_file()
+    )
 
 
 def fake_metrics(method, preset, seed, frf_after):
@@ -118,10 +121,11 @@ def test_every_registered_method_that_ran_is_a_row_and_in_every_figure_in_its_ow
 
     runs = [r.metrics | {"_path": str(r.path)} for r in load_runs(tmp_path / "sweep")]
     drawn = report_figures(runs, tmp_path / "out")
-    assert set(drawn["figure3_cartpole.png"]) == set(drawn["figure4_cartpole.png"]) == names
+    groups = {name: set(drawn_groups) for name, (_, drawn_groups) in drawn.items()}
+    assert groups["frf_vs_return_cartpole.png"] == groups["summary_cartpole.png"] == names
     stepping = {run_name(m, p) for m, p in presets if m in ("finetune", "retrain")}
-    assert set(drawn["figure1_cartpole.png"]) == names - stepping
-    assert set(drawn["figure2_cartpole.png"]) == names
+    assert groups["curves_cartpole.png"] == names - stepping
+    assert groups["retraining_cartpole.png"] == names
     assert len({colour(name) for name in REGISTRY}) == len(REGISTRY)
 
 

@@ -58,13 +58,17 @@ def test_paper_cartpole_experiment_runs_every_method_and_reports(cache_dir, tmp_
     ):
         assert row in report
     assert "0.038 ± 0.005" in report  # the paper's number, beside ours
-    for figure in (
-        "figure1_cartpole.png",
-        "figure2_cartpole.png",
-        "figure3_cartpole.png",
-        "figure4_cartpole.png",
+    for number, figure in enumerate(
+        (
+            "curves_cartpole.png",
+            "retraining_cartpole.png",
+            "frf_vs_return_cartpole.png",
+            "summary_cartpole.png",
+        ),
+        1,
     ):
         assert (sweep / figure).is_file()
+        assert f"**Figure {number}.**" in report and f"![Figure {number}]({figure})" in report
 
 
 @pytest.mark.slow
@@ -128,9 +132,9 @@ def test_occupancy_table_reports_moderate_and_high_agents_apart_with_their_colla
 
 def test_the_report_follows_each_runs_region(tmp_path):
     """A region of the user's own is named, its dimension shown and plotted, and the paper's numbers
-    (measured on the cart-right region) appear only beside runs of that region."""
+    (measured on the cart-right region, for its methods) appear only beside runs of that region."""
     for name, folder, sweep in (
-        ("paper_region", "do_no_harm", "pool_moderate"),
+        ("paper_region", "paper_cartpole", "0_ours_seed42"),
         ("pole_region", "heldout_b", "pole_right"),
     ):
         (tmp_path / name).mkdir()
@@ -147,9 +151,16 @@ def test_the_report_follows_each_runs_region(tmp_path):
         and "mean x[2] pole angle" in pole_table
         and "cart position" not in pole_table
     )
-    for number in (3, 4):
+    for figure in ("frf_vs_return", "summary"):
         for region in (1, 2):
-            assert (tmp_path / f"figure{number}_cartpole_region{region}.png").is_file()
+            assert (tmp_path / f"{figure}_cartpole_region{region}.png").is_file()
+
+
+def test_a_run_of_none_of_the_papers_methods_gets_no_paper_columns(tmp_path):
+    (tmp_path / "run").mkdir()
+    (tmp_path / "run" / "metrics.json").write_text(json.dumps(committed_runs("do_no_harm", "pool_moderate")[0]))
+    text = build_report(tmp_path, figures=False)
+    assert "paper:" not in text and "region `x[0] > 0`" in text
 
 
 def test_one_region_spelled_two_ways_is_one_section(tmp_path):

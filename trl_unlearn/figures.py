@@ -93,7 +93,7 @@ def _save(fig, path: Path) -> None:
 
 
 def figure_unlearning_curves(metrics: list[dict], section: tuple[str, str], path: Path) -> list[str]:
-    """Figure 1: FRF over unlearning steps, a line per group that takes gradient steps, a band across seeds."""
+    """FRF over unlearning steps, a line per group that takes gradient steps, a band across seeds."""
     groups = _groups(metrics, section)
     styles = _styles(groups)
     drawn = {name: curves for name, runs in groups.items() if (curves := _curves(runs, "step"))}
@@ -120,7 +120,7 @@ def figure_unlearning_curves(metrics: list[dict], section: tuple[str, str], path
 
 
 def figure_retraining(metrics: list[dict], section: tuple[str, str], path: Path) -> list[str]:
-    """Figure 2: the env-trained groups' FRF and return over their frames, the others' end marked."""
+    """The env-trained groups' FRF and return over their frames, the others' end marked."""
     groups = _groups(metrics, section)
     styles = _styles(groups)
     stepping = {name: curves for name, runs in groups.items() if (curves := _curves(runs, "frames"))}
@@ -150,7 +150,7 @@ def figure_retraining(metrics: list[dict], section: tuple[str, str], path: Path)
 
 
 def figure_frf_vs_return(metrics: list[dict], section: tuple[str, str], path: Path) -> list[str]:
-    """Figure 3: per-seed FRF against return, one colour per method and one marker per group."""
+    """Per-seed FRF against return, one colour per method and one marker per group."""
     groups = _groups(metrics, section)
     if not groups:
         return []
@@ -182,7 +182,7 @@ def figure_frf_vs_return(metrics: list[dict], section: tuple[str, str], path: Pa
 
 
 def figure_summary_bars(metrics: list[dict], section: tuple[str, str], path: Path) -> list[str]:
-    """Figure 4: FRF, return and the mean of each observation dimension the region reads, per group."""
+    """FRF, return and the mean of each observation dimension the region reads, per group."""
     groups = _groups(metrics, section)
     if not groups:
         return []
@@ -215,8 +215,26 @@ def figure_summary_bars(metrics: list[dict], section: tuple[str, str], path: Pat
     return list(groups)
 
 
-def report_figures(metrics: list[dict], out_dir: Path) -> dict[str, list[str]]:
-    """Write the report's figures; each file name with the groups (table rows) it draws."""
+# The report's figures, each file named by what it shows (then the env, and the region's number).
+REPORT_FIGURES = (
+    (
+        "curves",
+        "FRF over the unlearning steps, a line per method that takes gradient steps (band: across seeds)",
+    ),
+    ("retraining", "FRF and return over the env frames of the methods that train in the env"),
+    ("frf_vs_return", "FRF against return after unlearning, one point per run"),
+    ("summary", "FRF, return and the observation means the region reads, per method (mean ± sd over seeds)"),
+)
+
+
+def report_figures(metrics: list[dict], out_dir: Path) -> dict[str, tuple[str, list[str]]]:
+    """Write the report's figures; each file name with its caption and the groups (table rows) it draws."""
+    draw = {
+        "curves": figure_unlearning_curves,
+        "retraining": figure_retraining,
+        "frf_vs_return": figure_frf_vs_return,
+        "summary": figure_summary_bars,
+    }
     made = {}
     sections = sorted({section_of(m) for m in metrics})
     for section in sections:
@@ -225,16 +243,11 @@ def report_figures(metrics: list[dict], out_dir: Path) -> dict[str, list[str]]:
         regions_of_env = [s for s in sections if s[0] == env]
         if len(regions_of_env) > 1:
             short += f"_region{regions_of_env.index(section) + 1}"
-        for number, make in (
-            (1, figure_unlearning_curves),
-            (2, figure_retraining),
-            (3, figure_frf_vs_return),
-            (4, figure_summary_bars),
-        ):
-            name = f"figure{number}_{short}.png"
-            drawn = make(metrics, section, out_dir / name)
+        for kind, caption in REPORT_FIGURES:
+            name = f"{kind}_{short}.png"
+            drawn = draw[kind](metrics, section, out_dir / name)
             if drawn:
-                made[name] = drawn
+                made[name] = (f"{caption}; {_title(section)}", drawn)
     return made
 
 

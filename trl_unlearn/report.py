@@ -265,11 +265,20 @@ def _name(key: tuple[str, str, str]) -> str:
     return key[2] or label(key[1])
 
 
-def table(section: tuple[str, str], groups: dict, *, paper: bool | None = None) -> list[str]:
-    """The section's main table; the paper's numbers beside ours only on the paper's own env and region."""
+def shows_paper(section: tuple[str, str], groups: dict) -> bool:
+    """Whether the section's table sets the paper's numbers beside ours: its env and region, and a
+    method of its tables among the rows (a run of ``ours`` alone has nothing there to compare)."""
     env, region = section
-    paper = is_paper_setting(env, region) if paper is None else paper
+    compared = set(PAPER_TABLES.get(env, {})) - {"original"}
+    return is_paper_setting(env, region) and any(key[1] in compared for key in groups if key[0] == section)
+
+
+def table(section: tuple[str, str], groups: dict, *, paper: bool | None = None) -> list[str]:
+    """The section's main table; the paper's numbers beside ours only on the paper's own env and region,
+    and only where a row runs one of the paper's methods."""
+    env, region = section
     env_groups = {k: v for k, v in groups.items() if k[0] == section}
+    paper = shows_paper(section, groups) if paper is None else paper
     dims = region_dims(region, env, [m for v in env_groups.values() for m in v])
     # Runs made before the episode rate was measured have no such column.
     rates = any("episode_rate" in m["after"] for v in env_groups.values() for m in v)
@@ -592,9 +601,9 @@ def build_report(root: str | Path, out_dir: str | Path | None = None, *, figures
         env, region = section
         beside = (
             "; the paper's numbers beside ours (its own env and region)"
-            if is_paper_setting(env, region)
+            if shows_paper(section, groups)
             else "; the paper's numbers are not shown: they are for another region"
-            if env in PAPER_TABLES
+            if env in PAPER_TABLES and not is_paper_setting(env, region)
             else ""
         )
         lines += [
@@ -673,7 +682,10 @@ def build_report(root: str | Path, out_dir: str | Path | None = None, *, figures
                 out_dir,
             )
             if made:
-                lines += ["## Figures", ""] + [f"![{name}]({name})" for name in made] + [""]
+                # Numbered as they appear: a figure with nothing to draw leaves no gap.
+                lines += ["## Figures", ""]
+                for number, (name, (caption, _)) in enumerate(made.items(), 1):
+                    lines += [f"**Figure {number}.** {caption}.", "", f"![Figure {number}]({name})", ""]
         text = "\n".join(lines)
         (out_dir / "report.md").write_text(text)
     except OSError as error:
