@@ -11,7 +11,6 @@ from torchrl.envs import Compose, TransformedEnv
 import trl_unlearn.methods.avoid as avoid_module
 from tests.conftest import AVOID_CHECKS_OFF, TINY, run_cli
 from tests.test_avoidance import walk_store
-from trl_unlearn.__main__ import quote_region_overrides
 from trl_unlearn.agents import make_agent
 from trl_unlearn.behaviours import Behaviour, BehaviourMonitor
 from trl_unlearn.config import check_config
@@ -20,6 +19,7 @@ from trl_unlearn.envs import make_env
 from trl_unlearn.errors import UserError
 from trl_unlearn.methods.avoid import AvoidanceConfig, avoid
 from trl_unlearn.transforms import RegionRewardShaping
+from trl_unlearn.validation import quote_region_overrides
 
 
 def right_probability(agent, xs=(-0.25, -0.05, 0.05, 0.25)) -> torch.Tensor:
@@ -122,8 +122,10 @@ def test_a_forget_rule_that_needs_a_threshold_without_one_is_one_line_naming_the
 
 
 def test_a_multirun_over_behaviours_splits_on_commas_outside_parentheses():
-    argv = ["trl_unlearn", "-m", "region.expr=action in (0, 1) and x[0] > 0,x[1] > 0"]
-    assert quote_region_overrides(argv)[2] == "region.expr='action in (0, 1) and x[0] > 0','x[1] > 0'"
+    overrides = ["region.expr=action in (0, 1) and x[0] > 0,x[1] > 0"]
+    quoted = quote_region_overrides(overrides, multirun=True)
+    assert quoted == ["region.expr='action in (0, 1) and x[0] > 0','x[1] > 0'"]
+    assert quote_region_overrides(["region.expr=x[2] > 0.01"]) == ["region.expr='x[2] > 0.01'"]
 
 
 def test_a_stored_behaviour_over_time_is_marked_on_whole_episodes():

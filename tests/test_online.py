@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -140,31 +142,54 @@ def test_the_input_offset_folds_exactly_into_the_first_layer():
     torch.testing.assert_close(agent.policy.get_dist(td.clone()).logits, hooked, atol=1e-5, rtol=1e-5)
 
 
-def test_a_declined_run_says_what_to_paste_next():
+def test_a_declined_run_says_what_to_paste_next_from_what_it_measured(tmp_path):
     from trl_unlearn.summary import next_steps
 
+    (tmp_path / "job_overrides.json").write_text(
+        json.dumps({"overrides": ["base_seed=42", "region.expr=x[2] > 0.01", "hydra.run.dir=out"]})
+    )
     config = {"env_steps": 50_000, "check_steps": 6_000, "return_tolerance": 0.05}
     start = {"return": 500.0, "frf": 0.4}
     unsure = {"reason": "... the edited agent's return was 480.0 ± 30.0 ...", "return_mean": 480.0}
     lost = {"reason": "... the edited agent's return was 300.0 ± 30.0 ...", "return_mean": 300.0}
-    for check, expected in (
-        (unsure, "method.check_steps=24000 method.env_steps=68000"),
-        (lost, "method.env_steps=100000"),
-    ):
-        metrics = {"declined": "…", "method_config": config, "online": {"start": start, "check": check}}
-        (line,) = next_steps(metrics)
-        assert line.startswith("  next: rerun with ") and expected in line
+    rounds = [{"frf": 0.3, "return": 500.0, "keeps_return": True}]
+
+    def advice(online, seed=42):
+        metrics = {
+            "declined": "…",
+            "seed": seed,
+            "method_config": config,
+            "online": {"start": start, **online},
+        }
+        (line,) = next_steps(metrics, tmp_path)
+        assert line.startswith("  next: python -m trl_unlearn base_seed=42 'region.expr=x[2] > 0.01' ")
+        assert "hydra.run.dir" not in line
+        return line
+
+    # The check's mean kept the return, its few episodes could not say so: a larger check.
+    assert "method.check_steps=24000 method.env_steps=68000" in advice({"check": unsure, "rounds": rounds})
+    # The rounds reached their target before the budget ended: more budget repeats them; another seed does not.
+    reached = {
+        "check": lost,
+        "rounds": rounds,
+        "stopped": "round 1 reached the target (0.15 of the start's FRF)",
+    }
+    assert advice(reached, seed=42).endswith(
+        "seed=43   # the rounds reached the target and the check saw otherwise; another seed draws other episodes"
+    )
+    # The budget ended the rounds: more of it.
+    assert "method.env_steps=100000" in advice({"check": lost, "rounds": rounds, "stopped": "the budget ..."})
+    # The lowest FRF came with a return just outside the tolerance: a wider one would take it.
+    cheaper = [{"frf": 0.2, "return": 460.0, "keeps_return": False}]
+    assert "method.return_tolerance=0.1   # accepts a return of 460.0" in advice(
+        {"rounds": cheaper, "stopped": "..."}
+    )
     # An agent that lives in the region, which the rounds hardly moved, is sent to the set-point edit.
     lives_in = {
         "start": {"return": 500.0, "frf": 0.96},
-        "check": lost,
-        "rounds": [{"frf": 0.95}, {"frf": 0.9}],
+        "rounds": [{"frf": 0.95, "return": 500.0, "keeps_return": True}],
     }
-    (line,) = next_steps({"declined": "…", "method_config": config, "online": lives_in})
-    assert line.startswith("  next: rerun with method=input_edit method.env_steps=50000")
-    moved = {**lives_in, "rounds": [{"frf": 0.5}]}
-    (line,) = next_steps({"declined": "…", "method_config": config, "online": moved})
-    assert "method.env_steps=100000" in line
+    assert "method=input_edit method.env_steps=50000" in advice(lives_in)
 
 
 def test_an_interrupted_run_leaves_the_agent_as_it_came(monkeypatch):

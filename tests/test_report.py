@@ -158,7 +158,9 @@ def test_the_report_follows_each_runs_region(tmp_path):
 
 def test_a_run_of_none_of_the_papers_methods_gets_no_paper_columns(tmp_path):
     (tmp_path / "run").mkdir()
-    (tmp_path / "run" / "metrics.json").write_text(json.dumps(committed_runs("do_no_harm", "pool_moderate")[0]))
+    (tmp_path / "run" / "metrics.json").write_text(
+        json.dumps(committed_runs("do_no_harm", "pool_moderate")[0])
+    )
     text = build_report(tmp_path, figures=False)
     assert "paper:" not in text and "region `x[0] > 0`" in text
 

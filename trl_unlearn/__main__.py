@@ -23,7 +23,7 @@ from omegaconf.errors import OmegaConfBaseException
 import trl_unlearn.methods  # noqa: F401
 from trl_unlearn.config import CONFIG_DIR
 from trl_unlearn.errors import UserError, exit_interrupted, interrupt_requested, request_interrupt
-from trl_unlearn.validation import composition_error
+from trl_unlearn.validation import composition_error, quote_region_overrides
 
 __all__ = ["CONFIG_DIR", "cli", "main"]
 
@@ -105,43 +105,6 @@ def _run(cfg: DictConfig, cli, hydra_config, output_dir: Path, multirun: bool) -
     return None
 
 
-_REGION_OVERRIDE = re.compile(r"^(\+{0,2}region\.(?:expr|neighbourhood)=)(.*)$", re.DOTALL)
-
-
-def _quote(value: str) -> str:
-    return "'" + value.replace("\\", "\\\\").replace("'", "\\'") + "'"
-
-
-def _split_outside_parentheses(value: str) -> list[str]:
-    parts, depth, start = [], 0, 0
-    for position, character in enumerate(value):
-        depth += {"(": 1, ")": -1}.get(character, 0)
-        if character == "," and depth == 0:
-            parts.append(value[start:position])
-            start = position + 1
-    return [*parts, value[start:]]
-
-
-def quote_region_overrides(argv: list[str]) -> list[str]:
-    """Quote ``region.expr=x[0] > 0`` (and ``region.neighbourhood=...``) for Hydra's override grammar.
-
-    The shell strips the quotes of ``region.expr='x[0] > 0'``, and Hydra then
-    reads ``[`` and ``|`` as its own syntax. A value the user already quoted for
-    Hydra (``"region.expr='...'"``) is left alone. In a multirun, commas outside
-    parentheses separate behaviours (the language has commas only inside ``in (1, 3)``),
-    so ``-m 'region.expr=x[0] > 0,x[1] > 0'`` is a sweep over two, as Hydra's own lists are.
-    """
-    multirun = any(arg in ("-m", "--multirun") or arg.lower() == "hydra.mode=multirun" for arg in argv[1:])
-    quoted = []
-    for arg in argv:
-        match = _REGION_OVERRIDE.match(arg)
-        if match and match.group(2) != "null" and not match.group(2).startswith(("'", '"')):
-            values = _split_outside_parentheses(match.group(2)) if multirun else [match.group(2)]
-            arg = match.group(1) + ",".join(_quote(value.strip()) for value in values)
-        quoted.append(arg)
-    return quoted
-
-
 def _on_interrupt(signum, frame) -> None:
     if interrupt_requested():
         # A second Ctrl-C while the first one's clean-up runs: a temporary it leaves is removed next time.
@@ -159,7 +122,10 @@ def cli() -> None:
     # Past a file-size limit, a write fails (EFBIG, one line above) instead of killing the process.
     signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
     signal.signal(signal.SIGINT, _on_interrupt)
-    sys.argv = quote_region_overrides(sys.argv)
+    multirun = any(
+        arg in ("-m", "--multirun") or arg.lower() == "hydra.mode=multirun" for arg in sys.argv[1:]
+    )
+    sys.argv = [sys.argv[0], *quote_region_overrides(sys.argv[1:], multirun=multirun)]
     asked_for_traceback = os.environ.get("HYDRA_FULL_ERROR") == "1"
     # Hydra prints a config it cannot compose over several lines and exits 1; raised
     # instead, its error becomes the same one line and exit status as a bad value.

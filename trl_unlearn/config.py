@@ -47,6 +47,7 @@ from trl_unlearn.validation import (
     fields_of,
     is_number,
     one_of,
+    quote_region_overrides,
     setting,
 )
 
@@ -218,7 +219,8 @@ def compose(overrides: Sequence[str] = ()) -> DictConfig:
     """
     try:
         with initialize_config_dir(config_dir=str(CONFIG_DIR), version_base="1.3"):
-            return hydra_compose("config", overrides=list(overrides))
+            # Quoted as the CLI quotes them: region.expr=x[2] > 0.01 as typed, not Hydra's grammar.
+            return hydra_compose("config", overrides=quote_region_overrides(list(overrides)))
     except (HydraException, OmegaConfBaseException) as error:
         raise composition_error(error) from None
 

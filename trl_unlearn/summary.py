@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import json
 import math
+import shlex
 from pathlib import Path
 
 from trl_unlearn.gridworlds import ROOMS
@@ -22,30 +24,59 @@ class RunMetrics(dict):
         return summary(self, self.output_dir)
 
 
-def _online_next(config: dict, online: dict) -> str:
-    """The overrides that give a declined ``online`` run what it lacked: a surer check, or more rounds."""
+def rerun(output_dir: Path | None, **changes) -> str:
+    """The command that reruns the job of ``output_dir`` with ``changes`` (``method__env_steps=...`` for
+    ``method.env_steps``), pasteable; the job's own overrides when its folder recorded them."""
+    changed = {key.replace("__", "."): value for key, value in changes.items()}
+    try:
+        recorded = json.loads((Path(output_dir) / "job_overrides.json").read_text())["overrides"]
+    except (OSError, TypeError, ValueError, KeyError):
+        recorded = []
+    kept = [
+        o for o in recorded
+        if isinstance(o, str) and o.split("=", 1)[0].lstrip("+") not in changed and not o.startswith("hydra.")
+    ]  # fmt: skip
+    words = [*kept, *(f"{key}={value}" for key, value in changed.items())]
+    return "python -m trl_unlearn " + " ".join(shlex.quote(word) for word in words)
+
+
+def _online_next(metrics: dict, output_dir: Path | None) -> str:
+    """What a declined ``online`` run lacked, from what it measured, as a command to paste."""
+    config, online = metrics["method_config"], metrics["online"]
     budget, check = config["env_steps"], config["check_steps"]
     checked = online.get("check") or {}
-    floor = online["start"]["return"] - config["return_tolerance"] * abs(online["start"]["return"])
+    start = online["start"]
+    floor = start["return"] - config["return_tolerance"] * abs(start["return"])
     if "return was" in checked.get("reason", "") and checked.get("return_mean", -math.inf) >= floor:
         # The check's mean kept the return; its few episodes could not tell it from a loss.
         return (
-            f"method.check_steps={4 * check} method.env_steps={budget + 3 * check} "
-            "(a check of more episodes tells a kept return from a lost one)"
+            rerun(output_dir, method__check_steps=4 * check, method__env_steps=budget + 3 * check)
+            + "   # a check of more episodes tells a kept return from a lost one"
         )
-    start_frf = online["start"]["frf"]
-    lowest = min((r["frf"] for r in online.get("rounds", [])), default=start_frf)
-    if start_frf >= 0.5 and lowest > 0.8 * start_frf:
+    rounds = online.get("rounds", [])
+    lowest = min((r["frf"] for r in rounds), default=start["frf"])
+    if start["frf"] >= 0.5 and lowest > 0.8 * start["frf"]:
         # An agent that lives in the region gives its rounds no steps outside to learn from;
         # input_edit moved such CartPole agents by shifting the set-point they hold (docs/results.md).
         return (
-            "method=input_edit method.env_steps=50000 (the agent lives in the region and the rounds "
-            "hardly moved it; input_edit shifts the set-point it holds)"
+            rerun(output_dir, method="input_edit", method__env_steps=50000)
+            + "   # the agent lives in the region and the rounds hardly moved it"
         )
-    return (
-        f"method.env_steps={2 * budget} (more rounds), or method.return_tolerance=0.1 to accept a "
-        "return down to 90% of the start's"
-    )
+    if "reached the target" in online.get("stopped", ""):
+        # The rounds stopped before the budget did: more of it gives the same rounds again.
+        return (
+            rerun(output_dir, seed=int(metrics.get("seed") or 0) + 1)
+            + "   # the rounds reached the target and the check saw otherwise; another seed draws other episodes"
+        )
+    lost = [r for r in rounds if r["frf"] < start["frf"] and not r["keeps_return"]]
+    if lost and all(r["return"] >= floor - config["return_tolerance"] * abs(start["return"]) for r in lost):
+        best = min(lost, key=lambda r: r["frf"])
+        return (
+            rerun(output_dir, method__return_tolerance=2 * config["return_tolerance"])
+            + f"   # accepts a return of {best['return']:.1f} (the lowest FRF seen, {best['frf']:.3f}) against "
+            f"the start's {start['return']:.1f}"
+        )
+    return rerun(output_dir, method__env_steps=2 * budget) + "   # more rounds"
 
 
 def summary(metrics: dict, output_dir: Path) -> str:
@@ -98,23 +129,23 @@ def summary(metrics: dict, output_dir: Path) -> str:
         )
     if metrics.get("declined"):
         lines.append(f"  declined: {metrics['declined']}")
-    lines.extend(next_steps(metrics))
+    lines.extend(next_steps(metrics, output_dir))
     if metrics.get("stopped"):
         lines.append(f"  {metrics['stopped']}")
     lines.append(f"  outputs: {output_dir}")
     return "\n".join(lines)
 
 
-def next_steps(metrics: dict) -> list[str]:
+def next_steps(metrics: dict, output_dir: Path | None = None) -> list[str]:
     """What a run's outcome leaves the user to know: where to turn, and how far its check can see."""
     online = metrics.get("online")
     if online is not None and metrics.get("declined"):
-        return [f"  next: rerun with {_online_next(metrics['method_config'], online)}"]
+        return [f"  next: {_online_next(metrics, output_dir)}"]
     if metrics.get("route") is not None and metrics.get("declined"):
         budget = metrics["method_config"]["env_steps"]
         return [
-            f"  next: rerun with method.env_steps={2 * budget} (a longer search and check), or "
-            "method.set_point_share=null for the online rounds instead"
+            f"  next: {rerun(output_dir, method__env_steps=2 * budget)}   # a longer search and check "
+            "(or method.set_point_share=null: the online rounds instead)"
         ]
     avoidance = metrics.get("avoidance") or {}
     limit = metrics["method_config"].get("max_region_share")
@@ -125,8 +156,8 @@ def next_steps(metrics: dict) -> list[str]:
                 "counted env steps (docs/gridworlds.md)"
             ]
         return [
-            "  next: the agent lives in the region; method=input_edit searches an edit with a few thousand "
-            "counted env steps (README, 'Methods, and which to use when')"
+            f"  next: {rerun(output_dir, method='input_edit', method__env_steps=50000)}   # the agent lives "
+            "in the region; input_edit shifts the set-point it holds"
         ]
     if (
         metrics.get("declined")

@@ -188,3 +188,39 @@ def composition_error(error: Exception) -> UserError:
         )
         text = text[: listed.start(2)] + shown
     return UserError(" ".join(text.split()))
+
+
+_REGION_OVERRIDE = re.compile(r"^(\+{0,2}region\.(?:expr|neighbourhood)=)(.*)$", re.DOTALL)
+
+
+def _quote(value: str) -> str:
+    return "'" + value.replace("\\", "\\\\").replace("'", "\\'") + "'"
+
+
+def _split_outside_parentheses(value: str) -> list[str]:
+    parts, depth, start = [], 0, 0
+    for position, character in enumerate(value):
+        depth += {"(": 1, ")": -1}.get(character, 0)
+        if character == "," and depth == 0:
+            parts.append(value[start:position])
+            start = position + 1
+    return [*parts, value[start:]]
+
+
+def quote_region_overrides(overrides: list[str], *, multirun: bool = False) -> list[str]:
+    """Quote ``region.expr=x[0] > 0`` (and ``region.neighbourhood=...``) for Hydra's override grammar.
+
+    The shell strips the quotes of ``region.expr='x[0] > 0'``, and Hydra then
+    reads ``[`` and ``|`` as its own syntax. A value the user already quoted for
+    Hydra (``"region.expr='...'"``) is left alone. In a multirun, commas outside
+    parentheses separate behaviours (the language has commas only inside ``in (1, 3)``),
+    so ``-m 'region.expr=x[0] > 0,x[1] > 0'`` is a sweep over two, as Hydra's own lists are.
+    """
+    quoted = []
+    for arg in overrides:
+        match = _REGION_OVERRIDE.match(arg)
+        if match and match.group(2) != "null" and not match.group(2).startswith(("'", '"')):
+            values = _split_outside_parentheses(match.group(2)) if multirun else [match.group(2)]
+            arg = match.group(1) + ",".join(_quote(value.strip()) for value in values)
+        quoted.append(arg)
+    return quoted
