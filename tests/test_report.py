@@ -174,3 +174,18 @@ def test_one_region_spelled_two_ways_is_one_section(tmp_path):
     text = build_report(tmp_path, figures=False)
     sections = [line for line in text.splitlines() if line.startswith("## CartPole-v1, region")]
     assert sections == ["## CartPole-v1, region `x[0] > 0`"]
+
+
+def test_a_run_that_hands_back_a_worse_agent_says_so_in_its_summary():
+    from trl_unlearn.summary import summary
+
+    (raised,) = [m for m in committed_runs("paper_cartpole", "0_ours_seed42")]
+    text = summary(raised, Path("out"))
+    assert "warning: the FRF (sampled) rose, 0.423 -> 0.914" in text
+    assert "keep the start's agent, or use method=ours" in text
+    collapsed = json.loads(json.dumps(raised))
+    collapsed["after"]["modes"]["deterministic"].update(frf=0.1, return_mean=400.0)
+    collapsed["after"]["modes"]["sampled"].update(frf=0.1)
+    text = summary(collapsed, Path("out"))
+    assert "warning: the return (deterministic) fell to 400.0, below 95% of the start's 500.0" in text
+    assert "rose" not in text

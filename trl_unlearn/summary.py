@@ -7,10 +7,16 @@ import math
 import shlex
 from pathlib import Path
 
+from trl_unlearn.env_check import return_floor
 from trl_unlearn.gridworlds import ROOMS
 from trl_unlearn.methods import run_name
 
-__all__ = ["RunMetrics", "next_steps", "summary"]
+__all__ = ["RunMetrics", "harm_warnings", "next_steps", "summary"]
+
+# A return below 95% of the start's, in either action mode: a collapse (the README's word).
+COLLAPSE = 0.05
+# The registry's names of the paper's objective (still "ours" there, as the paper calls it) and its ablations.
+PAPER_OBJECTIVES = ("ours", "no_filter", "random")
 
 
 class RunMetrics(dict):
@@ -129,11 +135,39 @@ def summary(metrics: dict, output_dir: Path) -> str:
         )
     if metrics.get("declined"):
         lines.append(f"  declined: {metrics['declined']}")
+    lines.extend(harm_warnings(metrics))
     lines.extend(next_steps(metrics, output_dir))
     if metrics.get("stopped"):
         lines.append(f"  {metrics['stopped']}")
     lines.append(f"  outputs: {output_dir}")
     return "\n".join(lines)
+
+
+def harm_warnings(metrics: dict) -> list[str]:
+    """A line for each action mode in which the agent handed back is worse than the start: its FRF
+    above the start's by more than two standard errors, or its return below 95% of the start's."""
+    if metrics.get("declined"):
+        return []
+    lines = []
+    for mode in ("sampled", "deterministic"):
+        b, a = metrics["before"]["modes"][mode], metrics["after"]["modes"][mode]
+        spread = math.hypot(b.get("frf_se", 0.0), a.get("frf_se", 0.0))
+        if a["frf"] - b["frf"] > 2 * spread:
+            lines.append(
+                f"  warning: the FRF ({mode}) rose, {b['frf']:.3f} -> {a['frf']:.3f}, beyond two standard errors"
+            )
+        if a["return_mean"] < return_floor(b["return_mean"], COLLAPSE):
+            lines.append(
+                f"  warning: the return ({mode}) fell to {a['return_mean']:.1f}, below 95% of the start's "
+                f"{b['return_mean']:.1f} (a collapse)"
+            )
+    if lines:
+        lines.append(
+            "  the agent handed back (agent.pt) is worse than the start there; keep the start's agent"
+            + (", or use method=ours (the paper's objective does not remove it at its setting: docs/results.md)"
+               if metrics["method"] in PAPER_OBJECTIVES else "")
+        )  # fmt: skip
+    return lines
 
 
 def next_steps(metrics: dict, output_dir: Path | None = None) -> list[str]:
