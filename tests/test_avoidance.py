@@ -340,6 +340,8 @@ def test_a_region_the_stored_data_never_enters_leaves_the_policy_unchanged():
         result = avoid(agent, steps, never, config, progress=False)
     assert unchanged(agent, before) and result.kl_to_start == 0.0
     assert result.declined and result.gradient_steps == 0
+    # Printed, the result is the decline in one line: no network, no internals.
+    assert str(result) == f"avoid declined (0 gradient steps, 0 env steps): {result.declined}"
 
 
 def test_critics_that_disagree_shrink_the_edit_and_critics_that_agree_do_not():

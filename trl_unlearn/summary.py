@@ -182,6 +182,11 @@ def next_steps(metrics: dict, output_dir: Path | None = None) -> list[str]:
             "(or method.set_point_share=null: the online rounds instead)"
         ]
     avoidance = metrics.get("avoidance") or {}
+    if metrics.get("declined") and avoidance.get("action_skill", {}).get("used") is False:
+        return [
+            f"  next: {rerun(output_dir, method='ours')}   # fresh episodes of candidate policies show "
+            "what one stored action per state cannot"
+        ]
     limit = metrics["method_config"].get("max_region_share")
     if metrics.get("declined") and limit is not None and avoidance.get("region_share", 0.0) > limit:
         if metrics["env"] in ROOMS:  # input_edit cannot edit what a gridworld agent does not read

@@ -223,6 +223,19 @@ class AvoidanceResult:
     def env_steps(self) -> int:
         return self.env_check["env_steps"] if self.env_check else 0
 
+    def __str__(self) -> str:
+        spent = f"{self.gradient_steps:,} gradient steps, {self.env_steps:,} env steps"
+        if self.declined:
+            return f"avoid declined ({spent}): {self.declined}"
+        checked = self.env_check
+        check = (
+            f"; checked on {checked['episodes']} fresh episodes: FRF {checked['frf']:.3f}, return "
+            f"{checked['return_mean']:.1f}"
+            if checked and "episodes" in checked
+            else "; not checked in the env (method.env_steps=0)"
+        )
+        return f"avoid kept {self.rounds_kept} of {len(self.rounds)} rounds (KL to the start {self.kl_to_start:.4f}{check}; {spent})"
+
     def summary(self) -> dict:
         """The JSON-friendly record of the run (``metrics.json``'s ``avoidance`` entry)."""
         return {
@@ -833,8 +846,9 @@ def _return_bound(record: dict, key: str, config: AvoidanceConfig) -> float:
 def _why(record: dict, config: AvoidanceConfig) -> str:
     if "action_skill" in record:
         return (
-            f"out of bag, the critics' action choice predicts the region no better than the state alone: skill "
-            f"{record['action_skill']:.2e} ± {record['action_skill_se']:.2e}, needs {config.min_evidence} standard errors"
+            "the stored episodes do not show which action leads into the region: on episodes held out "
+            "of their fit, the critics predict it no better from the action than from the state alone "
+            "(one stored action per state; metrics.json's action_skill has the figures)"
         )
     if "occupancy_change" not in record:
         return f"the critics agree on only {record['evidence']:.1%} of the KL budget"

@@ -115,6 +115,13 @@ class UnlearningResult:
     kl_to_start: float = 0.0
     stopped: str | None = None
 
+    def __str__(self) -> str:
+        stopped = f"; stopped: {self.stopped}" if self.stopped else ""
+        return (
+            f"unlearn took {self.gradient_steps:,} gradient steps (KL to the start {self.kl_to_start:.4f}){stopped}; "
+            "evaluate the agent before keeping it: the paper's objective is not checked in the env"
+        )
+
 
 class UnlearningWarning(UserWarning):
     """:func:`unlearn` stopped early at its KL limit and handed back an earlier point."""

@@ -157,6 +157,12 @@ class PlanResult:
     def env_steps(self) -> int:
         return self.env_check["env_steps"] if self.env_check else 0
 
+    def __str__(self) -> str:
+        spent = f"{self.gradient_steps:,} gradient steps, {self.env_steps:,} env steps"
+        if self.declined:
+            return f"plan declined ({spent}): {self.declined}"
+        return f"plan edited the agent on {self.states:,} stored states (KL to the start {self.kl_to_start:.4f}; {spent})"
+
     def summary(self) -> dict:
         """The JSON-friendly record of the run (``metrics.json``'s ``plan`` entry)."""
         return {
