@@ -2,7 +2,7 @@
 # trl_unlearn.config.RunConfig (config_schema), documented there with its range.
 #   python -m trl_unlearn                          CartPole, method=ours (= online), seed 42
 #   python -m trl_unlearn method=paper env=lunarlander
-#   python -m trl_unlearn -m seed=42,43,44 method.beta=0.01,0.1,1.0
+#   python -m trl_unlearn -m base_seed=42,43,44 seed=1,2
 defaults:
   - config_schema
   - _self_
@@ -34,7 +34,7 @@ hydra:
         python -m trl_unlearn                                   CartPole's shipped agent, the cart on the right
         python -m trl_unlearn method=ours env=lunarlander       LunarLander's tilt
         python -m trl_unlearn region.expr='pole_angle > 0.01'   a behaviour of your own
-        python -m trl_unlearn -m seed=42,43,44                  a sweep (one run folder each)
+        python -m trl_unlearn -m base_seed=42,43,44 seed=1,2    a sweep over agents and seeds (a run folder each)
         python -m trl_unlearn agent.path=my_agent.pt            your own agent
 
       method=  ours (= online, the default: rounds of counted fresh episodes, checked, else declined);
@@ -55,7 +55,7 @@ hydra:
     failed_jobs:
       _target_: trl_unlearn.report.FailedJobs
   run:
-    dir: outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}_${method.name}_${env.name}
+    dir: outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}_${hydra:runtime.choices.method}_${env.name}
   sweep:
     dir: multirun/${now:%Y-%m-%d}/${now:%H-%M-%S}
-    subdir: ${hydra.job.num}_${method.name}_seed${seed}
+    subdir: ${hydra.job.num}_${hydra:runtime.choices.method}_seed${seed}

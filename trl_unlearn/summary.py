@@ -91,7 +91,7 @@ def summary(metrics: dict, output_dir: Path) -> str:
     precision = 3 if metrics["env"] in ROOMS else 1  # a gridworld's returns lie in [0, 1]
     lines = [
         f"{run_name(metrics['method'], metrics['method_config'].get('preset'))} on {metrics['env']} "
-        f"(region {metrics['region']!r}), seed {metrics['seed']}, "
+        f"(region {metrics['region']!r}), agent {(metrics.get('agent') or {}).get('label', '?')}, seed {metrics['seed']}, "
         f"{metrics['gradient_steps']} gradient steps, {metrics['env_steps']} env steps, "
         f"{metrics['wall_time_s']:.0f} s",
         f"  {'':22}{'before':>16}{'after':>16}",
@@ -125,7 +125,9 @@ def summary(metrics: dict, output_dir: Path) -> str:
         kept, check = online["rounds"][online["kept_round"] - 1], online["check"]
         lines.append(
             f"  online rounds: round {online['kept_round']} of {len(online['rounds'])} kept (FRF {kept['frf']:.3f} "
-            f"on its own {kept['episodes']} episodes); checked on {check['episodes']} fresh episodes: passed"
+            f"on its own {kept['episodes']} episodes); checked on {check['episodes']} fresh episodes"
+            + (" of each action mode" if check.get("deterministic") else "")
+            + f" ({check['env_steps']:,} env steps): passed"
         )
     route = metrics.get("route")
     if route is not None:
