@@ -115,6 +115,27 @@ def test_a_decline_leaves_the_weights_bit_for_bit():
     assert not first._forward_pre_hooks  # no offset left on the layer
 
 
+def test_an_edit_the_check_cannot_see_is_declined_and_the_agent_left_as_it_came(monkeypatch):
+    import trl_unlearn.methods.online as module
+
+    class UnseeingCheck:
+        """A check that passes with the start's own FRF, less a hair: no change it can see."""
+
+        def __init__(self, env_id, behaviour, start, budget, **_):
+            self.start, self.used = start, 0
+
+        def __call__(self, policy):
+            return {"passed": True, "episodes": 10, "frf": self.start["frf"] - 1e-3, "frf_se": 0.01}
+
+    monkeypatch.setattr(module, "EnvCheck", UnseeingCheck)
+    agent = start_agent()
+    before = agent.content_hash()
+    result = online(agent, stored(agent), BEHAVIOUR, ENV_ID, CONFIG)
+    assert result.kept_round is not None, "a round was kept, then the check saw no change"
+    assert "is not below the start's" in result.declined and "by two standard errors" in result.declined
+    assert agent.content_hash() == before
+
+
 def test_a_budget_without_room_for_a_round_is_one_line():
     agent = start_agent()
     config = OnlineConfig(**{**CONFIG.__dict__, "env_steps": 2_500})
@@ -168,6 +189,11 @@ def test_a_declined_run_says_what_to_paste_next_from_what_it_measured(tmp_path):
 
     # The check's mean kept the return, its few episodes could not say so: a larger check.
     assert "method.check_steps=24000 method.env_steps=68000" in advice({"check": unsure, "rounds": rounds})
+    # The check could not see the change: a larger check.
+    unseen = {
+        "reason": "its FRF on the check's episodes, 0.3 ± 0.1, is not below the start's 0.4 ± 0.01 by two standard errors"
+    }
+    assert "method.check_steps=24000 method.env_steps=68000" in advice({"check": unseen, "rounds": rounds})
     # The rounds reached their target before the budget ended: more budget repeats them; another seed does not.
     reached = {
         "check": lost,

@@ -59,6 +59,12 @@ def _online_next(metrics: dict, output_dir: Path | None) -> str:
             rerun(output_dir, method__check_steps=4 * check, method__env_steps=budget + 3 * check)
             + "   # a check of more episodes tells a kept return from a lost one"
         )
+    if "by two standard errors" in checked.get("reason", ""):
+        # The check could not see the edit's effect: more of its episodes can.
+        return (
+            rerun(output_dir, method__check_steps=4 * check, method__env_steps=budget + 3 * check)
+            + "   # a check of more episodes sees a smaller change"
+        )
     rounds = online.get("rounds", [])
     lowest = min((r["frf"] for r in rounds), default=start["frf"])
     if start["frf"] >= 0.5 and lowest > 0.8 * start["frf"]:

@@ -30,8 +30,9 @@ inside a budget of env steps that is never exceeded:
    steps left cannot pay for another round and the check.
 5. **Check**: the kept candidate on ``check_steps`` of fresh episodes of both action modes
    (:class:`~trl_unlearn.env_check.EnvCheck`, seeds apart from the rounds'; the most likely
-   actions paired with the start's on the same seeds), or the agent is handed back unchanged,
-   declined with one line. Only the check's own episodes judge it: the kept round's were chosen
+   actions paired with the start's on the same seeds; the sampled FRF below the start's by two
+   standard errors), or the agent is handed back unchanged, declined with one line. Only the
+   check's own episodes judge it: the kept round's were chosen
    for their low FRF and kept return, so they read both too well.
 """
 
@@ -592,15 +593,29 @@ def online(
     result.check = check(agent.policy)
     result.env_steps += check.used
     bar.update(check.used)
-    if not result.check["passed"]:
+    checked = result.check
+    if checked["passed"] and not _visibly_lower(checked, start):
+        # An edit whose effect the check cannot see is no edit to hand back (a region the agent
+        # is rarely in: 0.005 -> 0.003 +- 0.003 passed before).
+        checked["passed"] = False
+        checked["reason"] = (
+            f"its FRF on the check's episodes, {checked['frf']:.3f} ± {checked['frf_se']:.3f}, is not below "
+            f"the start's {start['frf']:.3f} ± {start['frf_se']:.3f} by two standard errors"
+        )
+    if not checked["passed"]:
         _hand_back(agent, start_state, offset)
         result.declined = (
             f"the kept candidate (round {result.kept_round}, FRF {best_frf:.3f} on its own episodes) failed "
-            f"the check: {result.check['reason']}; the agent is unchanged"
+            f"the check: {checked['reason']}; the agent is unchanged"
         )
     elif offset is not None:
         offset.fold()
     return result
+
+
+def _visibly_lower(check: dict, start: dict) -> bool:
+    """Whether the check's sampled FRF is below the start's by two standard errors of the difference."""
+    return start["frf"] - check["frf"] > 2 * math.hypot(start["frf_se"], check["frf_se"])
 
 
 def _hand_back(
