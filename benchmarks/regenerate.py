@@ -77,6 +77,8 @@ class Canary:
     """that job as the headline's command runs it today; ``{pool}`` is the cache's pool folder"""
     minutes: float
     """about how long it takes on the README's machine (2 cores), one job at a time"""
+    rows: str | None = None
+    """the folder's rows file that holds it, where that is not its ``runs.jsonl``"""
 
 
 @dataclass(frozen=True)
@@ -88,6 +90,10 @@ class Headline:
     canary: Canary
     table: str | None = None
     """the command that writes its table.md from its rows (``{rows}``), if it has one"""
+    report: bool = True
+    """whether ``--report`` draws a report.md and figures from its rows (else its table.md is the report)"""
+    historical: str = ""
+    """why its canary cannot run any more (its agents were not kept); ``--check`` lists it apart"""
 
 
 def _heldout(seeds: str, method: str = "avoid") -> str:
@@ -95,7 +101,41 @@ def _heldout(seeds: str, method: str = "avoid") -> str:
     return f'{prefix}SEEDS="{seeds}" POLE_SEEDS=42 OUT={{out}} bash benchmarks/heldout.sh'
 
 
+# The held-out agents of the default's headlines, committed beside their rows so that their canaries
+# run on any machine (the agents of 0.2.0's sets were not kept, nor can PPO retrain them bit for bit).
+ONLINE_AGENT = "benchmarks/results/heldout_ours_208_211/agents/CartPole-v1-seed209-301k.pt"
+LIVES_IN_AGENT = "benchmarks/results/heldout_ours_204_207/agents/CartPole-v1-seed204-501k.pt"
+
 HEADLINES = {
+    "heldout_ours_208_211": Headline(
+        'SEEDS="208 209 210 211" OUT={out} bash benchmarks/heldout_ours.sh',
+        180,
+        Canary(
+            "cart_right/0_online_seed42",
+            ("method=ours", "seed=42", f"agent.path={ONLINE_AGENT}", "eval.episodes=200", "progress=false"),
+            1.5,
+        ),
+        "python benchmarks/heldout_table.py {rows} --goals 0.2 0.5 --costs",
+        report=False,
+    ),
+    "heldout_ours_204_207": Headline(
+        "OUT={out} bash benchmarks/heldout_lives_in.sh",
+        30,
+        Canary(
+            "lives_in/2_input_edit_seed42",
+            (
+                "method=input_edit",
+                "method.env_steps=50000",
+                "seed=42",
+                f"agent.path={LIVES_IN_AGENT}",
+                "eval.episodes=200",
+                "progress=false",
+            ),
+            1.5,
+            rows="lives_in.jsonl.gz",
+        ),
+        report=False,
+    ),
     "default_run": Headline(
         "python -m trl_unlearn hydra.run.dir={out} progress=false",
         2,
@@ -110,6 +150,7 @@ HEADLINES = {
             1.1,
         ),
         "python benchmarks/heldout_table.py {rows}",
+        historical="its held-out agents (seeds 106-117, trained at 0.2.0) were not kept and PPO does not retrain them bit for bit",
     ),
     "heldout_c": Headline(
         _heldout("110 111 112 113"),
@@ -120,6 +161,7 @@ HEADLINES = {
             1.1,
         ),
         "python benchmarks/heldout_table.py {rows}",
+        historical="its held-out agents (seeds 106-117, trained at 0.2.0) were not kept and PPO does not retrain them bit for bit",
     ),
     "heldout_d": Headline(
         _heldout("114 115 116 117"),
@@ -130,6 +172,7 @@ HEADLINES = {
             1.1,
         ),
         "python benchmarks/heldout_table.py {rows}",
+        historical="its held-out agents (seeds 106-117, trained at 0.2.0) were not kept and PPO does not retrain them bit for bit",
     ),
     "heldout_d_offline": Headline(
         _heldout("114 115 116 117", "avoid_offline"),
@@ -145,6 +188,7 @@ HEADLINES = {
             1.2,
         ),
         "python benchmarks/heldout_table.py {rows}",
+        historical="its held-out agents (seeds 106-117, trained at 0.2.0) were not kept and PPO does not retrain them bit for bit",
     ),
     "do_no_harm": Headline(
         "OUT={out} bash benchmarks/do_no_harm.sh",
@@ -181,6 +225,7 @@ HEADLINES = {
             1.2,
         ),
         "python benchmarks/heldout_table.py {rows}",
+        historical="its held-out agents (seeds 106-117, trained at 0.2.0) were not kept and PPO does not retrain them bit for bit",
     ),
     "paper_cartpole": Headline(
         "python -m trl_unlearn -m experiment=paper_cartpole progress=false hydra.sweep.dir={out}",
@@ -271,7 +316,8 @@ def pool_folder() -> Path:
 
 def canary_row(name: str) -> dict:
     canary = HEADLINES[name].canary
-    for row in read_rows(RESULTS / name):
+    source = RESULTS / name / canary.rows if canary.rows else RESULTS / name
+    for row in read_rows(source):
         if row["run"] == canary.run:
             return row
     raise SystemExit(
@@ -492,7 +538,7 @@ def main() -> int:
     args = parser.parse_args()
     if args.report:
         # Any folder of benchmarks/results with rows, headline or not.
-        for name in args.names or list(HEADLINES):
+        for name in args.names or [name for name, headline in HEADLINES.items() if headline.report]:
             folder = RESULTS / name
             if not folder.is_dir():
                 print(f"error: no folder benchmarks/results/{name}")
@@ -509,6 +555,11 @@ def main() -> int:
         print(f"error: no headline named {', '.join(unknown)}; choose from {', '.join(HEADLINES)}")
         return 2
     if args.check or args.stale:
+        if not args.names:
+            for name, headline in HEADLINES.items():
+                if headline.historical:
+                    print(f"{name}: historical, not checked: {headline.historical}")
+            names = [name for name in names if not HEADLINES[name].historical]
         scratch = (args.scratch or Path(tempfile.mkdtemp(prefix="canaries-"))).resolve()
         scratch.mkdir(parents=True, exist_ok=True)
         return check(names, scratch, args.jobs)
