@@ -79,6 +79,8 @@ class Canary:
     """about how long it takes on the README's machine (2 cores), one job at a time"""
     rows: str | None = None
     """the folder's rows file that holds it, where that is not its ``runs.jsonl``"""
+    agent: str | None = None
+    """its agent's label, where runs of several agents share the run's name (a set run in parts)"""
 
 
 @dataclass(frozen=True)
@@ -114,6 +116,7 @@ HEADLINES = {
             "cart_right/0_online_seed42",
             ("method=ours", "seed=42", f"agent.path={ONLINE_AGENT}", "eval.episodes=200", "progress=false"),
             1.5,
+            agent="209@301k",
         ),
         "python benchmarks/heldout_table.py {rows} --goals 0.2 0.5 --costs",
         report=False,
@@ -318,7 +321,7 @@ def canary_row(name: str) -> dict:
     canary = HEADLINES[name].canary
     source = RESULTS / name / canary.rows if canary.rows else RESULTS / name
     for row in read_rows(source):
-        if row["run"] == canary.run:
+        if row["run"] == canary.run and canary.agent in (None, row["agent"].get("label")):
             return row
     raise SystemExit(
         f"error: {name}'s canary {canary.run} is not a committed row of benchmarks/results/{name}"

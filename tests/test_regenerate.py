@@ -129,10 +129,10 @@ def test_compacting_replaces_a_rerun_sweeps_rows_and_keeps_the_others_and_the_ig
 
 def test_every_headline_of_the_results_has_a_rerun_a_measured_commit_and_rows():
     results = (ROOT / "docs" / "results.md").read_text()
-    for name in regenerate.HEADLINES:
+    for name, headline in regenerate.HEADLINES.items():
         assert f"benchmarks/results/{name}" in results, name
         assert regenerate.measured(name) is not None, name
-        assert (regenerate.RESULTS / name / "runs.jsonl").is_file(), name
+        assert (regenerate.RESULTS / name / (headline.canary.rows or "runs.jsonl")).is_file(), name
 
 
 def _settings(overrides) -> set[str]:
@@ -156,7 +156,8 @@ def test_every_canary_is_a_committed_run_rerun_with_that_runs_settings():
         if agents:
             assert Path(agents[0]).name == Path(row["agent"]["path"]).name, name
         assert 0 < headline.canary.minutes <= 2, name
-    assert sum(h.canary.minutes for h in regenerate.HEADLINES.values()) <= 10
+    # What --check runs: every headline that is not historical, in under 10 minutes here.
+    assert sum(h.canary.minutes for h in regenerate.HEADLINES.values() if not h.historical) <= 10
 
 
 def test_check_says_current_or_what_moved_and_fails_when_one_moved(tmp_path, monkeypatch, capsys):
