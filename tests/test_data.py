@@ -2,7 +2,7 @@
 
 import pytest
 import torch
-from tensordict import MemoryMappedTensor
+from tensordict import MemoryMappedTensor, TensorDict
 
 from trl_unlearn.behaviours import Region
 from trl_unlearn.data import (
@@ -122,3 +122,8 @@ def test_region_mask_over_the_store_matches_the_region(store):
     steps = stored_steps(load_trajectories(store))
     region = Region("x[0] > 0")
     assert torch.equal(region_mask(steps, region), steps["observation"][:, 0] > 0)
+
+
+def test_region_mask_reads_an_envs_feature_names_when_given_the_env():
+    steps = TensorDict({"observation": torch.tensor([[0.0, 0.0, 0.02, 0.0], [0.0, 0.0, -0.02, 0.0]])}, [2])
+    assert region_mask(steps, "pole_angle > 0.01", "CartPole-v1").tolist() == [True, False]

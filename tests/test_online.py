@@ -245,6 +245,7 @@ def test_a_kl_budget_off_the_cliff_is_refused_and_the_method_list_holds_presets_
     with pytest.raises(UserError) as listing:
         compose(["method=our"])
     assert "ours" in str(listing.value) and "_schema" not in str(listing.value)
+    assert str(listing.value).startswith("method=our is not a preset; did you mean method=ours?")
     assert "online_lunarlander" not in str(listing.value)  # an env's tuning, applied by itself
 
 

@@ -320,12 +320,15 @@ def stored_steps(buffer: TensorDictReplayBuffer) -> TensorDictBase:
     return storage if storage.shape[0] == len(buffer) else storage[: len(buffer)]
 
 
-def region_mask(steps: TensorDictBase, region: Behaviour | Region) -> torch.Tensor:
-    """The marks of a region or behaviour over all stored steps.
+def region_mask(
+    steps: TensorDictBase, region: Behaviour | Region | str, env_id: str | None = None
+) -> torch.Tensor:
+    """The marks of a region or behaviour over all stored steps; an expression's feature names are
+    ``env_id``'s (``region_mask(steps, "pole_angle > 0.01", "CartPole-v1")``).
 
     A behaviour about one step is read in chunks; one over time reads whole episodes at once.
     """
-    behaviour = as_behaviour(region)
+    behaviour = as_behaviour(region, env_id=env_id)
     if not behaviour.stateless:
         return behaviour.mark(steps)
     read = steps.select("observation", "action") if behaviour.reads_action else steps.select("observation")

@@ -11,6 +11,7 @@ reformatted into the same one line by :func:`composition_error`.
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import math
 import re
 import types
@@ -187,6 +188,10 @@ def composition_error(error: Exception) -> UserError:
             name for name in listed.group(2).split(", ") if name in user_presets(listed.group(1))
         )
         text = text[: listed.start(2)] + shown
+        asked = re.search(r"Could not find '\w+/([^']+)'", text)
+        close = asked and difflib.get_close_matches(asked.group(1), shown.split(", "), n=1)
+        if close:
+            text = f"{listed.group(1)}={asked.group(1)} is not a preset; did you mean {listed.group(1)}={close[0]}? ({text})"
     return UserError(" ".join(text.split()))
 
 
