@@ -119,11 +119,20 @@ def figure_unlearning_curves(metrics: list[dict], section: tuple[str, str], path
     return list(drawn)
 
 
+# The methods that train in the env on a region-shaped reward (figure_retraining's lines); a search that
+# also counts env frames (input_edit, ours's set-point path) is drawn as the others are, by its end.
+ENV_TRAINED = ("finetune", "retrain", "ppo_lagrangian")
+
+
 def figure_retraining(metrics: list[dict], section: tuple[str, str], path: Path) -> list[str]:
     """The env-trained groups' FRF and return over their frames, the others' end marked."""
     groups = _groups(metrics, section)
     styles = _styles(groups)
-    stepping = {name: curves for name, runs in groups.items() if (curves := _curves(runs, "frames"))}
+    stepping = {
+        name: curves
+        for name, runs in groups.items()
+        if all(m["method"] in ENV_TRAINED for m in runs) and (curves := _curves(runs, "frames"))
+    }
     if not stepping:
         return []
     fig, (top, bottom) = plt.subplots(2, 1, figsize=(9, 5.5), sharex=True)
@@ -252,14 +261,21 @@ def report_figures(metrics: list[dict], out_dir: Path) -> dict[str, tuple[str, l
 
 
 def run_figures(
-    output_dir: Path, curve: list[dict], before, after, region, env_id: str, method: str = ""
+    output_dir: Path,
+    curve: list[dict],
+    before,
+    after,
+    region,
+    env_id: str,
+    method: str = "",
+    env_steps: int | None = None,
 ) -> list[str]:
     """A run's own pictures: ``curve.png`` (FRF and return over the run) and
     ``occupancy.png`` (where the agent spends its time before and after, region shaded),
     in the colour of ``method`` (its registry name).
 
     ``before`` and ``after`` are :class:`~trl_unlearn.evaluation.EvalResult` with
-    their observations.
+    their observations; ``env_steps`` the run's total (the after point's place on an env-step axis).
     """
     import torch
 
@@ -270,8 +286,10 @@ def run_figures(
         xs = np.array([row[x_key] for row in curve], dtype=float)
         kept = np.array([bool(row.get("kept", 1)) for row in curve])
         what = f"about {int(curve[0]['episodes'])} fresh episodes each" if "episodes" in curve[0] else ""
-        # The after point follows the last one: the run's check came after it.
+        # The after point follows the last one: the run's check came after it (at the run's total steps).
         after_x = xs[-1] + (0.5 * (xs[-1] - xs[-2]) if len(xs) > 1 else 1.0)
+        if x_key == "env_steps" and env_steps:
+            after_x = max(float(env_steps), xs[-1])
         for ax, key, se_key, color, start, end in (
             (top, "frf", "frf_se", colour(method), before.frf, after.frf),
             (bottom, "return_mean", "return_se", "tab:gray", before.return_mean, after.return_mean),
@@ -336,7 +354,7 @@ def run_figures(
                 label="region (other dims at 0)",
             )
         ax.set_ylim(0, ymax)
-        ax.set_xlabel(f"observation x[{dim}]")
+        ax.set_xlabel(f"observation {observation_label(env_id, dim)}")
         ax.set_ylabel("density of visited states")
         ax.legend(fontsize=8)
         fig.tight_layout()

@@ -277,7 +277,16 @@ def run(
     if plots:
         from trl_unlearn.figures import run_figures
 
-        run_figures(output_dir, outcome.curve, before[primary], after[primary], region, env_id, method.name)
+        run_figures(
+            output_dir,
+            outcome.curve,
+            before[primary],
+            after[primary],
+            region,
+            env_id,
+            method.name,
+            env_steps=outcome.env_steps,
+        )
     if config.render:
         from trl_unlearn.figures import render_episode
 

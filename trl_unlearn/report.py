@@ -265,6 +265,12 @@ def _name(key: tuple[str, str, str]) -> str:
     return key[2] or label(key[1])
 
 
+def _span(values: list[int]) -> str:
+    """``12`` or, over runs that differ, ``12-80``: the steps a row's runs took."""
+    low, high = min(values), max(values)
+    return f"{low:,}" if low == high else f"{low:,}-{high:,}"
+
+
 def shows_paper(section: tuple[str, str], groups: dict) -> bool:
     """Whether the section's table sets the paper's numbers beside ours: its env and region, and a
     method of its tables among the rows (a run of ``ours`` alone has nothing there to compare)."""
@@ -313,15 +319,8 @@ def table(section: tuple[str, str], groups: dict, *, paper: bool | None = None) 
         if when == "before":
             steps = "n/a"
         else:
-            steps = " / ".join(
-                sorted(
-                    {
-                        f"{m['gradient_steps']:,} grad"
-                        + (f", {m['env_steps']:,} env" if m["env_steps"] else "")
-                        for m in runs
-                    }
-                )
-            )
+            grads, envs = [m["gradient_steps"] for m in runs], [m["env_steps"] for m in runs]
+            steps = f"{_span(grads)} grad" + (f", {_span(envs)} env" if any(envs) else "")
         cells = [name, str(len(runs)), steps]
         for column, digits in columns:
             if column == "retain_stability" and when == "before":
