@@ -525,6 +525,7 @@ def avoid(
             return policy_parameters(agent, at)
         return candidates.log_probs(agent, at, which, rows)
 
+    log.info("avoid: fitting %d critics on %d stored steps", config.critics, observation.shape[0])
     critics, mse = fit_critics(
         taken_input,
         taken_action,
@@ -707,6 +708,7 @@ def avoid(
     bar.close()
 
     if result.rounds_kept and env_check is not None:
+        log.info("avoid: checking the edit on fresh episodes")
         result.env_check = env_check(agent.policy)
     if result.env_check is not None and not result.env_check["passed"]:
         agent.module.load_state_dict(start_state)

@@ -419,6 +419,7 @@ def run(ctx: MethodContext) -> MethodOutcome:
         config.env_steps - check_steps,
         INPUT_EDIT_SEARCH(seed),
     )
+    log.info("input_edit: searching re-mapped inputs on at most %d env steps", config.env_steps - check_steps)
     scored = search(scorer, start, _layer_input(agent, steps["observation"]), config)
     searched = scorer.used
     refine(scorer, scored, start["frf"])
@@ -443,6 +444,7 @@ def run(ctx: MethodContext) -> MethodOutcome:
             tolerance=config.return_tolerance,
             seed=INPUT_EDIT_CHECK(seed),
         )
+        log.info("input_edit: checking the chosen edit on %d fresh env steps", config.env_steps - used)
         record = check(edited.policy)
         used += record["env_steps"]
         extra["input_edit"].update(chosen=chosen.record(), check=record)
