@@ -501,6 +501,12 @@ def test_a_run_clears_every_output_it_writes_before_it_starts_and_another_config
     assert [p.name for p in tmp_path.iterdir()] == [".hydra"]
 
 
+def interactive():
+    """A child as a terminal starts it: Ctrl-C not ignored (a shell's `cmd &` or a CI runner may pass
+    SIGINT down ignored, and a process started that way keeps ignoring it, by design)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def cli_process(*overrides, cache, cwd):
     return subprocess.Popen(
         [sys.executable, "-m", "trl_unlearn", *overrides],
@@ -509,6 +515,7 @@ def cli_process(*overrides, cache, cwd):
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
+        preexec_fn=interactive,
     )
 
 
@@ -1209,3 +1216,33 @@ def test_evaluating_a_box_actor_on_a_discrete_env_is_one_line_before_any_episode
     ) as error:
         evaluate(box.policy, "CartPole-v1", "x[0] > 0", episodes=2)
     assert "\n" not in str(error.value)
+
+
+@pytest.mark.slow
+def test_a_ctrl_c_while_the_process_tears_down_after_the_summary_is_one_line_or_none(cache_dir, tmp_path):
+    """The summary printed, the process ends at once: the interpreter's seconds of teardown (in which
+    Python hands SIGINT back to its default action and a Ctrl-C killed it with no line) are skipped."""
+    process = cli_process(*TINY, "method=paper_tuned", "hydra.run.dir=run", cache=cache_dir, cwd=tmp_path)
+    for line in process.stdout:
+        if line.startswith("  outputs:"):
+            break
+    time.sleep(0.2)
+    process.send_signal(signal.SIGINT)
+    _, stderr = process.communicate(timeout=60)
+    assert process.returncode in (0, 130), (process.returncode, stderr[-2000:])
+    assert "Traceback" not in stderr and (tmp_path / "run" / "metrics.json").is_file()
+
+
+@pytest.mark.slow
+def test_a_cli_started_with_ctrl_c_ignored_keeps_ignoring_it(tmp_path):
+    process = subprocess.Popen(
+        [sys.executable, "-m", "trl_unlearn", "stage=pretrain", "agent.total_frames=4096", "progress=false",
+         "hydra.run.dir=run"],
+        cwd=tmp_path, env=cli_env(tmp_path / "cache"), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+        text=True, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN),
+    )  # fmt: skip
+    time.sleep(3)
+    process.send_signal(signal.SIGINT)
+    _, stderr = process.communicate(timeout=300)
+    assert process.returncode == 0, stderr[-2000:]
+    assert "interrupted" not in stderr and list((tmp_path / "cache").rglob("*.pt"))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import errno
 import logging
@@ -10,6 +11,7 @@ import re
 import signal
 import sys
 from pathlib import Path
+from typing import NoReturn
 
 import hydra
 import torch
@@ -117,11 +119,28 @@ def _on_interrupt_after_the_run(signum, frame) -> None:
     exit_interrupted("interrupted after the run had ended: everything it wrote is whole")
 
 
+def _end(status: int) -> NoReturn:
+    """Exit now, after what the interpreter's teardown must do: the libraries' exit handlers and the logs.
+
+    The rest of the teardown takes seconds after torch, and in it Python hands SIGINT back to its
+    default action: a Ctrl-C there killed the process with no line.
+    """
+    atexit._run_exitfuncs()
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(OSError, ValueError):
+            stream.flush()
+    os._exit(status)
+
+
 def cli() -> None:
     """The console entry point: ``python -m trl_unlearn`` and ``trl-unlearn``."""
     # Past a file-size limit, a write fails (EFBIG, one line above) instead of killing the process.
     signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
-    signal.signal(signal.SIGINT, _on_interrupt)
+    # A process started with Ctrl-C ignored (`cmd &` in a script, nohup) keeps ignoring it.
+    ignored = signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+    if not ignored:
+        signal.signal(signal.SIGINT, _on_interrupt)
     multirun = any(
         arg in ("-m", "--multirun") or arg.lower() == "hydra.mode=multirun" for arg in sys.argv[1:]
     )
@@ -130,6 +149,7 @@ def cli() -> None:
     # Hydra prints a config it cannot compose over several lines and exits 1; raised
     # instead, its error becomes the same one line and exit status as a bad value.
     os.environ["HYDRA_FULL_ERROR"] = "1"
+    status = 0
     try:
         main()
     except KeyboardInterrupt:
@@ -139,10 +159,16 @@ def cli() -> None:
         if asked_for_traceback:
             raise
         print(f"error: {composition_error(error)}", file=sys.stderr)
-        sys.exit(2)
+        status = 2
+    except SystemExit as exit:
+        if isinstance(exit.code, str):
+            print(exit.code, file=sys.stderr)
+        status = exit.code if isinstance(exit.code, int) else 0 if exit.code is None else 1
     finally:
         # Hydra's exit and the interpreter's shutdown run outside any handler of ours.
-        signal.signal(signal.SIGINT, _on_interrupt_after_the_run)
+        if not ignored:
+            signal.signal(signal.SIGINT, _on_interrupt_after_the_run)
+    _end(status)
 
 
 if __name__ == "__main__":
