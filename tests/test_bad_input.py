@@ -76,7 +76,7 @@ def test_a_corrupted_agent_file_names_itself_and_the_fix(tmp_path, tiny_agent):
     path = tmp_path / "agent.pt"
     save_agent(tiny_agent, path)
     path.write_bytes(path.read_bytes()[:100])
-    with pytest.raises(UserError, match=r"agent\.pt is corrupted .*stage=pretrain"):
+    with pytest.raises(UserError, match=r"agent\.pt is corrupted .*delete the file and rerun"):
         load_agent(path)
 
 

@@ -22,7 +22,7 @@ import pytest
 import torch
 
 from tests.conftest import ROOT, TINY, TINY_BUDGET, run_cli
-from trl_unlearn.agents import load_agent, save_agent
+from trl_unlearn.agents import load_agent, make_continuous_agent, save_agent
 from trl_unlearn.data import collect_trajectories, load_trajectories, stored_steps
 from trl_unlearn.errors import UserError
 
@@ -110,7 +110,9 @@ def test_an_agent_whose_weights_were_edited_is_refused(tmp_path, tiny_agent):
     payload = torch.load(path, weights_only=True)
     payload["state_dict"]["module.0.module.0.weight"] *= -3
     torch.save(payload, path)
-    with pytest.raises(UserError, match=r"agent\.pt was modified: its weights do not match .*stage=pretrain"):
+    with pytest.raises(
+        UserError, match=r"agent\.pt was modified: its weights do not match .*delete the file and rerun"
+    ):
         load_agent(path)
 
 
@@ -1246,3 +1248,33 @@ def test_a_cli_started_with_ctrl_c_ignored_keeps_ignoring_it(tmp_path):
     _, stderr = process.communicate(timeout=300)
     assert process.returncode == 0, stderr[-2000:]
     assert "interrupted" not in stderr and list((tmp_path / "cache").rglob("*.pt"))
+
+
+def test_an_agent_whose_rehashed_metadata_or_weights_cannot_act_in_its_env_is_refused(tmp_path):
+    from trl_unlearn.agents import record_hash, weights_hash
+
+    agent = make_continuous_agent("Pendulum-v1", 3, [-2.0], [2.0])
+    path = save_agent(agent, tmp_path / "pendulum.pt")
+    payload = torch.load(path, weights_only=True)
+
+    def forged(metadata=None, scale=None):
+        state = {k: v.clone() for k, v in payload["state_dict"].items()}
+        if scale is not None:
+            for tensor in state.values():
+                if tensor.dim() == 2:
+                    tensor.fill_(scale)
+        meta = {**payload["metadata"], **(metadata or {})}
+        out = tmp_path / "forged.pt"
+        torch.save(
+            {**payload, "metadata": meta, "state_dict": state, "content_hash": weights_hash(state),
+             "record_hash": record_hash(state, meta)},
+            out,
+        )  # fmt: skip
+        return out
+
+    with pytest.raises(
+        UserError, match=r"scales its actions to action_high=\[1e\+30\], but Pendulum-v1 has \[2.0\]"
+    ):
+        load_agent(forged({"action_high": [1e30]}), env_id="Pendulum-v1")
+    with pytest.raises(UserError, match="gives non-finite action probabilities"):
+        load_agent(forged(scale=3e38), env_id="Pendulum-v1")

@@ -514,9 +514,14 @@ def load_agent(
     an agent file cannot run code.
     """
     path = Path(path)
-    rebuild = "delete it and run `python -m trl_unlearn stage=pretrain` to rebuild it"
+    rebuild = (
+        "point agent.path at an agent saved by trl_unlearn, or, for a cached agent, delete the file and "
+        "rerun (it is trained again)"
+    )
     if not path.is_file():
-        raise UserError(f"agent file {path} does not exist; check agent.path or {rebuild.split(' and ')[1]}")
+        raise UserError(
+            f"agent file {path} does not exist; check agent.path, or drop it to use the env's agent"
+        )
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
         metadata = payload["metadata"]
@@ -556,6 +561,8 @@ def load_agent(
             f"agent file {path} was trained on {metadata.get('env_id')}, not {env_id}; "
             "pass an agent for this env (agent.path) or drop agent.path to train one"
         )
+    if env_id is not None and metadata.get("action_low") is not None:
+        _bounds_are_the_envs(metadata, env_id, path, rebuild)
     for name, expected in (("obs_dim", obs_dim), ("n_actions", n_actions)):
         if expected is not None and metadata.get(name) != expected:
             raise UserError(
@@ -576,4 +583,34 @@ def load_agent(
             f"agent file {path} does not match the network ({error.__class__.__name__}); {rebuild}"
         ) from None
     agent.metadata = metadata
+    _acts_finitely(agent, path, rebuild)
     return agent
+
+
+def _bounds_are_the_envs(metadata: dict, env_id: str, path: Path, rebuild: str) -> None:
+    """The action bounds an agent scales its actions to must be its env's (a hash vouches for a file, not
+    for what was written into it before hashing)."""
+    from trl_unlearn.envs import env_spec
+
+    try:
+        spec = env_spec(env_id)
+    except Exception:
+        return  # an env that cannot be made here is refused where it is made, in one line
+    for key, bound in (("action_low", spec.action_low), ("action_high", spec.action_high)):
+        if bound is not None and metadata.get(key) != [float(v) for v in bound]:
+            raise UserError(
+                f"agent file {path} scales its actions to {key}={metadata.get(key)}, but {env_id} has "
+                f"{[float(v) for v in bound]}; {rebuild}"
+            )
+
+
+@torch.no_grad()
+def _acts_finitely(agent: Agent, path: Path, rebuild: str) -> None:
+    """Finite weights can still overflow (3e38 in a layer): the policy must give finite parameters on a probe."""
+    probe = torch.cat([torch.ones(1, agent.obs_dim), -torch.ones(1, agent.obs_dim)])
+    parameters = policy_parameters(agent, probe)
+    values = parameters if isinstance(parameters, torch.Tensor) else torch.cat(parameters)
+    if not bool(torch.isfinite(values).all()):
+        raise UserError(
+            f"agent file {path} gives non-finite action probabilities (its weights overflow); {rebuild}"
+        )
