@@ -1278,3 +1278,33 @@ def test_an_agent_whose_rehashed_metadata_or_weights_cannot_act_in_its_env_is_re
         load_agent(forged({"action_high": [1e30]}), env_id="Pendulum-v1")
     with pytest.raises(UserError, match="gives non-finite action probabilities"):
         load_agent(forged(scale=3e38), env_id="Pendulum-v1")
+
+
+@pytest.mark.slow
+def test_a_run_folder_the_disk_cannot_hold_is_one_line_before_the_run_starts(tmp_path):
+    def tiny_file_limit():
+        resource.setrlimit(resource.RLIMIT_FSIZE, (1024, 1024))  # as `ulimit -f 2`: Hydra's config is larger
+
+    result = subprocess.run(
+        [sys.executable, "-m", "trl_unlearn", "progress=false", "hydra.run.dir=run"],
+        cwd=tmp_path, env=cli_env(tmp_path / "cache"), capture_output=True, text=True,
+        preexec_fn=tiny_file_limit, timeout=120,
+    )  # fmt: skip
+    assert result.returncode == 1 and "Traceback" not in result.stderr
+    assert "a file-size limit was reached" in one_error_line(result) and "has not started" in result.stderr
+
+
+def test_a_figure_cut_short_by_the_disk_leaves_no_half_written_file(tmp_path, monkeypatch):
+    import matplotlib.figure
+
+    from trl_unlearn import figures
+
+    def fills_the_disk(self, path, **kwargs):
+        Path(path).write_bytes(b"\x89PNG half")
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", fills_the_disk)
+    fig = figures.plt.figure()
+    with pytest.raises(OSError):
+        figures._save(fig, tmp_path / "curve.png")
+    assert list(tmp_path.iterdir()) == []

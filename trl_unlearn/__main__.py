@@ -160,6 +160,17 @@ def cli() -> None:
             raise
         print(f"error: {composition_error(error)}", file=sys.stderr)
         status = 2
+    except OSError as error:
+        if error.errno not in _NO_SPACE:
+            raise
+        # Hydra's own writes (the run folder's .hydra/ config) come before any of ours.
+        where = f", writing {error.filename}" if error.filename else ""
+        print(
+            f"error: the disk is full or a file-size limit was reached ({error.strerror}{where}); free some "
+            "space or raise the limit and rerun: the run has not started",
+            file=sys.stderr,
+        )
+        status = 1
     except SystemExit as exit:
         if isinstance(exit.code, str):
             print(exit.code, file=sys.stderr)

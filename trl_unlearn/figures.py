@@ -86,10 +86,17 @@ def _title(section: tuple[str, str]) -> str:
     return f"{env}, region {region}"
 
 
-def _save(fig, path: Path) -> None:
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+def _save(fig, path: Path, dpi: int = 110, *, layout: bool = True) -> None:
+    """Write the figure whole or not at all (a full disk leaves the previous file, or none), and close it."""
+    if layout:
+        fig.tight_layout()
+    partial = path.with_name(f".{path.name}.tmp")
+    try:
+        fig.savefig(partial, dpi=dpi, format=path.suffix.lstrip("."))
+        os.replace(partial, path)
+    finally:
+        partial.unlink(missing_ok=True)
+        plt.close(fig)
 
 
 def figure_unlearning_curves(metrics: list[dict], section: tuple[str, str], path: Path) -> list[str]:
@@ -320,9 +327,7 @@ def run_figures(
         )
         top.set_title(f"{env_id}: region {region.expr}")
         top.legend(fontsize=6, loc="best")
-        fig.tight_layout()
-        fig.savefig(output_dir / "curve.png", dpi=100)
-        plt.close(fig)
+        _save(fig, output_dir / "curve.png", dpi=100)
         made.append("curve.png")
     if before.observations is not None and after.observations is not None and env_id in ROOMS:
         _grid_occupancy(output_dir / "occupancy.png", before, after, region, env_id)
@@ -357,9 +362,7 @@ def run_figures(
         ax.set_xlabel(f"observation {observation_label(env_id, dim)}")
         ax.set_ylabel("density of visited states")
         ax.legend(fontsize=8)
-        fig.tight_layout()
-        fig.savefig(output_dir / "occupancy.png", dpi=100)
-        plt.close(fig)
+        _save(fig, output_dir / "occupancy.png", dpi=100)
         made.append("occupancy.png")
     return made
 
@@ -410,8 +413,7 @@ def _grid_occupancy(path: Path, before, after, region, env_id: str) -> None:
     fig.colorbar(image, ax=list(axes), shrink=0.7, label="steps in the cell")
     shaded = "region shaded red" if inside is not None else "the behaviour is not a set of cells: not shaded"
     fig.suptitle(f"{env_id}: {region.expr} ({shaded})", fontsize=9)
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    _save(fig, path, dpi=100, layout=False)
 
 
 def render_episode(
