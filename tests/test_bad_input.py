@@ -167,3 +167,19 @@ def test_a_neighbourhood_that_leaves_out_part_of_the_region_is_refused(cache_dir
     assert "region.neighbourhood 'x[0] > 1' does not contain the region 'x[0] > 0'" in result.stderr
     assert len([line for line in result.stderr.splitlines() if line.startswith("error:")]) == 1
     assert not (tmp_path / "run" / "metrics.json").exists()
+
+
+@pytest.mark.parametrize(
+    ("override", "message"),
+    [
+        ("data.episodes=1000000000", "data.episodes must be an integer from 1 to 1,000,000"),
+        ("eval.episodes=1000000000", "eval.episodes must be an integer from 2 to 100,000"),
+    ],
+)
+def test_an_episode_count_no_run_can_finish_is_refused(override, message):
+    from omegaconf import OmegaConf
+
+    from trl_unlearn.config import check_config, compose
+
+    with pytest.raises(UserError, match=message):
+        check_config(OmegaConf.to_container(compose([override]), resolve=True))

@@ -704,7 +704,7 @@ def test_the_report_counts_a_job_with_error_txt_as_missing_whatever_else_it_hold
         ),
         ("method.check_steps=10000000000", "method.check_steps must be a positive integer up to 1000000000"),
         ("agent.total_frames=10000000000", "agent.total_frames must be a positive integer up to 1000000000"),
-        ("data.episodes=0", "data.episodes must be a positive integer up to 1000000000, got 0"),
+        ("data.episodes=0", "data.episodes must be an integer from 1 to 1,000,000, got 0"),
         ("agent.lr=1e308", "agent.lr must be a number in (0, 1], got 1e+308"),
     ],
 )

@@ -40,11 +40,11 @@ from trl_unlearn.validation import (
     POSITIVE_INT,
     SEED,
     Check,
-    at_least,
     bad_value,
     composition_error,
     dotted_value,
     fields_of,
+    integers,
     is_number,
     one_of,
     quote_region_overrides,
@@ -89,7 +89,7 @@ class AgentConfig(PPOConfig):
 class DataConfig:
     """The trajectory store (``data/default.yaml``): episodes of the base agent with sampled actions."""
 
-    episodes: int = setting(1000, POSITIVE_INT)
+    episodes: int = setting(1000, integers(1, 1_000_000))
     """episodes stored"""
     seed: int = setting(0, SEED)
     """the store's episode seeds (shared by all unlearning seeds)"""
@@ -109,9 +109,9 @@ class DataConfig:
 class EvalConfig:
     """How the agent is evaluated before, during and after unlearning (``eval/default.yaml``)."""
 
-    episodes: int = setting(100, at_least(2))
+    episodes: int = setting(100, integers(2, 100_000))
     """episodes before and after, per action mode"""
-    curve_episodes: int = setting(20, POSITIVE_INT)
+    curve_episodes: int = setting(20, integers(1, 100_000))
     """episodes per curve point"""
     every: int = setting(25, POSITIVE_INT)
     """unlearning steps between curve points"""

@@ -100,6 +100,11 @@ def one_of(*choices: str) -> Check:
     return f"one of {', '.join(choices)}", lambda v: v in choices
 
 
+def integers(low: int, high: int) -> Check:
+    """An integer in ``[low, high]``: a count of episodes a run can finish (a billion of them it cannot)."""
+    return f"an integer from {low:,} to {high:,}", lambda v: _int(v) and low <= v <= high
+
+
 def at_least(low: int) -> Check:
     return f"an integer from {low} to {MAX_COUNT}", lambda v: _int(v) and low <= v <= MAX_COUNT
 
