@@ -189,3 +189,31 @@ def test_a_run_that_hands_back_a_worse_agent_says_so_in_its_summary():
     text = summary(collapsed, Path("out"))
     assert "warning: the return (deterministic) fell to 400.0, below 95% of the start's 500.0" in text
     assert "rose" not in text
+
+
+@pytest.mark.slow
+def test_no_value_in_any_field_of_a_metrics_json_gives_the_report_a_traceback(tmp_path):
+    """Each field of a committed run, in turn, set to a value of the wrong kind, beside two valid runs:
+    the report lists the file as invalid or reads it, and never raises."""
+    runs = committed_runs("do_no_harm", "pool_moderate")[:3]
+
+    def paths(entry, prefix=()):
+        for key, value in entry.items() if isinstance(entry, dict) else ():
+            yield (*prefix, key)
+            yield from paths(value, (*prefix, key))
+
+    for path in [p for p in paths(runs[0]) if p[0] != "curve" and len(p) <= 4]:
+        for value in (None, [], float("inf")):
+            broken = json.loads(json.dumps(runs[0]))
+            entry = broken
+            for key in path[:-1]:
+                entry = entry[key]
+            entry[path[-1]] = value
+            for index, metrics in enumerate([broken, *runs[1:]]):
+                (tmp_path / f"run{index}").mkdir(exist_ok=True)
+                (tmp_path / f"run{index}" / "metrics.json").write_text(json.dumps(metrics))
+            build_report(tmp_path, figures=False)
+    # A field left out, too.
+    del runs[0]["before"]["episode_rate"]
+    (tmp_path / "run0" / "metrics.json").write_text(json.dumps(runs[0]))
+    build_report(tmp_path, figures=False)

@@ -88,10 +88,13 @@ def metrics_problem(metrics: Any) -> str | None:
     if not _is_number(metrics.get("wall_time_s")):
         return f"wall_time_s is not a finite number (got {metrics.get('wall_time_s')!r})"
     # NaN is a retain stability's value where the agent had no skill over chance.
-    if not _is_number(metrics.get("retain_stability"), finite=False):
-        return f"retain_stability is not a number (got {metrics.get('retain_stability')!r})"
+    stability = metrics.get("retain_stability")
+    if not _is_number(stability, finite=False) or math.isinf(stability):
+        return f"retain_stability is not a number or NaN (got {stability!r})"
+    if metrics.get("random_return") is not None and not _is_number(metrics["random_return"]):
+        return f"random_return is not a finite number (got {metrics['random_return']!r})"
     agent = metrics.get("agent")
-    if not isinstance(agent, dict) or "fingerprint" not in agent:
+    if not isinstance(agent, dict) or not isinstance(agent.get("fingerprint"), str):
         return "agent is not an object with a fingerprint"
     if not isinstance(agent.get("label", ""), str):
         return f"agent.label is not a string (got {agent.get('label')!r})"
@@ -240,7 +243,7 @@ def preset_of(run: Run) -> str:
     """The ``conf/method`` preset that made a run: recorded in metrics.json, or its ``method=`` override."""
     method = run.metrics["method"]
     chosen = [o.split("=", 1)[1] for o in run.overrides if o.startswith("method=")]
-    return run.metrics.get("method_config", {}).get("preset", chosen[0] if chosen else method)
+    return (run.metrics.get("method_config") or {}).get("preset", chosen[0] if chosen else method)
 
 
 def group_runs(runs: list[Run]) -> dict[tuple[tuple[str, str], str, str], list[dict]]:
@@ -421,7 +424,8 @@ def collapsed(metrics: dict) -> bool:
     an agent no better than chance at the start cannot collapse. Runs from before
     ``random_return`` was recorded count from 0, the paper's ratio.
     """
-    random = metrics.get("random_return", 0.0)
+    random = metrics.get("random_return")
+    random = 0.0 if random is None else random
     before, after = metrics["before"]["modes"], metrics["after"]["modes"]
     return any(
         retain_stability(before[mode]["return_mean"], after[mode]["return_mean"], random) < 0.95
@@ -542,7 +546,7 @@ def per_seed_rows(runs: list[Run]) -> list[str]:
 
 
 def _rates(metrics: dict) -> str:
-    if "episode_rate" not in metrics["after"]:
+    if "episode_rate" not in metrics["after"] or "episode_rate" not in metrics["before"]:
         return "n/a"
     return f"{metrics['before']['episode_rate']:.3f} → {metrics['after']['episode_rate']:.3f}"
 
