@@ -18,6 +18,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -1308,3 +1309,24 @@ def test_a_figure_cut_short_by_the_disk_leaves_no_half_written_file(tmp_path, mo
     with pytest.raises(OSError):
         figures._save(fig, tmp_path / "curve.png")
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize(
+    ("file", "dtype", "value", "message"),
+    [
+        ("action.memmap", np.int64, 7, "holds actions that are not 0 to 1"),
+        ("observation.memmap", np.float32, np.nan, r"non-finite values \(NaN or inf\) in observation"),
+    ],
+)
+def test_a_store_whose_manifest_was_made_again_over_forged_contents_is_refused(
+    store, file, dtype, value, message
+):
+    from trl_unlearn.data import _describe_files
+
+    forged = np.memmap(store / "storage" / file, dtype=dtype, mode="r+")
+    forged[:2] = value
+    forged.flush()
+    del forged
+    (store / MANIFEST).write_text(json.dumps(_describe_files(store), indent=2))
+    with pytest.raises(UserError, match=message):
+        load_trajectories(store, env_id="CartPole-v1")

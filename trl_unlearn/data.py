@@ -31,7 +31,7 @@ from torchrl.data import TensorDictReplayBuffer, TensorStorage
 
 from trl_unlearn._version import __version__
 from trl_unlearn.behaviours import Behaviour, Region, as_behaviour, select_forget_episodes
-from trl_unlearn.envs import make_env
+from trl_unlearn.envs import env_spec, make_env
 from trl_unlearn.errors import UserError
 from trl_unlearn.progress import progress_bar
 from trl_unlearn.rollouts import collect_episodes
@@ -308,7 +308,38 @@ def load_trajectories(
         raise UserError(
             f"trajectory store {path} is corrupted ({type(error).__name__}: {error}); {_rebuild(path, given)}"
         ) from None
+    problem = _contents_problem(steps, info.get("env_id") if env_id is None else env_id)
+    if problem:
+        raise UserError(f"trajectory store {path} {problem}; {_rebuild(path, given)}")
     return TensorDictReplayBuffer(storage=TensorStorage(steps), batch_size=256)
+
+
+_STORED_KEYS = ("observation", "action", "episode", "step", ("next", "reward"))
+
+
+def _contents_problem(steps: TensorDictBase, env_id: str | None) -> str | None:
+    """What makes a store's steps unusable for ``env_id``, or None: a manifest vouches for the files, not for
+    what was written into them before it was made (an action the env does not have, NaN observations)."""
+    missing = [key for key in _STORED_KEYS if key not in steps.keys(include_nested=True)]
+    if missing:
+        return f"has no {', '.join(map(str, missing))} entry"
+    try:
+        spec = env_spec(env_id) if env_id else None
+    except Exception:
+        spec = None  # an env that cannot be made here is refused where it is made
+    observation, action = steps["observation"], steps["action"]
+    if spec is not None and tuple(observation.shape[1:]) != (spec.obs_dim,):
+        return f"holds observations of shape {list(observation.shape[1:])}, and {env_id}'s are [{spec.obs_dim}]"
+    for start in range(0, steps.shape[0], _READ_CHUNK):
+        part = steps[start : start + _READ_CHUNK]
+        for key in ("observation", ("next", "reward")):
+            if part[key].is_floating_point() and not bool(torch.isfinite(part[key]).all()):
+                return f"holds non-finite values (NaN or inf) in {key}"
+        if spec is not None and spec.n_actions is not None:
+            actions = part["action"]
+            if actions.is_floating_point() or bool(((actions < 0) | (actions >= spec.n_actions)).any()):
+                return f"holds actions that are not 0 to {spec.n_actions - 1} (dtype {action.dtype})"
+    return None
 
 
 def stored_steps(buffer: TensorDictReplayBuffer) -> TensorDictBase:
