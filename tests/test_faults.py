@@ -272,6 +272,27 @@ def without_hash(state):
     del state["content_hash"]  # a checkpoint of an older trl_unlearn, or a forged one
 
 
+def rehashed(change):
+    """A damage written in before the hash was made again: the hash vouches for it, the values do not."""
+
+    def damage(state):
+        from trl_unlearn.training import checkpoint_hash
+
+        change(state)
+        state["content_hash"] = checkpoint_hash(state)
+
+    return damage
+
+
+def nan_moments(state):
+    for moments in state["optimizer"]["state"].values():
+        moments["exp_avg"].fill_(float("nan"))
+
+
+def huge_step_size(state):
+    state["optimizer"]["param_groups"][0]["lr"] = 1e308
+
+
 @pytest.mark.parametrize(
     "damage",
     [
@@ -280,10 +301,24 @@ def without_hash(state):
         without_hash,
         lambda state: state.clear(),  # {}
         lambda state: state.update(frames=10**9),  # would end training at once
+        rehashed(nan_moments),
+        rehashed(huge_step_size),
+        rehashed(lambda state: state.update(frames=-(10**6))),
         "a list",
         "truncated",
     ],
-    ids=["bit_flip", "nan", "no_hash", "empty_dict", "frames", "list", "truncated"],
+    ids=[
+        "bit_flip",
+        "nan",
+        "no_hash",
+        "empty_dict",
+        "frames",
+        "nan_moments",
+        "lr",
+        "negative_frames",
+        "list",
+        "truncated",
+    ],
 )
 def test_a_damaged_training_checkpoint_is_set_aside_with_one_line_and_training_starts_over(
     tiny_agent, whole_checkpoint, tmp_path, caplog, damage

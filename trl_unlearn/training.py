@@ -13,6 +13,7 @@ from __future__ import annotations
 import copy
 import hashlib
 import logging
+import math
 import os
 import shutil
 import time
@@ -282,7 +283,28 @@ def _damage(state: Any) -> str | None:
             return f"its weight {name} is not a tensor"
         if tensor.is_floating_point() and not bool(torch.isfinite(tensor).all()):
             return f"its weight {name} holds NaN or inf"
+    # A hash vouches for the file, not for what was written into it before hashing.
+    total = state["config"].get("total_frames")
+    if state["frames"] < 0 or (isinstance(total, int) and state["frames"] > total) or state["gradient_steps"] < 0:
+        return f"its frame count {state['frames']} (or gradient steps {state['gradient_steps']}) is out of range"
+    if not _finite(state["optimizer"].get("state", {})):
+        return "its optimiser's moments hold NaN or inf"
+    for group in state["optimizer"].get("param_groups", []):
+        lr = group.get("lr") if isinstance(group, dict) else None
+        if isinstance(lr, bool) or not isinstance(lr, int | float) or not 0 < lr <= 1:
+            return f"its optimiser's step size {lr!r} is not in (0, 1]"
     return None
+
+
+def _finite(value: Any) -> bool:
+    """Whether every floating-point tensor and number in a nest of dicts and lists is finite."""
+    if isinstance(value, torch.Tensor):
+        return not value.is_floating_point() or bool(torch.isfinite(value).all())
+    if isinstance(value, dict):
+        return all(_finite(item) for item in value.values())
+    if isinstance(value, list | tuple):
+        return all(_finite(item) for item in value)
+    return not isinstance(value, float) or math.isfinite(value)
 
 
 def _set_aside(path: Path, reason: str) -> None:
