@@ -386,3 +386,22 @@ def test_evaluate_takes_a_behaviour_and_gives_a_region_the_numbers_it_always_had
     firing_right = evaluate(policy, "CartPole-v1", "action == 1 and cart_position > 0", episodes=4)
     assert 0 < firing_right.frf < named.frf
     assert firing_right.episode_rate <= named.episode_rate <= 1
+
+
+@pytest.mark.parametrize(
+    ("expr", "message"),
+    [
+        ("x[0] / (1 - 1) > 1", "divides by zero"),
+        ("x[0] / -(2 - 2) > 1", "divides by zero"),
+        ("x[0] > 1e308 * 10", "beyond a float's range"),
+        ("x[0] > 1e-400", "below a float's precision"),
+    ],
+)
+def test_numbers_that_no_step_can_change_are_worked_out_where_written_and_refused_when_they_break(
+    expr, message
+):
+    with pytest.raises(BehaviourSyntaxError, match=message):
+        Behaviour(expr)
+    assert Behaviour("x[0] > 2 * 0.5 - 1e-300").mark(
+        TensorDict({"observation": torch.tensor([[1.5], [0.5]])}, [2])
+    ).tolist() == [True, False]

@@ -291,6 +291,11 @@ class _Parser:
                 f"behaviour {self.expr!r}: the number {token.text} at column {token.column + 1} is beyond a "
                 "float's range (about 1.8e308); write a finite number"
             )
+        if value == 0 and re.search(r"[1-9]", re.split(r"[eE]", token.text)[0]):
+            raise BehaviourSyntaxError(
+                f"behaviour {self.expr!r}: the number {token.text} at column {token.column + 1} is below a "
+                "float's precision (about 5e-324) and would read as 0; write 0 or a larger number"
+            )
         return value
 
     def slot(self, initial: float) -> int:
@@ -439,26 +444,34 @@ class _Parser:
         node = self.product()
         while (token := self.peek()) is not None and token.kind == "punct" and token.text in "+-":
             self.position += 1
-            node = _binary(_ARITHMETIC[token.text], node, self.product())
+            node = self.combine(token, node, self.product())
         return node
 
     def product(self) -> _Node:
         node = self.unary()
         while (token := self.peek()) is not None and token.kind == "punct" and token.text in "*/":
             self.position += 1
-            divisor = self.peek()
-            if (
-                token.text == "/"
-                and divisor is not None
-                and divisor.kind == "number"
-                and not self.number(divisor)
-            ):
-                raise BehaviourSyntaxError(
-                    f"behaviour {self.expr!r}: '/ {divisor.text}' at column {token.column + 1} divides by zero; "
-                    "write another divisor"
-                )
-            node = _binary(_ARITHMETIC[token.text], node, self.unary())
+            node = self.combine(token, node, self.unary())
         return node
+
+    def combine(self, token: _Token, left: _Node, right: _Node) -> _Node:
+        """``left <op> right``; numbers alone are worked out here, so that what no step can change (a
+        division by zero, a product beyond a float's range) is refused where it is written."""
+        where = f"'{token.text}' at column {token.column + 1}"
+        if token.text == "/" and isinstance(right, _Constant) and right.value == 0:
+            written = f"'/ {right.text}'" if right.text else "'/' (its divisor works out to 0)"
+            raise BehaviourSyntaxError(
+                f"behaviour {self.expr!r}: {written} at column {token.column + 1} divides by zero; "
+                "write another divisor"
+            )
+        if isinstance(left, _Constant) and isinstance(right, _Constant):
+            value = _ARITHMETIC[token.text](left.value, right.value)
+            if not math.isfinite(value):
+                raise BehaviourSyntaxError(
+                    f"behaviour {self.expr!r}: {where} gives {value}, beyond a float's range; write a finite number"
+                )
+            return _Constant(value)
+        return _binary(_ARITHMETIC[token.text], left, right)
 
     def unary(self) -> _Node:
         if (
@@ -469,13 +482,12 @@ class _Parser:
         ):
             # A negative number, one token in regions.py: no nesting level.
             self.position += 1
-            number = self.number(self.take("number"), -1.0)
-            return lambda step: number
+            return _Constant(self.number(self.take("number"), -1.0))
         if self.take("punct", "-"):
             self.deeper()
             inner = self.unary()
             self.depth -= 1
-            return lambda step: -inner(step)
+            return _Constant(-inner.value) if isinstance(inner, _Constant) else lambda step: -inner(step)
         if self.take("punct", "+"):
             return self.unary()
         return self.atom()
@@ -486,8 +498,7 @@ class _Parser:
             raise self.fail("a value")
         if token.kind == "number":
             self.position += 1
-            number = self.number(token)
-            return lambda step: number
+            return _Constant(self.number(token), token.text)
         if token.text == "|":
             self.position += 1
             # |x[i]| is one term in regions.py: only an expression inside counts as nesting.
@@ -614,6 +625,16 @@ def _fold(combine: Callable, nodes: list[_Node]) -> _Node:
         return result
 
     return node
+
+
+class _Constant:
+    """A node whose value needs no step (a number, or numbers worked out): :meth:`_Parser.combine` folds them."""
+
+    def __init__(self, value: float, text: str | None = None):
+        self.value, self.text = value, text
+
+    def __call__(self, step: _Step) -> float:
+        return self.value
 
 
 def _binary(operation: Callable, left: _Node, right: _Node) -> _Node:

@@ -329,7 +329,9 @@ def _contents_problem(steps: TensorDictBase, env_id: str | None) -> str | None:
         spec = None  # an env that cannot be made here is refused where it is made
     observation, action = steps["observation"], steps["action"]
     if spec is not None and tuple(observation.shape[1:]) != (spec.obs_dim,):
-        return f"holds observations of shape {list(observation.shape[1:])}, and {env_id}'s are [{spec.obs_dim}]"
+        return (
+            f"holds observations of shape {list(observation.shape[1:])}, and {env_id}'s are [{spec.obs_dim}]"
+        )
     for start in range(0, steps.shape[0], _READ_CHUNK):
         part = steps[start : start + _READ_CHUNK]
         for key in ("observation", ("next", "reward")):

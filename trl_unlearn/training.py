@@ -285,8 +285,14 @@ def _damage(state: Any) -> str | None:
             return f"its weight {name} holds NaN or inf"
     # A hash vouches for the file, not for what was written into it before hashing.
     total = state["config"].get("total_frames")
-    if state["frames"] < 0 or (isinstance(total, int) and state["frames"] > total) or state["gradient_steps"] < 0:
-        return f"its frame count {state['frames']} (or gradient steps {state['gradient_steps']}) is out of range"
+    if (
+        state["frames"] < 0
+        or (isinstance(total, int) and state["frames"] > total)
+        or state["gradient_steps"] < 0
+    ):
+        return (
+            f"its frame count {state['frames']} (or gradient steps {state['gradient_steps']}) is out of range"
+        )
     if not _finite(state["optimizer"].get("state", {})):
         return "its optimiser's moments hold NaN or inf"
     for group in state["optimizer"].get("param_groups", []):
