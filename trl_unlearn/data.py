@@ -298,7 +298,11 @@ def load_trajectories(
         if info.get(key) != value:
             raise UserError(
                 f"trajectory store {path} was made with {key}={info.get(key)!r}, not {value!r}; "
-                "delete it or drop data.path to collect a matching one"
+                + (
+                    "point data.path at a store made with it, or drop data.path to collect one"
+                    if given
+                    else f"delete the folder {path} and rerun to collect a matching one"
+                )
             )
     try:
         steps = _map_tensordict(path, "storage", checked)

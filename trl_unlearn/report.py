@@ -11,6 +11,7 @@ missing, never silently averaged away.
 from __future__ import annotations
 
 import argparse
+import errno
 import json
 import math
 import platform
@@ -696,7 +697,16 @@ def build_report(root: str | Path, out_dir: str | Path | None = None, *, figures
     return text
 
 
+class DiskFullError(UserError):
+    """The report's folder has no room left: exit status 1, as the CLI's for a full disk."""
+
+
 def _unwritable(out_dir: Path, error: OSError) -> UserError:
+    if error.errno in (errno.ENOSPC, errno.EDQUOT, errno.EFBIG):
+        return DiskFullError(
+            f"the disk is full writing the report into {out_dir} ({error.strerror}); free some space, "
+            "or pass --out a folder on another disk"
+        )
     return UserError(
         f"cannot write the report into {out_dir} ({error.strerror or error}); pass --out a writable folder"
     )
@@ -712,7 +722,7 @@ def main(argv: list[str] | None = None) -> int:
         print(build_report(args.root, args.out, figures=not args.no_figures))
     except UserError as error:
         print(f"error: {error}", file=sys.stderr)
-        return 2
+        return 1 if isinstance(error, DiskFullError) else 2
     return 0
 
 
