@@ -1365,3 +1365,29 @@ def test_a_store_whose_manifest_was_made_again_over_forged_contents_is_refused(
     (store / MANIFEST).write_text(json.dumps(_describe_files(store), indent=2))
     with pytest.raises(UserError, match=message):
         load_trajectories(store, env_id="CartPole-v1")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("stage", ["online round 1:", "evaluating 100 episodes"])
+def test_ctrl_c_during_the_rounds_or_the_evaluation_is_one_line_and_130_and_no_result(
+    cache_dir, tmp_path, stage
+):
+    """The shipped agent's default run, interrupted once its log reaches ``stage``: no metrics.json, no agent."""
+    process = subprocess.Popen(
+        [sys.executable, "-m", "trl_unlearn", "data.episodes=40", "progress=false", "hydra.run.dir=run"],
+        cwd=tmp_path, env=cli_env(cache_dir), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        preexec_fn=interactive,
+    )  # fmt: skip
+    for line in process.stdout:  # the log
+        if stage in line:
+            break
+    else:
+        pytest.fail(f"the run ended before {stage!r}")
+    process.send_signal(signal.SIGINT)
+    _, stderr = process.communicate(timeout=120)
+    assert process.returncode == 130, stderr[-2000:]
+    assert next(line for line in stderr.splitlines() if line.startswith("error:")).startswith(
+        "error: interrupted"
+    )
+    assert "Traceback" not in stderr
+    assert not (tmp_path / "run" / "metrics.json").exists() and not (tmp_path / "run" / "agent.pt").exists()
