@@ -212,7 +212,9 @@ def test_avoid_declining_an_agent_that_lives_in_the_region_points_to_input_edit(
         cwd=tmp_path,
     )
     assert "of its stored steps in the region" in result.stdout
-    assert "next: the agent lives in the region; method=input_edit" in result.stdout
+    (advice,) = [line for line in result.stdout.splitlines() if line.startswith("  next: ")]
+    assert "method=input_edit method.env_steps=50000" in advice and "the agent lives in the region" in advice
+    assert advice.startswith("  next: python -m trl_unlearn ") and "data.episodes=20" in advice
 
 
 @pytest.mark.slow
