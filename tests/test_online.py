@@ -90,6 +90,15 @@ def test_the_return_constraint_binds_where_hand_solved():
     assert 0.5 < p < 0.75  # the most likely arm unchanged, and well on the way from 0.9 to 0.5
     kept = result.rounds[result.kept_round - 1]
     assert kept["return_bound"] >= floor
+    # Printed, the result is the CLI's table of the start against the check, both modes.
+    printed = str(result).splitlines()
+    assert printed[0].startswith(f"online kept round {result.kept_round} of {len(result.rounds)}")
+    assert [line.split()[0:2] for line in printed[2:6]] == [
+        ["FRF,", "sampled"],
+        ["return,", "sampled"],
+        ["FRF,", "deterministic"],
+        ["return,", "deterministic"],
+    ]
     assert any(not r["keeps_return"] for r in result.rounds)  # it pushed against the bound and was undone
 
 

@@ -162,12 +162,25 @@ class OnlineResult:
             return f"online declined after {len(self.rounds)} rounds ({start}; {spent}): {self.declined}"
         kept = self.rounds[self.kept_round - 1]
         check = self.check or {}
-        return (
-            f"online kept round {self.kept_round} of {len(self.rounds)} ({start}; on its own episodes FRF "
-            f"{kept['frf']:.3f}, return {kept['return']:.1f}; the check's {check.get('episodes')} fresh "
-            f"episodes FRF {check.get('frf', float('nan')):.3f}, return {check.get('return_mean', float('nan')):.1f}; "
-            f"{spent})"
+        greedy = check.get("deterministic") or {}
+        lines = [
+            f"online kept round {self.kept_round} of {len(self.rounds)} ({spent}; on its own episodes FRF "
+            f"{kept['frf']:.3f}); the check's fresh episodes against the start's:",
+            f"  {'':22}{'start':>16}{'checked':>16}",
+            f"  {'FRF, sampled':<22}{self.start['frf']:>9.3f} ±{self.start['frf_se']:.3f}"
+            f"{check.get('frf', math.nan):>9.3f} ±{check.get('frf_se', math.nan):.3f}",
+            f"  {'return, sampled':<22}{self.start['return']:>16.1f}{check.get('return_mean', math.nan):>16.1f}",
+        ]
+        if greedy:
+            lines += [
+                f"  {'FRF, deterministic':<22}{greedy['start_frf']:>16.3f}{greedy['frf']:>9.3f} ±{greedy['frf_se']:.3f}",
+                f"  {'return, deterministic':<22}{greedy['start_return']:>16.1f}{greedy['return_mean']:>16.1f}",
+            ]
+        lines.append(
+            f"  ({check.get('episodes')} sampled episodes and {greedy.get('episodes', 0)} of the most likely actions; "
+            "the start's sampled figures are its stored episodes'; evaluate() the agent for more)"
         )
+        return "\n".join(lines)
 
     def summary(self) -> dict:
         return {
