@@ -76,7 +76,10 @@ def test_a_corrupted_agent_file_names_itself_and_the_fix(tmp_path, tiny_agent):
     path = tmp_path / "agent.pt"
     save_agent(tiny_agent, path)
     path.write_bytes(path.read_bytes()[:100])
-    with pytest.raises(UserError, match=r"agent\.pt is corrupted .*delete the file and rerun"):
+    with pytest.raises(
+        UserError,
+        match=r"agent\.pt is not an agent file saved by trl_unlearn, or is damaged; .*delete the file and rerun",
+    ):
         load_agent(path)
 
 
@@ -91,7 +94,7 @@ def test_an_agent_for_another_env_is_refused(tmp_path, tiny_agent):
     ("override", "message"),
     [
         ("agent.path={agent}", "trained on CartPole-v1, not Acrobot-v1"),
-        ("agent.path={broken}", "is corrupted or not an agent"),
+        ("agent.path={broken}", "is not an agent file saved by trl_unlearn, or is damaged"),
     ],
 )
 def test_the_cli_refuses_a_stale_or_broken_agent(cache_dir, tmp_path, tiny_agent, override, message):

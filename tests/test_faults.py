@@ -293,6 +293,21 @@ def huge_step_size(state):
     state["optimizer"]["param_groups"][0]["lr"] = 1e308
 
 
+def negative_second_moments(state):
+    for moments in state["optimizer"]["state"].values():
+        moments["exp_avg_sq"].fill_(-1.0)
+
+
+def another_eps(state):
+    state["optimizer"]["param_groups"][0]["eps"] = -1.0
+
+
+def overflowing_weights(state):
+    for tensor in state["module"].values():
+        if tensor.dim() == 2:
+            tensor.fill_(3e38)
+
+
 @pytest.mark.parametrize(
     "damage",
     [
@@ -304,6 +319,9 @@ def huge_step_size(state):
         rehashed(nan_moments),
         rehashed(huge_step_size),
         rehashed(lambda state: state.update(frames=-(10**6))),
+        rehashed(negative_second_moments),
+        rehashed(another_eps),
+        rehashed(overflowing_weights),
         "a list",
         "truncated",
     ],
@@ -316,6 +334,9 @@ def huge_step_size(state):
         "nan_moments",
         "lr",
         "negative_frames",
+        "negative_squares",
+        "eps",
+        "overflow",
         "list",
         "truncated",
     ],
@@ -414,7 +435,7 @@ def test_a_crafted_agent_file_is_refused_without_running_it(tmp_path, tiny_agent
     marker = tmp_path / "ran"
     path = tmp_path / "agent.pt"
     torch.save({"metadata": tiny_agent.metadata, "state_dict": RunsCode(marker)}, path)
-    with pytest.raises(UserError, match="is corrupted or not an agent"):
+    with pytest.raises(UserError, match="is not an agent file saved by trl_unlearn, or is damaged"):
         load_agent(path)
     assert not marker.exists()
 

@@ -42,9 +42,26 @@ INTERRUPTED = (
 )
 
 
+def _no_space(error: BaseException) -> str | None:
+    """What ran out (the disk, a quota, a file-size limit) if ``error`` or one it arose from is that, else None.
+
+    torch's zip writer raises its own RuntimeError ("unexpected pos ...") over the OSError of the failed write.
+    """
+    seen = set()
+    while error is not None and id(error) not in seen:
+        seen.add(id(error))
+        if isinstance(error, OSError) and error.errno in _NO_SPACE:
+            return f"{error.strerror}, writing {error.filename}" if error.filename else str(error.strerror)
+        if isinstance(error, RuntimeError) and _NO_SPACE_TEXT.search(str(error)):
+            return " ".join(str(error).split())
+        error = error.__cause__ or error.__context__
+    return None
+
+
 def _fail(output_dir: Path, message: str, status: int, multirun: bool) -> None:
     # The run's log file gets the line; the console gets it once, as `error: ...`, not also as a log record.
     record = log.makeRecord(log.name, logging.ERROR, __file__, 0, "%s", (message,), None)
+    logging.raiseExceptions = False  # a log file on a full disk must not print its own traceback
     for handler in logging.getLogger().handlers:
         if isinstance(handler, logging.FileHandler):
             handler.handle(record)
@@ -88,11 +105,8 @@ def _run(cfg: DictConfig, cli, hydra_config, output_dir: Path, multirun: bool) -
     except UserError as error:
         _fail(output_dir, str(error), 2, multirun)
     except (OSError, RuntimeError) as error:
-        if isinstance(error, OSError) and error.errno in _NO_SPACE:
-            what = f"{error.strerror}, writing {error.filename}" if error.filename else str(error.strerror)
-        elif isinstance(error, RuntimeError) and _NO_SPACE_TEXT.search(str(error)):
-            what = " ".join(str(error).split())
-        else:
+        what = _no_space(error)
+        if what is None:
             raise
         _fail(
             output_dir,
@@ -160,14 +174,14 @@ def cli() -> None:
             raise
         print(f"error: {composition_error(error)}", file=sys.stderr)
         status = 2
-    except OSError as error:
-        if error.errno not in _NO_SPACE:
+    except (OSError, RuntimeError) as error:
+        what = _no_space(error)
+        if what is None:
             raise
         # Hydra's own writes (the run folder's .hydra/ config) come before any of ours.
-        where = f", writing {error.filename}" if error.filename else ""
         print(
-            f"error: the disk is full or a file-size limit was reached ({error.strerror}{where}); free some "
-            "space or raise the limit and rerun: the run has not started",
+            f"error: the disk is full or a file-size limit was reached ({what}); free some space or raise "
+            "the limit and rerun: the run has not started",
             file=sys.stderr,
         )
         status = 1

@@ -530,9 +530,9 @@ def load_agent(
             raise TypeError("the metadata is not a dict")
         if not all(isinstance(tensor, torch.Tensor) for tensor in state_dict.values()):
             raise TypeError("a state_dict entry is not a tensor")
-    except Exception as error:
+    except Exception:
         raise UserError(
-            f"agent file {path} is corrupted or not an agent ({type(error).__name__}); {rebuild}"
+            f"agent file {path} is not an agent file saved by trl_unlearn, or is damaged; {rebuild}"
         ) from None
     saved_hash = payload.get("content_hash")
     if saved_hash is None:

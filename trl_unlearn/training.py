@@ -29,7 +29,7 @@ from torchrl.envs import EnvBase
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
-from trl_unlearn.agents import Agent, atomic_save
+from trl_unlearn.agents import Agent, atomic_save, policy_parameters
 from trl_unlearn.collection import make_collector
 from trl_unlearn.errors import UserError, raise_if_interrupted
 from trl_unlearn.progress import progress_bar
@@ -293,8 +293,20 @@ def _damage(state: Any) -> str | None:
         return (
             f"its frame count {state['frames']} (or gradient steps {state['gradient_steps']}) is out of range"
         )
-    if not _finite(state["optimizer"].get("state", {})):
+    batch = state["config"].get("frames_per_batch")
+    if isinstance(batch, int) and batch > 0 and state["frames"] % batch:
+        return f"its frame count {state['frames']} is not a whole number of batches of {batch}"
+    moments = state["optimizer"].get("state", {})
+    if not _finite(moments):
         return "its optimiser's moments hold NaN or inf"
+    for entry in moments.values() if isinstance(moments, dict) else ():
+        squares, step = (
+            entry.get(key) if isinstance(entry, dict) else None for key in ("exp_avg_sq", "step")
+        )
+        if isinstance(squares, torch.Tensor) and bool((squares < 0).any()):
+            return "its optimiser's second moments are negative"
+        if isinstance(step, torch.Tensor) and bool((step < 0).any()):
+            return "its optimiser's step count is negative"
     for group in state["optimizer"].get("param_groups", []):
         lr = group.get("lr") if isinstance(group, dict) else None
         if isinstance(lr, bool) or not isinstance(lr, int | float) or not 0 < lr <= 1:
@@ -358,14 +370,30 @@ def _resume(state: dict, agent: Agent, optimizer: torch.optim.Optimizer, path: P
     """Load a vouched-for checkpoint into ``agent`` and ``optimizer``; False (both as they were) if it does not fit them."""
     module_before = {name: tensor.clone() for name, tensor in agent.module.state_dict().items()}
     optimizer_before = copy.deepcopy(optimizer.state_dict())
+    # The optimiser's settings are this run's (betas, eps, weight decay...), not whatever the file says.
+    settings = [
+        {k: v for k, v in group.items() if k != "params"} for group in optimizer_before["param_groups"]
+    ]
+    saved = [
+        {k: v for k, v in group.items() if k != "params"} if isinstance(group, dict) else group
+        for group in state["optimizer"].get("param_groups", [])
+    ]
+    if saved != settings:
+        _set_aside(path, "its optimiser's settings are not this run's")
+        return False
     try:
         agent.module.load_state_dict(state["module"])
         optimizer.load_state_dict(state["optimizer"])
         torch.set_rng_state(state["torch_rng"])
+        probe = torch.cat([torch.ones(1, agent.obs_dim), -torch.ones(1, agent.obs_dim)])
+        parameters = policy_parameters(agent, probe)
+        values = parameters if isinstance(parameters, torch.Tensor) else torch.cat(parameters)
+        if not bool(torch.isfinite(values).all()):
+            raise ValueError("its policy's outputs overflow")
     except (RuntimeError, KeyError, TypeError, ValueError) as error:
         agent.module.load_state_dict(module_before)
         optimizer.load_state_dict(optimizer_before)
-        _set_aside(path, f"it does not fit this agent: {type(error).__name__}")
+        _set_aside(path, f"it does not fit this agent: {type(error).__name__}: {error}"[:200])
         return False
     return True
 
