@@ -339,9 +339,9 @@ def _contents_problem(steps: TensorDictBase, env_id: str | None) -> str | None:
     for start in range(0, steps.shape[0], _READ_CHUNK):
         part = steps[start : start + _READ_CHUNK]
         for key in ("observation", ("next", "observation"), ("next", "reward")):
-            if key in part.keys(include_nested=True) and part[key].is_floating_point():
-                if not bool(torch.isfinite(part[key]).all()):
-                    return f"holds non-finite values (NaN or inf) in {key}"
+            values = part.get(key, None)
+            if values is not None and values.is_floating_point() and not bool(torch.isfinite(values).all()):
+                return f"holds non-finite values (NaN or inf) in {key}"
         for key in ("episode", "step"):
             if bool((part[key] < 0).any()):
                 return f"holds negative {key} numbers"
