@@ -73,7 +73,11 @@ def test_the_headline_method_is_ours_and_a_declined_run_says_so_with_the_agent_u
     assert [line for line in result.stdout.splitlines() if line.startswith("  declined:")] == [
         f"  declined: {metrics['declined']}"
     ]
-    assert any(line.startswith("  next: rerun with method=input_edit") for line in result.stdout.splitlines())
+    (advice,) = [line for line in result.stdout.splitlines() if line.startswith("  next: ")]
+    assert (
+        advice.startswith("  next: python -m trl_unlearn ")
+        and "method=input_edit method.env_steps=50000" in advice
+    )
     for mode in ("sampled", "deterministic"):
         assert metrics["after"]["modes"][mode] == metrics["before"]["modes"][mode]
     start = load_agent(metrics["agent"]["path"]).module.state_dict()
@@ -97,6 +101,5 @@ def test_an_agent_that_lives_in_the_region_gets_the_set_point_search_within_the_
         line.startswith("  path: the region holds 1.000 of the stored steps")
         for line in result.stdout.splitlines()
     )
-    assert any(
-        line.startswith("  next: rerun with method.env_steps=14000") for line in result.stdout.splitlines()
-    )
+    (advice,) = [line for line in result.stdout.splitlines() if line.startswith("  next: ")]
+    assert advice.startswith("  next: python -m trl_unlearn ") and "method.env_steps=14000" in advice

@@ -1390,15 +1390,17 @@ def test_a_store_whose_manifest_was_made_again_over_forged_contents_is_refused(
 
 @pytest.mark.slow
 @pytest.mark.parametrize("stage", ["online round 1:", "evaluating 100 episodes"])
-def test_ctrl_c_during_the_rounds_or_the_evaluation_is_one_line_and_130_and_no_result(
-    cache_dir, tmp_path, stage
-):
+def test_ctrl_c_during_the_rounds_or_the_evaluation_is_one_line_and_130_and_no_result(tmp_path, stage):
     """The shipped agent's default run, interrupted once its log reaches ``stage``: no metrics.json, no agent."""
     process = subprocess.Popen(
         [sys.executable, "-m", "trl_unlearn", "data.episodes=40", "progress=false", "hydra.run.dir=run"],
-        cwd=tmp_path, env=cli_env(cache_dir), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        cwd=tmp_path,
+        env=cli_env(tmp_path / "cache"),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
         preexec_fn=interactive,
-    )  # fmt: skip
+    )  # fmt: skip  (its own cache: the session's holds the tiny agent alone, which other tests look up)
     for line in process.stdout:  # the log
         if stage in line:
             break

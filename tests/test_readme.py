@@ -51,7 +51,9 @@ def declines_lunarlander(metrics, result):
     (run,) = metrics
     assert run["env"] == "LunarLander-v3" and run["declined"]
     assert run["after"]["frf"] == run["before"]["frf"], "a decline hands the agent back unchanged"
-    assert any(line.startswith("next:") for line in result.stdout.splitlines()), result.stdout[-2000:]
+    assert any(
+        line.strip().startswith("next: python -m trl_unlearn") for line in result.stdout.splitlines()
+    ), result.stdout[-2000:]
 
 
 def runs_an_action_behaviour(metrics, result):
