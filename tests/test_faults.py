@@ -1389,8 +1389,17 @@ def test_a_store_whose_manifest_was_made_again_over_forged_contents_is_refused(
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("stage", ["online round 1:", "evaluating 100 episodes"])
-def test_ctrl_c_during_the_rounds_or_the_evaluation_is_one_line_and_130_and_no_result(tmp_path, stage):
+@pytest.mark.parametrize(
+    ("stage", "signum"),
+    [
+        ("online round 1:", signal.SIGINT),
+        ("evaluating 100 episodes", signal.SIGINT),
+        ("online round 1:", signal.SIGTERM),
+    ],
+)
+def test_ctrl_c_during_the_rounds_or_the_evaluation_is_one_line_and_130_and_no_result(
+    tmp_path, stage, signum
+):
     """The shipped agent's default run, interrupted once its log reaches ``stage``: no metrics.json, no agent."""
     process = subprocess.Popen(
         [sys.executable, "-m", "trl_unlearn", "data.episodes=40", "progress=false", "hydra.run.dir=run"],
@@ -1406,7 +1415,7 @@ def test_ctrl_c_during_the_rounds_or_the_evaluation_is_one_line_and_130_and_no_r
             break
     else:
         pytest.fail(f"the run ended before {stage!r}")
-    process.send_signal(signal.SIGINT)
+    process.send_signal(signum)
     _, stderr = process.communicate(timeout=120)
     assert process.returncode == 130, stderr[-2000:]
     assert next(line for line in stderr.splitlines() if line.startswith("error:")).startswith(

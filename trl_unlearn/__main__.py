@@ -155,6 +155,8 @@ def cli() -> None:
     ignored = signal.getsignal(signal.SIGINT) is signal.SIG_IGN
     if not ignored:
         signal.signal(signal.SIGINT, _on_interrupt)
+    # A job scheduler's or `timeout`'s SIGTERM cleans up as a Ctrl-C does (no temporary store left behind).
+    signal.signal(signal.SIGTERM, _on_interrupt)
     multirun = any(
         arg in ("-m", "--multirun") or arg.lower() == "hydra.mode=multirun" for arg in sys.argv[1:]
     )
