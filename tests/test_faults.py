@@ -298,6 +298,11 @@ def negative_second_moments(state):
         moments["exp_avg_sq"].fill_(-1.0)
 
 
+def fractional_steps(state):
+    for moments in state["optimizer"]["state"].values():
+        moments["step"].fill_(2240.5)
+
+
 def another_eps(state):
     state["optimizer"]["param_groups"][0]["eps"] = -1.0
 
@@ -322,6 +327,7 @@ def overflowing_weights(state):
         rehashed(negative_second_moments),
         rehashed(another_eps),
         rehashed(overflowing_weights),
+        rehashed(fractional_steps),
         "a list",
         "truncated",
     ],
@@ -337,6 +343,7 @@ def overflowing_weights(state):
         "negative_squares",
         "eps",
         "overflow",
+        "fractional_steps",
         "list",
         "truncated",
     ],
@@ -1372,6 +1379,7 @@ def test_a_figure_cut_short_by_the_disk_leaves_no_half_written_file(tmp_path, mo
     [
         ("action.memmap", np.int64, 7, "holds actions that are not 0 to 1"),
         ("observation.memmap", np.float32, np.nan, r"non-finite values \(NaN or inf\) in observation"),
+        ("episode.memmap", np.int64, 999, "not whole episodes in order"),
     ],
 )
 def test_a_store_whose_manifest_was_made_again_over_forged_contents_is_refused(

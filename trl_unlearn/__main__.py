@@ -133,6 +133,11 @@ def _on_interrupt_after_the_run(signum, frame) -> None:
     exit_interrupted("interrupted after the run had ended: everything it wrote is whole")
 
 
+def _quiet_about_a_full_disk(unraisable) -> None:
+    if _no_space(unraisable.exc_value) is None:
+        sys.__unraisablehook__(unraisable)
+
+
 def _end(status: int) -> NoReturn:
     """Exit now, after what the interpreter's teardown must do: the libraries' exit handlers and the logs.
 
@@ -155,6 +160,8 @@ def cli() -> None:
     ignored = signal.getsignal(signal.SIGINT) is signal.SIG_IGN
     if not ignored:
         signal.signal(signal.SIGINT, _on_interrupt)
+    # A full disk has been said in one line; a library's logger failing to close on it again is not news.
+    sys.unraisablehook = _quiet_about_a_full_disk
     # A job scheduler's or `timeout`'s SIGTERM cleans up as a Ctrl-C does (no temporary store left behind).
     signal.signal(signal.SIGTERM, _on_interrupt)
     multirun = any(

@@ -345,6 +345,15 @@ def _contents_problem(steps: TensorDictBase, env_id: str | None) -> str | None:
         for key in ("episode", "step"):
             if bool((part[key] < 0).any()):
                 return f"holds negative {key} numbers"
+    # Whole episodes in order: within an episode the step counts up by one, and a new one starts at step 0.
+    episode, step = steps["episode"].reshape(-1), steps["step"].reshape(-1)
+    for start in range(0, episode.numel() - 1, _READ_CHUNK):
+        e, s = episode[start : start + _READ_CHUNK + 1], step[start : start + _READ_CHUNK + 1]
+        same = e[1:] == e[:-1]
+        if bool((same & (s[1:] != s[:-1] + 1)).any()) or bool(
+            (~same & ((e[1:] < e[:-1]) | (s[1:] != 0))).any()
+        ):
+            return "holds episode and step numbers that are not whole episodes in order"
         if spec is not None and spec.n_actions is not None:
             actions = part["action"]
             if actions.is_floating_point() or bool(((actions < 0) | (actions >= spec.n_actions)).any()):

@@ -305,8 +305,8 @@ def _damage(state: Any) -> str | None:
         )
         if isinstance(squares, torch.Tensor) and bool((squares < 0).any()):
             return "its optimiser's second moments are negative"
-        if isinstance(step, torch.Tensor) and bool((step < 0).any()):
-            return "its optimiser's step count is negative"
+        if isinstance(step, torch.Tensor) and bool(((step < 0) | (step != step.round())).any()):
+            return "its optimiser's step count is negative or not a whole number"
     for group in state["optimizer"].get("param_groups", []):
         lr = group.get("lr") if isinstance(group, dict) else None
         if isinstance(lr, bool) or not isinstance(lr, int | float) or not 0 < lr <= 1:
