@@ -629,7 +629,8 @@ def test_a_second_run_into_a_busy_run_folder_waits_for_the_first_and_keeps_only_
 def test_a_rerun_with_another_agent_behind_agent_path_is_run_again_not_skipped(
     cache_dir, tmp_path, finished_run
 ):
-    (cached,) = cache_dir.glob("agents/CartPole-v1-seed*.pt")
+    # The tiny agent the finished run read (the session's cache may hold others by now).
+    cached = Path(json.loads((finished_run / "metrics.json").read_text())["agent"]["path"])
     given = tmp_path / "given.pt"
     shutil.copy(cached, given)
     args = [*TINY, "method=avoid", "method.steps=5", f"agent.path={given}", "hydra.run.dir=run"]
