@@ -583,7 +583,10 @@ def load_agent(
             f"agent file {path} does not match the network ({error.__class__.__name__}); {rebuild}"
         ) from None
     agent.metadata = metadata
-    _acts_finitely(agent, path, rebuild)
+    if not acts_finitely(agent):
+        raise UserError(
+            f"agent file {path} gives non-finite action probabilities (its weights overflow); {rebuild}"
+        )
     return agent
 
 
@@ -605,12 +608,9 @@ def _bounds_are_the_envs(metadata: dict, env_id: str, path: Path, rebuild: str) 
 
 
 @torch.no_grad()
-def _acts_finitely(agent: Agent, path: Path, rebuild: str) -> None:
-    """Finite weights can still overflow (3e38 in a layer): the policy must give finite parameters on a probe."""
+def acts_finitely(agent: Agent) -> bool:
+    """Whether the policy gives finite parameters on a probe: finite weights can still overflow (3e38 in a layer)."""
     probe = torch.cat([torch.ones(1, agent.obs_dim), -torch.ones(1, agent.obs_dim)])
     parameters = policy_parameters(agent, probe)
     values = parameters if isinstance(parameters, torch.Tensor) else torch.cat(parameters)
-    if not bool(torch.isfinite(values).all()):
-        raise UserError(
-            f"agent file {path} gives non-finite action probabilities (its weights overflow); {rebuild}"
-        )
+    return bool(torch.isfinite(values).all())

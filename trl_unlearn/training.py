@@ -29,7 +29,7 @@ from torchrl.envs import EnvBase
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
-from trl_unlearn.agents import Agent, atomic_save, policy_parameters
+from trl_unlearn.agents import Agent, acts_finitely, atomic_save
 from trl_unlearn.collection import make_collector
 from trl_unlearn.errors import UserError, raise_if_interrupted
 from trl_unlearn.progress import progress_bar
@@ -385,10 +385,7 @@ def _resume(state: dict, agent: Agent, optimizer: torch.optim.Optimizer, path: P
         agent.module.load_state_dict(state["module"])
         optimizer.load_state_dict(state["optimizer"])
         torch.set_rng_state(state["torch_rng"])
-        probe = torch.cat([torch.ones(1, agent.obs_dim), -torch.ones(1, agent.obs_dim)])
-        parameters = policy_parameters(agent, probe)
-        values = parameters if isinstance(parameters, torch.Tensor) else torch.cat(parameters)
-        if not bool(torch.isfinite(values).all()):
+        if not acts_finitely(agent):
             raise ValueError("its policy's outputs overflow")
     except (RuntimeError, KeyError, TypeError, ValueError) as error:
         agent.module.load_state_dict(module_before)
