@@ -480,7 +480,7 @@ def one_error_line(result):
 def finished_run(cache_dir, tmp_path_factory):
     """A finished run's folder, copied by each test that reruns into it."""
     cwd = tmp_path_factory.mktemp("finished")
-    run_cli(*TINY, "method=avoid", "method.steps=5", "hydra.run.dir=run", cache=cache_dir, cwd=cwd)
+    run_cli(*TINY, "method=paper", "hydra.run.dir=run", cache=cache_dir, cwd=cwd)
     return cwd / "run"
 
 
@@ -491,7 +491,7 @@ def test_a_failed_rerun_removes_the_earlier_result_and_is_never_skipped(cache_di
 
     left = {name for name in RUN_OUTPUTS if (tmp_path / "run" / name).exists()}
     assert {"metrics.json", "agent.pt", "curve.csv", "curve.png"} <= left
-    failing = [*TINY, "method=avoid", "method.steps=5", "method.lr=inf", "hydra.run.dir=run"]
+    failing = [*TINY, "method=paper", "method.lr=inf", "hydra.run.dir=run"]
     for _ in range(2):
         result = run_cli(*failing, cache=cache_dir, cwd=tmp_path, check=False)
         assert result.returncode == 2 and "method.lr must be a positive finite number" in one_error_line(
@@ -509,7 +509,7 @@ def test_a_truncated_metrics_json_in_a_rerun_folder_is_recomputed(cache_dir, tmp
     metrics = tmp_path / "run" / "metrics.json"
     whole = json.loads(metrics.read_text())
     metrics.write_text(metrics.read_text()[:100])
-    run_cli(*TINY, "method=avoid", "method.steps=5", "hydra.run.dir=run", cache=cache_dir, cwd=tmp_path)
+    run_cli(*TINY, "method=paper", "hydra.run.dir=run", cache=cache_dir, cwd=tmp_path)
     again = json.loads(metrics.read_text())
     assert {k: v for k, v in again.items() if k != "wall_time_s"} == {
         k: v for k, v in whole.items() if k != "wall_time_s"
@@ -601,8 +601,7 @@ def test_a_second_run_into_a_busy_run_folder_waits_for_the_first_and_keeps_only_
     try:
         second = cli_process(
             *TINY,
-            "method=avoid",
-            "method.steps=5",
+            "method=paper",
             "seed=3",
             "hydra.run.dir=run",
             cache=cache_dir,
@@ -633,7 +632,7 @@ def test_a_rerun_with_another_agent_behind_agent_path_is_run_again_not_skipped(
     cached = Path(json.loads((finished_run / "metrics.json").read_text())["agent"]["path"])
     given = tmp_path / "given.pt"
     shutil.copy(cached, given)
-    args = [*TINY, "method=avoid", "method.steps=5", f"agent.path={given}", "hydra.run.dir=run"]
+    args = [*TINY, "method=paper", f"agent.path={given}", "hydra.run.dir=run"]
     run_cli(*args, cache=cache_dir, cwd=tmp_path)
     first = json.loads((tmp_path / "run" / "metrics.json").read_text())
     edited = load_agent(given)
@@ -1206,7 +1205,7 @@ def test_a_sweep_over_two_regions_is_two_jobs_and_ends_with_one_line_for_the_fai
     result = run_cli(
         "-m",
         *TINY,
-        "method=avoid",
+        "method=paper",
         "region.expr=x[9] > 0,x[0] > 0",
         "hydra.sweep.dir=sweep",
         cache=cache_dir,

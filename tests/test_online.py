@@ -148,7 +148,7 @@ def test_an_edit_the_check_cannot_see_is_declined_and_the_agent_left_as_it_came(
 def test_a_budget_without_room_for_a_round_is_one_line():
     agent = start_agent()
     config = OnlineConfig(**{**CONFIG.__dict__, "env_steps": 2_500})
-    with pytest.raises(UserError, match=r"method.env_steps=2500 pays for no round"):
+    with pytest.raises(UserError, match=r"^env_steps=2500 pays for no round"):
         online(agent, stored(agent), BEHAVIOUR, ENV_ID, config)
 
 
@@ -214,11 +214,15 @@ def test_a_declined_run_says_what_to_paste_next_from_what_it_measured(tmp_path):
     )
     # The budget ended the rounds: more of it.
     assert "method.env_steps=100000" in advice({"check": lost, "rounds": rounds, "stopped": "the budget ..."})
-    # The lowest FRF came with a return just outside the tolerance: a wider one would take it.
-    cheaper = [{"frf": 0.2, "return": 460.0, "keeps_return": False}]
-    assert "method.return_tolerance=0.1   # accepts a return of 460.0" in advice(
-        {"rounds": cheaper, "stopped": "..."}
-    )
+    # The lowest FRF came with a return's lower bound outside the tolerance: the tolerance that bound
+    # needs (not the mean's), with a check large enough to measure what it lets through.
+    cheaper = [{"round": 2, "frf": 0.2, "return": 470.0, "return_bound": 440.0, "keeps_return": False}]
+    line = advice({"rounds": cheaper, "stopped": "..."})
+    assert "method.return_tolerance=0.15 method.check_steps=24000 method.env_steps=68000" in line
+    assert "its return's lower bound 440.0 against the start's 500.0" in line
+    # A bound the widest tolerance would not take is a loss: more rounds instead.
+    far = [{"round": 2, "frf": 0.2, "return": 420.0, "return_bound": 300.0, "keeps_return": False}]
+    assert advice({"rounds": far, "stopped": "..."}).endswith("method.env_steps=100000   # more rounds")
     # An agent that lives in the region, which the rounds hardly moved, is sent to the set-point edit.
     lives_in = {
         "start": {"return": 500.0, "frf": 0.96},

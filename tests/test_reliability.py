@@ -55,7 +55,7 @@ def test_a_non_finite_loss_stops_unlearning(tiny_agent):
     split = split_forget_retain(steps["episode"], steps["observation"][:, 0] > 0, min_retain_steps=1)
     agent = tiny_agent.clone()
     before = {k: v.clone() for k, v in tiny_agent.module.state_dict().items()}
-    with pytest.raises(NonFiniteError, match=r"lower method\.lr"):
+    with pytest.raises(NonFiniteError, match=r"lower config\.lr"):
         unlearn(agent, steps, split, UnlearningConfig(steps=50, lr=1e30, beta=1e30), progress=False)
     # the caller's agent (the one on disk in a run) is not the one unlearned
     for key, value in tiny_agent.module.state_dict().items():

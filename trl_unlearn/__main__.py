@@ -25,6 +25,7 @@ from omegaconf.errors import OmegaConfBaseException
 import trl_unlearn.methods  # noqa: F401
 from trl_unlearn.config import CONFIG_DIR
 from trl_unlearn.errors import UserError, exit_interrupted, interrupt_requested, request_interrupt
+from trl_unlearn.threads import speaking_cli
 from trl_unlearn.validation import composition_error, quote_region_overrides
 
 __all__ = ["CONFIG_DIR", "cli", "main"]
@@ -96,12 +97,13 @@ def main(cfg: DictConfig) -> dict | None:
 
 def _run(cfg: DictConfig, cli, hydra_config, output_dir: Path, multirun: bool) -> dict | None:
     try:
-        return cli.dispatch(
-            cfg,
-            output_dir,
-            preset=hydra_config.runtime.choices.get("method"),
-            overrides=list(hydra_config.overrides.task),
-        )
+        with speaking_cli():
+            return cli.dispatch(
+                cfg,
+                output_dir,
+                preset=hydra_config.runtime.choices.get("method"),
+                overrides=list(hydra_config.overrides.task),
+            )
     except UserError as error:
         _fail(output_dir, str(error), 2, multirun)
     except (OSError, RuntimeError) as error:

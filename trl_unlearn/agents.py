@@ -36,6 +36,7 @@ from torchrl.modules import ActorValueOperator, ProbabilisticActor, TanhNormal, 
 from trl_unlearn._version import __version__
 from trl_unlearn.distributions import distribution_parameters, parameters_kl
 from trl_unlearn.errors import UserError
+from trl_unlearn.threads import library_entry_point
 
 __all__ = [
     "Agent",
@@ -500,6 +501,7 @@ def save_agent(agent: Agent, path: str | Path) -> Path:
     return path
 
 
+@library_entry_point
 def load_agent(
     path: str | Path,
     *,

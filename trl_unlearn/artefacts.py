@@ -43,6 +43,7 @@ from trl_unlearn.data import collect_trajectories, load_trajectories
 from trl_unlearn.envs import EnvSpec, env_spec, make_env
 from trl_unlearn.errors import UserError
 from trl_unlearn.evaluation import evaluate
+from trl_unlearn.threads import library_entry_point
 from trl_unlearn.training import PPOConfig, train_ppo
 
 __all__ = [
@@ -354,6 +355,7 @@ def get_agent(
     return train_agent(env_id, ppo, seed, target, progress=progress), target
 
 
+@library_entry_point
 def load_shipped_agent(env_id: str, seed: int | None = None) -> Agent:
     """One of the agents shipped with the package (``trl_unlearn/pretrained/``), by env and training seed.
 

@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 import torch
+from omegaconf import DictConfig, OmegaConf
 
 from trl_unlearn._version import __version__
 from trl_unlearn.agents import Agent, save_agent
@@ -150,13 +151,14 @@ def build_region(expr: str, spec: EnvSpec, features: dict[str, int] | None = Non
     return behaviour
 
 
-@library_entry_point
+@library_entry_point(speaks_cli=True)
 def run(
-    config: RunConfig, output_dir: str | Path, *, preset: str | None = None, plots: bool = True
+    config: RunConfig | DictConfig, output_dir: str | Path, *, preset: str | None = None, plots: bool = True
 ) -> RunMetrics:
     """One run of ``config.method``; writes ``metrics.json``, ``curve.csv`` and the agent to ``output_dir``.
 
     Returns ``metrics.json``'s content, a dict whose ``str()`` is the CLI's summary.
+    ``config`` is a :class:`RunConfig`, or what :func:`~trl_unlearn.config.compose` gives.
     ``config.method`` is an instance of a registered method's config class; its
     ``name`` picks the runner, and a ``seed`` left at None is the run's ``seed``.
     ``preset`` is what metrics.json records as the method's preset (the CLI's
@@ -165,6 +167,13 @@ def run(
     there is removed first (:func:`clear_outputs`).
     """
     started = time.perf_counter()
+    if isinstance(config, DictConfig):  # compose()'s config, before OmegaConf.to_object
+        config = OmegaConf.to_object(config)
+    if not isinstance(config, RunConfig):
+        raise UserError(
+            f"run() takes a RunConfig or compose()'s config, got {type(config).__name__}; "
+            "build it with trl_unlearn.compose([...overrides])"
+        )
     check_config(dataclasses.asdict(config))
     method = config.method
     if getattr(method, "seed", 0) is None:

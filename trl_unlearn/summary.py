@@ -10,6 +10,7 @@ from pathlib import Path
 from trl_unlearn.env_check import return_floor
 from trl_unlearn.gridworlds import ROOMS
 from trl_unlearn.methods import run_name
+from trl_unlearn.methods.online import online_next_step, short_of_target
 
 __all__ = ["RunMetrics", "harm_warnings", "next_steps", "summary"]
 
@@ -47,48 +48,13 @@ def rerun(output_dir: Path | None, **changes) -> str:
 
 
 def _online_next(metrics: dict, output_dir: Path | None) -> str:
-    """What a declined ``online`` run lacked, from what it measured, as a command to paste."""
-    config, online = metrics["method_config"], metrics["online"]
-    budget, check = config["env_steps"], config["check_steps"]
-    checked = online.get("check") or {}
-    start = online["start"]
-    floor = start["return"] - config["return_tolerance"] * abs(start["return"])
-    if "return was" in checked.get("reason", "") and checked.get("return_mean", -math.inf) >= floor:
-        # The check's mean kept the return; its few episodes could not tell it from a loss.
-        return (
-            rerun(output_dir, method__check_steps=4 * check, method__env_steps=budget + 3 * check)
-            + "   # a check of more episodes tells a kept return from a lost one"
-        )
-    if "by two standard errors" in checked.get("reason", ""):
-        # The check could not see the edit's effect: more of its episodes can.
-        return (
-            rerun(output_dir, method__check_steps=4 * check, method__env_steps=budget + 3 * check)
-            + "   # a check of more episodes sees a smaller change"
-        )
-    rounds = online.get("rounds", [])
-    lowest = min((r["frf"] for r in rounds), default=start["frf"])
-    if start["frf"] >= 0.5 and lowest > 0.8 * start["frf"]:
-        # An agent that lives in the region gives its rounds no steps outside to learn from;
-        # input_edit moved such CartPole agents by shifting the set-point they hold (docs/results.md).
-        return (
-            rerun(output_dir, method="input_edit", method__env_steps=50000)
-            + "   # the agent lives in the region and the rounds hardly moved it"
-        )
-    if "reached the target" in online.get("stopped", ""):
-        # The rounds stopped before the budget did: more of it gives the same rounds again.
-        return (
-            rerun(output_dir, seed=int(metrics.get("seed") or 0) + 1)
-            + "   # the rounds reached the target and the check saw otherwise; another seed draws other episodes"
-        )
-    lost = [r for r in rounds if r["frf"] < start["frf"] and not r["keeps_return"]]
-    if lost and all(r["return"] >= floor - config["return_tolerance"] * abs(start["return"]) for r in lost):
-        best = min(lost, key=lambda r: r["frf"])
-        return (
-            rerun(output_dir, method__return_tolerance=2 * config["return_tolerance"])
-            + f"   # accepts a return of {best['return']:.1f} (the lowest FRF seen, {best['frf']:.3f}) against "
-            f"the start's {start['return']:.1f}"
-        )
-    return rerun(output_dir, method__env_steps=2 * budget) + "   # more rounds"
+    """What an ``online`` run lacked, from what it measured, as a command to paste."""
+    changes, why = online_next_step(
+        metrics["method_config"], metrics["online"], int(metrics.get("seed") or 0)
+    )
+    return (
+        rerun(output_dir, **{key.replace(".", "__"): value for key, value in changes.items()}) + f"   # {why}"
+    )
 
 
 def summary(metrics: dict, output_dir: Path) -> str:
@@ -132,7 +98,11 @@ def summary(metrics: dict, output_dir: Path) -> str:
         lines.append(
             f"  online rounds: round {online['kept_round']} of {len(online['rounds'])} kept (FRF {kept['frf']:.3f} "
             f"on its own {kept['episodes']} episodes); checked on {check['episodes']} fresh episodes"
-            + (" of each action mode" if check.get("deterministic") else "")
+            + (
+                f" and {check['deterministic']['episodes']} of the most likely actions"
+                if check.get("deterministic")
+                else ""
+            )
             + f" ({check['env_steps']:,} env steps): passed"
         )
     route = metrics.get("route")
@@ -181,7 +151,7 @@ def harm_warnings(metrics: dict) -> list[str]:
 def next_steps(metrics: dict, output_dir: Path | None = None) -> list[str]:
     """What a run's outcome leaves the user to know: where to turn, and how far its check can see."""
     online = metrics.get("online")
-    if online is not None and metrics.get("declined"):
+    if online is not None and (metrics.get("declined") or short_of_target(metrics["method_config"], online)):
         return [f"  next: {_online_next(metrics, output_dir)}"]
     if metrics.get("route") is not None and metrics.get("declined"):
         budget = metrics["method_config"]["env_steps"]

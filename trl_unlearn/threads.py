@@ -11,8 +11,10 @@ torch's own setting). Measured: ``benchmarks/bench_threads.py``, ``docs/design.m
 from __future__ import annotations
 
 import contextlib
+import contextvars
 import functools
 import os
+import re
 import sys
 import warnings
 from collections.abc import Callable, Iterator
@@ -55,18 +57,63 @@ def scoped_threads() -> Iterator[None]:
         torch.set_num_threads(previous)
 
 
-def library_entry_point(function: F) -> F:
+# The messages name the CLI's settings (``method.env_steps``); a Python caller passed
+# arguments and config fields instead, so its errors name those.
+_SPEAKS_CLI = contextvars.ContextVar("speaks_cli", default=False)
+_PYTHON_NAMES = (
+    (re.compile(r"\bregion\.expr='([^']*)'"), r"'\1'"),
+    (re.compile(r"\b(?:region\.expr|agent\.path)=(\S+)"), r"\1"),
+    (re.compile(r"\bregion\.expr\b"), "the behaviour's expression"),
+    (re.compile(r"\bagent\.path\b"), "the agent's path"),
+    (re.compile(r"\benv\.id\b"), "env_id"),
+    (re.compile(r"\b(?:data|eval)\.episodes\b"), "episodes"),
+    (re.compile(r"\bmethod\.(\w+)="), r"\1="),
+    (re.compile(r"\bmethod\.(\w+)"), r"config.\1"),
+)
+
+
+@contextlib.contextmanager
+def speaking_cli() -> Iterator[None]:
+    """Inside the body, errors keep the CLI's setting names (the CLI, and ``run`` of a composed config)."""
+    token = _SPEAKS_CLI.set(True)
+    try:
+        yield
+    finally:
+        _SPEAKS_CLI.reset(token)
+
+
+def in_python_names(message: str) -> str:
+    """``message`` with the CLI's setting names replaced by what a Python caller passed."""
+    for pattern, replacement in _PYTHON_NAMES:
+        message = pattern.sub(replacement, message)
+    return message
+
+
+def library_entry_point(function: F | None = None, *, speaks_cli: bool = False):
     """Decorate a public entry point so that it runs under :func:`scoped_threads`.
 
-    Its warnings are raised again at the caller's line, not at a line inside the package.
+    Its warnings are raised again at the caller's line, not at a line inside the package,
+    and its errors name the arguments a Python caller passed, not the CLI's settings
+    (``speaks_cli``: an entry point that takes the CLI's settings, as ``run`` does).
     """
+    if function is None:
+        return functools.partial(library_entry_point, speaks_cli=speaks_cli)
 
     @functools.wraps(function)
     def wrapper(*args, **kwargs):
         caller, caught = sys._getframe(1), []
+        in_cli = speaks_cli or _SPEAKS_CLI.get()
         try:
-            with warnings.catch_warnings(record=True) as caught, scoped_threads():
+            with (
+                warnings.catch_warnings(record=True) as caught,
+                scoped_threads(),
+                speaking_cli() if in_cli else contextlib.nullcontext(),
+            ):
                 return function(*args, **kwargs)
+        except UserError as error:
+            if not in_cli and error.args and isinstance(error.args[0], str):
+                error.args = (in_python_names(error.args[0]), *error.args[1:])
+            raise
         finally:
             for warning in caught:
                 warnings.warn_explicit(

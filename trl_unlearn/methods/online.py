@@ -154,12 +154,22 @@ class OnlineResult:
     env_steps: int = 0
     gradient_steps: int = 0
     kept_round: int | None = None
+    config: dict = field(default_factory=dict, repr=False)
+    """the run's :class:`OnlineConfig`, as a dict: what the next step changes"""
+
+    def _next_line(self) -> str | None:
+        if not self.config or not (self.declined or short_of_target(self.config, self.summary())):
+            return None
+        changes, why = online_next_step(self.config, self.summary(), int(self.config.get("seed") or 0))
+        return f"next: {python_next_step(changes)}   # {why}"
 
     def __str__(self) -> str:
         start = f"start FRF {self.start['frf']:.3f}, return {self.start['return']:.1f}"
         spent = f"{self.env_steps:,} env steps, {self.gradient_steps:,} gradient steps"
+        next_line = self._next_line()
         if self.declined:
-            return f"online declined after {len(self.rounds)} rounds ({start}; {spent}): {self.declined}"
+            text = f"online declined after {len(self.rounds)} rounds ({start}; {spent}): {self.declined}"
+            return text if next_line is None else f"{text}\n{next_line}"
         kept = self.rounds[self.kept_round - 1]
         check = self.check or {}
         greedy = check.get("deterministic") or {}
@@ -172,14 +182,19 @@ class OnlineResult:
             f"  {'return, sampled':<22}{self.start['return']:>16.1f}{check.get('return_mean', math.nan):>16.1f}",
         ]
         if greedy:
+            # Paired episodes (the same seeds for both): the error is the difference's.
             lines += [
-                f"  {'FRF, deterministic':<22}{greedy['start_frf']:>16.3f}{greedy['frf']:>9.3f} ±{greedy['frf_se']:.3f}",
-                f"  {'return, deterministic':<22}{greedy['start_return']:>16.1f}{greedy['return_mean']:>16.1f}",
+                f"  {'FRF, deterministic':<22}{greedy['start_frf']:>16.3f}{greedy['frf']:>16.3f}"
+                f"   difference ±{greedy['frf_se']:.3f}",
+                f"  {'return, deterministic':<22}{greedy['start_return']:>16.1f}{greedy['return_mean']:>16.1f}"
+                f"   difference ±{greedy['return_se']:.1f}",
             ]
         lines.append(
             f"  ({check.get('episodes')} sampled episodes and {greedy.get('episodes', 0)} of the most likely actions; "
             "the start's sampled figures are its stored episodes'; evaluate() the agent for more)"
         )
+        if next_line is not None:
+            lines.append(next_line)
         return "\n".join(lines)
 
     def summary(self) -> dict:
@@ -473,7 +488,7 @@ def online(
             f"the {start['episodes']} stored episodes read never show {behaviour.expr!r}: there is nothing "
             "to unlearn; check region.expr, or use an agent that shows it"
         )
-    result = OnlineResult(start={k: round(v, 5) for k, v in start.items()})
+    result = OnlineResult(start={k: round(v, 5) for k, v in start.items()}, config=dataclasses.asdict(config))
     start_agent = agent.clone()
     best_state, best_frf = None, start["frf"]
 
@@ -552,7 +567,7 @@ def online(
                 start["frf"],
                 verdict["return"],
                 verdict["return_bound"],
-                "kept" if verdict["keeps_return"] else "undone",
+                "return held" if verdict["keeps_return"] else "return not held: undone",
             )
             if verdict["keeps_return"]:
                 return_weight *= 2 / 3
@@ -693,6 +708,91 @@ def _episodes_within(episode: torch.Tensor, steps: int) -> int:
     return max(1, int((lengths.cumsum(0) <= steps).sum()))
 
 
+_WIDEST_TOLERANCE = 0.25
+"""The widest return tolerance a next step proposes: past it the candidate is a loss, not noise."""
+
+
+def short_of_target(config: dict, online: dict) -> bool:
+    """Whether a kept edit's check read an FRF above the rounds' target (something ended the rounds first)."""
+    check = online.get("check") or {}
+    return bool(check.get("passed")) and check.get("frf", 0.0) > config["target"] * online["start"]["frf"]
+
+
+def _tolerance_needed(round_record: dict, start: dict, confidence: float) -> float:
+    """The return tolerance at which ``round_record``'s candidate would have been kept (inf: an FRF raise)."""
+    bound = round_record.get("return_bound", round_record["return"])
+    needed = (start["return"] - bound) / abs(start["return"]) if start["return"] else math.inf
+    greedy = round_record.get("deterministic")
+    if greedy is not None:
+        if greedy.get("frf_raised"):
+            return math.inf
+        greedy_bound = greedy["return_mean"] - confidence * greedy["return_se"]
+        start_return = greedy["start_return"]
+        needed = max(needed, (start_return - greedy_bound) / abs(start_return) if start_return else math.inf)
+    return needed
+
+
+def online_next_step(config: dict, online: dict, seed: int) -> tuple[dict, str]:
+    """What a declined run lacked, or what ended a kept one short of its target, from what it measured:
+    the settings to change (``method.check_steps``, ``seed``, ...) and why, in a user's words."""
+    budget, check_steps = config["env_steps"], config["check_steps"]
+    checked = online.get("check") or {}
+    start = online["start"]
+    rounds = online.get("rounds", [])
+    larger_check = {"method.check_steps": 4 * check_steps, "method.env_steps": budget + 3 * check_steps}
+    if short_of_target(config, online):
+        where = f"the check read FRF {checked['frf']:.3f}, short of the target {config['target'] * start['frf']:.3f}"
+        if "trust region" in online.get("stopped", "") and config["kl_budget"] < 2.0:
+            return {"method.kl_budget": min(2.0, 2 * config["kl_budget"])}, (
+                f"{where}: the trust region ended the rounds; a wider one lets them move the agent further"
+            )
+        return {"method.env_steps": 2 * budget}, f"{where}: the budget ended the rounds; more rounds"
+    floor = return_floor(start["return"], config["return_tolerance"])
+    if "return was" in checked.get("reason", "") and checked.get("return_mean", -math.inf) >= floor:
+        return (
+            larger_check,
+            "the check's mean kept the return; a check of more episodes tells a kept return from a lost one",
+        )
+    if "by two standard errors" in checked.get("reason", ""):
+        return larger_check, "the check could not see the change; a check of more episodes sees a smaller one"
+    lowest = min((r["frf"] for r in rounds), default=start["frf"])
+    if start["frf"] >= 0.5 and lowest > 0.8 * start["frf"]:
+        # An agent that lives in the region gives its rounds no steps outside to learn from;
+        # input_edit moved such CartPole agents by shifting the set-point they hold (docs/results.md).
+        return {"method": "input_edit", "method.env_steps": 50000}, (
+            "the agent lives in the region and the rounds hardly moved it; input_edit shifts the set-point it holds"
+        )
+    if "reached the target" in online.get("stopped", ""):
+        # The rounds stopped before the budget did: more of it gives the same rounds again.
+        return {"seed": seed + 1}, (
+            "the rounds reached the target and the check saw otherwise; another seed draws other episodes"
+        )
+    confidence = config.get("confidence", 1.0)
+    lost = [r for r in rounds if r["frf"] < start["frf"] and not r["keeps_return"]]
+    within = [r for r in lost if _tolerance_needed(r, start, confidence) <= _WIDEST_TOLERANCE]
+    if within:
+        best = min(within, key=lambda r: r["frf"])
+        needed = _tolerance_needed(best, start, confidence)
+        tolerance = max(math.ceil(needed * 20 - 1e-9) / 20, round(config["return_tolerance"] + 0.05, 2))
+        return {"method.return_tolerance": tolerance, **larger_check}, (
+            f"keeps a candidate like round {best.get('round', '?')}'s (FRF {best['frf']:.3f} on its own episodes; "
+            f"its return's lower bound {best.get('return_bound', best['return']):.1f} against the start's "
+            f"{start['return']:.1f}): a return down to {1 - tolerance:.0%} of the start's, which the larger "
+            "check then measures"
+        )
+    return {"method.env_steps": 2 * budget}, "more rounds"
+
+
+def python_next_step(changes: dict) -> str:
+    """``changes`` (what :func:`online_next_step` proposes) as a Python caller makes them."""
+    if changes.get("method") == "input_edit":
+        return (
+            f"method=input_edit (trl_unlearn.methods.input_edit) with env_steps={changes['method.env_steps']}"
+        )
+    fields = [f"{key.removeprefix('method.')}={value!r}" for key, value in changes.items()]
+    return f"online(..., dataclasses.replace(config, {', '.join(fields)}))"
+
+
 def _declined_reason(result: OnlineResult, start: dict, config: OnlineConfig) -> str:
     if not result.rounds:
         return f"method.env_steps={config.env_steps} paid for no round; the agent is unchanged"
@@ -703,11 +803,15 @@ def _declined_reason(result: OnlineResult, start: dict, config: OnlineConfig) ->
     elif greedy is not None and not greedy["keeps_return"]:
         where = f"its most likely actions' return {greedy['return_mean']:.1f} against the start's {greedy['start_return']:.1f}"
     else:
-        where = f"return {lowest['return']:.1f} against the start's {start['return']:.1f}"
+        where = (
+            f"return {lowest['return']:.1f}, lower bound {lowest.get('return_bound', lowest['return']):.1f}, "
+            f"against the start's {start['return']:.1f}"
+        )
     return (
-        f"no candidate of {len(result.rounds)} rounds kept the return within {config.return_tolerance:.0%} "
-        f"of the start's in both action modes without raising the FRF of either (the lowest FRF seen, {lowest['frf']:.3f} against "
-        f"{start['frf']:.3f}, came with {where}); the agent is unchanged"
+        f"none of {len(result.rounds)} rounds' candidates lowered the FRF while it kept the return within "
+        f"{config.return_tolerance:.0%} of the start's stored episodes' in both action modes, without raising the "
+        f"FRF of either (the lowest FRF seen, {lowest['frf']:.3f} against {start['frf']:.3f}, came with {where}); "
+        "the agent is unchanged"
     )
 
 
