@@ -229,6 +229,38 @@ def test_a_declined_run_says_what_to_paste_next_from_what_it_measured(tmp_path):
         "rounds": [{"frf": 0.95, "return": 500.0, "keeps_return": True}],
     }
     assert "method=input_edit method.env_steps=50000" in advice(lives_in)
+    # A kept edit that did not halve the FRF says what ended its rounds, and how to go further.
+    config.update(target=0.15, kl_budget=0.5)
+    short = {"check": {"passed": True, "frf": 0.3}, "rounds": rounds}
+    line = advice({**short, "stopped": "the trust region (method.kl_budget=0.5 from the start) left no step"})
+    assert line.endswith(
+        "method.kl_budget=1.0   # the check read FRF 0.300, more than half the start's 0.400: the trust region "
+        "ended the rounds; a wider one lets them move the agent further"
+    )
+    assert "method.env_steps=100000" in advice(
+        {**short, "stopped": "the budget of 50000 env steps left no round"}
+    )
+    halved = {
+        "declined": None,
+        "method_config": config,
+        "online": {"start": start, "check": {"passed": True, "frf": 0.1}},
+    }
+    assert next_steps(halved, tmp_path) == []
+
+
+def test_a_decline_in_python_says_what_to_change_in_the_config():
+    from trl_unlearn.methods.online import OnlineResult
+
+    result = OnlineResult(
+        start={"frf": 0.4, "return": 500.0},
+        rounds=[{"round": 1, "frf": 0.2, "return": 470.0, "return_bound": 440.0, "keeps_return": False}],
+        declined="none of 1 rounds' candidates ...",
+        config={**CONFIG.__dict__, "seed": 1},
+    )
+    last = str(result).splitlines()[-1]
+    assert last.startswith(
+        "next: online(..., dataclasses.replace(config, return_tolerance=0.15, check_steps="
+    )
 
 
 def test_an_interrupted_run_leaves_the_agent_as_it_came(monkeypatch):

@@ -36,6 +36,8 @@ SMOKE = [
     "progress=false",
     "hydra.sweeper.params.seed=42",
     "hydra.sweep.dir=sweep",
+    # One job at a time runs in this process: joblib's two workers would each import torch again.
+    "hydra.launcher.n_jobs=1",
 ]
 
 

@@ -196,6 +196,9 @@ def cli() -> None:
             file=sys.stderr,
         )
         status = 1
+    except BrokenPipeError:
+        # `--help | head`: the reader has what it wanted; nothing more can be written to it.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
     except SystemExit as exit:
         if isinstance(exit.code, str):
             print(exit.code, file=sys.stderr)

@@ -34,12 +34,14 @@ Errors name the column.
 
 from __future__ import annotations
 
+import functools
 import math
 import operator
 import re
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
+import gymnasium as gym
 import torch
 from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
@@ -235,8 +237,14 @@ class _Parser:
     def fail(self, expected: str) -> BehaviourSyntaxError:
         token = self.peek()
         found = f"{token.text!r} at column {token.column + 1}" if token else "the end of the expression"
+        # `region.expr=x[0] > 0` unquoted: the shell takes `> 0` as a redirect and passes `x[0]`.
+        shell = (
+            " (on a command line, quote the whole override: an unquoted > is the shell's redirect)"
+            if token is None and expected.startswith("a comparison")
+            else ""
+        )
         return BehaviourSyntaxError(
-            f"behaviour {self.expr!r}: expected {expected}, found {found}; {_EXAMPLE}"
+            f"behaviour {self.expr!r}: expected {expected}, found {found}{shell}; {_EXAMPLE}"
         )
 
     def deeper(self) -> None:
@@ -648,6 +656,20 @@ def _tensor(value: torch.Tensor | float | bool, step: _Step) -> torch.Tensor:
     return torch.full(step.batch_shape, value, device=step.device)
 
 
+@functools.lru_cache(maxsize=32)
+def _observation_size(env_id: str) -> int | None:
+    """The length of ``env_id``'s flat observation, or None where this process cannot make the env."""
+    try:
+        env = gym.make(env_id)
+    except Exception:  # an id of an env registered elsewhere: its steps are checked when marked
+        return None
+    try:
+        shape = env.observation_space.shape
+        return int(shape[0]) if shape is not None and len(shape) == 1 else None
+    finally:
+        env.close()
+
+
 class Behaviour:
     """A behaviour: ``behaviour.mark(steps)`` is True at each stored step that shows it.
 
@@ -680,6 +702,9 @@ class Behaviour:
         self.action_dims_used: tuple[int, ...] = tuple(sorted(parser.action_indices))
         self.reads_action = parser.reads_action
         self._initial = torch.tensor(parser.initial, dtype=_STATE_DTYPE)
+        obs_dim = _observation_size(env_id) if env_id is not None and self.dims_used else None
+        if obs_dim is not None:  # refused here, not when the first steps are marked
+            self.check_obs_dim(obs_dim, env_id)
 
     @property
     def state_size(self) -> int:
@@ -710,7 +735,7 @@ class Behaviour:
             kind = "region" if self.observation_only else "behaviour"
             raise BehaviourSyntaxError(
                 f"{kind} {self.expr!r} reads x[{max(self.dims_used)}] but {env_id} has "
-                f"{obs_dim}-dimensional observations (x[0] to x[{obs_dim - 1}]); fix region.expr"
+                f"{obs_dim}-dimensional observations (x[0] to x[{obs_dim - 1}]); fix the expression (region.expr)"
             )
 
     def initial_state(
@@ -817,7 +842,10 @@ class Region(Behaviour):
             super().__init__(expr, env_id=env_id, features=features)
         except BehaviourSyntaxError as error:
             # The parser is the behaviours'; the user wrote a region, so the message says so.
-            raise RegionSyntaxError("region" + str(error).removeprefix("behaviour")) from None
+            message = str(error)
+            raise RegionSyntaxError(
+                message if message.startswith("region") else "region" + message.removeprefix("behaviour")
+            ) from None
         if not self.observation_only:
             raise RegionSyntaxError(
                 f"region {self.expr!r} reads the action or the past: that is a behaviour, "

@@ -12,6 +12,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.ticker import MaxNLocator
 
 from trl_unlearn.gridworlds import ROOMS, grid_features
 from trl_unlearn.methods import colour, order, run_name
@@ -100,27 +101,63 @@ def _save(fig, path: Path, dpi: int = 110, *, layout: bool = True) -> None:
 
 
 def figure_unlearning_curves(metrics: list[dict], section: tuple[str, str], path: Path) -> list[str]:
-    """FRF over unlearning steps, a line per group that takes gradient steps, a band across seeds."""
+    """FRF over unlearning steps (a round, for ``online``), a line per group that takes them, a band across
+    seeds; each line starts at its runs' FRF before and ends beside a diamond at the table's FRF after.
+
+    Runs of one group may take different numbers of steps (``online`` stops when its target is reached):
+    each step's mean is over the runs that reached it, so no run's last steps are dropped.
+    """
     groups = _groups(metrics, section)
     styles = _styles(groups)
-    drawn = {name: curves for name, runs in groups.items() if (curves := _curves(runs, "step"))}
+    drawn = {name: (runs, curves) for name, runs in groups.items() if (curves := _curves(runs, "step"))}
     if not drawn:
         return []
     fig, ax = plt.subplots(figsize=(9, 3.8))
     # Bands of many groups over one another would hide the lines.
     band_alpha = max(0.04, 0.3 / len(drawn))
-    for name, curves in drawn.items():
-        length = min(len(c) for c in curves)
-        steps = np.array([curves[0][i]["step"] for i in range(length)])
-        frf = np.array([[c[i]["frf"] for i in range(length)] for c in curves])
+    for name, (runs, curves) in drawn.items():
+        by_step: dict[float, list[float]] = defaultdict(list)
+        for m in runs:
+            by_step[0.0].append(m["before"]["frf"])
+        for curve in curves:
+            for point in curve:
+                by_step[point["step"]].append(point["frf"])
+        steps = np.array(sorted(by_step))
+        values = [np.array(by_step[step]) for step in steps]
         style = styles[name]
         ax.plot(
-            steps, frf.mean(0), label=f"{name} (n={len(curves)})", color=style["color"], ls=style["linestyle"]
+            steps,
+            [v.mean() for v in values],
+            label=f"{name} (n={len(curves)})",
+            color=style["color"],
+            ls=style["linestyle"],
+            marker=".",
         )
-        ax.fill_between(steps, frf.min(0), frf.max(0), alpha=band_alpha, color=style["color"])
-    ax.set_xlabel("unlearning step")
+        ax.fill_between(
+            steps,
+            [v.min() for v in values],
+            [v.max() for v in values],
+            alpha=band_alpha,
+            color=style["color"],
+        )
+        after = np.array([m["after"]["frf"] for m in runs])
+        ax.errorbar(
+            [steps[-1]],
+            [after.mean()],
+            yerr=[after.std(ddof=1) / np.sqrt(len(after))] if len(after) > 1 else None,
+            color=style["color"],
+            marker="D",
+            ls="none",
+            capsize=3,
+        )
+    ax.plot([], [], "kD", ls="none", label="after: the table's FRF (its evaluation; ± SE over seeds)")
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+    ax.set_xlabel("unlearning step (online: round; 0: before)")
     ax.set_ylabel("forget-region fraction")
-    ax.set_title(f"{_title(section)}: FRF during unlearning (band: min-max over seeds)", fontsize=9)
+    ax.set_title(
+        f"{_title(section)}: FRF by step (mean over seeds; band: min-max)",
+        fontsize=9,
+    )
     _legend(ax)
     _save(fig, path)
     return list(drawn)
@@ -276,13 +313,16 @@ def run_figures(
     env_id: str,
     method: str = "",
     env_steps: int | None = None,
+    judged_against: dict | None = None,
 ) -> list[str]:
     """A run's own pictures: ``curve.png`` (FRF and return over the run) and
     ``occupancy.png`` (where the agent spends its time before and after, region shaded),
     in the colour of ``method`` (its registry name).
 
     ``before`` and ``after`` are :class:`~trl_unlearn.evaluation.EvalResult` with
-    their observations; ``env_steps`` the run's total (the after point's place on an env-step axis).
+    their observations; ``env_steps`` the run's total (the after point's place on an env-step axis);
+    ``judged_against`` the start's FRF and return that the rounds were judged against (``online``'s
+    ``start``, from the stored episodes), drawn as a dashed line where it differs from the evaluation's.
     """
     import torch
 
@@ -297,10 +337,15 @@ def run_figures(
         after_x = xs[-1] + (0.5 * (xs[-1] - xs[-2]) if len(xs) > 1 else 1.0)
         if x_key == "env_steps" and env_steps:
             after_x = max(float(env_steps), xs[-1])
-        for ax, key, se_key, color, start, end in (
-            (top, "frf", "frf_se", colour(method), before.frf, after.frf),
-            (bottom, "return_mean", "return_se", "tab:gray", before.return_mean, after.return_mean),
+        for ax, key, se_key, color, start, end, reference in (
+            (top, "frf", "frf_se", colour(method), before.frf, after.frf, "frf"),
+            (bottom, "return_mean", "return_se", "tab:gray", before.return_mean, after.return_mean, "return"),
         ):
+            if judged_against is not None and reference in judged_against:
+                ax.axhline(
+                    judged_against[reference], color="black", ls="--", lw=0.7,
+                    label=f"the start's stored episodes ({judged_against.get('episodes', '?')}): what rounds are judged against",
+                )  # fmt: skip
             ys = np.array([row[key] for row in curve], dtype=float)
             errors = np.array([row.get(se_key, np.nan) for row in curve], dtype=float)
             ax.plot(xs, ys, color=color, lw=0.8, alpha=0.6)

@@ -295,6 +295,7 @@ def run(
             env_id,
             method.name,
             env_steps=outcome.env_steps,
+            judged_against=(outcome.extra.get("online") or {}).get("start"),
         )
     if config.render:
         from trl_unlearn.figures import render_episode

@@ -470,6 +470,9 @@ def audit_rows(runs: list[Run]) -> list[str]:
     return lines if found else []
 
 
+_FEWEST_FOR_INTERVALS = 3
+
+
 def ci_rows(groups: dict, section) -> list[str]:
     """Bootstrap 95% intervals and interquartile means of the FRF after, per group."""
     from trl_unlearn.stats import bootstrap_ci, iqm
@@ -481,6 +484,12 @@ def ci_rows(groups: dict, section) -> list[str]:
     for key in sorted((k for k in groups if k[0] == section), key=_order):
         frf = [m["after"]["frf"] for m in groups[key]]
         ret = [m["after"]["return_mean"] for m in groups[key]]
+        if len(frf) < _FEWEST_FOR_INTERVALS:  # an interval or IQM of one or two seeds says nothing
+            lines.append(
+                f"| {_name(key)} | {len(frf)} | {statistics.fmean(frf):.3f} [n < {_FEWEST_FOR_INTERVALS}] | – | "
+                f"{statistics.fmean(ret):.1f} [n < {_FEWEST_FOR_INTERVALS}] |"
+            )
+            continue
         lo, hi = bootstrap_ci(frf)
         rlo, rhi = bootstrap_ci(ret)
         lines.append(
@@ -522,7 +531,8 @@ def per_seed_rows(runs: list[Run]) -> list[str]:
         m = run.metrics
         if run.invalid is not None:
             lines.append(
-                f"| {run.path.name} | | | **invalid ({run.invalid})** | {' '.join(run.overrides)} | | | | | | | | |"
+                f"| {run.path.name} | | | **invalid ({run.invalid})**; overrides: `{' '.join(run.overrides)}` |"
+                + " |" * 9
             )
             continue
         if m is None:
@@ -533,7 +543,8 @@ def per_seed_rows(runs: list[Run]) -> list[str]:
                 else "failed or unfinished"
             )
             lines.append(
-                f"| {run.path.name} | | | **missing ({why})** | {' '.join(run.overrides)} | | | | | | | | |"
+                f"| {run.path.name} | | | **missing ({why})**; overrides: `{' '.join(run.overrides)}` |"
+                + " |" * 9
             )
             continue
         lines.append(
@@ -764,13 +775,16 @@ class FailedJobs:
         sweep_dir = Path(str(config.hydra.sweep.dir))
         failed = sorted(sweep_dir.rglob("error.txt"))
         if not failed:
+            if not (sweep_dir / "report.md").is_file():  # no ReportCallback wrote one
+                print(f"sweep done: its table and figures: python -m trl_unlearn.report {sweep_dir}")
             return
         jobs = len({p.parent for p in sweep_dir.rglob(".hydra")}) or len(failed)
         first = failed[0]
         reason = first.read_text().strip().splitlines()[0] if first.read_text().strip() else "see its log"
         print(
             f"error: {len(failed)} of {jobs} jobs failed ({first.parent.relative_to(sweep_dir)}: {reason}); "
-            f"each failed job's error.txt says why; fix and rerun the sweep into {sweep_dir}: finished jobs are skipped",
+            f"each failed job's error.txt says why; fix and rerun the sweep with hydra.sweep.dir={sweep_dir}: "
+            "finished jobs are skipped",
             file=sys.stderr,
         )
         # SystemExit passes Hydra's callback guard (it catches Exception) and sets the exit status.

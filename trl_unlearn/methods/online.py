@@ -712,10 +712,14 @@ _WIDEST_TOLERANCE = 0.25
 """The widest return tolerance a next step proposes: past it the candidate is a loss, not noise."""
 
 
+_SHORT = 0.5
+"""A kept edit whose check reads more than this share of the start's FRF did not halve it: a next step is said."""
+
+
 def short_of_target(config: dict, online: dict) -> bool:
-    """Whether a kept edit's check read an FRF above the rounds' target (something ended the rounds first)."""
+    """Whether a kept edit's check read more than half the start's FRF (something ended the rounds first)."""
     check = online.get("check") or {}
-    return bool(check.get("passed")) and check.get("frf", 0.0) > config["target"] * online["start"]["frf"]
+    return bool(check.get("passed")) and check.get("frf", 0.0) > _SHORT * online["start"]["frf"]
 
 
 def _tolerance_needed(round_record: dict, start: dict, confidence: float) -> float:
@@ -741,7 +745,7 @@ def online_next_step(config: dict, online: dict, seed: int) -> tuple[dict, str]:
     rounds = online.get("rounds", [])
     larger_check = {"method.check_steps": 4 * check_steps, "method.env_steps": budget + 3 * check_steps}
     if short_of_target(config, online):
-        where = f"the check read FRF {checked['frf']:.3f}, short of the target {config['target'] * start['frf']:.3f}"
+        where = f"the check read FRF {checked['frf']:.3f}, more than half the start's {start['frf']:.3f}"
         if "trust region" in online.get("stopped", "") and config["kl_budget"] < 2.0:
             return {"method.kl_budget": min(2.0, 2 * config["kl_budget"])}, (
                 f"{where}: the trust region ended the rounds; a wider one lets them move the agent further"
