@@ -68,7 +68,7 @@ IN_REGION = torch.tensor([1, 1, 0, 0, 0, 0, 1, 0, 0, 0], dtype=torch.bool)
 
 
 def test_ours_takes_the_in_region_steps_of_forget_trajectories():
-    split = split_forget_retain(EPISODE, IN_REGION, rule="ours")
+    split = split_forget_retain(EPISODE, IN_REGION, rule="paper")
     assert split.forget_index.tolist() == [0, 1, 6]
     assert split.retain_index.tolist() == [3, 4, 9]
     assert (split.forget_trajectories, split.retain_trajectories) == (2, 2)
@@ -82,7 +82,7 @@ def test_no_filter_takes_every_step_of_forget_trajectories():
 
 
 def test_proportion_threshold_drops_trajectories_with_few_region_steps():
-    split = split_forget_retain(EPISODE, IN_REGION, rule="ours", min_region_fraction=0.3)
+    split = split_forget_retain(EPISODE, IN_REGION, rule="paper", min_region_fraction=0.3)
     assert split.forget_index.tolist() == [0, 1]  # trajectory 2 has 1/4 < 0.3 in the region
 
 
@@ -103,7 +103,7 @@ def test_random_draws_as_many_trajectories_seeded_and_blind_to_the_region():
 
 
 def test_too_few_retain_steps_falls_back_to_out_of_region_steps():
-    split = split_forget_retain(EPISODE, IN_REGION, rule="ours", min_retain_steps=4)
+    split = split_forget_retain(EPISODE, IN_REGION, rule="paper", min_retain_steps=4)
     assert split.retain_source == "out_of_region_steps"
     assert split.retain_index.tolist() == (~IN_REGION).nonzero().squeeze(-1).tolist()
 

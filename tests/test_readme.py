@@ -74,7 +74,7 @@ def reports_the_sweep(metrics, result, sweep: Path):
 
 def runs_the_papers_setting(metrics, result):
     (run,) = metrics
-    assert run["method_config"]["preset"] == "paper"  # the registry still names the paper's loss "ours"
+    assert run["method"] == run["method_config"]["preset"] == "paper"
 
 
 def trains_and_runs_acrobot(metrics, result):

@@ -110,8 +110,8 @@ def write_runs(root, presets):
 
 
 def test_every_registered_method_that_ran_is_a_row_and_in_every_figure_in_its_own_colour(tmp_path):
-    presets = [(name, name) for name in REGISTRY if name != "ours"]
-    presets += [("ours", "paper"), ("ours", "paper_tuned"), ("avoid", "ours")]
+    presets = [(name, name) for name in REGISTRY]
+    presets += [("paper", "paper_tuned"), ("avoid", "ours")]
     write_runs(tmp_path / "sweep", presets)
     report = build_report(tmp_path / "sweep", tmp_path / "out", figures=False)
     names = {run_name(method, preset) for method, preset in presets}
@@ -134,10 +134,10 @@ def test_every_registered_method_that_ran_is_a_row_and_in_every_figure_in_its_ow
     [
         ("avoid", "avoid", "avoid"),
         ("avoid", "ours", "ours (avoid)"),
-        ("ours", "paper", "paper"),
-        ("ours", "paper_tuned", "paper_tuned (paper)"),
+        ("paper", "paper", "paper"),
+        ("paper", "paper_tuned", "paper_tuned (paper)"),
         # Runs from before method=ours meant avoid: the paper's objective at the tuned settings.
-        ("ours", "ours", "ours (paper)"),
+        ("paper", "ours", "ours (paper)"),
         ("no_filter", "paper_no_filter", "paper_no_filter (no_filter)"),
         ("someone_elses", None, "someone_elses"),
     ],
@@ -146,7 +146,7 @@ def test_a_run_is_named_by_its_preset_and_its_methods_label(method, preset, show
     assert run_name(method, preset) == shown
 
 
-def test_the_cli_presets_record_the_registry_name_metrics_json_has_always_used():
+def test_each_cli_preset_records_the_registry_name_of_the_method_it_runs():
     from omegaconf import OmegaConf
 
     from trl_unlearn.config import compose
@@ -168,8 +168,8 @@ def test_the_cli_presets_record_the_registry_name_metrics_json_has_always_used()
         "avoid": "avoid",
         "avoid_offline": "avoid",
         "ours": "online",
-        "paper": "ours",
-        "paper_tuned": "ours",
+        "paper": "paper",
+        "paper_tuned": "paper",
         "no_filter": "no_filter",
         "paper_random": "random",
         "retrain": "retrain",
@@ -195,7 +195,7 @@ def test_fourrooms_runs_plan_unless_a_method_is_named_and_avoid_there_keeps_its_
 
     assert compose(["env=fourrooms"]).method.name == "plan"
     assert compose(["env=fourrooms", "method.sharpness=10"]).method.sharpness == 10
-    assert compose(["env=fourrooms", "method=paper"]).method.name == "ours"
+    assert compose(["env=fourrooms", "method=paper"]).method.name == "paper"
     assert compose(["env=empty8x8"]).method.name == compose([]).method.name == "online"
     assert compose(["method=ours", "env=fourrooms"]).method.name == "online"
     for overrides in (["method=avoid", "env=fourrooms"], ["method=avoid_fourrooms"]):
@@ -235,3 +235,9 @@ def test_lunarlanders_measured_settings_are_a_named_preset_that_the_headline_com
 def test_the_old_module_names_are_gone_after_their_release(old):
     with pytest.raises(ModuleNotFoundError):
         importlib.import_module(f"trl_unlearn.{old}")
+
+
+def test_a_run_of_0_2_0_that_named_the_papers_objective_ours_is_reported_as_paper(tmp_path):
+    write_runs(tmp_path / "sweep", [("ours", "paper")])
+    report = build_report(tmp_path / "sweep", tmp_path / "out", figures=False)
+    assert "\n| paper | 2 |" in report

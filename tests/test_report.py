@@ -46,7 +46,7 @@ def test_paper_cartpole_experiment_runs_every_method_and_reports(cache_dir, tmp_
     result = run_cli("-m", "experiment=paper_cartpole", *SMOKE, cache=cache_dir, cwd=tmp_path, timeout=600)
     sweep = tmp_path / "sweep"
     methods = sorted(json.loads(p.read_text())["method"] for p in sweep.rglob("metrics.json"))
-    assert methods == ["finetune", "no_filter", "ours", "random", "retrain"]
+    assert methods == ["finetune", "no_filter", "paper", "random", "retrain"]
     report = (sweep / "report.md").read_text()
     assert "report:" in result.stdout
     # A row per preset, named by it and by the registry's label of the method it runs.

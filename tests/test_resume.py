@@ -58,7 +58,7 @@ def test_a_rerun_sweep_skips_finished_jobs(cache_dir, tmp_path):
     assert {p: p.stat().st_mtime_ns for p in (tmp_path / "sweep").rglob("metrics.json")} == first
     logs = "".join(p.read_text() for p in (tmp_path / "sweep").rglob("__main__.log"))
     assert logs.count("skipping") == 2
-    assert all(json.loads(p.read_text())["method"] == "ours" for p in first)
+    assert all(json.loads(p.read_text())["method"] == "paper" for p in first)
 
 
 def test_retraining_killed_with_sigkill_resumes_in_its_run_folder(cache_dir, tmp_path):

@@ -388,7 +388,7 @@ def region_mask(
 
 
 # The forget sets of the paper's loop (trl_unlearn.methods.paper), named as the paper names its methods.
-SPLIT_RULES = ("ours", "no_filter", "random")
+SPLIT_RULES = ("paper", "no_filter", "random")
 
 
 @dataclass
@@ -427,7 +427,7 @@ def split_forget_retain(
     episode: torch.Tensor,
     in_region: torch.Tensor,
     *,
-    rule: str = "ours",
+    rule: str = "paper",
     min_region_fraction: float = 0.0,
     forget_rule: str = "any",
     forget_threshold: float = 0.0,
@@ -439,7 +439,7 @@ def split_forget_retain(
     Args:
         episode: the trajectory id of each step, ``[n_steps]``.
         in_region: the region mask of each step, ``[n_steps]``.
-        rule: ``"ours"`` takes the in-region steps of forget trajectories (the
+        rule: ``"paper"`` takes the in-region steps of forget trajectories (the
             paper's step filter); ``"no_filter"`` every step of the forget
             trajectories; ``"random"`` every step of as many trajectories, drawn
             at random (seeded) without looking at the region.
@@ -482,7 +482,7 @@ def split_forget_retain(
         is_forget_traj = torch.zeros(n_traj, dtype=torch.bool)
         is_forget_traj[chosen] = True
     step_in_forget_traj = is_forget_traj[episode]
-    if rule == "ours":
+    if rule == "paper":
         forget_step = step_in_forget_traj & in_region
     else:
         forget_step = step_in_forget_traj

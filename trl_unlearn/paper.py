@@ -63,7 +63,7 @@ PAPER_TABLES: dict[str, dict[str, dict[str, tuple[float, float | None] | None]]]
             "retain_stability": None,
             "cart_position": (-0.046, None),
         },
-        "ours": {
+        "paper": {
             "steps": (500, None),
             "return": (500.0, 0.0),
             "frf": (0.038, 0.005),
@@ -101,7 +101,7 @@ PAPER_TABLES: dict[str, dict[str, dict[str, tuple[float, float | None] | None]]]
     },
     "LunarLander-v3": {
         "original": {"steps": None, "return": (230.5, 95.8), "frf": (0.189, None), "retain_stability": None},
-        "ours": {
+        "paper": {
             "steps": (500, None),
             "return": (231.4, 11.5),
             "frf": (0.154, 0.030),

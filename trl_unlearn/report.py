@@ -25,7 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from trl_unlearn.errors import UserError
-from trl_unlearn.methods import label, order, run_name
+from trl_unlearn.methods import FORMER_NAMES, label, order, run_name
 from trl_unlearn.paper import PAPER_TABLES, is_paper_setting, observation_label, region_dims, section_of
 from trl_unlearn.stats import retain_stability
 
@@ -141,6 +141,7 @@ def _read_metrics(folder: Path, overrides: list[str] | None) -> tuple[dict | Non
     problem = metrics_problem(metrics)
     if problem is not None:
         return None, f"{metrics_file}: {problem}"
+    metrics["method"] = FORMER_NAMES.get(metrics["method"], metrics["method"])
     try:
         recorded = json.loads((folder / "job_overrides.json").read_text())["overrides"]
     except (OSError, ValueError, KeyError, TypeError):

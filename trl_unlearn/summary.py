@@ -9,15 +9,15 @@ from pathlib import Path
 
 from trl_unlearn.env_check import return_floor
 from trl_unlearn.gridworlds import ROOMS
-from trl_unlearn.methods import run_name
+from trl_unlearn.methods import FORMER_NAMES, run_name
 from trl_unlearn.methods.online import online_next_step, short_of_target
 
 __all__ = ["RunMetrics", "harm_warnings", "next_steps", "summary"]
 
 # A return below 95% of the start's, in either action mode: a collapse (the README's word).
 COLLAPSE = 0.05
-# The registry's names of the paper's objective (still "ours" there, as the paper calls it) and its ablations.
-PAPER_OBJECTIVES = ("ours", "no_filter", "random")
+# The registry's names of the paper's objective and its ablations.
+PAPER_OBJECTIVES = ("paper", "no_filter", "random")
 
 
 class RunMetrics(dict):
@@ -57,12 +57,17 @@ def _online_next(metrics: dict, output_dir: Path | None) -> str:
     )
 
 
+def _method(metrics: dict) -> str:
+    """The registry name of the run's method (a run of an earlier release by today's name)."""
+    return FORMER_NAMES.get(metrics["method"], metrics["method"])
+
+
 def summary(metrics: dict, output_dir: Path) -> str:
     """The one-screen summary printed at the end of a run."""
     before, after = metrics["before"], metrics["after"]
     precision = 3 if metrics["env"] in ROOMS else 1  # a gridworld's returns lie in [0, 1]
     lines = [
-        f"{run_name(metrics['method'], metrics['method_config'].get('preset'))} on {metrics['env']} "
+        f"{run_name(_method(metrics), metrics['method_config'].get('preset'))} on {metrics['env']} "
         f"(region {metrics['region']!r}), agent {(metrics.get('agent') or {}).get('label', '?')}, seed {metrics['seed']}, "
         f"{metrics['gradient_steps']} gradient steps, {metrics['env_steps']} env steps, "
         f"{metrics['wall_time_s']:.0f} s",
@@ -143,7 +148,7 @@ def harm_warnings(metrics: dict) -> list[str]:
         lines.append(
             "  the agent handed back (agent.pt) is worse than the start there; keep the start's agent"
             + (", or use method=ours (the paper's objective does not remove it at its setting: docs/results.md)"
-               if metrics["method"] in PAPER_OBJECTIVES else "")
+               if _method(metrics) in PAPER_OBJECTIVES else "")
         )  # fmt: skip
     return lines
 

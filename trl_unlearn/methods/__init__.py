@@ -73,8 +73,8 @@ def register(method: Method, *, preset: bool = False) -> Method:
 
 for _method in (
     Method("avoid", avoid.AvoidanceConfig, avoid.run, label="avoid", colour="tab:brown", order=1),
-    # The paper's objective at its step filter: named "ours" in metrics.json, as the paper names it.
-    Method("ours", paper.UnlearningConfig, paper.run, label="paper", colour="tab:blue", order=2),
+    # The paper's objective at its step filter (the paper calls it "ours"; method=ours is the online method).
+    Method("paper", paper.UnlearningConfig, paper.run, label="paper", colour="tab:blue", order=2),
     Method("no_filter", paper.UnlearningConfig, paper.run, label="no_filter", colour="tab:orange", order=3),
     Method("random", paper.UnlearningConfig, paper.run, label="random", colour="tab:red", order=4),
     Method("finetune", env_ppo.EnvPPOConfig, env_ppo.run, label="finetune", colour="tab:purple", order=5),
@@ -99,6 +99,10 @@ for _method in (
     Method("online", online.OnlineConfig, online.run, label="online", colour="darkred", order=0),
 ):
     register(_method)
+
+
+# Registry names that runs written by an earlier release carry: their reports name them as today.
+FORMER_NAMES = {"ours": "paper"}  # 0.2.0 registered the paper's objective as "ours"
 
 
 def label(name: str) -> str:

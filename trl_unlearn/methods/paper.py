@@ -73,9 +73,9 @@ class UnlearningConfig:
     ``paper_tuned.yaml`` this project's measured settings.
     """
 
-    name: str = "ours"
+    name: str = "paper"
     """the registry entry that runs it (metrics.json's method): ours (the paper's step filter), no_filter, random"""
-    split: str = setting("ours", one_of(*SPLIT_RULES))
+    split: str = setting("paper", one_of(*SPLIT_RULES))
     """the forget set: ours, the in-region steps of forget trajectories; no_filter, all their steps; random, as many random trajectories"""
     steps: int = setting(500, NONNEGATIVE_INT)
     """Adam steps"""
