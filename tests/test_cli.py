@@ -220,7 +220,7 @@ def test_avoid_on_a_store_above_max_steps_reads_whole_episodes_and_says_how_many
 
 def test_lunarlander_runs_ours_with_its_measured_budget(cache_dir, tmp_path):
     config = run_cli("env=lunarlander", "--cfg", "job", cache=cache_dir, cwd=tmp_path).stdout
-    assert "name: online" in config and "env_steps: 200000" in config and "round_steps: 20000" in config
+    assert "name: online" in config and "env_steps: 320000" in config and "round_return_tolerance: 0.2" in config
     cartpole = run_cli("--cfg", "job", cache=cache_dir, cwd=tmp_path).stdout
     assert "name: online" in cartpole and "env_steps: 50000" in cartpole
     overridden = run_cli(

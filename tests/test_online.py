@@ -218,7 +218,7 @@ def test_a_declined_run_says_what_to_paste_next_from_what_it_measured(tmp_path):
     # needs (not the mean's), with a check large enough to measure what it lets through.
     cheaper = [{"round": 2, "frf": 0.2, "return": 470.0, "return_bound": 440.0, "keeps_return": False}]
     line = advice({"rounds": cheaper, "stopped": "..."})
-    assert "method.return_tolerance=0.15 method.check_steps=24000 method.env_steps=68000" in line
+    assert "method.round_return_tolerance=0.15 method.check_steps=24000 method.env_steps=68000" in line
     assert "its return's lower bound 440.0 against the start's 500.0" in line
     # A bound the widest tolerance would not take is a loss: more rounds instead.
     far = [{"round": 2, "frf": 0.2, "return": 420.0, "return_bound": 300.0, "keeps_return": False}]
@@ -259,7 +259,7 @@ def test_a_decline_in_python_says_what_to_change_in_the_config():
     )
     last = str(result).splitlines()[-1]
     assert last.startswith(
-        "next: online(..., dataclasses.replace(config, return_tolerance=0.15, check_steps="
+        "next: online(..., dataclasses.replace(config, round_return_tolerance=0.15, check_steps="
     )
 
 
@@ -357,3 +357,22 @@ def test_the_episodes_gae_is_torchrls_bit_for_bit_on_whole_episodes_with_truncat
     assert torch.equal(
         episode_gae(0.99, 0.95, value, next_value, reward, done, terminated), expected.reshape(-1)
     )
+
+
+def test_the_rounds_may_judge_at_a_wider_tolerance_than_the_check():
+    from trl_unlearn.methods.online import _judge
+
+    steps = TensorDict(
+        {
+            "episode": torch.arange(4).repeat_interleave(10),
+            "observation": torch.zeros(40, 4),
+            "next": {"reward": torch.full((40, 1), 0.9)},
+        },
+        [40],
+    )
+    marks = torch.zeros(40, dtype=torch.bool)
+    start = {"return": 10.0, "return_sd": 0.0}
+    # A return of 9 (no spread) is within 20% of the start's 10, not within 5%.
+    assert not _judge(steps, marks, start, CONFIG)["keeps_return"]
+    wider = OnlineConfig(**{**CONFIG.__dict__, "round_return_tolerance": 0.2})
+    assert _judge(steps, marks, start, wider)["keeps_return"]

@@ -103,7 +103,12 @@ class OnlineConfig:
     target: float = setting(0.15, SHARE)
     """stop once a kept candidate's FRF is at most this share of the start's"""
     return_tolerance: float = setting(0.05, UNIT)
-    """a candidate, and the check, must keep the return's lower bound within this share of the start's"""
+    """the check (and, unless ``round_return_tolerance`` is set, each round's candidate) must keep the
+    return's lower bound within this share of the start's"""
+    round_return_tolerance: float | None = setting(None, UNIT)
+    """the rounds' own tolerance (null: ``return_tolerance``): where a round's episodes judge a
+    candidate too noisily, a wider one keeps the rounds going while the check still holds the
+    return to ``return_tolerance``"""
     confidence: float = setting(1.0, NONNEGATIVE)
     """standard errors the return's lower bound (and the check's FRF) must clear"""
     kl_budget: float = setting(0.5, up_to(2.0))
@@ -432,6 +437,11 @@ def improve(
     }
 
 
+def _round_tolerance(config: OnlineConfig) -> float:
+    """The return tolerance a round's candidate is judged at (the check's is ``return_tolerance``)."""
+    return config.return_tolerance if config.round_return_tolerance is None else config.round_return_tolerance
+
+
 def _judge(steps: TensorDictBase, marks: torch.Tensor, start: dict, config: OnlineConfig) -> dict:
     """A candidate's return and FRF on its fresh episodes, and whether it keeps the return's lower bound."""
     stats = stored_statistics(steps, marks)
@@ -445,7 +455,7 @@ def _judge(steps: TensorDictBase, marks: torch.Tensor, start: dict, config: Onli
         "return_se": round(sd / math.sqrt(n), 3),
         "frf": round(stats["frf"], 5),
         "frf_se": round(stats["frf_se"], 5),
-        "keeps_return": bool(bound >= return_floor(start["return"], config.return_tolerance)),
+        "keeps_return": bool(bound >= return_floor(start["return"], _round_tolerance(config))),
     }
 
 
@@ -697,7 +707,7 @@ class _DeterministicJudge:
             candidate,
             self.behaviour,
             confidence=self.config.confidence,
-            tolerance=self.config.return_tolerance,
+            tolerance=_round_tolerance(self.config),
         )
         return {"env_steps": used + spent, **compared}
 
@@ -777,12 +787,13 @@ def online_next_step(config: dict, online: dict, seed: int) -> tuple[dict, str]:
     if within:
         best = min(within, key=lambda r: r["frf"])
         needed = _tolerance_needed(best, start, confidence)
-        tolerance = max(math.ceil(needed * 20 - 1e-9) / 20, round(config["return_tolerance"] + 0.05, 2))
-        return {"method.return_tolerance": tolerance, **larger_check}, (
-            f"keeps a candidate like round {best.get('round', '?')}'s (FRF {best['frf']:.3f} on its own episodes; "
-            f"its return's lower bound {best.get('return_bound', best['return']):.1f} against the start's "
-            f"{start['return']:.1f}): a return down to {1 - tolerance:.0%} of the start's, which the larger "
-            "check then measures"
+        current = config.get("round_return_tolerance") or config["return_tolerance"]
+        tolerance = max(math.ceil(needed * 20 - 1e-9) / 20, round(current + 0.05, 2))
+        return {"method.round_return_tolerance": tolerance, **larger_check}, (
+            f"the rounds keep a candidate like round {best.get('round', '?')}'s (FRF {best['frf']:.3f} on its own "
+            f"episodes; its return's lower bound {best.get('return_bound', best['return']):.1f} against the "
+            f"start's {start['return']:.1f}) and go on from it; the check, four times larger, still holds the "
+            f"return to {1 - config['return_tolerance']:.0%} of the start's"
         )
     return {"method.env_steps": 2 * budget}, "more rounds"
 
@@ -813,7 +824,7 @@ def _declined_reason(result: OnlineResult, start: dict, config: OnlineConfig) ->
         )
     return (
         f"none of {len(result.rounds)} rounds' candidates lowered the FRF while it kept the return within "
-        f"{config.return_tolerance:.0%} of the start's stored episodes' in both action modes, without raising the "
+        f"{_round_tolerance(config):.0%} of the start's stored episodes' in both action modes, without raising the "
         f"FRF of either (the lowest FRF seen, {lowest['frf']:.3f} against {start['frf']:.3f}, came with {where}); "
         "the agent is unchanged"
     )
