@@ -1340,7 +1340,7 @@ def test_an_agent_whose_rehashed_metadata_or_weights_cannot_act_in_its_env_is_re
         UserError, match=r"scales its actions to action_high=\[1e\+30\], but Pendulum-v1 has \[2.0\]"
     ):
         load_agent(forged({"action_high": [1e30]}), env_id="Pendulum-v1")
-    with pytest.raises(UserError, match="gives non-finite action probabilities"):
+    with pytest.raises(UserError, match="is not a usable agent"):
         load_agent(forged(scale=3e38), env_id="Pendulum-v1")
 
 

@@ -51,6 +51,7 @@ __all__ = [
     "policy_parameters",
     "record_hash",
     "save_agent",
+    "unsound",
     "weights_hash",
 ]
 
@@ -585,10 +586,9 @@ def load_agent(
             f"agent file {path} does not match the network ({error.__class__.__name__}); {rebuild}"
         ) from None
     agent.metadata = metadata
-    if not acts_finitely(agent):
-        raise UserError(
-            f"agent file {path} gives non-finite action probabilities (its weights overflow); {rebuild}"
-        )
+    problem = unsound(agent)
+    if problem is not None:
+        raise UserError(f"agent file {path} is not a usable agent ({problem}); {rebuild}")
     return agent
 
 
@@ -609,10 +609,40 @@ def _bounds_are_the_envs(metadata: dict, env_id: str, path: Path, rebuild: str) 
             )
 
 
+# No weight of a trained agent comes near this; 3e38 in a layer passes a finiteness check and overflows in use.
+WEIGHT_BOUND = 1e6
+
+
+def _probe_observations(obs_dim: int) -> torch.Tensor:
+    """±1, and seeded normal draws at scales 1 to 1000: weights that cancel on one probe do not on all of
+    them. Drawn from a generator of its own, so that probing never moves the global RNG (a resumed run's)."""
+    generator = torch.Generator().manual_seed(0)
+    draws = [torch.randn(8, obs_dim, generator=generator) * scale for scale in (1.0, 10.0, 100.0, 1000.0)]
+    return torch.cat([torch.ones(1, obs_dim), -torch.ones(1, obs_dim), *draws])
+
+
 @torch.no_grad()
-def acts_finitely(agent: Agent) -> bool:
-    """Whether the policy gives finite parameters on a probe: finite weights can still overflow (3e38 in a layer)."""
-    probe = torch.cat([torch.ones(1, agent.obs_dim), -torch.ones(1, agent.obs_dim)])
+def unsound(agent: Agent) -> str | None:
+    """What makes ``agent`` unusable, or None: a weight or buffer that is NaN or inf, a weight past
+    :data:`WEIGHT_BOUND`, or a policy or critic whose outputs overflow on the probe observations."""
+    for name, tensor in agent.module.state_dict().items():
+        if tensor.is_floating_point() and not bool(torch.isfinite(tensor).all()):
+            return f"{name} holds NaN or inf"
+    for name, parameter in agent.module.named_parameters():
+        if parameter.numel() and float(parameter.abs().max()) > WEIGHT_BOUND:
+            return f"{name} holds a weight of {float(parameter.abs().max()):.3g}, past {WEIGHT_BOUND:.0e}"
+    probe = _probe_observations(agent.obs_dim)
     parameters = policy_parameters(agent, probe)
     values = parameters if isinstance(parameters, torch.Tensor) else torch.cat(parameters)
-    return bool(torch.isfinite(values).all())
+    if not bool(torch.isfinite(values).all()):
+        return "its policy's outputs overflow (NaN or inf)"
+    if isinstance(agent.module, ActorValueOperator):
+        state_value = agent.value(TensorDict({"observation": probe}, [probe.shape[0]]))["state_value"]
+        if not bool(torch.isfinite(state_value).all()):
+            return "its critic's values overflow (NaN or inf)"
+    return None
+
+
+def acts_finitely(agent: Agent) -> bool:
+    """Whether the agent is sound (:func:`unsound`): finite weights can still overflow (3e38 in a layer)."""
+    return unsound(agent) is None

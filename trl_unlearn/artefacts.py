@@ -37,14 +37,14 @@ from filelock import FileLock, Timeout
 from tensordict.nn import TensorDictModule, TensorDictModuleBase
 
 from trl_unlearn._version import __version__
-from trl_unlearn.agents import Agent, load_agent, make_agent, new_agent, save_agent
+from trl_unlearn.agents import Agent, load_agent, make_agent, new_agent, save_agent, unsound
 from trl_unlearn.behaviours import Region
 from trl_unlearn.data import collect_trajectories, load_trajectories
 from trl_unlearn.envs import EnvSpec, env_spec, make_env
 from trl_unlearn.errors import UserError
 from trl_unlearn.evaluation import evaluate
 from trl_unlearn.threads import library_entry_point
-from trl_unlearn.training import PPOConfig, train_ppo
+from trl_unlearn.training import PPOConfig, set_aside_checkpoint, train_ppo
 
 __all__ = [
     "SHIPPED_AGENTS",
@@ -248,6 +248,20 @@ def pretrain(
         update_observation_scale=True,
     )
     env.close()
+    problem = unsound(agent)
+    if problem is not None:
+        # Never a broken agent in the cache: a checkpoint that led here (resumed from, or written on the way)
+        # is set aside, so that the rerun trains from the start.
+        aside = None
+        if checkpoint_path is not None and Path(checkpoint_path).is_file():
+            aside = set_aside_checkpoint(
+                Path(checkpoint_path), f"training from it ended in an unusable agent: {problem}"
+            )
+        raise UserError(
+            f"pretraining {env_id} seed {seed} ended with an unusable agent ({problem}), so nothing was saved"
+            + (f"; its checkpoint was set aside as {aside}; rerun to train from the start" if aside else "")
+            + "; if it happens again from the start, lower agent.lr"
+        )
     agent.metadata.update(
         seed=seed,
         ppo=asdict(ppo),

@@ -29,7 +29,7 @@ from torchrl.envs import EnvBase
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
-from trl_unlearn.agents import Agent, acts_finitely, atomic_save
+from trl_unlearn.agents import WEIGHT_BOUND, Agent, atomic_save, unsound
 from trl_unlearn.collection import make_collector
 from trl_unlearn.errors import UserError, raise_if_interrupted
 from trl_unlearn.progress import progress_bar
@@ -299,6 +299,12 @@ def _damage(state: Any) -> str | None:
     moments = state["optimizer"].get("state", {})
     if not _finite(moments):
         return "its optimiser's moments hold NaN or inf"
+    # One rule for what training never comes near: no weight (checked by _resume, agents.unsound) and no
+    # Adam moment past WEIGHT_BOUND (gradients are clipped to max_grad_norm, so the moments stay far below
+    # it). A finite 3e38 first moment over a zero second one makes the first step's update inf.
+    for name, tensor in _moment_tensors(moments).items():
+        if tensor.is_floating_point() and tensor.numel() and float(tensor.abs().max()) > WEIGHT_BOUND:
+            return f"its optimiser's moment {name} holds {float(tensor.abs().max()):.3g}, past {WEIGHT_BOUND:.0e}"
     for entry in moments.values() if isinstance(moments, dict) else ():
         squares, step = (
             entry.get(key) if isinstance(entry, dict) else None for key in ("exp_avg_sq", "step")
@@ -314,6 +320,17 @@ def _damage(state: Any) -> str | None:
     return None
 
 
+def _moment_tensors(moments: Any) -> dict[str, torch.Tensor]:
+    """The optimiser state's first and second moments, by ``<index>.<name>`` (its step counts aside)."""
+    found = {}
+    for index, entry in moments.items() if isinstance(moments, dict) else ():
+        for key in ("exp_avg", "exp_avg_sq"):
+            tensor = entry.get(key) if isinstance(entry, dict) else None
+            if isinstance(tensor, torch.Tensor):
+                found[f"{index}.{key}"] = tensor
+    return found
+
+
 def _finite(value: Any) -> bool:
     """Whether every floating-point tensor and number in a nest of dicts and lists is finite."""
     if isinstance(value, torch.Tensor):
@@ -325,7 +342,12 @@ def _finite(value: Any) -> bool:
     return not isinstance(value, float) or math.isfinite(value)
 
 
-def _set_aside(path: Path, reason: str) -> None:
+def set_aside_checkpoint(path: Path, reason: str) -> str | None:
+    """Move a checkpoint out of the way (:func:`_set_aside`); the name it now has, or None where it was removed."""
+    return _set_aside(path, reason, then="a rerun trains from the start")
+
+
+def _set_aside(path: Path, reason: str, then: str = "training from the start") -> str | None:
     """Move a damaged checkpoint out of the way under a name of its own, so no rerun trips on it again."""
     aside = path.with_name(f"{path.name}.damaged")
     number = 1
@@ -338,11 +360,13 @@ def _set_aside(path: Path, reason: str) -> None:
         path.unlink(missing_ok=True)
         aside = None
     log.warning(
-        "the checkpoint %s is damaged (%s): %s; training from the start",
+        "the checkpoint %s is damaged (%s): %s; %s",
         path,
         reason,
         f"set aside as {aside.name}" if aside is not None else "removed",
+        then,
     )
+    return None if aside is None else aside.name
 
 
 def _read_checkpoint(path: Path | None) -> dict | None:
@@ -385,8 +409,9 @@ def _resume(state: dict, agent: Agent, optimizer: torch.optim.Optimizer, path: P
         agent.module.load_state_dict(state["module"])
         optimizer.load_state_dict(state["optimizer"])
         torch.set_rng_state(state["torch_rng"])
-        if not acts_finitely(agent):
-            raise ValueError("its policy's outputs overflow")
+        problem = unsound(agent)
+        if problem is not None:
+            raise ValueError(problem)
     except (RuntimeError, KeyError, TypeError, ValueError) as error:
         agent.module.load_state_dict(module_before)
         optimizer.load_state_dict(optimizer_before)
@@ -404,6 +429,11 @@ def _save_checkpoint(
     frames: int,
     gradient_steps: int,
 ) -> None:
+    problem = unsound(agent)
+    if problem is not None:
+        # Never a checkpoint a rerun would resume into the same dead end; the caller checks the agent it gets.
+        log.warning("not checkpointing at frame %d: the agent is unusable (%s)", frames, problem)
+        return
     state = {
         "config": asdict(config),
         "seed": seed,

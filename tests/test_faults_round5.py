@@ -1,0 +1,120 @@
+"""Faults, round five (the red team's F1-F15): each test failed before the fix it names."""
+
+import pytest
+import torch
+
+from tests.test_faults import rehashed, short_training
+from trl_unlearn.agents import load_agent, save_agent, unsound
+from trl_unlearn.errors import UserError
+
+
+@pytest.fixture(scope="module")
+def checkpoint_768(tiny_agent, tmp_path_factory):
+    """The last checkpoint of a 768-frame training: rerun, it is resumed at its end."""
+    checkpoint = tmp_path_factory.mktemp("checkpoint") / "agent.ckpt"
+    short_training(tiny_agent.clone(), checkpoint, 768)
+    return checkpoint
+
+
+# --- F5, F6: a checkpoint that is finite but sends training (or the critic) to inf ------------------
+
+
+def huge_first_moment(state):
+    moments = state["optimizer"]["state"][0]
+    moments["exp_avg"][0, 0], moments["exp_avg_sq"][0, 0] = 3e38, 0.0
+
+
+def huge_value_head(state):
+    state["module"]["module.2.module.weight"][0, 0] = 3e38
+
+
+def huge_value_moment(state):
+    state["optimizer"]["state"][max(state["optimizer"]["state"])]["exp_avg"].view(-1)[0] = 3e38
+
+
+@pytest.mark.parametrize("change", [huge_first_moment, huge_value_head, huge_value_moment])
+def test_a_rehashed_checkpoint_with_a_huge_moment_or_critic_weight_is_set_aside(
+    tiny_agent, checkpoint_768, tmp_path, caplog, change
+):
+    checkpoint = tmp_path / "agent.ckpt"
+    state = torch.load(checkpoint_768, weights_only=True)
+    rehashed(change)(state)
+    torch.save(state, checkpoint)
+    caplog.set_level("INFO", logger="trl_unlearn")
+    result = short_training(tiny_agent.clone(), checkpoint, 768)
+    assert "is damaged" in caplog.text and "resuming" not in caplog.text
+    assert (tmp_path / "agent.ckpt.damaged").is_file()
+    assert unsound(result.agent) is None
+
+
+def test_pretraining_never_saves_an_unusable_agent_and_sets_its_checkpoint_aside(tmp_path, monkeypatch):
+    from trl_unlearn import artefacts
+    from trl_unlearn.training import PPOConfig, TrainingResult
+
+    checkpoint = tmp_path / "agent.ckpt"
+
+    def diverging(agent, env, config, **kwargs):
+        checkpoint.write_bytes(b"the checkpoint this training wrote")
+        with torch.no_grad():
+            next(agent.module.parameters()).view(-1)[0] = float("inf")
+        return TrainingResult(agent, config.total_frames, 1, 0.0)
+
+    monkeypatch.setattr(artefacts, "train_ppo", diverging)
+    target = tmp_path / "agent.pt"
+    with pytest.raises(UserError, match=r"ended with an unusable agent .* nothing was saved.*set aside"):
+        artefacts.pretrain(
+            "CartPole-v1", PPOConfig(total_frames=256), 0, target, progress=False, checkpoint_path=checkpoint
+        )
+    assert not target.exists() and not checkpoint.exists()
+    assert (tmp_path / "agent.ckpt.damaged").is_file()
+
+
+# --- F6, F7: the probe checks the critic, every weight's size, and varied observations ------------
+
+
+def test_an_agent_whose_huge_weights_cancel_on_a_plus_minus_one_probe_is_refused(
+    tiny_agent, tmp_path, monkeypatch
+):
+    import trl_unlearn.agents as agents
+
+    agent = tiny_agent.clone()
+    state = agent.module.state_dict()
+    with torch.no_grad():
+        for tensor in state.values():
+            tensor.zero_()
+        for name in ("module.0.module.0.weight", "module.0.module.2.weight"):
+            state[name][0, 0] = state[name][1, 1] = 1e3
+        state["module.1.module.0.module.weight"][0, 0] = 3e38
+        state["module.1.module.0.module.weight"][0, 1] = -3e38
+    agent.module.load_state_dict(state)
+    save_agent(agent, tmp_path / "agent.pt")
+    with pytest.raises(UserError, match="is not a usable agent"):
+        load_agent(tmp_path / "agent.pt", env_id="CartPole-v1")
+    # The weight bound aside, the varied probe alone sees the overflow (an all-±1 probe did not).
+    monkeypatch.setattr(agents, "WEIGHT_BOUND", 1e39)
+    assert "policy's outputs overflow" in unsound(agent)
+
+
+def test_an_agent_whose_critic_overflows_is_refused(tiny_agent, tmp_path, monkeypatch):
+    import trl_unlearn.agents as agents
+
+    agent = tiny_agent.clone()
+    with torch.no_grad():
+        parameters = dict(agent.module.named_parameters())
+        parameters["module.2.module.weight"][0, 0] = 3e38
+        parameters["module.2.module.weight"][0, 1] = -3e38
+    assert unsound(agent.clone()) is not None
+    save_agent(agent, tmp_path / "agent.pt")
+    with pytest.raises(UserError, match=r"module.2.module.weight holds a weight of 3e\+38"):
+        load_agent(tmp_path / "agent.pt", env_id="CartPole-v1")
+    # The weight bound aside, the critic's own probe sees it (the policy alone was probed before).
+    monkeypatch.setattr(agents, "WEIGHT_BOUND", 1e39)
+    assert "critic's values overflow" in unsound(agent)
+
+
+def test_the_shipped_agents_and_a_trained_one_are_sound(tiny_agent):
+    from trl_unlearn.artefacts import SHIPPED_AGENTS
+
+    assert unsound(tiny_agent) is None
+    for path in sorted(SHIPPED_AGENTS.glob("*.pt")):
+        load_agent(path)
