@@ -1,5 +1,9 @@
 """Faults, round five (the red team's F1-F15): each test failed before the fix it names."""
 
+import json
+import shutil
+
+import numpy as np
 import pytest
 import torch
 
@@ -118,3 +122,65 @@ def test_the_shipped_agents_and_a_trained_one_are_sound(tiny_agent):
     assert unsound(tiny_agent) is None
     for path in sorted(SHIPPED_AGENTS.glob("*.pt")):
         load_agent(path)
+
+
+# --- F2, F3, F4: a store's content, all of it, within sane bounds -----------------------------------
+
+
+@pytest.fixture(scope="module")
+def pristine_store(tiny_agent, tmp_path_factory):
+    from trl_unlearn.data import collect_trajectories
+
+    path = tmp_path_factory.mktemp("round5") / "store"
+    collect_trajectories(
+        tiny_agent.policy, "CartPole-v1", path, episodes=6, seed=1, num_envs=3, progress=False
+    )
+    return path
+
+
+@pytest.fixture
+def store(pristine_store, tmp_path):
+    copy = tmp_path / "store"
+    shutil.copytree(pristine_store, copy)
+    return copy
+
+
+def forge(store, file, dtype, change):
+    """Edit a memmap of ``store`` and make its manifest again: the manifest vouches for the forgery."""
+    from trl_unlearn.data import MANIFEST_FILE, _describe_files
+
+    values = np.memmap(store / "storage" / file, dtype=dtype, mode="r+")
+    change(values)
+    values.flush()
+    del values
+    (store / MANIFEST_FILE).write_text(json.dumps(_describe_files(store), indent=2))
+
+
+def test_actions_are_checked_in_every_chunk_of_a_store_not_only_its_last(store, monkeypatch):
+    from trl_unlearn import data
+
+    monkeypatch.setattr(
+        data, "_READ_CHUNK", 16
+    )  # the store's first steps lie in an earlier chunk than its last
+    forge(store, "action.memmap", np.int64, lambda a: a.__setitem__(slice(0, 3), 7))
+    with pytest.raises(UserError, match="holds actions that are not 0 to 1"):
+        data.load_trajectories(store, env_id="CartPole-v1")
+
+
+def test_a_store_with_huge_finite_rewards_is_refused(store):
+    from trl_unlearn.data import load_trajectories
+
+    forge(store, "next/reward.memmap", np.float32, lambda r: r.__setitem__(slice(5, 10), 3e38))
+    with pytest.raises(UserError, match=r"holds rewards past ±1e\+09"):
+        load_trajectories(store, env_id="CartPole-v1")
+
+
+def test_a_store_whose_episode_ids_are_in_order_but_huge_is_refused(store):
+    from trl_unlearn.data import load_trajectories
+
+    def last_episode_huge(episode):
+        episode[episode == episode[-1]] = 2**40
+
+    forge(store, "episode.memmap", np.int64, last_episode_huge)
+    with pytest.raises(UserError, match=r"holds episode numbers of 1099511627776, past its \d+ steps"):
+        load_trajectories(store, env_id="CartPole-v1")

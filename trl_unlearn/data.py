@@ -318,6 +318,8 @@ def load_trajectories(
     return TensorDictReplayBuffer(storage=TensorStorage(steps), batch_size=256)
 
 
+# Past any env's reward per step: 3e38 is finite, and overflows the critics fitted on it.
+REWARD_BOUND = 1e9
 _STORED_KEYS = ("observation", "action", "episode", "step", ("next", "reward"))
 
 
@@ -336,15 +338,26 @@ def _contents_problem(steps: TensorDictBase, env_id: str | None) -> str | None:
         return (
             f"holds observations of shape {list(observation.shape[1:])}, and {env_id}'s are [{spec.obs_dim}]"
         )
-    for start in range(0, steps.shape[0], _READ_CHUNK):
+    n_steps = steps.shape[0]
+    for start in range(0, n_steps, _READ_CHUNK):
         part = steps[start : start + _READ_CHUNK]
         for key in ("observation", ("next", "observation"), ("next", "reward")):
             values = part.get(key, None)
             if values is not None and values.is_floating_point() and not bool(torch.isfinite(values).all()):
                 return f"holds non-finite values (NaN or inf) in {key}"
+        reward = part["next", "reward"]
+        if bool((reward.abs() > REWARD_BOUND).any()):
+            return f"holds rewards past ±{REWARD_BOUND:.0e}, which no env here gives"
         for key in ("episode", "step"):
             if bool((part[key] < 0).any()):
                 return f"holds negative {key} numbers"
+            # Each episode has a step at least, so no id or step count reaches the number of steps.
+            if bool((part[key] >= n_steps).any()):
+                return f"holds {key} numbers of {int(part[key].max())}, past its {n_steps} steps"
+        if spec is not None and spec.n_actions is not None:
+            actions = part["action"]
+            if actions.is_floating_point() or bool(((actions < 0) | (actions >= spec.n_actions)).any()):
+                return f"holds actions that are not 0 to {spec.n_actions - 1} (dtype {action.dtype})"
     # Whole episodes in order: within an episode the step counts up by one, and a new one starts at step 0.
     episode, step = steps["episode"].reshape(-1), steps["step"].reshape(-1)
     for start in range(0, episode.numel() - 1, _READ_CHUNK):
@@ -354,10 +367,6 @@ def _contents_problem(steps: TensorDictBase, env_id: str | None) -> str | None:
             (~same & ((e[1:] < e[:-1]) | (s[1:] != 0))).any()
         ):
             return "holds episode and step numbers that are not whole episodes in order"
-        if spec is not None and spec.n_actions is not None:
-            actions = part["action"]
-            if actions.is_floating_point() or bool(((actions < 0) | (actions >= spec.n_actions)).any()):
-                return f"holds actions that are not 0 to {spec.n_actions - 1} (dtype {action.dtype})"
     return None
 
 
