@@ -351,9 +351,6 @@ def _contents_problem(steps: TensorDictBase, env_id: str | None) -> str | None:
         for key in ("episode", "step"):
             if bool((part[key] < 0).any()):
                 return f"holds negative {key} numbers"
-            # Each episode has a step at least, so no id or step count reaches the number of steps.
-            if bool((part[key] >= n_steps).any()):
-                return f"holds {key} numbers of {int(part[key].max())}, past its {n_steps} steps"
         if spec is not None and spec.n_actions is not None:
             actions = part["action"]
             if actions.is_floating_point() or bool(((actions < 0) | (actions >= spec.n_actions)).any()):
@@ -367,6 +364,10 @@ def _contents_problem(steps: TensorDictBase, env_id: str | None) -> str | None:
             (~same & ((e[1:] < e[:-1]) | (s[1:] != 0))).any()
         ):
             return "holds episode and step numbers that are not whole episodes in order"
+    # Each episode has a step at least, so no id or step count reaches the number of steps.
+    for key, values in (("episode", episode), ("step", step)):
+        if values.numel() and int(values.max()) >= n_steps:
+            return f"holds {key} numbers of {int(values.max())}, past its {n_steps} steps"
     return None
 
 
