@@ -522,7 +522,8 @@ def test_a_finished_run_counts_only_with_the_same_config_agent_and_store_and_no_
 
     run, agent = tmp_path / "run", "a" * 64
     run.mkdir()
-    metrics = {"seed": 1, "agent": {"content_hash": agent}, "data": {"path": str(store)}}
+    metrics = valid_metrics()  # what the summary and the report read: a stub is no finished run
+    metrics |= {"seed": 1, "agent": {**metrics["agent"], "content_hash": agent}, "data": {"path": str(store)}}
     metrics["data"]["content_hash"] = store_hash(store)
     (run / "config.yaml").write_text("seed: 1\n")
     (run / "metrics.json").write_text(json.dumps(metrics))
@@ -838,7 +839,8 @@ def test_the_random_policys_return_is_measured_once_per_env_and_cached(tmp_path)
     measured = random_return("CartPole-v1", tmp_path)
     assert 10 < measured < 40  # a uniform policy keeps CartPole's pole up ~20 steps
     (cached,) = (tmp_path / "baselines").glob("CartPole-v1-*.json")
-    cached.write_text(json.dumps({"return_mean": 12.5}))
+    record = {"env_id": "CartPole-v1", "episodes": 100, "seed": 0}  # the record its name promises
+    cached.write_text(json.dumps({**record, "return_mean": 12.5}))
     assert random_return("CartPole-v1", tmp_path) == 12.5
 
 

@@ -184,3 +184,90 @@ def test_a_store_whose_episode_ids_are_in_order_but_huge_is_refused(store):
     forge(store, "episode.memmap", np.int64, last_episode_huge)
     with pytest.raises(UserError, match=r"holds episode numbers of 1099511627776, past its \d+ steps"):
         load_trajectories(store, env_id="CartPole-v1")
+
+
+# --- F14: JSON nested past Python's recursion limit is a damaged file, not a traceback -----------
+
+DEEP = "[" * 100_000 + "]" * 100_000
+
+
+@pytest.mark.parametrize("name", ["manifest.json", "trl_unlearn.json"])
+def test_a_store_file_nested_past_the_recursion_limit_is_one_line(store, name):
+    from trl_unlearn.data import MANIFEST_FILE, _describe_files, load_trajectories
+
+    (store / name).write_text(DEEP)
+    if name != MANIFEST_FILE:
+        (store / MANIFEST_FILE).write_text(json.dumps(_describe_files(store), indent=2))
+    with pytest.raises(UserError, match="corrupted"):
+        load_trajectories(store, env_id="CartPole-v1")
+
+
+def test_an_agent_whose_metadata_is_nested_past_the_recursion_limit_is_one_line(tiny_agent, tmp_path):
+    import sys
+
+    agent = tiny_agent.clone()
+    notes: dict = {}
+    for _ in range(5_000):
+        notes = {"n": notes}
+    agent.metadata["notes"] = notes
+    limit = sys.getrecursionlimit()
+    sys.setrecursionlimit(50_000)
+    try:
+        torch.save({"format": 2, "metadata": agent.metadata, "state_dict": agent.module.state_dict(),
+                    "content_hash": agent.content_hash(), "record_hash": "0" * 64}, tmp_path / "deep.pt")  # fmt: skip
+    finally:
+        sys.setrecursionlimit(limit)
+    with pytest.raises(UserError, match="is not an agent file saved by trl_unlearn, or is damaged"):
+        load_agent(tmp_path / "deep.pt", env_id="CartPole-v1")
+
+
+def test_a_rerun_folder_whose_metrics_json_is_nested_past_the_limit_or_a_stub_is_no_finished_run(tmp_path):
+    from trl_unlearn.cli import finished_result
+
+    (tmp_path / "config.yaml").write_text("config")
+    for text in (DEEP, json.dumps({"agent": {"content_hash": "h"}, "data": None})):
+        (tmp_path / "metrics.json").write_text(text)
+        assert finished_result(tmp_path, "config", "h") is None
+
+
+# --- F1: the cached random-policy return is checked, or measured again ---------------------------
+
+
+@pytest.mark.parametrize(
+    "text",
+    [
+        DEEP,
+        '{"return_mean": NaN}',
+        '{"env_id": "CartPole-v1", "episodes": 100, "seed": 0, "return_mean": NaN}',
+        '{"env_id": "CartPole-v1", "episodes": 100, "seed": 0, "return_mean": "1e400"}',
+        '{"env_id": "CartPole-v1", "episodes": 100, "seed": 0, "return_mean": 1e308}',
+        '{"env_id": "Acrobot-v1", "episodes": 100, "seed": 0, "return_mean": 20.0}',
+    ],
+    ids=["deep", "bare_nan", "nan", "string", "huge", "another_env"],
+)
+def test_a_cached_random_return_that_is_not_its_record_or_not_plausible_is_measured_again(tmp_path, text):
+    import math
+
+    from trl_unlearn.artefacts import random_return
+
+    measured = random_return("CartPole-v1", tmp_path)
+    path = next((tmp_path / "baselines").iterdir())
+    path.write_text(text)
+    again = random_return("CartPole-v1", tmp_path)
+    assert math.isfinite(again) and again == measured
+    assert json.loads(path.read_text())["return_mean"] == measured  # the file is whole again
+
+
+# --- F8: metadata sizes are checked against the weights before a network is built ----------------
+
+
+def test_an_agent_whose_metadata_claims_a_huge_hidden_size_is_refused_at_once(tiny_agent, tmp_path):
+    import time
+
+    agent = tiny_agent.clone()
+    agent.metadata["hidden"] = 60_000  # building it would take hours and 14 GB
+    save_agent(agent, tmp_path / "agent.pt")
+    start = time.perf_counter()
+    with pytest.raises(UserError, match=r"says hidden=60000, which does not fit its \d+ weights"):
+        load_agent(tmp_path / "agent.pt", env_id="CartPole-v1")
+    assert time.perf_counter() - start < 5

@@ -533,6 +533,8 @@ def load_agent(
             raise TypeError("the metadata is not a dict")
         if not all(isinstance(tensor, torch.Tensor) for tensor in state_dict.values()):
             raise TypeError("a state_dict entry is not a tensor")
+        # Metadata nested past Python's recursion limit cannot be hashed or copied (RecursionError).
+        json.dumps(metadata, sort_keys=True, default=repr)
     except Exception:
         raise UserError(
             f"agent file {path} is not an agent file saved by trl_unlearn, or is damaged; {rebuild}"
@@ -578,6 +580,7 @@ def load_agent(
             f"of {env_id or 'this env'} reads its first {policy_inputs} (the view; the features after it are "
             f"for behaviours, never the agent's input); {rebuild}"
         )
+    _sizes_fit(metadata, state_dict, path, rebuild)
     try:
         agent = _build(metadata)
         agent.module.load_state_dict(state_dict)
@@ -590,6 +593,22 @@ def load_agent(
     if problem is not None:
         raise UserError(f"agent file {path} is not a usable agent ({problem}); {rebuild}")
     return agent
+
+
+def _sizes_fit(metadata: dict, state_dict: dict, path: Path, rebuild: str) -> None:
+    """Refuse sizes no network of these weights has, before one of those sizes is built: a rehashed
+    ``hidden: 6000`` took half a minute and a gigabyte to initialise, and its shape check came after."""
+    held = sum(tensor.numel() for tensor in state_dict.values())
+    for key in ("obs_dim", "n_actions", "hidden", "policy_inputs"):
+        value = metadata.get(key)
+        if value is None and key in ("n_actions", "policy_inputs"):
+            continue
+        # The hidden layer alone holds hidden² weights, an input or output layer at least one per size.
+        least = value * value if key == "hidden" and isinstance(value, int) else value
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1 or least > held:
+            raise UserError(
+                f"agent file {path} says {key}={value!r}, which does not fit its {held} weights; {rebuild}"
+            )
 
 
 def _bounds_are_the_envs(metadata: dict, env_id: str, path: Path, rebuild: str) -> None:

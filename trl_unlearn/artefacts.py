@@ -22,6 +22,7 @@ import csv
 import hashlib
 import json
 import logging
+import math
 import os
 import platform
 import shutil
@@ -39,7 +40,7 @@ from tensordict.nn import TensorDictModule, TensorDictModuleBase
 from trl_unlearn._version import __version__
 from trl_unlearn.agents import Agent, load_agent, make_agent, new_agent, save_agent, unsound
 from trl_unlearn.behaviours import Region
-from trl_unlearn.data import collect_trajectories, load_trajectories
+from trl_unlearn.data import REWARD_BOUND, collect_trajectories, load_trajectories
 from trl_unlearn.envs import EnvSpec, env_spec, make_env
 from trl_unlearn.errors import UserError
 from trl_unlearn.evaluation import evaluate
@@ -448,6 +449,35 @@ def uniform_policy(spec: EnvSpec) -> TensorDictModuleBase:
     return uniform.policy
 
 
+def _cached_random_return(path: Path, env_id: str) -> float | None:
+    """The cached baseline at ``path`` if it is the record its name promises, with a plausible return, else
+    None (it is measured again and the file rewritten): a NaN, inf or 1e308 there became the run's metric.
+
+    Plausible: finite, and within ``REWARD_BOUND`` per step of the env's longest episode.
+    """
+    try:
+        record = json.loads(path.read_text())
+        value = record["return_mean"]
+        promised = {"env_id": env_id, "episodes": RANDOM_EPISODES, "seed": RANDOM_SEED}
+        if any(record.get(key) != expected for key, expected in promised.items()):
+            raise ValueError(f"the record is not {promised}")
+        if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+            raise ValueError(f"return_mean {value!r} is not a finite number")
+        longest = env_spec(env_id).max_episode_steps or 100_000
+        if abs(value) > REWARD_BOUND * longest:
+            raise ValueError(f"return_mean {value!r} is past what {env_id} can return")
+        return float(value)
+    except FileNotFoundError:
+        return None
+    except (OSError, ValueError, KeyError, TypeError, AttributeError, RecursionError) as error:
+        log.warning(
+            "the cached random-policy return %s is unusable (%s): measuring it again",
+            path,
+            str(error)[:200] or type(error).__name__,
+        )
+        return None
+
+
 def random_return(env_id: str, cache_dir: Path) -> float:
     """The mean return of a uniformly random policy on ``env_id``: the zero of retain stability.
 
@@ -455,10 +485,9 @@ def random_return(env_id: str, cache_dir: Path) -> float:
     where the cache cannot be written it is measured again, a second or two.
     """
     path = cache_dir / "baselines" / f"{env_id}-random-{RANDOM_EPISODES}ep-seed{RANDOM_SEED}.json"
-    try:
-        return float(json.loads(path.read_text())["return_mean"])
-    except (OSError, ValueError, KeyError, TypeError):
-        pass
+    cached = _cached_random_return(path, env_id)
+    if cached is not None:
+        return cached
     result = evaluate(
         uniform_policy(env_spec(env_id)),
         env_id,

@@ -13,6 +13,7 @@ from trl_unlearn import artefacts, pipeline
 from trl_unlearn.config import RunConfig, check_config
 from trl_unlearn.data import store_hash
 from trl_unlearn.errors import UserError
+from trl_unlearn.report import metrics_problem
 from trl_unlearn.summary import summary
 
 log = logging.getLogger("trl_unlearn")
@@ -36,7 +37,8 @@ def finished_result(output_dir: Path, config_text: str, agent_hash: str | None) 
         if (output_dir / "error.txt").exists() or (output_dir / "config.yaml").read_text() != config_text:
             return None
         metrics = json.loads((output_dir / "metrics.json").read_text())
-        if not isinstance(metrics, dict) or agent_hash is None:
+        # A metrics.json the summary and the report cannot read (a stub, a hand edit) is no finished run.
+        if metrics_problem(metrics) is not None or agent_hash is None:
             return None
         if metrics["agent"]["content_hash"] != agent_hash:
             return None
@@ -44,7 +46,7 @@ def finished_result(output_dir: Path, config_text: str, agent_hash: str | None) 
         if data is not None and store_hash(data["path"]) != data["content_hash"]:
             return None
         return metrics
-    except (OSError, ValueError, KeyError, TypeError, UserError):
+    except (OSError, ValueError, KeyError, TypeError, RecursionError, UserError):
         return None
 
 

@@ -186,7 +186,7 @@ def check_store(path: str | Path, *, given: bool = False) -> set[str]:
             f"trajectory store {path} has no {MANIFEST_FILE} (its collection did not finish, or an "
             f"older trl_unlearn wrote it), so its content cannot be checked; {_rebuild(path, given)}"
         ) from None
-    except ValueError:
+    except (ValueError, RecursionError):  # RecursionError: JSON nested past Python's limit
         raise UserError(
             f"trajectory store {path}: {MANIFEST_FILE} is corrupted; {_rebuild(path, given)}"
         ) from None
@@ -235,7 +235,7 @@ def read_metadata(path: str | Path, *, given: bool = False) -> dict:
     path = Path(path)
     try:
         info = json.loads((path / METADATA_FILE).read_text())
-    except (OSError, ValueError):
+    except (OSError, ValueError, RecursionError):
         raise UserError(f"trajectory store {path} is missing or corrupted; {_rebuild(path, given)}") from None
     if not isinstance(info, dict) or not isinstance(info.get("steps"), int):
         raise UserError(
