@@ -271,3 +271,106 @@ def test_an_agent_whose_metadata_claims_a_huge_hidden_size_is_refused_at_once(ti
     with pytest.raises(UserError, match=r"says hidden=60000, which does not fit its \d+ weights"):
         load_agent(tmp_path / "agent.pt", env_id="CartPole-v1")
     assert time.perf_counter() - start < 5
+
+
+# --- F13, F9: error.txt is never written through a planted link, nor left empty --------------------
+
+
+def test_error_txt_replaces_a_planted_symlink_instead_of_writing_through_it(tmp_path, capsys):
+    from trl_unlearn.__main__ import _fail
+
+    victim = tmp_path / "victim"
+    victim.write_text("precious\n")
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "error.txt").symlink_to(victim)
+    _fail(run, "it failed", 2, multirun=True)
+    assert victim.read_text() == "precious\n"
+    assert not (run / "error.txt").is_symlink() and (run / "error.txt").read_text() == "it failed\n"
+    assert [p.name for p in run.iterdir()] == ["error.txt"]
+
+
+def test_error_txt_on_a_full_disk_is_not_left_empty(tmp_path, monkeypatch, capsys):
+    import errno
+    import os
+
+    from trl_unlearn import __main__ as entry
+
+    class Full:
+        def __init__(self, handle, mode):
+            os.close(handle)
+
+        def __enter__(self):
+            return self
+
+        def __exit__(self, *exc):
+            return False
+
+        def write(self, text):
+            raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(entry.os, "fdopen", Full)
+    entry._fail(tmp_path, "it failed", 1, multirun=True)
+    assert list(tmp_path.iterdir()) == []
+    assert "error: it failed" in capsys.readouterr().err
+
+
+def test_a_write_that_fills_the_disk_names_its_file(tmp_path, monkeypatch):
+    import errno
+    from pathlib import Path
+
+    from trl_unlearn.artefacts import write_json
+
+    def full(self, text, *args, **kwargs):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(Path, "write_text", full)
+    with pytest.raises(OSError) as caught:
+        write_json({"a": 1}, tmp_path / "metrics.json")
+    assert caught.value.filename == str(tmp_path / "metrics.json") and caught.value.errno == errno.ENOSPC
+    assert list(tmp_path.iterdir()) == []
+
+
+# --- F12, F10: the CLI's start-up ------------------------------------------------------------------
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("where", ["a_file", "under_a_file"])
+def test_a_run_folder_hydra_cannot_make_is_one_line_and_2(tmp_path, where):
+    from tests.conftest import run_cli
+
+    (tmp_path / "f").write_text("x\n")
+    folder = {"a_file": tmp_path / "f", "under_a_file": tmp_path / "f" / "sub"}[where]
+    result = run_cli(
+        "progress=false", f"hydra.run.dir={folder}", cache=tmp_path / "cache", cwd=tmp_path, check=False
+    )
+    assert result.returncode == 2, result.stderr[-3000:]
+    assert result.stderr.strip().splitlines() == [
+        f"error: run folder {folder} cannot be made or written "
+        f"({'File exists' if where == 'a_file' else 'Not a directory'}); point hydra.run.dir "
+        "(hydra.sweep.dir for a sweep) at a writable folder"
+    ]
+    assert (tmp_path / "f").read_text() == "x\n"
+
+
+@pytest.mark.slow
+def test_sigterm_while_the_cli_imports_torch_is_one_line_and_130(tmp_path):
+    import signal
+    import time
+    from pathlib import Path
+
+    from tests.test_faults import cli_process, torch_is_loading
+
+    if not Path("/proc/self/maps").is_file():
+        pytest.skip("needs /proc to see what the process is doing")
+    process = cli_process("progress=false", "hydra.run.dir=run", cache=tmp_path / "cache", cwd=tmp_path)
+    deadline = time.monotonic() + 120
+    while not torch_is_loading(process.pid):
+        assert process.poll() is None, process.communicate()[1][-3000:]
+        assert time.monotonic() < deadline
+        time.sleep(0.005)
+    process.send_signal(signal.SIGTERM)  # before: killed by the default action, 143 and no line
+    _, stderr = process.communicate(timeout=120)
+    assert process.returncode == 130, stderr[-3000:]
+    (line,) = [line for line in stderr.splitlines() if line.startswith("error:")]
+    assert "interrupted while starting" in line and "Traceback" not in stderr

@@ -10,6 +10,8 @@ import os
 import re
 import signal
 import sys
+import tempfile
+import traceback
 from pathlib import Path
 from typing import NoReturn
 
@@ -67,12 +69,33 @@ def _fail(output_dir: Path, message: str, status: int, multirun: bool) -> None:
         if isinstance(handler, logging.FileHandler):
             handler.handle(record)
     print(f"error: {message}", file=sys.stderr)
-    # Best effort: with the disk full, the line on stderr is what the user gets.
-    with contextlib.suppress(OSError):
-        (output_dir / "error.txt").write_text(f"{message}\n")
+    _write_marker(output_dir / "error.txt", f"{message}\n")
     if not multirun:
         sys.exit(status)
     # A job of a sweep returns: the other jobs run, and FailedJobs ends the sweep with one line.
+
+
+def _write_marker(path: Path, text: str) -> None:
+    """Write ``path`` whole or not at all, never through a link planted there: a temporary file beside it,
+    renamed over it (which replaces a symlink, not its target). Best effort: with the disk full, the line on
+    stderr is what the user gets, and no empty marker is left."""
+    tmp = None
+    try:
+        handle, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+        with os.fdopen(handle, "w") as file:
+            file.write(text)
+        os.chmod(tmp, 0o644)  # as write_text made it, not mkstemp's 0600
+        os.replace(tmp, path)
+    except OSError:
+        if tmp is not None:
+            with contextlib.suppress(OSError):
+                os.unlink(tmp)
+
+
+def _hydras_own(error: OSError) -> bool:
+    """Whether ``error`` came from Hydra making or writing the run folder, before any job ran (``main``)."""
+    frames = traceback.extract_tb(error.__traceback__)
+    return not any(frame.filename == __file__ and frame.name in ("main", "_run") for frame in frames)
 
 
 @hydra.main(config_path=str(CONFIG_DIR), config_name="config", version_base="1.3")
@@ -110,6 +133,11 @@ def _run(cfg: DictConfig, cli, hydra_config, output_dir: Path, multirun: bool) -
         what = _no_space(error)
         if what is None:
             raise
+        # The outputs this run wrote before the disk filled are parts of a result that is not there.
+        with contextlib.suppress(OSError):
+            cli.pipeline.clear_outputs(output_dir)
+        if "writing" not in what:
+            what += f", writing into the run folder {output_dir} or the cache"
         _fail(
             output_dir,
             f"the disk is full or a file-size limit was reached ({what}); free some space or raise "
@@ -187,15 +215,25 @@ def cli() -> None:
         status = 2
     except (OSError, RuntimeError) as error:
         what = _no_space(error)
-        if what is None:
+        if what is not None:
+            # Hydra's own writes (the run folder's .hydra/ config) come before any of ours.
+            print(
+                f"error: the disk is full or a file-size limit was reached ({what}); free some space or raise "
+                "the limit and rerun: the run has not started",
+                file=sys.stderr,
+            )
+            status = 1
+        elif isinstance(error, OSError) and _hydras_own(error) and not asked_for_traceback:
+            # Hydra makes the run folder (a file there, a read-only disk) before any handling of ours runs.
+            print(
+                f"error: run folder {error.filename or '(hydra.run.dir)'} cannot be made or written "
+                f"({error.strerror or error}); point hydra.run.dir (hydra.sweep.dir for a sweep) at a "
+                "writable folder",
+                file=sys.stderr,
+            )
+            status = 2
+        else:
             raise
-        # Hydra's own writes (the run folder's .hydra/ config) come before any of ours.
-        print(
-            f"error: the disk is full or a file-size limit was reached ({what}); free some space or raise "
-            "the limit and rerun: the run has not started",
-            file=sys.stderr,
-        )
-        status = 1
     except SystemExit as exit:
         if isinstance(exit.code, str):
             print(exit.code, file=sys.stderr)

@@ -477,6 +477,14 @@ def atomic_save(obj: Any, path: Path) -> None:
             tmp.flush()
             os.fsync(tmp.fileno())
         os.replace(tmp_name, path)
+    except OSError as error:
+        Path(tmp_name).unlink(missing_ok=True)
+        if error.filename is None:  # a failed write names no file: this is the one that failed
+            raise OSError(error.errno, error.strerror, str(path)) from error
+        raise
+    except RuntimeError as error:  # torch's zip writer over a failed write (a full disk)
+        Path(tmp_name).unlink(missing_ok=True)
+        raise RuntimeError(f"{error} (writing {path})") from error
     except BaseException:
         Path(tmp_name).unlink(missing_ok=True)
         raise

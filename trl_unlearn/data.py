@@ -97,9 +97,9 @@ def collect_trajectories(
             "obs_dim": int(steps["observation"].shape[-1]),
             **(metadata or {}),
         }
-        (tmp / METADATA_FILE).write_text(json.dumps(info, indent=2))
+        _write_text(tmp / METADATA_FILE, json.dumps(info, indent=2))
         # Last: a store with a manifest is complete.
-        (tmp / MANIFEST_FILE).write_text(json.dumps(_describe_files(tmp), indent=2))
+        _write_text(tmp / MANIFEST_FILE, json.dumps(_describe_files(tmp), indent=2))
         try:
             tmp.rename(path)
         except OSError:
@@ -112,6 +112,16 @@ def collect_trajectories(
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     return load_trajectories(path)
+
+
+def _write_text(path: Path, text: str) -> None:
+    """``path.write_text``, naming ``path`` when the write fails (a full disk's OSError names no file)."""
+    try:
+        path.write_text(text)
+    except OSError as error:
+        if error.filename is None:
+            raise OSError(error.errno, error.strerror, str(path)) from error
+        raise
 
 
 def _preallocate(steps: TensorDictBase, prefix: Path) -> None:

@@ -79,11 +79,15 @@ def _starting_the_cli() -> bool:
 
 
 def install_early_interrupt_handler() -> None:
-    """Make a Ctrl-C during the CLI's imports one line and exit 130 (the CLI installs its own next).
+    """Make a Ctrl-C or SIGTERM during the CLI's imports one line and exit 130 (the CLI installs its own next).
 
     Only in the CLI's own process, and only over Python's default handler: a program that
     imports the library keeps its Ctrl-C.
     """
-    if _starting_the_cli() and signal.getsignal(signal.SIGINT) is signal.default_int_handler:
-        with contextlib.suppress(ValueError):  # not the main thread
-            signal.signal(signal.SIGINT, _interrupted_while_starting)
+    if not _starting_the_cli():
+        return
+    # SIGTERM (a scheduler's, timeout's) as SIGINT: its default action ended the process with 143 and no line.
+    for signum, default in ((signal.SIGINT, signal.default_int_handler), (signal.SIGTERM, signal.SIG_DFL)):
+        if signal.getsignal(signum) is default:
+            with contextlib.suppress(ValueError):  # not the main thread
+                signal.signal(signum, _interrupted_while_starting)
