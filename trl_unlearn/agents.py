@@ -51,6 +51,7 @@ __all__ = [
     "policy_parameters",
     "record_hash",
     "save_agent",
+    "unsound",
     "weights_hash",
 ]
 
@@ -476,6 +477,14 @@ def atomic_save(obj: Any, path: Path) -> None:
             tmp.flush()
             os.fsync(tmp.fileno())
         os.replace(tmp_name, path)
+    except OSError as error:
+        Path(tmp_name).unlink(missing_ok=True)
+        if error.filename is None:  # a failed write names no file: this is the one that failed
+            raise OSError(error.errno, error.strerror, str(path)) from error
+        raise
+    except RuntimeError as error:  # torch's zip writer over a failed write (a full disk)
+        Path(tmp_name).unlink(missing_ok=True)
+        raise RuntimeError(f"{error} (writing {path})") from error
     except BaseException:
         Path(tmp_name).unlink(missing_ok=True)
         raise
@@ -532,6 +541,8 @@ def load_agent(
             raise TypeError("the metadata is not a dict")
         if not all(isinstance(tensor, torch.Tensor) for tensor in state_dict.values()):
             raise TypeError("a state_dict entry is not a tensor")
+        # Metadata nested past Python's recursion limit cannot be hashed or copied (RecursionError).
+        json.dumps(metadata, sort_keys=True, default=repr)
     except Exception:
         raise UserError(
             f"agent file {path} is not an agent file saved by trl_unlearn, or is damaged; {rebuild}"
@@ -577,6 +588,7 @@ def load_agent(
             f"of {env_id or 'this env'} reads its first {policy_inputs} (the view; the features after it are "
             f"for behaviours, never the agent's input); {rebuild}"
         )
+    _sizes_fit(metadata, state_dict, path, rebuild)
     try:
         agent = _build(metadata)
         agent.module.load_state_dict(state_dict)
@@ -585,11 +597,26 @@ def load_agent(
             f"agent file {path} does not match the network ({error.__class__.__name__}); {rebuild}"
         ) from None
     agent.metadata = metadata
-    if not acts_finitely(agent):
-        raise UserError(
-            f"agent file {path} gives non-finite action probabilities (its weights overflow); {rebuild}"
-        )
+    problem = unsound(agent)
+    if problem is not None:
+        raise UserError(f"agent file {path} is not a usable agent ({problem}); {rebuild}")
     return agent
+
+
+def _sizes_fit(metadata: dict, state_dict: dict, path: Path, rebuild: str) -> None:
+    """Refuse sizes no network of these weights has, before one of those sizes is built: a rehashed
+    ``hidden: 6000`` took half a minute and a gigabyte to initialise, and its shape check came after."""
+    held = sum(tensor.numel() for tensor in state_dict.values())
+    for key in ("obs_dim", "n_actions", "hidden", "policy_inputs"):
+        value = metadata.get(key)
+        if value is None and key in ("n_actions", "policy_inputs"):
+            continue
+        # The hidden layer alone holds hidden² weights, an input or output layer at least one per size.
+        least = value * value if key == "hidden" and isinstance(value, int) else value
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1 or least > held:
+            raise UserError(
+                f"agent file {path} says {key}={value!r}, which does not fit its {held} weights; {rebuild}"
+            )
 
 
 def _bounds_are_the_envs(metadata: dict, env_id: str, path: Path, rebuild: str) -> None:
@@ -609,10 +636,40 @@ def _bounds_are_the_envs(metadata: dict, env_id: str, path: Path, rebuild: str) 
             )
 
 
+# No weight of a trained agent comes near this; 3e38 in a layer passes a finiteness check and overflows in use.
+WEIGHT_BOUND = 1e6
+
+
+def _probe_observations(obs_dim: int) -> torch.Tensor:
+    """±1, and seeded normal draws at scales 1 to 1000: weights that cancel on one probe do not on all of
+    them. Drawn from a generator of its own, so that probing never moves the global RNG (a resumed run's)."""
+    generator = torch.Generator().manual_seed(0)
+    draws = [torch.randn(8, obs_dim, generator=generator) * scale for scale in (1.0, 10.0, 100.0, 1000.0)]
+    return torch.cat([torch.ones(1, obs_dim), -torch.ones(1, obs_dim), *draws])
+
+
 @torch.no_grad()
-def acts_finitely(agent: Agent) -> bool:
-    """Whether the policy gives finite parameters on a probe: finite weights can still overflow (3e38 in a layer)."""
-    probe = torch.cat([torch.ones(1, agent.obs_dim), -torch.ones(1, agent.obs_dim)])
+def unsound(agent: Agent) -> str | None:
+    """What makes ``agent`` unusable, or None: a weight or buffer that is NaN or inf, a weight past
+    :data:`WEIGHT_BOUND`, or a policy or critic whose outputs overflow on the probe observations."""
+    for name, tensor in agent.module.state_dict().items():
+        if tensor.is_floating_point() and not bool(torch.isfinite(tensor).all()):
+            return f"{name} holds NaN or inf"
+    for name, parameter in agent.module.named_parameters():
+        if parameter.numel() and float(parameter.abs().max()) > WEIGHT_BOUND:
+            return f"{name} holds a weight of {float(parameter.abs().max()):.3g}, past {WEIGHT_BOUND:.0e}"
+    probe = _probe_observations(agent.obs_dim)
     parameters = policy_parameters(agent, probe)
     values = parameters if isinstance(parameters, torch.Tensor) else torch.cat(parameters)
-    return bool(torch.isfinite(values).all())
+    if not bool(torch.isfinite(values).all()):
+        return "its policy's outputs overflow (NaN or inf)"
+    if isinstance(agent.module, ActorValueOperator):
+        state_value = agent.value(TensorDict({"observation": probe}, [probe.shape[0]]))["state_value"]
+        if not bool(torch.isfinite(state_value).all()):
+            return "its critic's values overflow (NaN or inf)"
+    return None
+
+
+def acts_finitely(agent: Agent) -> bool:
+    """Whether the agent is sound (:func:`unsound`): finite weights can still overflow (3e38 in a layer)."""
+    return unsound(agent) is None

@@ -97,9 +97,9 @@ def collect_trajectories(
             "obs_dim": int(steps["observation"].shape[-1]),
             **(metadata or {}),
         }
-        (tmp / METADATA_FILE).write_text(json.dumps(info, indent=2))
+        _write_text(tmp / METADATA_FILE, json.dumps(info, indent=2))
         # Last: a store with a manifest is complete.
-        (tmp / MANIFEST_FILE).write_text(json.dumps(_describe_files(tmp), indent=2))
+        _write_text(tmp / MANIFEST_FILE, json.dumps(_describe_files(tmp), indent=2))
         try:
             tmp.rename(path)
         except OSError:
@@ -112,6 +112,16 @@ def collect_trajectories(
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     return load_trajectories(path)
+
+
+def _write_text(path: Path, text: str) -> None:
+    """``path.write_text``, naming ``path`` when the write fails (a full disk's OSError names no file)."""
+    try:
+        path.write_text(text)
+    except OSError as error:
+        if error.filename is None:
+            raise OSError(error.errno, error.strerror, str(path)) from error
+        raise
 
 
 def _preallocate(steps: TensorDictBase, prefix: Path) -> None:
@@ -186,7 +196,7 @@ def check_store(path: str | Path, *, given: bool = False) -> set[str]:
             f"trajectory store {path} has no {MANIFEST_FILE} (its collection did not finish, or an "
             f"older trl_unlearn wrote it), so its content cannot be checked; {_rebuild(path, given)}"
         ) from None
-    except ValueError:
+    except (ValueError, RecursionError):  # RecursionError: JSON nested past Python's limit
         raise UserError(
             f"trajectory store {path}: {MANIFEST_FILE} is corrupted; {_rebuild(path, given)}"
         ) from None
@@ -235,7 +245,7 @@ def read_metadata(path: str | Path, *, given: bool = False) -> dict:
     path = Path(path)
     try:
         info = json.loads((path / METADATA_FILE).read_text())
-    except (OSError, ValueError):
+    except (OSError, ValueError, RecursionError):
         raise UserError(f"trajectory store {path} is missing or corrupted; {_rebuild(path, given)}") from None
     if not isinstance(info, dict) or not isinstance(info.get("steps"), int):
         raise UserError(
@@ -318,6 +328,8 @@ def load_trajectories(
     return TensorDictReplayBuffer(storage=TensorStorage(steps), batch_size=256)
 
 
+# Past any env's reward per step: 3e38 is finite, and overflows the critics fitted on it.
+REWARD_BOUND = 1e9
 _STORED_KEYS = ("observation", "action", "episode", "step", ("next", "reward"))
 
 
@@ -336,15 +348,23 @@ def _contents_problem(steps: TensorDictBase, env_id: str | None) -> str | None:
         return (
             f"holds observations of shape {list(observation.shape[1:])}, and {env_id}'s are [{spec.obs_dim}]"
         )
-    for start in range(0, steps.shape[0], _READ_CHUNK):
+    n_steps = steps.shape[0]
+    for start in range(0, n_steps, _READ_CHUNK):
         part = steps[start : start + _READ_CHUNK]
         for key in ("observation", ("next", "observation"), ("next", "reward")):
             values = part.get(key, None)
             if values is not None and values.is_floating_point() and not bool(torch.isfinite(values).all()):
                 return f"holds non-finite values (NaN or inf) in {key}"
+        reward = part["next", "reward"]
+        if bool((reward.abs() > REWARD_BOUND).any()):
+            return f"holds rewards past ±{REWARD_BOUND:.0e}, which no env here gives"
         for key in ("episode", "step"):
             if bool((part[key] < 0).any()):
                 return f"holds negative {key} numbers"
+        if spec is not None and spec.n_actions is not None:
+            actions = part["action"]
+            if actions.is_floating_point() or bool(((actions < 0) | (actions >= spec.n_actions)).any()):
+                return f"holds actions that are not 0 to {spec.n_actions - 1} (dtype {action.dtype})"
     # Whole episodes in order: within an episode the step counts up by one, and a new one starts at step 0.
     episode, step = steps["episode"].reshape(-1), steps["step"].reshape(-1)
     for start in range(0, episode.numel() - 1, _READ_CHUNK):
@@ -354,10 +374,10 @@ def _contents_problem(steps: TensorDictBase, env_id: str | None) -> str | None:
             (~same & ((e[1:] < e[:-1]) | (s[1:] != 0))).any()
         ):
             return "holds episode and step numbers that are not whole episodes in order"
-        if spec is not None and spec.n_actions is not None:
-            actions = part["action"]
-            if actions.is_floating_point() or bool(((actions < 0) | (actions >= spec.n_actions)).any()):
-                return f"holds actions that are not 0 to {spec.n_actions - 1} (dtype {action.dtype})"
+    # Each episode has a step at least, so no id or step count reaches the number of steps.
+    for key, values in (("episode", episode), ("step", step)):
+        if values.numel() and int(values.max()) >= n_steps:
+            return f"holds {key} numbers of {int(values.max())}, past its {n_steps} steps"
     return None
 
 
