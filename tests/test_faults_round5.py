@@ -374,3 +374,15 @@ def test_sigterm_while_the_cli_imports_torch_is_one_line_and_130(tmp_path):
     assert process.returncode == 130, stderr[-3000:]
     (line,) = [line for line in stderr.splitlines() if line.startswith("error:")]
     assert "interrupted while starting" in line and "Traceback" not in stderr
+
+
+def test_the_report_and_the_audit_read_json_nested_past_the_recursion_limit_as_damaged(tmp_path):
+    from trl_unlearn.audit import _read_json
+    from trl_unlearn.report import _read_metrics
+
+    deep = "[" * 100_000 + "]" * 100_000
+    (tmp_path / "metrics.json").write_text(deep)
+    metrics, why = _read_metrics(tmp_path, None)
+    assert metrics is None and "RecursionError" in why
+    with pytest.raises(UserError, match="cannot be read as JSON"):
+        _read_json(tmp_path / "metrics.json")

@@ -217,7 +217,13 @@ def test_lunarlanders_measured_settings_are_a_named_preset_that_the_headline_com
     # The headline command runs online with LunarLander's budget; a setting named on the line still wins.
     for overrides in (["method=ours", "env=lunarlander"], ["env=lunarlander"], ["method=online_lunarlander"]):
         method = compose(overrides).method
-        assert (method.name, method.env_steps, method.round_steps) == ("online", 200_000, 20_000), overrides
+        assert (method.name, method.env_steps, method.round_steps, method.round_return_tolerance) == (
+            "online",
+            320_000,
+            20_000,
+            0.2,
+        ), overrides
+        assert method.return_tolerance == 0.05  # the check's: the rounds' alone is wider
     assert compose(["env=lunarlander", "method.env_steps=90000"]).method.env_steps == 90_000
     assert compose([]).method.env_steps == 50_000
     # avoid's env check is on by default, there too; avoid_offline keeps LunarLander's budget without it.

@@ -137,15 +137,34 @@ def _load_run(run_dir: Path) -> tuple[dict, Agent, Agent]:
     metrics_file = run_dir / "metrics.json"
     if not metrics_file.is_file():
         raise UserError(f"{run_dir} holds no metrics.json: audit a finished run folder")
-    metrics = json.loads(metrics_file.read_text())
-    unlearned = load_agent(run_dir / "agent.pt", env_id=metrics["env"])
-    original = load_agent(metrics["agent"]["path"], env_id=metrics["env"])
+    metrics = _read_json(metrics_file)
+    try:
+        env_id, agent_path = metrics["env"], metrics["agent"]["path"]
+    except (KeyError, TypeError):
+        raise UserError(
+            f"{metrics_file} is not a finished run's metrics.json: rerun the run, then audit it"
+        ) from None
+    unlearned = load_agent(run_dir / "agent.pt", env_id=env_id)
+    original = load_agent(agent_path, env_id=env_id)
     return metrics, unlearned, original
+
+
+def _read_json(path: Path) -> dict:
+    """A JSON object from disk, or one line (a damaged file, or one nested past Python's recursion limit)."""
+    try:
+        value = json.loads(path.read_text())
+    except (OSError, ValueError, RecursionError) as error:
+        raise UserError(
+            f"{path} cannot be read as JSON ({type(error).__name__}); rerun what wrote it"
+        ) from None
+    if not isinstance(value, dict):
+        raise UserError(f"{path} holds no JSON object; rerun what wrote it")
+    return value
 
 
 def _write(run_dir: Path, key: str, result: dict) -> None:
     path = run_dir / "audit.json"
-    audits = json.loads(path.read_text()) if path.is_file() else {}
+    audits = _read_json(path) if path.is_file() else {}
     audits[key] = result
     write_json(audits, path)
 

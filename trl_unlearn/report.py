@@ -136,7 +136,7 @@ def _read_metrics(folder: Path, overrides: list[str] | None) -> tuple[dict | Non
         return None, None
     try:
         metrics = json.loads(metrics_file.read_text())
-    except (OSError, ValueError) as error:
+    except (OSError, ValueError, RecursionError) as error:
         return None, f"{metrics_file} is not readable JSON ({type(error).__name__})"
     problem = metrics_problem(metrics)
     if problem is not None:
@@ -144,7 +144,7 @@ def _read_metrics(folder: Path, overrides: list[str] | None) -> tuple[dict | Non
     metrics["method"] = FORMER_NAMES.get(metrics["method"], metrics["method"])
     try:
         recorded = json.loads((folder / "job_overrides.json").read_text())["overrides"]
-    except (OSError, ValueError, KeyError, TypeError):
+    except (OSError, ValueError, KeyError, TypeError, RecursionError):
         recorded = None  # a run of the Python API, or of an older trl_unlearn
     if recorded is not None and overrides is not None and recorded != overrides:
         return None, (
@@ -447,8 +447,13 @@ def audit_rows(runs: list[Run]) -> list[str]:
         path = run.path / "audit.json"
         if run.metrics is None or not path.is_file():
             continue
+        try:
+            audit = json.loads(path.read_text())
+        except (OSError, ValueError, RecursionError):
+            continue  # an audit.json that cannot be read is no audit: the run has its own row
+        if not isinstance(audit, dict):
+            continue
         found = True
-        audit = json.loads(path.read_text())
         cells = [run.path.name, run_name(run.metrics["method"], preset_of(run))]
         if "membership" in audit:
             u, o = audit["membership"]["unlearned"], audit["membership"]["original"]
