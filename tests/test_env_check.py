@@ -107,7 +107,10 @@ def test_an_edit_that_traps_the_most_likely_actions_fails_a_check_that_runs_them
         "CartPole-v1", Behaviour("x[0] > 0"), {"return": 10.0, "frf": 0.99}, 8000, deterministic_start=start
     )(start)
     assert again["deterministic"]["passed"]
-    with pytest.raises(UserError, match=r"^method.env_steps=3999 with method.env_check_deterministic covers"):
+    with pytest.raises(
+        UserError,
+        match=r"^method.env_steps=3999 covers fewer than 2 whole episodes of CartPole-v1 in each part of a check of both action modes",
+    ):
         EnvCheck(
             "CartPole-v1",
             Behaviour("x[0] > 0"),

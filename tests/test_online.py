@@ -376,3 +376,12 @@ def test_the_rounds_may_judge_at_a_wider_tolerance_than_the_check():
     assert not _judge(steps, marks, start, CONFIG)["keeps_return"]
     wider = OnlineConfig(**{**CONFIG.__dict__, "round_return_tolerance": 0.2})
     assert _judge(steps, marks, start, wider)["keeps_return"]
+
+
+def test_a_check_too_small_for_both_action_modes_is_refused_before_any_round_naming_check_steps():
+    agent = start_agent()
+    config = OnlineConfig(**{**CONFIG.__dict__, "check_steps": 8 * HORIZON - 1})
+    with pytest.raises(
+        UserError, match=rf"^check_steps={8 * HORIZON - 1} covers fewer than 2 whole episodes"
+    ):
+        online(agent, stored(agent), BEHAVIOUR, ENV_ID, config)

@@ -56,13 +56,14 @@ def return_floor(start: float, tolerance: float) -> float:
     return start - tolerance * abs(start)
 
 
-def check_budget(env_id: str, budget: int) -> int:
+def check_budget(env_id: str, budget: int, setting: str = "method.env_steps") -> int:
     """The env's time limit, once ``budget`` is known to cover at least two whole episodes of it (else one line)."""
     limit = _time_limit(env_id)
     if budget < _MIN_EPISODES * limit:
         raise UserError(
-            f"method.env_steps={budget} covers fewer than {_MIN_EPISODES} whole episodes of {env_id} "
-            f"(time limit {limit}); set it to at least {_MIN_EPISODES * limit}, or 0 for stored data alone"
+            f"{setting}={budget} covers fewer than {_MIN_EPISODES} whole episodes of {env_id} "
+            f"(time limit {limit}); set it to at least {_MIN_EPISODES * limit}"
+            + (", or 0 for stored data alone" if setting == "method.env_steps" else "")
         )
     return limit
 
@@ -139,6 +140,18 @@ def _counted_episodes(policy, env_id, budget, limit, seed, max_parallel, determi
     return (torch.cat(episodes) if episodes else None), used
 
 
+def check_deterministic_budget(env_id: str, budget: int, setting: str, *, deterministic: bool) -> None:
+    """One line, before any work, where ``budget`` cannot pay for a check (of both action modes, with
+    ``deterministic``: the sampled half and the start's and the edit's most likely actions a quarter each)."""
+    limit = check_budget(env_id, budget, setting)
+    if deterministic and budget < 4 * _MIN_EPISODES * limit:
+        raise UserError(
+            f"{setting}={budget} covers fewer than {_MIN_EPISODES} whole episodes of {env_id} in each part of "
+            f"a check of both action modes (time limit {limit}); set it to at least {4 * _MIN_EPISODES * limit}"
+            + (", or method.env_check_deterministic=false" if setting == "method.env_steps" else "")
+        )
+
+
 def stored_statistics(steps: TensorDictBase, marks: torch.Tensor) -> dict[str, float]:
     """The start agent's return and FRF, each with its standard error, from its stored episodes."""
     episode = steps["episode"]
@@ -185,15 +198,13 @@ class EnvCheck:
     used: int = 0
     checks: list[dict] = field(default_factory=list)
     deterministic_start: TensorDictModuleBase | None = None
+    budget_setting: str = "method.env_steps"
+    """the setting that gives ``budget``, named in the error when it cannot pay for the check"""
 
     def __post_init__(self):
-        limit = check_budget(self.env_id, self.budget)
-        if self.deterministic_start is not None and self.budget < 4 * _MIN_EPISODES * limit:
-            raise UserError(
-                f"method.env_steps={self.budget} with method.env_check_deterministic covers fewer than "
-                f"{_MIN_EPISODES} whole episodes of {self.env_id} in each of its three parts (time limit "
-                f"{limit}); set it to at least {4 * _MIN_EPISODES * limit}, or env_check_deterministic=false"
-            )
+        check_deterministic_budget(
+            self.env_id, self.budget, self.budget_setting, deterministic=self.deterministic_start is not None
+        )
 
     def __call__(self, policy: TensorDictModuleBase) -> dict:
         """Run the check on ``policy``; returns its record, ``passed`` among it (also kept in ``checks``)."""

@@ -55,6 +55,7 @@ from trl_unlearn.distributions import distribution_parameters, parameters_kl
 from trl_unlearn.env_check import (
     EnvCheck,
     check_budget,
+    check_deterministic_budget,
     counted_episodes,
     paired_comparison,
     return_floor,
@@ -477,7 +478,9 @@ def online(
     came when the run declines (``OnlineResult.declined`` says why, in one line).
     """
     behaviour = as_behaviour(behaviour, env_id=env_id)
-    limit = check_budget(env_id, config.check_steps)
+    # The check spends half its steps on the most likely actions: refused here, before any round.
+    check_deterministic_budget(env_id, config.check_steps, "method.check_steps", deterministic=True)
+    limit = check_budget(env_id, config.check_steps, "method.check_steps")
     if config.env_steps < config.round_steps + config.check_steps:
         raise UserError(
             f"method.env_steps={config.env_steps} pays for no round of method.round_steps="
@@ -627,6 +630,7 @@ def online(
         tolerance=config.return_tolerance,
         seed=ONLINE_CHECK(seed),
         deterministic_start=start_agent.policy,
+        budget_setting="method.check_steps",
     )
     result.check = check(agent.policy)
     result.env_steps += check.used
