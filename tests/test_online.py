@@ -198,6 +198,16 @@ def test_a_declined_run_says_what_to_paste_next_from_what_it_measured(tmp_path):
 
     # The check's mean kept the return, its few episodes could not say so: a larger check.
     assert "method.check_steps=24000 method.env_steps=68000" in advice({"check": unsure, "rounds": rounds})
+    # The check's most likely actions lost return: not a larger check, a tighter trust region.
+    greedy_lost = {
+        "reason": "... of the most likely actions the edited agent's return was 235.400 against the start's 254.261",
+        "return_mean": 480.0,
+        "deterministic": {"keeps_return": False, "return_mean": 235.4, "start_return": 254.261},
+    }
+    config["kl_budget"] = 0.5
+    assert (
+        advice({"check": greedy_lost, "rounds": rounds}).split("   # ")[0].endswith("method.kl_budget=0.25")
+    )
     # The check could not see the change: a larger check.
     unseen = {
         "reason": "its FRF on the check's episodes, 0.3 ± 0.1, is not below the start's 0.4 ± 0.01 by two standard errors"

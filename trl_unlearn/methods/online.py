@@ -766,6 +766,18 @@ def online_next_step(config: dict, online: dict, seed: int) -> tuple[dict, str]:
             )
         return {"method.env_steps": 2 * budget}, f"{where}: the budget ended the rounds; more rounds"
     floor = return_floor(start["return"], config["return_tolerance"])
+    greedy = checked.get("deterministic") or {}
+    if greedy and not greedy.get("keeps_return", True):
+        # The check's most likely actions: their mean against the start's on the same seeds.
+        if greedy["return_mean"] >= return_floor(greedy["start_return"], config["return_tolerance"]):
+            return larger_check, (
+                "the most likely actions' mean kept the return; a check of more episodes tells a kept return "
+                "from a lost one"
+            )
+        return {"method.kl_budget": round(config["kl_budget"] / 2, 4)}, (
+            f"the most likely actions lost return ({greedy['return_mean']:.1f} against the start's "
+            f"{greedy['start_return']:.1f} on the same seeds); a tighter trust region keeps the edit nearer the start"
+        )
     if "return was" in checked.get("reason", "") and checked.get("return_mean", -math.inf) >= floor:
         return (
             larger_check,
