@@ -52,3 +52,31 @@ def test_a_report_row_of_a_failed_run_keeps_its_columns_and_few_seeds_get_no_int
     section = ("CartPole-v1", "x[0] > 0")
     (line,) = ci_rows({(section, "online", "ours"): [metrics, metrics]}, section)[2:]
     assert "[n < 3]" in line and "IQM" not in line
+
+
+def test_a_next_line_keeps_the_runs_own_behaviour_without_job_overrides_and_quotes_it_once(tmp_path):
+    import json
+
+    from trl_unlearn.summary import rerun
+
+    metrics = {"env": "CartPole-v1", "region": "cart_velocity > 0.2", "seed": 3, "base_seed": 44,
+               "method_config": {"preset": "ours"}}  # fmt: skip
+    line = rerun(tmp_path, metrics, method__kl_budget=1.0)  # a run of the Python API: no job_overrides.json
+    assert line == (
+        "python -m trl_unlearn method=ours env.id=CartPole-v1 'region.expr=cart_velocity > 0.2' seed=3 "
+        "base_seed=44 method.kl_budget=1.0"
+    )
+    (tmp_path / "job_overrides.json").write_text(json.dumps({"overrides": ["region.expr='x[0] > 0'"]}))
+    assert rerun(tmp_path, metrics) == "python -m trl_unlearn 'region.expr=x[0] > 0'"
+
+
+def test_an_unknown_env_id_is_said_as_such_where_the_region_is_written():
+    with pytest.raises(UserError, match=r"^unknown Gymnasium environment id 'CartPol-v1'"):
+        Region("cart_position > 0", env_id="CartPol-v1")
+
+
+def test_an_override_the_shell_split_at_its_spaces_says_to_quote_it():
+    from trl_unlearn.config import compose
+
+    with pytest.raises(UserError, match="quote an override whose value has spaces or == whole"):
+        compose(["region.expr=action", "==", "1"])

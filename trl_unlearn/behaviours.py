@@ -661,7 +661,11 @@ def _observation_size(env_id: str) -> int | None:
     """The length of ``env_id``'s flat observation, or None where this process cannot make the env."""
     try:
         env = gym.make(env_id)
-    except Exception:  # an id of an env registered elsewhere: its steps are checked when marked
+    except (gym.error.NameNotFound, gym.error.NamespaceNotFound, gym.error.VersionNotFound) as error:
+        raise BehaviourSyntaxError(
+            f"unknown Gymnasium environment id {env_id!r} ({error}); check env_id"
+        ) from None
+    except Exception:  # an env that needs more to be made here: its steps are checked when marked
         return None
     try:
         shape = env.observation_space.shape
@@ -688,6 +692,8 @@ class Behaviour:
     def __init__(self, expr: str, *, env_id: str | None = None, features: Mapping[str, int] | None = None):
         if not isinstance(expr, str):
             raise BehaviourSyntaxError(f"behaviour must be a string, got {expr!r}; {_EXAMPLE}")
+        if env_id is not None and env_id not in FEATURES:
+            _observation_size(env_id)  # an unknown id is said as such, not as names it lacks
         names = {**FEATURES.get(env_id or "", {}), **(features or {})}
         clash = sorted(set(names) & _KEYWORDS)
         if clash:
@@ -844,7 +850,7 @@ class Region(Behaviour):
             # The parser is the behaviours'; the user wrote a region, so the message says so.
             message = str(error)
             raise RegionSyntaxError(
-                message if message.startswith("region") else "region" + message.removeprefix("behaviour")
+                "region" + message.removeprefix("behaviour") if message.startswith("behaviour") else message
             ) from None
         if not self.observation_only:
             raise RegionSyntaxError(

@@ -109,17 +109,22 @@ def figure_unlearning_curves(metrics: list[dict], section: tuple[str, str], path
     """
     groups = _groups(metrics, section)
     styles = _styles(groups)
-    drawn = {name: (runs, curves) for name, runs in groups.items() if (curves := _curves(runs, "step"))}
+    drawn = {}
+    for name, runs in groups.items():
+        # Only the runs that took steps: a run of the set-point path has no curve, and its FRF before
+        # would weigh on step 0 alone.
+        stepping = [(m, c) for m in runs if (c := read_curve(m["_path"])) and "step" in c[0]]
+        if stepping:
+            drawn[name] = (runs, stepping)
     if not drawn:
         return []
     fig, ax = plt.subplots(figsize=(9, 3.8))
     # Bands of many groups over one another would hide the lines.
     band_alpha = max(0.04, 0.3 / len(drawn))
-    for name, (runs, curves) in drawn.items():
+    for name, (runs, stepping) in drawn.items():
         by_step: dict[float, list[float]] = defaultdict(list)
-        for m in runs:
+        for m, curve in stepping:
             by_step[0.0].append(m["before"]["frf"])
-        for curve in curves:
             for point in curve:
                 by_step[point["step"]].append(point["frf"])
         steps = np.array(sorted(by_step))
@@ -128,7 +133,8 @@ def figure_unlearning_curves(metrics: list[dict], section: tuple[str, str], path
         ax.plot(
             steps,
             [v.mean() for v in values],
-            label=f"{name} (n={len(curves)})",
+            label=f"{name} (n={len(stepping)}"
+            + (f" of {len(runs)}: the runs that took steps)" if len(stepping) < len(runs) else ")"),
             color=style["color"],
             ls=style["linestyle"],
             marker=".",
@@ -140,7 +146,7 @@ def figure_unlearning_curves(metrics: list[dict], section: tuple[str, str], path
             alpha=band_alpha,
             color=style["color"],
         )
-        after = np.array([m["after"]["frf"] for m in runs])
+        after = np.array([m["after"]["frf"] for m, _ in stepping])
         ax.errorbar(
             [steps[-1]],
             [after.mean()],
@@ -155,7 +161,7 @@ def figure_unlearning_curves(metrics: list[dict], section: tuple[str, str], path
     ax.set_xlabel("unlearning step (online: round; 0: before)")
     ax.set_ylabel("forget-region fraction")
     ax.set_title(
-        f"{_title(section)}: FRF by step (mean over seeds; band: min-max)",
+        f"{_title(section)}: FRF by step (mean over the runs that reached it; band: min-max)",
         fontsize=9,
     )
     _legend(ax)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import shlex
 from pathlib import Path
 
@@ -31,14 +32,22 @@ class RunMetrics(dict):
         return summary(self, self.output_dir)
 
 
-def rerun(output_dir: Path | None, **changes) -> str:
+def rerun(output_dir: Path | None, metrics: dict | None = None, **changes) -> str:
     """The command that reruns the job of ``output_dir`` with ``changes`` (``method__env_steps=...`` for
-    ``method.env_steps``), pasteable; the job's own overrides when its folder recorded them."""
+    ``method.env_steps``), pasteable; the job's own overrides when its folder recorded them, else (a run
+    of the Python API) what ``metrics`` says it ran: the env, the behaviour, the agent and the seed."""
     changed = {key.replace("__", "."): value for key, value in changes.items()}
     try:
         recorded = json.loads((Path(output_dir) / "job_overrides.json").read_text())["overrides"]
     except (OSError, TypeError, ValueError, KeyError):
-        recorded = []
+        recorded = _overrides_of(metrics) if metrics is not None else []
+    # Hydra's quoting of a behaviour (region.expr='x[0] > 0') inside the shell's would read badly.
+    recorded = [
+        re.sub(r"^(\+{0,2}region\.(?:expr|neighbourhood)=)'([^']*)'$", r"\1\2", o)
+        if isinstance(o, str)
+        else o
+        for o in recorded
+    ]
     kept = [
         o for o in recorded
         if isinstance(o, str) and o.split("=", 1)[0].lstrip("+") not in changed and not o.startswith("hydra.")
@@ -47,19 +56,32 @@ def rerun(output_dir: Path | None, **changes) -> str:
     return "python -m trl_unlearn " + " ".join(shlex.quote(word) for word in words)
 
 
+def _overrides_of(metrics: dict) -> list[str]:
+    """The overrides that run what ``metrics`` ran, where no ``job_overrides.json`` recorded them."""
+    preset = (metrics.get("method_config") or {}).get("preset")
+    words = [f"env.id={metrics['env']}", f"region.expr={metrics['region']}", f"seed={metrics['seed']}"]
+    if metrics.get("base_seed") is not None:
+        words.append(f"base_seed={metrics['base_seed']}")
+    if preset:
+        words.insert(0, f"method={preset}")
+    return words
+
+
 def _online_next(metrics: dict, output_dir: Path | None) -> str:
     """What an ``online`` run lacked, from what it measured, as a command to paste."""
     changes, why = online_next_step(
         metrics["method_config"], metrics["online"], int(metrics.get("seed") or 0)
     )
     return (
-        rerun(output_dir, **{key.replace(".", "__"): value for key, value in changes.items()}) + f"   # {why}"
+        rerun(output_dir, metrics, **{key.replace(".", "__"): value for key, value in changes.items()})
+        + f"   # {why}"
     )
 
 
 def _method(metrics: dict) -> str:
     """The registry name of the run's method (a run of an earlier release by today's name)."""
-    return FORMER_NAMES.get(metrics["method"], metrics["method"])
+    method = metrics.get("method", "")
+    return FORMER_NAMES.get(method, method)
 
 
 def summary(metrics: dict, output_dir: Path) -> str:
@@ -104,7 +126,7 @@ def summary(metrics: dict, output_dir: Path) -> str:
             f"  online rounds: round {online['kept_round']} of {len(online['rounds'])} kept (FRF {kept['frf']:.3f} "
             f"on its own {kept['episodes']} episodes); checked on {check['episodes']} fresh episodes"
             + (
-                f" and {check['deterministic']['episodes']} of the most likely actions"
+                f" of sampled actions and {check['deterministic']['episodes']} of the most likely actions"
                 if check.get("deterministic")
                 else ""
             )
@@ -161,13 +183,13 @@ def next_steps(metrics: dict, output_dir: Path | None = None) -> list[str]:
     if metrics.get("route") is not None and metrics.get("declined"):
         budget = metrics["method_config"]["env_steps"]
         return [
-            f"  next: {rerun(output_dir, method__env_steps=2 * budget)}   # a longer search and check "
+            f"  next: {rerun(output_dir, metrics, method__env_steps=2 * budget)}   # a longer search and check "
             "(or method.set_point_share=null: the online rounds instead)"
         ]
     avoidance = metrics.get("avoidance") or {}
     if metrics.get("declined") and avoidance.get("action_skill", {}).get("used") is False:
         return [
-            f"  next: {rerun(output_dir, method='ours')}   # fresh episodes of candidate policies show "
+            f"  next: {rerun(output_dir, metrics, method='ours')}   # fresh episodes of candidate policies show "
             "what one stored action per state cannot"
         ]
     limit = metrics["method_config"].get("max_region_share")
@@ -178,7 +200,7 @@ def next_steps(metrics: dict, output_dir: Path | None = None) -> list[str]:
                 "counted env steps (docs/gridworlds.md)"
             ]
         return [
-            f"  next: {rerun(output_dir, method='input_edit', method__env_steps=50000)}   # the agent lives "
+            f"  next: {rerun(output_dir, metrics, method='input_edit', method__env_steps=50000)}   # the agent lives "
             "in the region; input_edit shifts the set-point it holds"
         ]
     if (
@@ -189,6 +211,11 @@ def next_steps(metrics: dict, output_dir: Path | None = None) -> list[str]:
         return [
             "  next: method=plan (what env=fourrooms runs by default) plans on the stored states' graph "
             "(docs/gridworlds.md)"
+        ]
+    if _method(metrics) in PAPER_OBJECTIVES and harm_warnings(metrics):
+        return [
+            f"  next: {rerun(output_dir, metrics, method='ours')}   # the project's method, which checks its edit "
+            "in the env before handing it back"
         ]
     check = (metrics.get("input_edit") or {}).get("check") or {}
     if check.get("passed"):

@@ -197,6 +197,11 @@ def composition_error(error: Exception) -> UserError:
         close = asked and difflib.get_close_matches(asked.group(1), shown.split(", "), n=1)
         if close:
             text = f"{listed.group(1)}={asked.group(1)} is not a preset; did you mean {listed.group(1)}={close[0]}? ({text})"
+    if "Error parsing override" in text:
+        # `region.expr=action == 1 and ...` unquoted: the shell hands Hydra `==`, `1`, `and` as overrides.
+        text += (
+            "; quote an override whose value has spaces or == whole: region.expr='action == 1 and x[0] > 0'"
+        )
     return UserError(" ".join(text.split()))
 
 
