@@ -527,6 +527,7 @@ def test_a_finished_run_counts_only_with_the_same_config_agent_and_store_and_no_
     metrics["data"]["content_hash"] = store_hash(store)
     (run / "config.yaml").write_text("seed: 1\n")
     (run / "metrics.json").write_text(json.dumps(metrics))
+    (run / "agent.pt").write_bytes(b"the agent handed back")
     assert finished_result(run, "seed: 1\n", agent) == metrics
     assert finished_result(run, "seed: 2\n", agent) is None
     # Another file behind agent.path, or no agent yet: not this run.

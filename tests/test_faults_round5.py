@@ -386,3 +386,45 @@ def test_the_report_and_the_audit_read_json_nested_past_the_recursion_limit_as_d
     assert metrics is None and "RecursionError" in why
     with pytest.raises(UserError, match="cannot be read as JSON"):
         _read_json(tmp_path / "metrics.json")
+
+
+def test_a_report_md_planted_as_a_link_is_replaced_and_its_target_untouched(tmp_path):
+    import os
+
+    from tests.test_faults import valid_metrics
+    from trl_unlearn.report import build_report
+
+    run = tmp_path / "sweep" / "0_avoid_seed0"
+    run.mkdir(parents=True)
+    (run / "metrics.json").write_text(json.dumps(valid_metrics()))
+    victim = tmp_path / "victim.md"
+    victim.write_text("mine")
+    os.symlink(victim, tmp_path / "sweep" / "report.md")
+    build_report(tmp_path / "sweep", figures=False)
+    assert victim.read_text() == "mine" and not (tmp_path / "sweep" / "report.md").is_symlink()
+
+
+def test_a_folder_without_its_agent_or_with_a_fifo_for_metrics_is_no_finished_run(tmp_path):
+    import os
+
+    from tests.test_faults import valid_metrics
+    from trl_unlearn.cli import finished_result
+
+    metrics = valid_metrics()
+    metrics["agent"]["content_hash"] = "a" * 64
+    (tmp_path / "config.yaml").write_text("seed: 1\n")
+    (tmp_path / "metrics.json").write_text(json.dumps(metrics))
+    assert finished_result(tmp_path, "seed: 1\n", "a" * 64) is None  # no agent.pt handed back
+    (tmp_path / "agent.pt").write_bytes(b"x")
+    assert finished_result(tmp_path, "seed: 1\n", "a" * 64) is not None
+    (tmp_path / "metrics.json").unlink()
+    os.mkfifo(tmp_path / "metrics.json")  # reading it would block for ever
+    assert finished_result(tmp_path, "seed: 1\n", "a" * 64) is None
+
+
+def test_an_agent_of_another_env_is_refused_in_one_line():
+    from trl_unlearn import evaluate, load_shipped_agent
+
+    agent = load_shipped_agent("CartPole-v1", 44)
+    with pytest.raises(UserError, match="trained on another env"):
+        evaluate(agent, "MountainCar-v0", "x[0] > 0", episodes=2)

@@ -510,6 +510,16 @@ def save_agent(agent: Agent, path: str | Path) -> Path:
     return path
 
 
+def check_agent_fits(agent: Agent, env_id: str, obs_dim: int) -> None:
+    """One line where ``agent`` reads observations of another size than ``env_id``'s (an agent of another env)."""
+    size = agent.metadata.get("obs_dim")
+    if isinstance(size, int) and size != obs_dim:
+        raise UserError(
+            f"the agent reads {size}-dimensional observations and {env_id}'s are {obs_dim}-dimensional: it was "
+            f"trained on another env ({agent.metadata.get('env_id', 'unknown')}); use an agent of {env_id}"
+        )
+
+
 @library_entry_point
 def load_agent(
     path: str | Path,

@@ -15,6 +15,7 @@ from trl_unlearn.data import store_hash
 from trl_unlearn.errors import UserError
 from trl_unlearn.report import metrics_problem
 from trl_unlearn.summary import summary
+from trl_unlearn.validation import read_record
 
 log = logging.getLogger("trl_unlearn")
 
@@ -36,7 +37,10 @@ def finished_result(output_dir: Path, config_text: str, agent_hash: str | None) 
     try:
         if (output_dir / "error.txt").exists() or (output_dir / "config.yaml").read_text() != config_text:
             return None
-        metrics = json.loads((output_dir / "metrics.json").read_text())
+        metrics = json.loads(read_record(output_dir / "metrics.json"))
+        agent_file = output_dir / "agent.pt"
+        if agent_file.is_symlink() or not agent_file.is_file():  # no agent handed back: not finished
+            return None
         # A metrics.json the summary and the report cannot read (a stub, a hand edit) is no finished run.
         if metrics_problem(metrics) is not None or agent_hash is None:
             return None

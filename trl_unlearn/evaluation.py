@@ -20,7 +20,7 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import ExplorationType, set_exploration_type
 
-from trl_unlearn.agents import Agent
+from trl_unlearn.agents import Agent, check_agent_fits
 from trl_unlearn.behaviours import Behaviour, Region, as_behaviour, behaviour_statistics
 from trl_unlearn.envs import env_spec, make_env
 from trl_unlearn.errors import UserError
@@ -118,6 +118,7 @@ def evaluate(
     check_count("episodes", episodes, "an evaluation needs at least one episode")
     check_count("max_parallel", max_parallel, "at least one episode runs at a time")
     if isinstance(policy, Agent):  # what load_agent gives: its policy is what runs
+        check_agent_fits(policy, env_id, env_spec(env_id).obs_dim)
         policy = policy.policy
     region = as_behaviour(region, env_id=env_id)
     keys = ("observation", "action") if region.reads_action else ("observation",)

@@ -14,6 +14,7 @@ import argparse
 import errno
 import json
 import math
+import os
 import platform
 import statistics
 import subprocess
@@ -28,6 +29,7 @@ from trl_unlearn.errors import UserError
 from trl_unlearn.methods import FORMER_NAMES, label, order, run_name
 from trl_unlearn.paper import PAPER_TABLES, is_paper_setting, observation_label, region_dims, section_of
 from trl_unlearn.stats import retain_stability
+from trl_unlearn.validation import read_record
 
 __all__ = ["build_report", "load_runs", "main"]
 
@@ -135,7 +137,7 @@ def _read_metrics(folder: Path, overrides: list[str] | None) -> tuple[dict | Non
     if not metrics_file.is_file() or (folder / "error.txt").is_file():
         return None, None
     try:
-        metrics = json.loads(metrics_file.read_text())
+        metrics = json.loads(read_record(metrics_file))
     except (OSError, ValueError, RecursionError) as error:
         return None, f"{metrics_file} is not readable JSON ({type(error).__name__})"
     problem = metrics_problem(metrics)
@@ -143,7 +145,7 @@ def _read_metrics(folder: Path, overrides: list[str] | None) -> tuple[dict | Non
         return None, f"{metrics_file}: {problem}"
     metrics["method"] = FORMER_NAMES.get(metrics["method"], metrics["method"])
     try:
-        recorded = json.loads((folder / "job_overrides.json").read_text())["overrides"]
+        recorded = json.loads(read_record(folder / "job_overrides.json"))["overrides"]
     except (OSError, ValueError, KeyError, TypeError, RecursionError):
         recorded = None  # a run of the Python API, or of an older trl_unlearn
     if recorded is not None and overrides is not None and recorded != overrides:
@@ -708,7 +710,13 @@ def build_report(root: str | Path, out_dir: str | Path | None = None, *, figures
                 for number, (name, (caption, _)) in enumerate(made.items(), 1):
                     lines += [f"**Figure {number}.** {caption}.", "", f"![Figure {number}]({name})", ""]
         text = "\n".join(lines)
-        (out_dir / "report.md").write_text(text)
+        # Written beside and renamed in: a report.md planted as a link is replaced, its target untouched.
+        partial = out_dir / ".report.md.tmp"
+        try:
+            partial.write_text(text)
+            os.replace(partial, out_dir / "report.md")
+        finally:
+            partial.unlink(missing_ok=True)
     except OSError as error:
         raise _unwritable(out_dir, error) from None
     return text

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import errno
 import math
 import re
 import types
@@ -239,3 +240,18 @@ def quote_region_overrides(overrides: list[str], *, multirun: bool = False) -> l
             arg = match.group(1) + ",".join(_quote(value.strip()) for value in values)
         quoted.append(arg)
     return quoted
+
+
+MAX_RECORD_BYTES = 64 << 20
+"""The largest record (a run's metrics.json, its job_overrides.json) read: far past any the package writes."""
+
+
+def read_record(path: Path, limit: int = MAX_RECORD_BYTES) -> str:
+    """The text of a record the package wrote, or ``OSError`` for what is not one: a link (to another run's
+    file, or to ``/dev/zero``), a device, a FIFO (which would block the reader), a file past ``limit``."""
+    path = Path(path)
+    if path.is_symlink() or not path.is_file():
+        raise OSError(errno.EINVAL, "not a regular file the package wrote", str(path))
+    if path.stat().st_size > limit:
+        raise OSError(errno.EFBIG, f"larger than {limit} bytes", str(path))
+    return path.read_text()

@@ -48,7 +48,7 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from torch import nn
 
-from trl_unlearn.agents import Agent, LeadingInputs
+from trl_unlearn.agents import Agent, LeadingInputs, check_agent_fits
 from trl_unlearn.behaviours import Behaviour, as_behaviour
 from trl_unlearn.data import region_mask
 from trl_unlearn.distributions import distribution_parameters, parameters_kl
@@ -61,6 +61,7 @@ from trl_unlearn.env_check import (
     return_floor,
     stored_statistics,
 )
+from trl_unlearn.envs import env_spec
 from trl_unlearn.errors import UserError, raise_if_interrupted
 from trl_unlearn.methods.avoid import read_at_most
 from trl_unlearn.methods.base import MethodContext, MethodOutcome
@@ -478,6 +479,7 @@ def online(
     came when the run declines (``OnlineResult.declined`` says why, in one line).
     """
     behaviour = as_behaviour(behaviour, env_id=env_id)
+    check_agent_fits(agent, env_id, env_spec(env_id).obs_dim)
     # The check spends half its steps on the most likely actions: refused here, before any round.
     check_deterministic_budget(env_id, config.check_steps, "method.check_steps", deterministic=True)
     limit = check_budget(env_id, config.check_steps, "method.check_steps")
