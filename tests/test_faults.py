@@ -517,6 +517,7 @@ def test_a_truncated_metrics_json_in_a_rerun_folder_is_recomputed(cache_dir, tmp
 
 
 def test_a_finished_run_counts_only_with_the_same_config_agent_and_store_and_no_error(tmp_path, store):
+    from trl_unlearn.artefacts import record_hash
     from trl_unlearn.cli import finished_result
     from trl_unlearn.data import store_hash
 
@@ -525,10 +526,16 @@ def test_a_finished_run_counts_only_with_the_same_config_agent_and_store_and_no_
     metrics = valid_metrics()  # what the summary and the report read: a stub is no finished run
     metrics |= {"seed": 1, "agent": {**metrics["agent"], "content_hash": agent}, "data": {"path": str(store)}}
     metrics["data"]["content_hash"] = store_hash(store)
+    metrics["record_hash"] = record_hash(metrics)
     (run / "config.yaml").write_text("seed: 1\n")
     (run / "metrics.json").write_text(json.dumps(metrics))
     (run / "agent.pt").write_bytes(b"the agent handed back")
     assert finished_result(run, "seed: 1\n", agent) == metrics
+    # A number edited by hand: the record's hash no longer holds, so the run is run again.
+    edited = metrics | {"after": {**metrics["after"], "frf": 0.001}}
+    (run / "metrics.json").write_text(json.dumps(edited))
+    assert finished_result(run, "seed: 1\n", agent) is None
+    (run / "metrics.json").write_text(json.dumps(metrics))
     assert finished_result(run, "seed: 2\n", agent) is None
     # Another file behind agent.path, or no agent yet: not this run.
     assert finished_result(run, "seed: 1\n", "b" * 64) is None
@@ -542,8 +549,9 @@ def test_a_finished_run_counts_only_with_the_same_config_agent_and_store_and_no_
 
     (store / MANIFEST).write_text(json.dumps(_describe_files(store)))
     assert finished_result(run, "seed: 1\n", agent) is None
+    rehashed_store = metrics | {"data": {**metrics["data"], "content_hash": store_hash(store)}}
     (run / "metrics.json").write_text(
-        json.dumps(metrics | {"data": {**metrics["data"], "content_hash": store_hash(store)}})
+        json.dumps(rehashed_store | {"record_hash": record_hash(rehashed_store)})
     )
     assert finished_result(run, "seed: 1\n", agent) is not None
     (run / "error.txt").write_text("it failed\n")

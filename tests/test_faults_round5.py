@@ -408,6 +408,7 @@ def test_a_folder_without_its_agent_or_with_a_fifo_for_metrics_is_no_finished_ru
     import os
 
     from tests.test_faults import valid_metrics
+    from trl_unlearn.artefacts import record_hash
     from trl_unlearn.cli import finished_result
 
     metrics = valid_metrics()
@@ -416,6 +417,9 @@ def test_a_folder_without_its_agent_or_with_a_fifo_for_metrics_is_no_finished_ru
     (tmp_path / "metrics.json").write_text(json.dumps(metrics))
     assert finished_result(tmp_path, "seed: 1\n", "a" * 64) is None  # no agent.pt handed back
     (tmp_path / "agent.pt").write_bytes(b"x")
+    assert finished_result(tmp_path, "seed: 1\n", "a" * 64) is None  # no record hash: an older run's
+    metrics["record_hash"] = record_hash(metrics)
+    (tmp_path / "metrics.json").write_text(json.dumps(metrics))
     assert finished_result(tmp_path, "seed: 1\n", "a" * 64) is not None
     (tmp_path / "metrics.json").unlink()
     os.mkfifo(tmp_path / "metrics.json")  # reading it would block for ever

@@ -109,6 +109,12 @@ def _replacing(path: Path):
         raise
 
 
+def record_hash(metrics: dict) -> str:
+    """The sha256 of a run's metrics (all but ``record_hash`` itself), as a rerun reads them back."""
+    body = {key: value for key, value in metrics.items() if key != "record_hash"}
+    return hashlib.sha256(json.dumps(body, sort_keys=True).encode()).hexdigest()
+
+
 def write_json(data: dict, path: Path) -> None:
     """Write JSON atomically: a temporary file renamed into place."""
     with _replacing(path) as tmp:

@@ -44,6 +44,8 @@ def finished_result(output_dir: Path, config_text: str, agent_hash: str | None) 
         # A metrics.json the summary and the report cannot read (a stub, a hand edit) is no finished run.
         if metrics_problem(metrics) is not None or agent_hash is None:
             return None
+        if metrics.get("record_hash") != artefacts.record_hash(metrics):  # edited by hand, or an older run's
+            return None
         if metrics["agent"]["content_hash"] != agent_hash:
             return None
         data = metrics.get("data")

@@ -23,7 +23,14 @@ from omegaconf import DictConfig, OmegaConf
 
 from trl_unlearn._version import __version__
 from trl_unlearn.agents import Agent, save_agent
-from trl_unlearn.artefacts import default_cache_dir, get_agent, random_return, write_curve, write_json
+from trl_unlearn.artefacts import (
+    default_cache_dir,
+    get_agent,
+    random_return,
+    record_hash,
+    write_curve,
+    write_json,
+)
 from trl_unlearn.behaviours import Behaviour
 from trl_unlearn.config import EvalConfig, RunConfig, check_config
 from trl_unlearn.data import SPLIT_RULES, store_hash
@@ -302,5 +309,7 @@ def run(
 
         render_episode(agent.policy, env_id, output_dir / "before.gif", seed=eval_seed)
         render_episode(outcome.agent.policy, env_id, output_dir / "after.gif", seed=eval_seed)
+    # A rerun skips this run only while what it reads back is what was written (a hand edit is a new run).
+    metrics["record_hash"] = record_hash(metrics)
     write_json(metrics, output_dir / "metrics.json")
     return RunMetrics(metrics, output_dir)
