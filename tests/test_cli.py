@@ -91,8 +91,9 @@ def test_the_python_api_runs_what_the_cli_runs(cache_dir, tmp_path):
     config = OmegaConf.to_object(compose([*overrides, f"cache_dir={cache_dir}"]))
     in_process = run(config, tmp_path / "api", preset="paper_tuned", plots=False)
     from_cli = json.loads((tmp_path / "cli" / "metrics.json").read_text())
-    assert {k: v for k, v in in_process.items() if k != "wall_time_s"} == {
-        k: v for k, v in from_cli.items() if k != "wall_time_s"
+    timing = ("wall_time_s", "record_hash")  # the hash covers the wall time too
+    assert {k: v for k, v in in_process.items() if k not in timing} == {
+        k: v for k, v in from_cli.items() if k not in timing
     }
 
 

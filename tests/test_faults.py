@@ -511,8 +511,9 @@ def test_a_truncated_metrics_json_in_a_rerun_folder_is_recomputed(cache_dir, tmp
     metrics.write_text(metrics.read_text()[:100])
     run_cli(*TINY, "method=paper", "hydra.run.dir=run", cache=cache_dir, cwd=tmp_path)
     again = json.loads(metrics.read_text())
-    assert {k: v for k, v in again.items() if k != "wall_time_s"} == {
-        k: v for k, v in whole.items() if k != "wall_time_s"
+    timing = ("wall_time_s", "record_hash")  # the hash covers the wall time too
+    assert {k: v for k, v in again.items() if k not in timing} == {
+        k: v for k, v in whole.items() if k not in timing
     }
 
 

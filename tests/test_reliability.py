@@ -14,7 +14,7 @@ from trl_unlearn.training import PPOConfig, train_ppo
 
 
 def comparable(metrics):
-    return {k: v for k, v in metrics.items() if k not in ("wall_time_s",)}
+    return {k: v for k, v in metrics.items() if k not in ("wall_time_s", "record_hash")}
 
 
 @pytest.mark.slow
