@@ -89,12 +89,12 @@ def trains_and_runs_acrobot(metrics, result):
     assert run["env"] == "Acrobot-v1"
 
 
-# One round of 4,000 env steps beside the check's 4,000.
+# One round of 4,000 env steps beside the check's 8,000 (two episodes in each of its parts).
 LUNARLANDER_SMALL = [
     "method.env_steps=12000",
     "method.round_steps=4000",
     "method.deterministic_steps=2000",
-    "method.check_steps=4000",
+    "method.check_steps=8000",
     "data.episodes=20",
 ]
 
