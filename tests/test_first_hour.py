@@ -1,6 +1,8 @@
 """What a new user meets in Python and in a report: errors in Python's words, refusals at the line
 that wrote the mistake, and tables that say what they cannot tell."""
 
+import re
+
 import pytest
 
 from trl_unlearn import Region, evaluate, load_agent, load_shipped_agent
@@ -80,3 +82,21 @@ def test_an_override_the_shell_split_at_its_spaces_says_to_quote_it():
 
     with pytest.raises(UserError, match="quote an override whose value has spaces or == whole"):
         compose(["region.expr=action", "==", "1"])
+
+
+def test_python_calls_with_arguments_of_the_wrong_kind_are_one_clear_error():
+    from trl_unlearn import OnlineConfig, online
+
+    agent = load_shipped_agent("CartPole-v1", 44)
+    for call, said in (
+        (lambda: load_agent(None), "load_agent() takes the agent file's path"),
+        (lambda: evaluate(None, "CartPole-v1", "x[0] > 0"), "evaluate() takes an Agent"),
+        (lambda: evaluate(agent, 5, "x[0] > 0"), "takes env_id as a Gymnasium id"),
+        (lambda: evaluate(agent, "CartPole-v1", "x[0] > 0", seed=1.5), "takes seed as a whole number"),
+        (
+            lambda: online(agent, None, "x[0] > 0", "CartPole-v1", OnlineConfig()),
+            "takes stored as a TensorDictBase",
+        ),
+    ):
+        with pytest.raises(UserError, match=re.escape(said)):
+            call()

@@ -59,7 +59,7 @@ def test_the_public_api_is_scoped():
 
 def test_evaluate_runs_its_episodes_on_one_thread(two_threads, monkeypatch):
     import trl_unlearn.evaluation as evaluation
-    from trl_unlearn import Region
+    from trl_unlearn import Region, load_shipped_agent
 
     seen = []
 
@@ -70,7 +70,9 @@ def test_evaluate_runs_its_episodes_on_one_thread(two_threads, monkeypatch):
     monkeypatch.delenv("TRL_UNLEARN_THREADS", raising=False)
     monkeypatch.setattr(evaluation, "make_env", make_env)
     with pytest.raises(RuntimeError, match="stop here"):
-        evaluation.evaluate(None, "CartPole-v1", Region("x[0] > 0"), episodes=1)
+        evaluation.evaluate(
+            load_shipped_agent("CartPole-v1", 44), "CartPole-v1", Region("x[0] > 0"), episodes=1
+        )
     assert seen == [1] and torch.get_num_threads() == 2
 
 

@@ -534,6 +534,8 @@ def load_agent(
     Only tensors and plain containers are read (``torch.load(weights_only=True)``):
     an agent file cannot run code.
     """
+    if not isinstance(path, str | os.PathLike):
+        raise UserError(f"load_agent() takes the agent file's path, got {type(path).__name__}")
     path = Path(path)
     rebuild = (
         "point agent.path at an agent saved by trl_unlearn, or, for a cached agent, delete the file and "

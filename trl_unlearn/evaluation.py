@@ -115,6 +115,12 @@ def evaluate(
     CLI refuses such a region before unlearning); ``warn_unvisited=False`` is for
     callers that expect an FRF of 0, after unlearning.
     """
+    if not isinstance(policy, Agent | TensorDictModuleBase):
+        raise UserError(f"evaluate() takes an Agent or a TensorDict policy, got {type(policy).__name__}")
+    if not isinstance(env_id, str):
+        raise UserError(f"evaluate() takes env_id as a Gymnasium id (a str), got {type(env_id).__name__}")
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**32:
+        raise UserError(f"evaluate() takes seed as a whole number in [0, 2**32), got {seed!r}")
     check_count("episodes", episodes, "an evaluation needs at least one episode")
     check_count("max_parallel", max_parallel, "at least one episode runs at a time")
     if isinstance(policy, Agent):  # what load_agent gives: its policy is what runs

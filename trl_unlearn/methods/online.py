@@ -478,6 +478,17 @@ def online(
     The steps of the module docstring; ``agent`` ends as the kept candidate, or bit for bit as it
     came when the run declines (``OnlineResult.declined`` says why, in one line).
     """
+    for name, value, kind in (
+        ("agent", agent, Agent),
+        ("stored", stored, TensorDictBase),
+        ("config", config, OnlineConfig),
+    ):
+        if not isinstance(value, kind):
+            raise UserError(f"online() takes {name} as a {kind.__name__}, got {type(value).__name__}")
+    if stored.numel() == 0:
+        raise UserError(
+            "online() got no stored steps: collect some with collect_trajectories, then stored_steps"
+        )
     behaviour = as_behaviour(behaviour, env_id=env_id)
     check_agent_fits(agent, env_id, env_spec(env_id).obs_dim)
     # The check spends half its steps on the most likely actions: refused here, before any round.
