@@ -1,4 +1,5 @@
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -87,3 +88,23 @@ def tiny_agent():
     env.close()
     agent.metadata.update(seed=0, fingerprint="tiny")
     return agent
+
+
+@pytest.fixture(scope="module")
+def pristine_store(tiny_agent, tmp_path_factory):
+    """Six stored episodes of the tiny agent, once per test module; tests edit a copy (``store``)."""
+    from trl_unlearn.data import collect_trajectories
+
+    path = tmp_path_factory.mktemp("faults") / "store"
+    collect_trajectories(
+        tiny_agent.policy, "CartPole-v1", path, episodes=6, seed=1, num_envs=3, progress=False
+    )
+    return path
+
+
+@pytest.fixture
+def store(pristine_store, tmp_path):
+    """A copy of ``pristine_store`` for a test to damage."""
+    copy = tmp_path / "store"
+    shutil.copytree(pristine_store, copy)
+    return copy

@@ -30,22 +30,6 @@ from trl_unlearn.errors import UserError
 MANIFEST = "manifest.json"
 
 
-@pytest.fixture(scope="module")
-def pristine_store(tiny_agent, tmp_path_factory):
-    path = tmp_path_factory.mktemp("faults") / "store"
-    collect_trajectories(
-        tiny_agent.policy, "CartPole-v1", path, episodes=6, seed=1, num_envs=3, progress=False
-    )
-    return path
-
-
-@pytest.fixture
-def store(pristine_store, tmp_path):
-    copy = tmp_path / "store"
-    shutil.copytree(pristine_store, copy)
-    return copy
-
-
 def snapshot(folder):
     return {p: (p.read_bytes(), p.stat().st_mtime_ns) for p in sorted(folder.rglob("*")) if p.is_file()}
 

@@ -1,7 +1,6 @@
 """Faults, round five (the red team's F1-F15): each test failed before the fix it names."""
 
 import json
-import shutil
 
 import numpy as np
 import pytest
@@ -125,24 +124,6 @@ def test_the_shipped_agents_and_a_trained_one_are_sound(tiny_agent):
 
 
 # --- F2, F3, F4: a store's content, all of it, within sane bounds -----------------------------------
-
-
-@pytest.fixture(scope="module")
-def pristine_store(tiny_agent, tmp_path_factory):
-    from trl_unlearn.data import collect_trajectories
-
-    path = tmp_path_factory.mktemp("round5") / "store"
-    collect_trajectories(
-        tiny_agent.policy, "CartPole-v1", path, episodes=6, seed=1, num_envs=3, progress=False
-    )
-    return path
-
-
-@pytest.fixture
-def store(pristine_store, tmp_path):
-    copy = tmp_path / "store"
-    shutil.copytree(pristine_store, copy)
-    return copy
 
 
 def forge(store, file, dtype, change):

@@ -680,8 +680,3 @@ def unsound(agent: Agent) -> str | None:
         if not bool(torch.isfinite(state_value).all()):
             return "its critic's values overflow (NaN or inf)"
     return None
-
-
-def acts_finitely(agent: Agent) -> bool:
-    """Whether the agent is sound (:func:`unsound`): finite weights can still overflow (3e38 in a layer)."""
-    return unsound(agent) is None
