@@ -165,9 +165,10 @@ class OnlineResult:
     """the run's :class:`OnlineConfig`, as a dict: what the next step changes"""
 
     def _next_line(self) -> str | None:
-        if not self.config or not (self.declined or short_of_target(self.config, self.summary())):
+        summary = self.summary()
+        if not self.config or not (self.declined or short_of_target(self.config, summary)):
             return None
-        changes, why = online_next_step(self.config, self.summary(), int(self.config.get("seed") or 0))
+        changes, why = online_next_step(self.config, summary, int(self.config.get("seed") or 0))
         return f"next: {python_next_step(changes)}   # {why}"
 
     def __str__(self) -> str:
