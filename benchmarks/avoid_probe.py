@@ -22,12 +22,12 @@ from pathlib import Path
 
 import torch
 
-from trl_unlearn.agents import load_agent
-from trl_unlearn.artefacts import default_cache_dir, get_trajectories
-from trl_unlearn.behaviours import Region
-from trl_unlearn.data import region_mask, stored_steps
-from trl_unlearn.evaluation import evaluate
+from trl_unlearn.agents.agent import load_agent
+from trl_unlearn.agents.evaluation import evaluate
+from trl_unlearn.behaviours.language import Region
 from trl_unlearn.methods.avoid import AvoidanceConfig, AvoidanceWarning, avoid
+from trl_unlearn.store.artefacts import default_cache_dir, get_trajectories
+from trl_unlearn.store.trajectories import region_mask, stored_steps
 
 
 def parse_settings(pairs: list[str]) -> dict:

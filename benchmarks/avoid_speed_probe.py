@@ -30,18 +30,18 @@ from pathlib import Path
 
 import torch
 
-from trl_unlearn.agents import policy_parameters
-from trl_unlearn.artefacts import get_trajectories, load_shipped_agent
-from trl_unlearn.behaviours import Region
-from trl_unlearn.costs import (
+from trl_unlearn.agents.agent import policy_parameters
+from trl_unlearn.behaviours.language import Region
+from trl_unlearn.methods import avoid as avoid_module
+from trl_unlearn.methods.avoid import AvoidanceConfig, costly_steps
+from trl_unlearn.methods.critics import (
     CriticEnsemble,
     action_skill,
     bootstrap_pools,
     discounted_cost_to_go,
 )
-from trl_unlearn.data import load_trajectories, region_mask, stored_steps
-from trl_unlearn.methods import avoid as avoid_module
-from trl_unlearn.methods.avoid import AvoidanceConfig, costly_steps
+from trl_unlearn.store.artefacts import get_trajectories, load_shipped_agent
+from trl_unlearn.store.trajectories import load_trajectories, region_mask, stored_steps
 
 CHECKPOINTS = (100, 300, 500, 1000, 2000, 3000)
 

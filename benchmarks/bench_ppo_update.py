@@ -4,7 +4,7 @@
 
 One 2,048-frame CartPole batch, the paper's network; each variant runs the same
 3 epochs of 32 minibatches, interleaved over 3 rounds, median reported. This is
-the measurement behind the choices in trl_unlearn/training.py.
+the measurement behind the choices in trl_unlearn/agents/training.py.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from common import append_result, cartpole_ppo_batch
 from torchrl.objectives import ClipPPOLoss
 
-from trl_unlearn.agents import make_agent
+from trl_unlearn.agents.agent import make_agent
 
 VARIANTS = {
     "functional ClipPPOLoss, all keys, Adam": dict(functional=True, select=False, foreach=False, fused=False),

@@ -31,10 +31,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 import reference_ppo
 from common import append_result, cartpole_ppo_batch
 
-from trl_unlearn.agents import make_agent
-from trl_unlearn.collection import make_collector, rollout_sampler
-from trl_unlearn.envs import make_env
-from trl_unlearn.training import _PPO_KEYS, PPOConfig, _minibatch_loss, _ppo_loss
+from trl_unlearn.agents.agent import make_agent
+from trl_unlearn.agents.collection import make_collector, rollout_sampler
+from trl_unlearn.agents.training import _PPO_KEYS, PPOConfig, _minibatch_loss, _ppo_loss
+from trl_unlearn.envs.vector import make_env
 
 BATCHES = 6
 

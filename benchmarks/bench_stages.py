@@ -41,12 +41,12 @@ CASE = r"""
 import json, resource, sys, time, torch
 torch.set_num_threads(1)
 from pathlib import Path
-from trl_unlearn.artefacts import load_shipped_agent
-from trl_unlearn.data import load_trajectories, region_mask, split_forget_retain, stored_steps
+from trl_unlearn.store.artefacts import load_shipped_agent
+from trl_unlearn.store.trajectories import load_trajectories, region_mask, split_forget_retain, stored_steps
 from trl_unlearn.methods.paper import UnlearningConfig, unlearn
 from trl_unlearn.methods.avoid import AvoidanceConfig, avoid
-from trl_unlearn.evaluation import evaluate
-from trl_unlearn.behaviours import Region
+from trl_unlearn.agents.evaluation import evaluate
+from trl_unlearn.behaviours.language import Region
 
 def file_rss_mb():
     for line in open("/proc/self/status"):
@@ -87,7 +87,7 @@ print(json.dumps(out))
 STORE_CASE = r"""
 import sys
 from pathlib import Path
-from trl_unlearn.artefacts import get_trajectories, load_shipped_agent
+from trl_unlearn.store.artefacts import get_trajectories, load_shipped_agent
 _, path = get_trajectories(load_shipped_agent("CartPole-v1", 44), episodes=1000, seed=0,
                            cache_dir=Path(sys.argv[1]), progress=False)
 print(path)
@@ -105,7 +105,7 @@ print(tiled_store(Path(sys.argv[1]), int(sys.argv[2]), Path(sys.argv[3])))
 
 def tiled_store(source: Path, episodes: int, folder: Path) -> Path:
     """``source`` (a 1,000-episode store) repeated to ``episodes`` episodes, written once in its format."""
-    from trl_unlearn.data import (
+    from trl_unlearn.store.trajectories import (
         MANIFEST_FILE,
         METADATA_FILE,
         _describe_files,

@@ -7,7 +7,7 @@ Three ways of making the same call, each in its own fresh process so that none i
 another's thread pool, alternated over the repeats (this machine is noisy):
 
 - ``python``: a new user's script, torch at its default thread count; the library scopes
-  its entry points to one thread (``trl_unlearn.threads``);
+  its entry points to one thread (``trl_unlearn.common.threads``);
 - ``cli``: the CLI's setting, ``torch.set_num_threads(1)`` before the call;
 - ``unscoped``: the library's scoping switched off (``TRL_UNLEARN_THREADS=0``), which is how
   the Python API ran before: the reference the scoping is measured against.

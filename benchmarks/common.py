@@ -67,7 +67,7 @@ def cartpole_ppo_batch(agent):
     from torchrl.collectors import Collector
     from torchrl.objectives.value import GAE
 
-    from trl_unlearn.envs import make_env
+    from trl_unlearn.envs.vector import make_env
 
     collector = Collector(
         make_env("CartPole-v1", 8, seed=0),

@@ -20,7 +20,7 @@ the default method) keep their rows as ``runs.jsonl``; the older folders, which 
 ``runs.jsonl.gz`` (the same lines, compressed: ``zcat runs.jsonl.gz | head -1``), which keeps the
 whole results folder under 5 MB. ``--expand`` writes the rows back as run folders
 (``metrics.json``, ``curve.csv``, ``.hydra/overrides.yaml``, ``error.txt``): what ``python -m
-trl_unlearn.report`` reads. :func:`read_rows` gives the scripts' tables the rows of a rows file,
+trl_unlearn.report.tables`` reads. :func:`read_rows` gives the scripts' tables the rows of a rows file,
 of a folder holding one, or of a folder of run folders (a fresh sweep).
 """
 

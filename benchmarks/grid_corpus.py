@@ -13,8 +13,8 @@ from __future__ import annotations
 import argparse
 
 from trl_unlearn import evaluate, load_shipped_agent
-from trl_unlearn.behaviours import CORPUS
-from trl_unlearn.gridworlds import ROOMS
+from trl_unlearn.behaviours.language import CORPUS
+from trl_unlearn.envs.gridworlds import ROOMS
 
 
 def main() -> None:

@@ -2,7 +2,7 @@
 
     python benchmarks/grid_exploration.py [--episodes 200]
 
-The rooms as registered (``trl_unlearn.gridworlds.ROOMS``), their kept actions drawn uniformly,
+The rooms as registered (``trl_unlearn.envs.gridworlds.ROOMS``), their kept actions drawn uniformly,
 and FourRooms also at MiniGrid's own 100-step limit; then with all seven of MiniGrid's actions
 (the raw room, ``done`` included, which does nothing here). docs/gridworlds.md quotes the output.
 """
@@ -14,7 +14,7 @@ import argparse
 import gymnasium as gym
 import numpy as np
 
-from trl_unlearn.gridworlds import ROOMS, register_rooms
+from trl_unlearn.envs.gridworlds import ROOMS, register_rooms
 
 
 def success_rate(env: gym.Env, episodes: int, actions: int, seed: int = 0) -> float:

@@ -25,8 +25,8 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import git_commit, machine_line
 
-from trl_unlearn.agents import load_agent
-from trl_unlearn.evaluation import evaluate
+from trl_unlearn.agents.agent import load_agent
+from trl_unlearn.agents.evaluation import evaluate
 from trl_unlearn.methods.input_edit import InputEdit, apply_edit
 
 ROOT = Path(__file__).resolve().parent.parent

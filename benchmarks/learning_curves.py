@@ -25,11 +25,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from common import git_commit, machine_line
 
-from trl_unlearn.agents import new_agent
-from trl_unlearn.behaviours import Region
-from trl_unlearn.envs import env_spec, make_env
-from trl_unlearn.evaluation import evaluate
-from trl_unlearn.training import PPOConfig, train_ppo
+from trl_unlearn.agents.agent import new_agent
+from trl_unlearn.agents.evaluation import evaluate
+from trl_unlearn.agents.training import PPOConfig, train_ppo
+from trl_unlearn.behaviours.language import Region
+from trl_unlearn.envs.vector import env_spec, make_env
 
 
 def curve(env_id: str, frames: int, seed: int, compile: bool, every: int, episodes: int) -> list[dict]:

@@ -23,12 +23,12 @@ from pathlib import Path
 import torch
 
 from trl_unlearn import __version__
-from trl_unlearn.agents import load_agent, make_agent, save_agent
-from trl_unlearn.artefacts import default_cache_dir, fingerprint
-from trl_unlearn.behaviours import Region
-from trl_unlearn.envs import env_spec, make_env
-from trl_unlearn.evaluation import evaluate
-from trl_unlearn.training import PPOConfig, train_ppo
+from trl_unlearn.agents.agent import load_agent, make_agent, save_agent
+from trl_unlearn.agents.evaluation import evaluate
+from trl_unlearn.agents.training import PPOConfig, train_ppo
+from trl_unlearn.behaviours.language import Region
+from trl_unlearn.envs.vector import env_spec, make_env
+from trl_unlearn.store.artefacts import default_cache_dir, fingerprint
 
 ENV_ID = "CartPole-v1"
 REGION = "x[0] > 0"

@@ -32,11 +32,11 @@ import torch
 from omegaconf import OmegaConf
 from tensordict import TensorDict
 
-from trl_unlearn.artefacts import default_cache_dir, get_agent, get_trajectories, load_shipped_agent
-from trl_unlearn.config import compose
-from trl_unlearn.data import region_mask, stored_steps
-from trl_unlearn.envs import env_spec
-from trl_unlearn.gridworlds import grid_features
+from trl_unlearn.app.config import compose
+from trl_unlearn.app.pipeline import build_region
+from trl_unlearn.envs.gridworlds import grid_features
+from trl_unlearn.envs.vector import env_spec
+from trl_unlearn.methods.objectives import RegionAvoidanceLoss
 from trl_unlearn.methods.plan import (
     PlanConfig,
     StateGraph,
@@ -49,8 +49,8 @@ from trl_unlearn.methods.plan import (
     soft_plan,
     with_most_likely,
 )
-from trl_unlearn.objectives import RegionAvoidanceLoss
-from trl_unlearn.pipeline import build_region
+from trl_unlearn.store.artefacts import default_cache_dir, get_agent, get_trajectories, load_shipped_agent
+from trl_unlearn.store.trajectories import region_mask, stored_steps
 
 ENV = "MiniGridFlat-FourRooms-v0"
 HORIZON = 400

@@ -9,10 +9,10 @@ from __future__ import annotations
 
 import torch
 
-from trl_unlearn.artefacts import default_cache_dir, get_agent, get_trajectories
-from trl_unlearn.behaviours import Region
-from trl_unlearn.data import region_mask, split_forget_retain, stored_steps
-from trl_unlearn.training import PPOConfig
+from trl_unlearn.agents.training import PPOConfig
+from trl_unlearn.behaviours.language import Region
+from trl_unlearn.store.artefacts import default_cache_dir, get_agent, get_trajectories
+from trl_unlearn.store.trajectories import region_mask, split_forget_retain, stored_steps
 
 CASES = [
     ("CartPole-v1", 44, 500_000, "x[0] > 0", 0.3),

@@ -1,5 +1,5 @@
 # trl_unlearn: one run = env + region + method + seed. Every key is a field of
-# trl_unlearn.config.RunConfig (config_schema), documented there with its range.
+# trl_unlearn.app.config.RunConfig (config_schema), documented there with its range.
 #   python -m trl_unlearn                          CartPole, method=ours (= online), seed 42
 #   python -m trl_unlearn method=paper env=lunarlander
 #   python -m trl_unlearn -m base_seed=42,43,44 seed=1,2
@@ -48,12 +48,12 @@ hydra:
       stage=   unlearn (the default), collect, pretrain; logger= csv, none, tensorboard, wandb;
                experiment= paper_cartpole, paper_lunarlander
 
-      == The composed config (python -m trl_unlearn --cfg job; every key documented in trl_unlearn/config.py) ==
+      == The composed config (python -m trl_unlearn --cfg job; every key documented in trl_unlearn/app/config.py) ==
       $CONFIG
   callbacks:
-    # A sweep with a failed job ends with one line and exit status 2 (trl_unlearn/report.py).
+    # A sweep with a failed job ends with one line and exit status 2 (trl_unlearn/report/tables.py).
     failed_jobs:
-      _target_: trl_unlearn.report.FailedJobs
+      _target_: trl_unlearn.app.callbacks.FailedJobs
   run:
     dir: outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}_${hydra:runtime.choices.method}_${env.name}
   sweep:

@@ -27,7 +27,7 @@ from trl_unlearn import (
     split_forget_retain,
     stored_steps,
 )
-from trl_unlearn.artefacts import default_cache_dir, get_agent
+from trl_unlearn.store.artefacts import default_cache_dir, get_agent
 
 
 def main() -> None:

@@ -78,9 +78,9 @@ def cache_dir(tmp_path_factory) -> Path:
 @pytest.fixture(scope="session")
 def tiny_agent():
     """A CartPole agent after one PPO batch: cheap, and not a uniform policy."""
-    from trl_unlearn.agents import make_agent
-    from trl_unlearn.envs import make_env
-    from trl_unlearn.training import PPOConfig, train_ppo
+    from trl_unlearn.agents.agent import make_agent
+    from trl_unlearn.agents.training import PPOConfig, train_ppo
+    from trl_unlearn.envs.vector import make_env
 
     agent = make_agent("CartPole-v1", 4, 2)
     env = make_env("CartPole-v1", 4)
@@ -93,7 +93,7 @@ def tiny_agent():
 @pytest.fixture(scope="module")
 def pristine_store(tiny_agent, tmp_path_factory):
     """Six stored episodes of the tiny agent, once per test module; tests edit a copy (``store``)."""
-    from trl_unlearn.data import collect_trajectories
+    from trl_unlearn.store.trajectories import collect_trajectories
 
     path = tmp_path_factory.mktemp("faults") / "store"
     collect_trajectories(

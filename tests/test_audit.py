@@ -7,8 +7,8 @@ import pytest
 import torch
 
 from tests.conftest import TINY, TINY_BUDGET, run_cli
-from trl_unlearn.audit import main, membership_inference, policy_distance
-from trl_unlearn.stats import bootstrap_ci, iqm, probability_of_improvement, roc_auc
+from trl_unlearn.check.audit import main, membership_inference, policy_distance
+from trl_unlearn.check.stats import bootstrap_ci, iqm, probability_of_improvement, roc_auc
 
 
 def test_roc_auc_matches_hand_computed_cases():
@@ -42,7 +42,7 @@ def test_membership_is_chance_for_exchangeable_steps_and_high_for_a_fingerprint(
 
 
 def test_distance_is_zero_to_itself_and_positive_to_another(tiny_agent):
-    from trl_unlearn.agents import make_agent
+    from trl_unlearn.agents.agent import make_agent
 
     obs = torch.randn(100, 4)
     assert policy_distance(tiny_agent, tiny_agent, obs)["kl"] == pytest.approx(0.0, abs=1e-6)

@@ -8,16 +8,8 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from trl_unlearn import behaviours
-from trl_unlearn.agents import make_agent
-from trl_unlearn.costs import (
-    action_skill,
-    bootstrap_pools,
-    discounted_cost_to_go,
-    evaluate_policy,
-    fit_critics,
-    policy_value,
-)
+from trl_unlearn.agents.agent import make_agent
+from trl_unlearn.behaviours import language as behaviours
 from trl_unlearn.methods import avoid as avoid_module
 from trl_unlearn.methods.avoid import (
     AvoidanceConfig,
@@ -28,7 +20,15 @@ from trl_unlearn.methods.avoid import (
     sample_episodes,
     supported_advantage,
 )
-from trl_unlearn.objectives import RegionAvoidanceLoss, edit_target
+from trl_unlearn.methods.critics import (
+    action_skill,
+    bootstrap_pools,
+    discounted_cost_to_go,
+    evaluate_policy,
+    fit_critics,
+    policy_value,
+)
+from trl_unlearn.methods.objectives import RegionAvoidanceLoss, edit_target
 
 
 def test_cost_to_go_is_the_discounted_share_of_the_coming_steps_in_the_region():

@@ -9,9 +9,9 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from tests.conftest import TINY, run_cli
-from trl_unlearn.agents import load_agent, save_agent
-from trl_unlearn.behaviours import Region, RegionSyntaxError
-from trl_unlearn.errors import UserError
+from trl_unlearn.agents.agent import load_agent, save_agent
+from trl_unlearn.behaviours.language import Region, RegionSyntaxError
+from trl_unlearn.common.errors import UserError
 
 TOKENS = [
     "x[0]",
@@ -143,8 +143,8 @@ def test_malformed_overrides_exit_nonzero_without_a_traceback(cache_dir, tmp_pat
 
 
 def test_a_cached_agent_whose_record_contradicts_its_name_is_refused(tmp_path, tiny_agent):
-    from trl_unlearn.artefacts import agent_filename, get_agent
-    from trl_unlearn.training import PPOConfig
+    from trl_unlearn.agents.training import PPOConfig
+    from trl_unlearn.store.artefacts import agent_filename, get_agent
 
     ppo = PPOConfig(total_frames=4096)
     stale = tiny_agent.clone()
@@ -182,7 +182,7 @@ def test_a_neighbourhood_that_leaves_out_part_of_the_region_is_refused(cache_dir
 def test_an_episode_count_no_run_can_finish_is_refused(override, message):
     from omegaconf import OmegaConf
 
-    from trl_unlearn.config import check_config, compose
+    from trl_unlearn.app.config import check_config, compose
 
     with pytest.raises(UserError, match=message):
         check_config(OmegaConf.to_container(compose([override]), resolve=True))

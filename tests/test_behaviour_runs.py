@@ -11,15 +11,15 @@ from torchrl.envs import Compose, TransformedEnv
 import trl_unlearn.methods.avoid as avoid_module
 from tests.conftest import AVOID_CHECKS_OFF, TINY, run_cli
 from tests.test_avoidance import walk_store
-from trl_unlearn.agents import make_agent
-from trl_unlearn.behaviours import Behaviour, BehaviourMonitor
-from trl_unlearn.config import check_config
-from trl_unlearn.data import region_mask, split_forget_retain
-from trl_unlearn.envs import make_env
-from trl_unlearn.errors import UserError
+from trl_unlearn.agents.agent import make_agent
+from trl_unlearn.app.config import check_config
+from trl_unlearn.behaviours.language import Behaviour, BehaviourMonitor
+from trl_unlearn.behaviours.transforms import RegionRewardShaping
+from trl_unlearn.common.errors import UserError
+from trl_unlearn.common.validation import quote_region_overrides
+from trl_unlearn.envs.vector import make_env
 from trl_unlearn.methods.avoid import AvoidanceConfig, avoid
-from trl_unlearn.transforms import RegionRewardShaping
-from trl_unlearn.validation import quote_region_overrides
+from trl_unlearn.store.trajectories import region_mask, split_forget_retain
 
 
 def right_probability(agent, xs=(-0.25, -0.05, 0.05, 0.25)) -> torch.Tensor:
@@ -158,8 +158,8 @@ def test_a_behaviour_with_an_action_term_is_unlearned_through_the_cli_and_both_f
 
 
 def test_feature_names_an_env_config_declares_are_read_beside_the_envs_own():
-    from trl_unlearn.envs import env_spec
-    from trl_unlearn.pipeline import build_region
+    from trl_unlearn.app.pipeline import build_region
+    from trl_unlearn.envs.vector import env_spec
 
     behaviour = build_region("speed > 0 and cart_position > 0", env_spec("CartPole-v1"), {"speed": 1})
     assert behaviour.dims_used == (0, 1)
@@ -170,7 +170,7 @@ def test_feature_names_from_the_command_line_are_checked_in_one_line():
 
     from omegaconf import OmegaConf
 
-    from trl_unlearn.config import compose
+    from trl_unlearn.app.config import compose
 
     config = OmegaConf.to_object(compose(["+env.features={speed: 1}", "region.expr='speed > 0'"]))
     assert config.env.features == {"speed": 1}
@@ -183,8 +183,8 @@ def test_feature_names_from_the_command_line_are_checked_in_one_line():
 
 
 def test_a_component_of_a_discrete_action_is_refused_in_one_line():
-    from trl_unlearn.envs import env_spec
-    from trl_unlearn.pipeline import build_region
+    from trl_unlearn.app.pipeline import build_region
+    from trl_unlearn.envs.vector import env_spec
 
     with pytest.raises(UserError, match=r"reads action\[0\], but CartPole-v1's action is one index of 2"):
         build_region("action[0] > 0.5", env_spec("CartPole-v1"))

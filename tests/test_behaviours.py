@@ -10,7 +10,7 @@ from tensordict import TensorDict
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.envs import GymEnv, TransformedEnv
 
-from trl_unlearn.behaviours import (
+from trl_unlearn.behaviours.language import (
     CORPUS,
     Behaviour,
     BehaviourMonitor,
@@ -296,7 +296,7 @@ def test_a_forget_rule_without_its_threshold_is_refused():
 
 
 def observation_with(env_id: str, **values) -> list[float]:
-    from trl_unlearn.behaviours import FEATURES
+    from trl_unlearn.behaviours.language import FEATURES
 
     size = max(FEATURES[env_id].values()) + 1
     row = [0.0] * size

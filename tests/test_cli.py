@@ -6,7 +6,7 @@ from pathlib import Path
 import pytest
 
 from tests.conftest import AVOID_CHECKS_OFF, ONLINE_TINY, TINY, run_cli
-from trl_unlearn.agents import load_agent
+from trl_unlearn.agents.agent import load_agent
 
 pytestmark = pytest.mark.slow
 
@@ -240,7 +240,7 @@ def test_method_ours_prints_no_note_about_older_releases(cache_dir, tmp_path):
 
 
 def test_help_names_every_preset_a_user_picks_and_every_env_and_nothing_else(tmp_path):
-    from trl_unlearn.validation import CONFIG_DIR, user_presets
+    from trl_unlearn.common.validation import CONFIG_DIR, user_presets
 
     shown = run_cli("--help", cache=tmp_path, cwd=tmp_path).stdout
     words = set(shown.replace(",", " ").replace(";", " ").replace("(", " ").split())

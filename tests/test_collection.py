@@ -6,10 +6,10 @@ from torchrl.collectors import Collector
 from torchrl.envs import TransformedEnv
 from torchrl.envs.transforms import RewardScaling
 
-from trl_unlearn.agents import make_agent
-from trl_unlearn.collection import VectorEnvCollector, make_collector, rollout_sampler
-from trl_unlearn.envs import make_env
-from trl_unlearn.rollouts import STEP_KEYS as COMPARED  # what a batch holds
+from trl_unlearn.agents.agent import make_agent
+from trl_unlearn.agents.collection import VectorEnvCollector, make_collector, rollout_sampler
+from trl_unlearn.agents.rollouts import STEP_KEYS as COMPARED  # what a batch holds
+from trl_unlearn.envs.vector import make_env
 
 
 def batches(make, env_id: str, num_envs: int, n_batches: int = 3) -> list:

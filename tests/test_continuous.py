@@ -10,7 +10,7 @@ import torch
 from tensordict import TensorDict
 
 from tests.conftest import run_cli
-from trl_unlearn.agents import (
+from trl_unlearn.agents.agent import (
     ObservationScaler,
     load_agent,
     make_continuous_agent,
@@ -19,11 +19,11 @@ from trl_unlearn.agents import (
     policy_parameters,
     save_agent,
 )
-from trl_unlearn.costs import CriticEnsemble
-from trl_unlearn.envs import env_spec, make_env
-from trl_unlearn.errors import UserError
+from trl_unlearn.common.errors import UserError
+from trl_unlearn.envs.vector import env_spec, make_env
 from trl_unlearn.methods.avoid import AvoidanceConfig, AvoidanceWarning, avoid
-from trl_unlearn.objectives import RegionAvoidanceLoss, edit_target
+from trl_unlearn.methods.critics import CriticEnsemble
+from trl_unlearn.methods.objectives import RegionAvoidanceLoss, edit_target
 
 PENDULUM = "Pendulum-v1"
 
@@ -338,7 +338,7 @@ def test_a_mujoco_agent_trains_unlearns_and_reports_with_the_extra(cache_dir, tm
 
 
 def test_avoid_refuses_a_behaviour_of_a_box_action_in_one_line():
-    from trl_unlearn.behaviours import Behaviour
+    from trl_unlearn.behaviours.language import Behaviour
 
     agent = make_continuous_agent("TwoStep-v0", 2, [-1.0], [1.0])
     steps, _ = _two_step_store(agent, 50)
@@ -349,7 +349,7 @@ def test_avoid_refuses_a_behaviour_of_a_box_action_in_one_line():
 def test_a_behaviour_over_time_reaches_the_critics_of_a_box_agent_with_float64_observations():
     """MuJoCo's observations are float64: the critics read them through the agent's scaler, beside
     the behaviour's running state."""
-    from trl_unlearn.behaviours import Behaviour
+    from trl_unlearn.behaviours.language import Behaviour
 
     agent = make_continuous_agent("TwoStep-v0", 2, [-1.0], [1.0])
     steps, _ = _two_step_store(agent, 200)

@@ -4,15 +4,15 @@ import pytest
 import torch
 from tensordict import MemoryMappedTensor, TensorDict
 
-from trl_unlearn.behaviours import Region
-from trl_unlearn.data import (
+from trl_unlearn.behaviours.language import Region
+from trl_unlearn.common.errors import UserError
+from trl_unlearn.store.trajectories import (
     collect_trajectories,
     load_trajectories,
     region_mask,
     split_forget_retain,
     stored_steps,
 )
-from trl_unlearn.errors import UserError
 
 
 @pytest.fixture(scope="module")

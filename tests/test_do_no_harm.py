@@ -8,14 +8,14 @@ import pytest
 import torch
 
 from tests.conftest import ONLINE_TINY, run_cli
-from trl_unlearn.agents import load_agent
-from trl_unlearn.data import split_forget_retain
+from trl_unlearn.agents.agent import load_agent
 from trl_unlearn.methods.paper import UnlearningConfig, UnlearningWarning, unlearn
+from trl_unlearn.store.trajectories import split_forget_retain
 
 
 def stored(agent, episodes=8):
-    from trl_unlearn.envs import make_env
-    from trl_unlearn.rollouts import collect_episodes
+    from trl_unlearn.agents.rollouts import collect_episodes
+    from trl_unlearn.envs.vector import make_env
 
     env = make_env("CartPole-v1", 4, seed=0)
     try:

@@ -11,9 +11,11 @@ from tensordict import TensorDict
 from torchrl.envs import GymEnv, TransformedEnv
 
 from tests.conftest import ROOT, TINY_BUDGET, run_cli
-from trl_unlearn.agents import load_agent, make_agent
-from trl_unlearn.behaviours import Behaviour
-from trl_unlearn.config import EnvConfig, RunConfig
+from trl_unlearn.agents.agent import load_agent, make_agent
+from trl_unlearn.agents.training import PPOConfig, _ppo_loss
+from trl_unlearn.app.config import EnvConfig, RunConfig
+from trl_unlearn.behaviours.language import Behaviour
+from trl_unlearn.behaviours.transforms import RegionCost
 from trl_unlearn.methods.base import MethodContext
 from trl_unlearn.methods.env_ppo import LagrangianConfig, _cost_critic, run_lagrangian
 from trl_unlearn.methods.input_edit import (
@@ -28,9 +30,7 @@ from trl_unlearn.methods.input_edit import (
     refine,
     search,
 )
-from trl_unlearn.objectives import LagrangianPPOLoss, PIDMultiplier
-from trl_unlearn.training import PPOConfig, _ppo_loss
-from trl_unlearn.transforms import RegionCost
+from trl_unlearn.methods.objectives import LagrangianPPOLoss, PIDMultiplier
 
 TAKEN = {"steps": 0}
 

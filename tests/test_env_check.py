@@ -11,10 +11,10 @@ from gymnasium.envs.classic_control import CartPoleEnv
 
 from tests.conftest import AVOID_CHECKS_OFF, TINY, run_cli
 from tests.test_avoidance import unchanged, walk_store
-from trl_unlearn.agents import make_agent
-from trl_unlearn.behaviours import Behaviour
-from trl_unlearn.env_check import EnvCheck, counted_episodes, return_floor, stored_statistics
-from trl_unlearn.errors import UserError
+from trl_unlearn.agents.agent import make_agent
+from trl_unlearn.behaviours.language import Behaviour
+from trl_unlearn.check.env_check import EnvCheck, counted_episodes, return_floor, stored_statistics
+from trl_unlearn.common.errors import UserError
 from trl_unlearn.methods.avoid import AvoidanceConfig, AvoidanceWarning, avoid
 
 TAKEN = {"steps": 0, "episodes": 0}
@@ -222,7 +222,7 @@ def _episodes_of(returns: list[float], marked: list[int], length: int = 10):
 
 
 def test_a_paired_comparison_sees_a_small_loss_that_the_spread_across_episodes_hides():
-    from trl_unlearn.env_check import paired_comparison
+    from trl_unlearn.check.env_check import paired_comparison
 
     region = Behaviour("x[0] > 0")
     start = _episodes_of([100, 300, 500, 700], [1, 1, 1, 1])

@@ -8,8 +8,8 @@ from torchrl.collectors import Collector
 from torchrl.envs import GymWrapper
 from torchrl.envs.utils import check_env_specs
 
-from trl_unlearn.agents import make_agent
-from trl_unlearn.envs import GymVectorEnv, make_env
+from trl_unlearn.agents.agent import make_agent
+from trl_unlearn.envs.vector import GymVectorEnv, make_env
 
 
 def gym_wrapper(env_id: str, num_envs: int) -> GymWrapper:

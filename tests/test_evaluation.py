@@ -4,8 +4,8 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from trl_unlearn.behaviours import Region
-from trl_unlearn.evaluation import episode_statistics, evaluate
+from trl_unlearn.agents.evaluation import episode_statistics, evaluate
+from trl_unlearn.behaviours.language import Region
 
 
 def test_statistics_of_hand_made_episodes():

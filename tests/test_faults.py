@@ -23,9 +23,9 @@ import pytest
 import torch
 
 from tests.conftest import ROOT, TINY, TINY_BUDGET, run_cli
-from trl_unlearn.agents import load_agent, make_continuous_agent, save_agent
-from trl_unlearn.data import collect_trajectories, load_trajectories, stored_steps
-from trl_unlearn.errors import UserError
+from trl_unlearn.agents.agent import load_agent, make_continuous_agent, save_agent
+from trl_unlearn.common.errors import UserError
+from trl_unlearn.store.trajectories import collect_trajectories, load_trajectories, stored_steps
 
 MANIFEST = "manifest.json"
 
@@ -111,8 +111,8 @@ def test_an_agent_with_non_finite_weights_is_refused(tmp_path, tiny_agent):
 
 
 def test_every_shipped_agent_carries_the_hash_of_its_weights_and_loads():
-    from trl_unlearn.agents import weights_hash
-    from trl_unlearn.artefacts import SHIPPED_AGENTS
+    from trl_unlearn.agents.agent import weights_hash
+    from trl_unlearn.store.artefacts import SHIPPED_AGENTS
 
     shipped = sorted(SHIPPED_AGENTS.glob("*.pt"))
     assert shipped
@@ -125,7 +125,7 @@ def test_every_shipped_agent_carries_the_hash_of_its_weights_and_loads():
 
 @pytest.fixture(scope="module")
 def pendulum_agent():
-    from trl_unlearn.artefacts import load_shipped_agent
+    from trl_unlearn.store.artefacts import load_shipped_agent
 
     return load_shipped_agent("Pendulum-v1")
 
@@ -156,7 +156,7 @@ def test_an_agent_whose_metadata_was_edited_is_refused(tmp_path, pendulum_agent,
 def test_a_saved_agents_file_hash_covers_its_metadata_and_its_content_hash_its_weights(
     tmp_path, pendulum_agent
 ):
-    from trl_unlearn.agents import record_hash
+    from trl_unlearn.agents.agent import record_hash
 
     path = save_agent(pendulum_agent, tmp_path / "agent.pt")
     payload = torch.load(path, weights_only=True)
@@ -173,7 +173,7 @@ def test_a_saved_agents_file_hash_covers_its_metadata_and_its_content_hash_its_w
     [("action_high", [1e30]), ("action_high", [-2.0]), ("action_low", [-3.0]), ("obs_dim", 4)],
 )
 def test_an_older_agent_file_whose_metadata_differs_from_its_env_is_refused(tmp_path, key, value):
-    from trl_unlearn.artefacts import SHIPPED_AGENTS
+    from trl_unlearn.store.artefacts import SHIPPED_AGENTS
 
     (shipped,) = SHIPPED_AGENTS.glob("Pendulum-v1-seed42-*.pt")
     path = tmp_path / shipped.name
@@ -195,7 +195,7 @@ def test_an_older_agent_file_cannot_shed_its_record_hash_by_claiming_format_2(tm
 
 
 def test_an_edited_agent_does_not_reuse_the_store_of_the_agent_it_came_from(tmp_path, tiny_agent):
-    from trl_unlearn.artefacts import get_trajectories
+    from trl_unlearn.store.artefacts import get_trajectories
 
     edited = tiny_agent.clone()
     with torch.no_grad():
@@ -213,8 +213,8 @@ def test_an_edited_agent_does_not_reuse_the_store_of_the_agent_it_came_from(tmp_
 
 def short_training(agent, checkpoint, frames):
     """``frames`` PPO frames on CartPole, checkpointing after every batch of 256 at ``checkpoint``."""
-    from trl_unlearn.envs import make_env
-    from trl_unlearn.training import PPOConfig, train_ppo
+    from trl_unlearn.agents.training import PPOConfig, train_ppo
+    from trl_unlearn.envs.vector import make_env
 
     env = make_env("CartPole-v1", 2)
     try:
@@ -246,7 +246,7 @@ def flip_an_exponent_bit(state):
 
 
 def nan_weight(state):
-    from trl_unlearn.training import checkpoint_hash
+    from trl_unlearn.agents.training import checkpoint_hash
 
     state["module"]["module.0.module.0.weight"][0, 0] = float("nan")
     state["content_hash"] = checkpoint_hash(state)  # a hash that vouches for NaN: refused all the same
@@ -260,7 +260,7 @@ def rehashed(change):
     """A damage written in before the hash was made again: the hash vouches for it, the values do not."""
 
     def damage(state):
-        from trl_unlearn.training import checkpoint_hash
+        from trl_unlearn.agents.training import checkpoint_hash
 
         change(state)
         state["content_hash"] = checkpoint_hash(state)
@@ -379,8 +379,8 @@ def test_a_whole_checkpoint_is_resumed_where_it_stopped(tiny_agent, whole_checkp
 
 @pytest.mark.slow
 def test_pretraining_over_a_damaged_checkpoint_sets_it_aside_and_trains(tmp_path):
-    from trl_unlearn.artefacts import agent_filename
-    from trl_unlearn.training import PPOConfig
+    from trl_unlearn.agents.training import PPOConfig
+    from trl_unlearn.store.artefacts import agent_filename
 
     cache = tmp_path / "cache"
     name = agent_filename("CartPole-v1", 5, PPOConfig(total_frames=2048))
@@ -414,7 +414,7 @@ def test_a_crafted_pickle_in_a_store_is_never_unpickled(store, tmp_path):
     marker = tmp_path / "ran"
     (store / "prefetch.pkl").write_bytes(pickle.dumps(RunsCode(marker)))
     # Even a manifest that vouches for the crafted file does not make it read.
-    from trl_unlearn.data import _describe_files
+    from trl_unlearn.store.trajectories import _describe_files
 
     (store / MANIFEST).write_text(json.dumps(_describe_files(store)))
     steps = stored_steps(load_trajectories(store))
@@ -432,8 +432,8 @@ def test_a_crafted_agent_file_is_refused_without_running_it(tmp_path, tiny_agent
 
 
 def test_a_crafted_training_checkpoint_is_ignored_without_running_it(tmp_path, tiny_agent):
-    from trl_unlearn.envs import make_env
-    from trl_unlearn.training import PPOConfig, train_ppo
+    from trl_unlearn.agents.training import PPOConfig, train_ppo
+    from trl_unlearn.envs.vector import make_env
 
     marker = tmp_path / "ran"
     checkpoint = tmp_path / "agent.ckpt"
@@ -471,7 +471,7 @@ def finished_run(cache_dir, tmp_path_factory):
 @pytest.mark.slow
 def test_a_failed_rerun_removes_the_earlier_result_and_is_never_skipped(cache_dir, tmp_path, finished_run):
     shutil.copytree(finished_run, tmp_path / "run")
-    from trl_unlearn.pipeline import RUN_OUTPUTS
+    from trl_unlearn.app.pipeline import RUN_OUTPUTS
 
     left = {name for name in RUN_OUTPUTS if (tmp_path / "run" / name).exists()}
     assert {"metrics.json", "agent.pt", "curve.csv", "curve.png"} <= left
@@ -502,9 +502,9 @@ def test_a_truncated_metrics_json_in_a_rerun_folder_is_recomputed(cache_dir, tmp
 
 
 def test_a_finished_run_counts_only_with_the_same_config_agent_and_store_and_no_error(tmp_path, store):
-    from trl_unlearn.artefacts import record_hash
-    from trl_unlearn.cli import finished_result
-    from trl_unlearn.data import store_hash
+    from trl_unlearn.app.cli import finished_result
+    from trl_unlearn.store.artefacts import record_hash
+    from trl_unlearn.store.trajectories import store_hash
 
     run, agent = tmp_path / "run", "a" * 64
     run.mkdir()
@@ -530,7 +530,7 @@ def test_a_finished_run_counts_only_with_the_same_config_agent_and_store_and_no_
         bytes((store / "storage" / "action.memmap").stat().st_size)
     )
     assert finished_result(run, "seed: 1\n", agent) is None
-    from trl_unlearn.data import _describe_files
+    from trl_unlearn.store.trajectories import _describe_files
 
     (store / MANIFEST).write_text(json.dumps(_describe_files(store)))
     assert finished_result(run, "seed: 1\n", agent) is None
@@ -544,8 +544,8 @@ def test_a_finished_run_counts_only_with_the_same_config_agent_and_store_and_no_
 
 
 def test_a_run_clears_every_output_it_writes_before_it_starts_and_another_configs_checkpoint(tmp_path):
-    from trl_unlearn.cli import forget_result
-    from trl_unlearn.pipeline import RUN_OUTPUTS
+    from trl_unlearn.app.cli import forget_result
+    from trl_unlearn.app.pipeline import RUN_OUTPUTS
 
     def earlier_run():
         for name in RUN_OUTPUTS:
@@ -586,7 +586,7 @@ def test_a_second_run_into_a_busy_run_folder_waits_for_the_first_and_keeps_only_
 ):
     from filelock import FileLock
 
-    from trl_unlearn.artefacts import RUN_FOLDER_LOCK
+    from trl_unlearn.store.artefacts import RUN_FOLDER_LOCK
 
     run = tmp_path / "run"
     shutil.copytree(finished_run, run)
@@ -685,7 +685,7 @@ def without_modes(metrics):
 def test_the_report_lists_a_metrics_json_of_the_wrong_shape_as_invalid_with_its_path(
     tmp_path, capsys, content, problem
 ):
-    from trl_unlearn.report import main
+    from trl_unlearn.report.tables import main
 
     for job in ("0_good", "1_bad"):
         (tmp_path / job).mkdir()
@@ -701,7 +701,7 @@ def test_the_report_lists_a_metrics_json_of_the_wrong_shape_as_invalid_with_its_
 
 
 def test_the_report_lists_a_metrics_json_left_by_an_earlier_run_into_the_folder_as_invalid(tmp_path):
-    from trl_unlearn.report import build_report
+    from trl_unlearn.report.tables import build_report
 
     # Killed after Hydra wrote the new run's overrides, before the old metrics.json was removed.
     (tmp_path / "run" / ".hydra").mkdir(parents=True)
@@ -715,7 +715,7 @@ def test_the_report_lists_a_metrics_json_left_by_an_earlier_run_into_the_folder_
 
 
 def test_a_report_into_an_unwritable_out_folder_is_one_line(tmp_path, capsys):
-    from trl_unlearn.report import main
+    from trl_unlearn.report.tables import main
 
     (tmp_path / "run").mkdir()
     (tmp_path / "run" / "metrics.json").write_text(json.dumps(valid_metrics()))
@@ -729,7 +729,7 @@ def test_a_report_into_an_unwritable_out_folder_is_one_line(tmp_path, capsys):
 
 
 def test_the_report_counts_a_job_with_error_txt_as_missing_whatever_else_it_holds(tmp_path):
-    from trl_unlearn.report import load_runs
+    from trl_unlearn.report.tables import load_runs
 
     for job in ("0_ok", "1_failed"):
         (tmp_path / job / ".hydra").mkdir(parents=True)
@@ -770,7 +770,7 @@ def test_the_report_counts_a_job_with_error_txt_as_missing_whatever_else_it_hold
 def test_every_setting_is_checked_with_one_line(override, message):
     from omegaconf import OmegaConf
 
-    from trl_unlearn.config import check_config, compose
+    from trl_unlearn.app.config import check_config, compose
 
     # A wrong type stops the composition (the schema), a wrong range the check: the same line either way.
     with pytest.raises(UserError, match=re.escape(message)):
@@ -802,7 +802,7 @@ def test_a_bad_setting_stops_a_cold_run_before_any_training(tmp_path, override, 
 
 
 def test_retain_stability_reads_a_worse_agent_as_less_stable_on_negative_returns():
-    from trl_unlearn.stats import retain_stability
+    from trl_unlearn.check.stats import retain_stability
 
     # Acrobot, a random policy at -500: -102 -> -140 is worse, -400 -> -352 better.
     assert retain_stability(-102, -140, -500) == pytest.approx(360 / 398)
@@ -812,7 +812,7 @@ def test_retain_stability_reads_a_worse_agent_as_less_stable_on_negative_returns
 
 
 def test_a_collapse_is_retain_stability_below_095_on_negative_returns_too():
-    from trl_unlearn.report import collapsed
+    from trl_unlearn.report.tables import collapsed
 
     def run(before, after):
         modes = {"sampled": None, "deterministic": None}
@@ -828,7 +828,7 @@ def test_a_collapse_is_retain_stability_below_095_on_negative_returns_too():
 
 
 def test_the_random_policys_return_is_measured_once_per_env_and_cached(tmp_path):
-    from trl_unlearn.artefacts import random_return
+    from trl_unlearn.store.artefacts import random_return
 
     measured = random_return("CartPole-v1", tmp_path)
     assert 10 < measured < 40  # a uniform policy keeps CartPole's pole up ~20 steps
@@ -847,8 +847,8 @@ def test_a_run_counts_retain_stability_from_the_random_policys_return(finished_r
 
 
 def test_evaluate_warns_on_a_region_the_policy_never_enters(tiny_agent):
-    from trl_unlearn.behaviours import Region
-    from trl_unlearn.evaluation import evaluate
+    from trl_unlearn.agents.evaluation import evaluate
+    from trl_unlearn.behaviours.language import Region
 
     with pytest.warns(UserWarning, match=r"never entered region 'x\[0\] > 100' in 2 episodes"):
         result = evaluate(tiny_agent.policy, "CartPole-v1", Region("x[0] > 100"), episodes=2, seed=0)
@@ -887,7 +887,7 @@ def test_evaluate_warns_on_a_region_the_policy_never_enters(tiny_agent):
     ],
 )
 def test_a_region_past_the_parsers_limits_is_one_line(expr, message):
-    from trl_unlearn.behaviours import Region, RegionSyntaxError
+    from trl_unlearn.behaviours.language import Region, RegionSyntaxError
 
     with pytest.raises(RegionSyntaxError) as error:
         Region(expr)
@@ -895,7 +895,7 @@ def test_a_region_past_the_parsers_limits_is_one_line(expr, message):
 
 
 def test_ascii_finite_numbers_and_divisions_by_a_number_other_than_zero_are_read_as_before():
-    from trl_unlearn.behaviours import Region
+    from trl_unlearn.behaviours.language import Region
 
     observations = torch.tensor([[3.0, 0, 0, 0], [1.0, 0, 0, 0]])
     assert Region("x[0] / 2 > 1e0")(observations).tolist() == [True, False]
@@ -910,7 +910,7 @@ def test_ascii_finite_numbers_and_divisions_by_a_number_other_than_zero_are_read
     ],
 )
 def test_zero_episodes_from_python_is_one_line(tiny_agent, tmp_path, call, message):
-    from trl_unlearn.evaluation import evaluate
+    from trl_unlearn.agents.evaluation import evaluate
 
     with pytest.raises(UserError, match=re.escape(message)):
         if call == "evaluate":
@@ -921,7 +921,7 @@ def test_zero_episodes_from_python_is_one_line(tiny_agent, tmp_path, call, messa
 
 
 def test_a_store_whose_record_is_not_an_object_is_one_line(store):
-    from trl_unlearn.data import _describe_files
+    from trl_unlearn.store.trajectories import _describe_files
 
     (store / "trl_unlearn.json").write_text("[]")  # an AttributeError before
     (store / MANIFEST).write_text(json.dumps(_describe_files(store)))
@@ -930,7 +930,7 @@ def test_a_store_whose_record_is_not_an_object_is_one_line(store):
 
 
 def test_a_bad_store_behind_data_path_names_another_store_as_the_fix_not_a_rerun(store, tiny_agent):
-    from trl_unlearn.artefacts import get_trajectories
+    from trl_unlearn.store.artefacts import get_trajectories
 
     truncate(store / "storage" / "action.memmap")
     with pytest.raises(UserError) as error:
@@ -940,7 +940,7 @@ def test_a_bad_store_behind_data_path_names_another_store_as_the_fix_not_a_rerun
 
 
 def test_a_cached_store_that_is_a_file_is_one_line(tiny_agent, tmp_path):
-    from trl_unlearn.artefacts import fingerprint, get_trajectories
+    from trl_unlearn.store.artefacts import fingerprint, get_trajectories
 
     expect = {"agent_content_hash": tiny_agent.content_hash(), "episodes": 2, "seed": 0}
     target = tmp_path / "trajectories" / f"CartPole-v1-{fingerprint(expect)}"
@@ -972,7 +972,7 @@ def test_a_given_path_of_the_wrong_kind_says_what_it_is(tmp_path, override, mess
 
 
 def test_a_long_flat_region_within_the_limits_is_evaluated_without_deep_recursion():
-    from trl_unlearn.behaviours import Region
+    from trl_unlearn.behaviours.language import Region
 
     region = Region(" or ".join(f"x[{i % 4}] > {i}" for i in range(120)))
     observations = torch.tensor([[0.5, 0, 0, 0], [-1.0, -1, -1, -1]])
@@ -1118,7 +1118,7 @@ def small_disk(tmp_path):
 
 
 def test_a_disk_that_fills_while_a_store_is_written_raises_enospc_not_sigbus(small_disk, monkeypatch):
-    from trl_unlearn.artefacts import load_shipped_agent
+    from trl_unlearn.store.artefacts import load_shipped_agent
 
     agent = load_shipped_agent("CartPole-v1", 42)
     # Free space that looks ample (a check that raced another writer): the reserved blocks still run out.
@@ -1185,7 +1185,7 @@ def test_cache_dir_null_is_the_default_cache_not_a_folder_named_none(tmp_path):
 
 
 def test_an_interrupted_collections_temporary_folder_is_removed_by_the_next_collection(tmp_path, tiny_agent):
-    from trl_unlearn.artefacts import get_trajectories
+    from trl_unlearn.store.artefacts import get_trajectories
 
     _, store = get_trajectories(tiny_agent, episodes=2, seed=0, cache_dir=tmp_path, progress=False)
     shutil.rmtree(store)
@@ -1270,7 +1270,7 @@ def test_avoid_on_no_steps_or_on_marks_of_another_length_is_one_line_and_takes_a
 
 def test_evaluating_a_box_actor_on_a_discrete_env_is_one_line_before_any_episode():
     from trl_unlearn import evaluate
-    from trl_unlearn.agents import make_continuous_agent
+    from trl_unlearn.agents.agent import make_continuous_agent
 
     box = make_continuous_agent("Pendulum-v1", 4, low=[-2.0], high=[2.0])
     with pytest.raises(
@@ -1311,7 +1311,7 @@ def test_a_cli_started_with_ctrl_c_ignored_keeps_ignoring_it(tmp_path):
 
 
 def test_an_agent_whose_rehashed_metadata_or_weights_cannot_act_in_its_env_is_refused(tmp_path):
-    from trl_unlearn.agents import record_hash, weights_hash
+    from trl_unlearn.agents.agent import record_hash, weights_hash
 
     agent = make_continuous_agent("Pendulum-v1", 3, [-2.0], [2.0])
     path = save_agent(agent, tmp_path / "pendulum.pt")
@@ -1357,7 +1357,7 @@ def test_a_run_folder_the_disk_cannot_hold_is_one_line_before_the_run_starts(tmp
 def test_a_figure_cut_short_by_the_disk_leaves_no_half_written_file(tmp_path, monkeypatch):
     import matplotlib.figure
 
-    from trl_unlearn import figures
+    from trl_unlearn.report import figures
 
     def fills_the_disk(self, path, **kwargs):
         Path(path).write_bytes(b"\x89PNG half")
@@ -1381,7 +1381,7 @@ def test_a_figure_cut_short_by_the_disk_leaves_no_half_written_file(tmp_path, mo
 def test_a_store_whose_manifest_was_made_again_over_forged_contents_is_refused(
     store, file, dtype, value, message
 ):
-    from trl_unlearn.data import _describe_files
+    from trl_unlearn.store.trajectories import _describe_files
 
     forged = np.memmap(store / "storage" / file, dtype=dtype, mode="r+")
     forged[:2] = value

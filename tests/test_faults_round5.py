@@ -7,8 +7,8 @@ import pytest
 import torch
 
 from tests.test_faults import rehashed, short_training
-from trl_unlearn.agents import load_agent, save_agent, unsound
-from trl_unlearn.errors import UserError
+from trl_unlearn.agents.agent import load_agent, save_agent, unsound
+from trl_unlearn.common.errors import UserError
 
 
 @pytest.fixture(scope="module")
@@ -51,8 +51,8 @@ def test_a_rehashed_checkpoint_with_a_huge_moment_or_critic_weight_is_set_aside(
 
 
 def test_pretraining_never_saves_an_unusable_agent_and_sets_its_checkpoint_aside(tmp_path, monkeypatch):
-    from trl_unlearn import artefacts
-    from trl_unlearn.training import PPOConfig, TrainingResult
+    from trl_unlearn.agents.training import PPOConfig, TrainingResult
+    from trl_unlearn.store import artefacts
 
     checkpoint = tmp_path / "agent.ckpt"
 
@@ -78,7 +78,7 @@ def test_pretraining_never_saves_an_unusable_agent_and_sets_its_checkpoint_aside
 def test_an_agent_whose_huge_weights_cancel_on_a_plus_minus_one_probe_is_refused(
     tiny_agent, tmp_path, monkeypatch
 ):
-    import trl_unlearn.agents as agents
+    import trl_unlearn.agents.agent as agents
 
     agent = tiny_agent.clone()
     state = agent.module.state_dict()
@@ -99,7 +99,7 @@ def test_an_agent_whose_huge_weights_cancel_on_a_plus_minus_one_probe_is_refused
 
 
 def test_an_agent_whose_critic_overflows_is_refused(tiny_agent, tmp_path, monkeypatch):
-    import trl_unlearn.agents as agents
+    import trl_unlearn.agents.agent as agents
 
     agent = tiny_agent.clone()
     with torch.no_grad():
@@ -116,7 +116,7 @@ def test_an_agent_whose_critic_overflows_is_refused(tiny_agent, tmp_path, monkey
 
 
 def test_the_shipped_agents_and_a_trained_one_are_sound(tiny_agent):
-    from trl_unlearn.artefacts import SHIPPED_AGENTS
+    from trl_unlearn.store.artefacts import SHIPPED_AGENTS
 
     assert unsound(tiny_agent) is None
     for path in sorted(SHIPPED_AGENTS.glob("*.pt")):
@@ -128,7 +128,7 @@ def test_the_shipped_agents_and_a_trained_one_are_sound(tiny_agent):
 
 def forge(store, file, dtype, change):
     """Edit a memmap of ``store`` and make its manifest again: the manifest vouches for the forgery."""
-    from trl_unlearn.data import MANIFEST_FILE, _describe_files
+    from trl_unlearn.store.trajectories import MANIFEST_FILE, _describe_files
 
     values = np.memmap(store / "storage" / file, dtype=dtype, mode="r+")
     change(values)
@@ -138,7 +138,7 @@ def forge(store, file, dtype, change):
 
 
 def test_actions_are_checked_in_every_chunk_of_a_store_not_only_its_last(store, monkeypatch):
-    from trl_unlearn import data
+    from trl_unlearn.store import trajectories as data
 
     monkeypatch.setattr(
         data, "_READ_CHUNK", 16
@@ -149,7 +149,7 @@ def test_actions_are_checked_in_every_chunk_of_a_store_not_only_its_last(store, 
 
 
 def test_a_store_with_huge_finite_rewards_is_refused(store):
-    from trl_unlearn.data import load_trajectories
+    from trl_unlearn.store.trajectories import load_trajectories
 
     forge(store, "next/reward.memmap", np.float32, lambda r: r.__setitem__(slice(5, 10), 3e38))
     with pytest.raises(UserError, match=r"holds rewards past ±1e\+09"):
@@ -157,7 +157,7 @@ def test_a_store_with_huge_finite_rewards_is_refused(store):
 
 
 def test_a_store_whose_episode_ids_are_in_order_but_huge_is_refused(store):
-    from trl_unlearn.data import load_trajectories
+    from trl_unlearn.store.trajectories import load_trajectories
 
     def last_episode_huge(episode):
         episode[episode == episode[-1]] = 2**40
@@ -174,7 +174,7 @@ DEEP = "[" * 100_000 + "]" * 100_000
 
 @pytest.mark.parametrize("name", ["manifest.json", "trl_unlearn.json"])
 def test_a_store_file_nested_past_the_recursion_limit_is_one_line(store, name):
-    from trl_unlearn.data import MANIFEST_FILE, _describe_files, load_trajectories
+    from trl_unlearn.store.trajectories import MANIFEST_FILE, _describe_files, load_trajectories
 
     (store / name).write_text(DEEP)
     if name != MANIFEST_FILE:
@@ -203,7 +203,7 @@ def test_an_agent_whose_metadata_is_nested_past_the_recursion_limit_is_one_line(
 
 
 def test_a_rerun_folder_whose_metrics_json_is_nested_past_the_limit_or_a_stub_is_no_finished_run(tmp_path):
-    from trl_unlearn.cli import finished_result
+    from trl_unlearn.app.cli import finished_result
 
     (tmp_path / "config.yaml").write_text("config")
     for text in (DEEP, json.dumps({"agent": {"content_hash": "h"}, "data": None})):
@@ -229,7 +229,7 @@ def test_a_rerun_folder_whose_metrics_json_is_nested_past_the_limit_or_a_stub_is
 def test_a_cached_random_return_that_is_not_its_record_or_not_plausible_is_measured_again(tmp_path, text):
     import math
 
-    from trl_unlearn.artefacts import random_return
+    from trl_unlearn.store.artefacts import random_return
 
     measured = random_return("CartPole-v1", tmp_path)
     path = next((tmp_path / "baselines").iterdir())
@@ -300,7 +300,7 @@ def test_a_write_that_fills_the_disk_names_its_file(tmp_path, monkeypatch):
     import errno
     from pathlib import Path
 
-    from trl_unlearn.artefacts import write_json
+    from trl_unlearn.store.artefacts import write_json
 
     def full(self, text, *args, **kwargs):
         raise OSError(errno.ENOSPC, "No space left on device")
@@ -358,8 +358,8 @@ def test_sigterm_while_the_cli_imports_torch_is_one_line_and_130(tmp_path):
 
 
 def test_the_report_and_the_audit_read_json_nested_past_the_recursion_limit_as_damaged(tmp_path):
-    from trl_unlearn.audit import _read_json
-    from trl_unlearn.report import _read_metrics
+    from trl_unlearn.check.audit import _read_json
+    from trl_unlearn.report.tables import _read_metrics
 
     deep = "[" * 100_000 + "]" * 100_000
     (tmp_path / "metrics.json").write_text(deep)
@@ -373,7 +373,7 @@ def test_a_report_md_planted_as_a_link_is_replaced_and_its_target_untouched(tmp_
     import os
 
     from tests.test_faults import valid_metrics
-    from trl_unlearn.report import build_report
+    from trl_unlearn.report.tables import build_report
 
     run = tmp_path / "sweep" / "0_avoid_seed0"
     run.mkdir(parents=True)
@@ -389,8 +389,8 @@ def test_a_folder_without_its_agent_or_with_a_fifo_for_metrics_is_no_finished_ru
     import os
 
     from tests.test_faults import valid_metrics
-    from trl_unlearn.artefacts import record_hash
-    from trl_unlearn.cli import finished_result
+    from trl_unlearn.app.cli import finished_result
+    from trl_unlearn.store.artefacts import record_hash
 
     metrics = valid_metrics()
     metrics["agent"]["content_hash"] = "a" * 64

@@ -6,8 +6,8 @@ import re
 import pytest
 
 from trl_unlearn import Region, evaluate, load_agent, load_shipped_agent
-from trl_unlearn.errors import UserError
-from trl_unlearn.threads import in_python_names
+from trl_unlearn.common.errors import UserError
+from trl_unlearn.common.threads import in_python_names
 
 
 def test_python_errors_name_the_arguments_passed_not_the_clis_settings(tmp_path):
@@ -42,7 +42,7 @@ def test_an_expression_cut_short_by_the_shell_says_to_quote_it():
 
 
 def test_a_report_row_of_a_failed_run_keeps_its_columns_and_few_seeds_get_no_interval(tmp_path):
-    from trl_unlearn.report import Run, ci_rows, per_seed_rows
+    from trl_unlearn.report.tables import Run, ci_rows, per_seed_rows
 
     failed = tmp_path / "1_ours_seed42"
     failed.mkdir()
@@ -59,7 +59,7 @@ def test_a_report_row_of_a_failed_run_keeps_its_columns_and_few_seeds_get_no_int
 def test_a_next_line_keeps_the_runs_own_behaviour_without_job_overrides_and_quotes_it_once(tmp_path):
     import json
 
-    from trl_unlearn.summary import rerun
+    from trl_unlearn.report.summary import rerun
 
     metrics = {"env": "CartPole-v1", "region": "cart_velocity > 0.2", "seed": 3, "base_seed": 44,
                "method_config": {"preset": "ours"}}  # fmt: skip
@@ -78,7 +78,7 @@ def test_an_unknown_env_id_is_said_as_such_where_the_region_is_written():
 
 
 def test_an_override_the_shell_split_at_its_spaces_says_to_quote_it():
-    from trl_unlearn.config import compose
+    from trl_unlearn.app.config import compose
 
     with pytest.raises(UserError, match="quote an override whose value has spaces or == whole"):
         compose(["region.expr=action", "==", "1"])

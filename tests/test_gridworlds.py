@@ -15,11 +15,11 @@ pytest.importorskip("minigrid")
 from conftest import AVOID_CHECKS_OFF, TINY, run_cli
 from minigrid.core.world_object import Door, Key
 
-from trl_unlearn.agents import load_agent, make_agent
-from trl_unlearn.behaviours import FEATURES, Behaviour
-from trl_unlearn.envs import env_spec
-from trl_unlearn.errors import UserError
-from trl_unlearn.gridworlds import FEATURE_NAMES, OBJECT_CODES, POLICY_INPUTS, ROOMS
+from trl_unlearn.agents.agent import load_agent, make_agent
+from trl_unlearn.behaviours.language import FEATURES, Behaviour
+from trl_unlearn.common.errors import UserError
+from trl_unlearn.envs.gridworlds import FEATURE_NAMES, OBJECT_CODES, POLICY_INPUTS, ROOMS
+from trl_unlearn.envs.vector import env_spec
 
 EMPTY = "MiniGridFlat-Empty-8x8-v0"
 SMALL = "MiniGridFlat-Empty-5x5-v0"
@@ -163,7 +163,7 @@ def test_four_rooms_doors_are_the_same_in_every_episode():
 
 
 def test_an_agent_that_reads_the_features_is_refused_where_an_agent_that_does_not_is_expected(tmp_path):
-    from trl_unlearn.agents import save_agent
+    from trl_unlearn.agents.agent import save_agent
 
     reads_all = make_agent(EMPTY, POLICY_INPUTS + len(FEATURE_NAMES), 3)
     path = save_agent(reads_all, tmp_path / "agent.pt")
@@ -174,7 +174,7 @@ def test_an_agent_that_reads_the_features_is_refused_where_an_agent_that_does_no
 
 
 def test_a_fresh_agent_its_clone_and_its_saved_copy_stay_blind_to_the_features(tmp_path):
-    from trl_unlearn.agents import new_agent, save_agent
+    from trl_unlearn.agents.agent import new_agent, save_agent
 
     agent = new_agent(env_spec(EMPTY))
     copies = [agent, agent.clone(), load_agent(save_agent(agent.clone(), tmp_path / "a.pt"))]
@@ -192,7 +192,7 @@ def test_a_fresh_agent_its_clone_and_its_saved_copy_stay_blind_to_the_features(t
 @pytest.mark.slow
 def test_a_minigrid_id_of_its_own_is_refused_with_the_rooms_that_work():
     # In a fresh process, where nothing has imported MiniGrid (which registers its ids).
-    code = "from trl_unlearn.envs import env_spec; env_spec('MiniGrid-FourRooms-v0')"
+    code = "from trl_unlearn.envs.vector import env_spec; env_spec('MiniGrid-FourRooms-v0')"
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert result.returncode != 0 and "env=fourrooms" in result.stderr.splitlines()[-1]
 
@@ -262,8 +262,8 @@ def test_a_room_drawn_anew_each_episode_is_declined_by_plan_in_one_line(cache_di
 def test_each_room_ships_the_agent_its_default_run_unlearns(room):
     from omegaconf import OmegaConf
 
-    from trl_unlearn.artefacts import SHIPPED_AGENTS, agent_filename
-    from trl_unlearn.config import compose
+    from trl_unlearn.app.config import compose
+    from trl_unlearn.store.artefacts import SHIPPED_AGENTS, agent_filename
 
     config = OmegaConf.to_object(compose([f"env={room}"]))
     path = SHIPPED_AGENTS / agent_filename(config.env.id, config.agent_seed, config.ppo())

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from tests.conftest import TINY, TINY_BUDGET, run_cli
-from trl_unlearn.data import split_forget_retain
+from trl_unlearn.store.trajectories import split_forget_retain
 
 pytestmark = pytest.mark.slow
 

@@ -10,8 +10,8 @@ from torch import nn
 from torchrl.modules import ProbabilisticActor, TanhNormal
 from torchrl.objectives import ClipPPOLoss
 
-from trl_unlearn.agents import make_agent
-from trl_unlearn.objectives import BehavioralUnlearningLoss, RegionAvoidanceLoss
+from trl_unlearn.agents.agent import make_agent
+from trl_unlearn.methods.objectives import BehavioralUnlearningLoss, RegionAvoidanceLoss
 
 
 def batch(n=32, n_forget=16, seed=0):

@@ -10,10 +10,10 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from trl_unlearn.agents import make_agent
-from trl_unlearn.behaviours import Behaviour
-from trl_unlearn.env_check import counted_episodes
-from trl_unlearn.errors import UserError
+from trl_unlearn.agents.agent import make_agent
+from trl_unlearn.behaviours.language import Behaviour
+from trl_unlearn.check.env_check import counted_episodes
+from trl_unlearn.common.errors import UserError
 from trl_unlearn.methods.online import OnlineConfig, input_offset, online
 
 HORIZON = 20
@@ -173,7 +173,7 @@ def test_the_input_offset_folds_exactly_into_the_first_layer():
 
 
 def test_a_declined_run_says_what_to_paste_next_from_what_it_measured(tmp_path):
-    from trl_unlearn.summary import next_steps
+    from trl_unlearn.report.summary import next_steps
 
     (tmp_path / "job_overrides.json").write_text(
         json.dumps({"overrides": ["base_seed=42", "region.expr=x[2] > 0.01", "hydra.run.dir=out"]})
@@ -293,7 +293,7 @@ def test_an_interrupted_run_leaves_the_agent_as_it_came(monkeypatch):
 def test_a_kl_budget_off_the_cliff_is_refused_and_the_method_list_holds_presets_only():
     from omegaconf import OmegaConf
 
-    from trl_unlearn.config import check_config, compose
+    from trl_unlearn.app.config import check_config, compose
 
     with pytest.raises(UserError, match=r"method.kl_budget must be a number in \(0, 2\], got 5"):
         check_config(OmegaConf.to_container(compose(["method.kl_budget=5"]), resolve=True))
@@ -310,10 +310,10 @@ def test_a_runs_curve_draws_each_round_with_its_error_and_ends_at_the_summarys_n
     matplotlib.use("Agg")
     from matplotlib import pyplot as plt
 
-    from trl_unlearn.artefacts import write_curve
-    from trl_unlearn.behaviours import Region
-    from trl_unlearn.evaluation import EvalResult
-    from trl_unlearn.figures import read_curve, run_figures
+    from trl_unlearn.agents.evaluation import EvalResult
+    from trl_unlearn.behaviours.language import Region
+    from trl_unlearn.report.figures import read_curve, run_figures
+    from trl_unlearn.store.artefacts import write_curve
 
     rows = [
         {"step": k, "env_steps": 4000 * k, "frf": f, "frf_se": 0.01, "return_mean": 500.0, "return_se": 5.0,

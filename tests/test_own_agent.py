@@ -18,7 +18,7 @@ from trl_unlearn import (
     load_shipped_agent,
     unlearn,
 )
-from trl_unlearn.data import split_forget_retain
+from trl_unlearn.store.trajectories import split_forget_retain
 
 
 def own_actor(obs_dim=4, n_actions=2):

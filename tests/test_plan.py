@@ -10,7 +10,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from trl_unlearn.agents import make_agent
+from trl_unlearn.agents.agent import make_agent
 from trl_unlearn.methods.plan import (
     ENDED,
     UNKNOWN,
@@ -317,8 +317,8 @@ def test_an_env_check_that_fails_undoes_the_edit():
 
 
 def test_a_box_action_agent_is_refused_in_one_line():
-    from trl_unlearn.agents import make_continuous_agent
-    from trl_unlearn.errors import UserError
+    from trl_unlearn.agents.agent import make_continuous_agent
+    from trl_unlearn.common.errors import UserError
 
     agent = make_continuous_agent("Pendulum-v1", 3, [-2.0], [2.0])
     with pytest.raises(UserError, match="plans over a Discrete action"):
@@ -326,7 +326,7 @@ def test_a_box_action_agent_is_refused_in_one_line():
 
 
 def test_a_declined_avoid_on_fourrooms_points_to_plan():
-    from trl_unlearn.summary import next_steps
+    from trl_unlearn.report.summary import next_steps
 
     declined = {
         "method": "avoid",

@@ -3,8 +3,8 @@
 import pytest
 import torch
 
-from trl_unlearn.behaviours import Region, RegionSyntaxError
-from trl_unlearn.errors import UserError
+from trl_unlearn.behaviours.language import Region, RegionSyntaxError
+from trl_unlearn.common.errors import UserError
 
 OBS = torch.tensor(
     [

@@ -7,9 +7,9 @@ import sys
 import pytest
 
 from tests.conftest import TINY_BUDGET, run_cli
-from trl_unlearn.figures import report_figures
 from trl_unlearn.methods import REGISTRY, colour, run_name
-from trl_unlearn.report import build_report, load_runs
+from trl_unlearn.report.figures import report_figures
+from trl_unlearn.report.tables import build_report, load_runs
 
 TOY = '''
 """A toy method: hands the agent back unchanged, with a curve of `steps` points."""
@@ -17,7 +17,7 @@ TOY = '''
 from dataclasses import dataclass
 
 from trl_unlearn.methods import Method, MethodOutcome, register
-from trl_unlearn.validation import POSITIVE_INT, setting
+from trl_unlearn.common.validation import POSITIVE_INT, setting
 
 
 @dataclass
@@ -149,7 +149,7 @@ def test_a_run_is_named_by_its_preset_and_its_methods_label(method, preset, show
 def test_each_cli_preset_records_the_registry_name_of_the_method_it_runs():
     from omegaconf import OmegaConf
 
-    from trl_unlearn.config import compose
+    from trl_unlearn.app.config import compose
 
     names = {
         preset: OmegaConf.to_object(compose([f"method={preset}"])).method.name
@@ -191,7 +191,7 @@ def test_a_config_class_without_a_name_cannot_be_registered():
 
 
 def test_fourrooms_runs_plan_unless_a_method_is_named_and_avoid_there_keeps_its_preset():
-    from trl_unlearn.config import compose
+    from trl_unlearn.app.config import compose
 
     assert compose(["env=fourrooms"]).method.name == "plan"
     assert compose(["env=fourrooms", "method.sharpness=10"]).method.sharpness == 10
@@ -208,7 +208,7 @@ def test_fourrooms_runs_plan_unless_a_method_is_named_and_avoid_there_keeps_its_
 
 
 def test_lunarlanders_measured_settings_are_a_named_preset_that_the_headline_command_gets():
-    from trl_unlearn.config import compose
+    from trl_unlearn.app.config import compose
 
     for overrides in (["method=avoid", "env=lunarlander"], ["method=avoid_lunarlander"]):
         assert compose(overrides).method.kl_budget == 0.07, overrides

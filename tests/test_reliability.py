@@ -6,11 +6,11 @@ import pytest
 import torch
 
 from tests.conftest import TINY, run_cli
-from trl_unlearn.data import split_forget_retain
-from trl_unlearn.envs import make_env
-from trl_unlearn.errors import NonFiniteError
+from trl_unlearn.agents.training import PPOConfig, train_ppo
+from trl_unlearn.common.errors import NonFiniteError
+from trl_unlearn.envs.vector import make_env
 from trl_unlearn.methods.paper import UnlearningConfig, unlearn
-from trl_unlearn.training import PPOConfig, train_ppo
+from trl_unlearn.store.trajectories import split_forget_retain
 
 
 def comparable(metrics):
@@ -34,7 +34,7 @@ def test_same_config_and_seed_give_identical_metrics(cache_dir, tmp_path, method
 
 
 def test_short_pretraining_is_deterministic():
-    from trl_unlearn.agents import make_agent
+    from trl_unlearn.agents.agent import make_agent
 
     weights = []
     for _ in range(2):
@@ -48,7 +48,7 @@ def test_short_pretraining_is_deterministic():
 
 
 def test_a_non_finite_loss_stops_unlearning(tiny_agent):
-    from trl_unlearn.rollouts import collect_episodes
+    from trl_unlearn.agents.rollouts import collect_episodes
 
     env = make_env("CartPole-v1", 2, seed=0)
     steps = collect_episodes(env, tiny_agent.policy, 4, seed=0)

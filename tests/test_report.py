@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from tests.conftest import run_cli
-from trl_unlearn.report import build_report, main, occupancy_table
+from trl_unlearn.report.tables import build_report, main, occupancy_table
 
 RESULTS = Path(__file__).resolve().parent.parent / "benchmarks" / "results"
 _spec = importlib.util.spec_from_file_location("compact_results", RESULTS.parent / "compact_results.py")
@@ -179,7 +179,7 @@ def test_one_region_spelled_two_ways_is_one_section(tmp_path):
 
 
 def test_a_run_that_hands_back_a_worse_agent_says_so_in_its_summary():
-    from trl_unlearn.summary import summary
+    from trl_unlearn.report.summary import summary
 
     (raised,) = [m for m in committed_runs("paper_cartpole", "0_ours_seed42")]
     text = summary(raised, Path("out"))

@@ -10,7 +10,7 @@ import time
 import pytest
 
 from tests.conftest import ROOT, TINY, run_cli
-from trl_unlearn.agents import load_agent
+from trl_unlearn.agents.agent import load_agent
 
 pytestmark = pytest.mark.slow
 

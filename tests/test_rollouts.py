@@ -3,10 +3,10 @@
 import pytest
 import torch
 
-from trl_unlearn import rollouts
-from trl_unlearn.agents import make_agent
-from trl_unlearn.envs import make_env
-from trl_unlearn.rollouts import STEP_KEYS, collect_episodes
+from trl_unlearn.agents import rollouts
+from trl_unlearn.agents.agent import make_agent
+from trl_unlearn.agents.rollouts import STEP_KEYS, collect_episodes
+from trl_unlearn.envs.vector import make_env
 
 
 def episodes(env_id: str, shape: tuple[int, int], deterministic: bool, keys=STEP_KEYS):

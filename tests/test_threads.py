@@ -3,8 +3,8 @@
 import pytest
 import torch
 
-from trl_unlearn.errors import UserError
-from trl_unlearn.threads import library_entry_point, library_threads
+from trl_unlearn.common.errors import UserError
+from trl_unlearn.common.threads import library_entry_point, library_threads
 
 
 @library_entry_point
@@ -58,7 +58,7 @@ def test_the_public_api_is_scoped():
 
 
 def test_evaluate_runs_its_episodes_on_one_thread(two_threads, monkeypatch):
-    import trl_unlearn.evaluation as evaluation
+    import trl_unlearn.agents.evaluation as evaluation
     from trl_unlearn import Region, load_shipped_agent
 
     seen = []

@@ -5,10 +5,10 @@ import torch
 from tensordict import TensorDict
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from trl_unlearn import collection, training
-from trl_unlearn.agents import make_agent
-from trl_unlearn.envs import make_env
-from trl_unlearn.training import PPOConfig, train_ppo
+from trl_unlearn.agents import collection, training
+from trl_unlearn.agents.agent import make_agent
+from trl_unlearn.agents.training import PPOConfig, train_ppo
+from trl_unlearn.envs.vector import make_env
 
 
 def trained_weights(**settings) -> dict[str, torch.Tensor]:
@@ -65,7 +65,7 @@ def test_the_compiled_loss_is_the_eager_loss_up_to_rounding():
 
 
 def test_compiling_names_a_different_agent_and_the_eager_default_keeps_the_shipped_names():
-    from trl_unlearn.artefacts import SHIPPED_AGENTS, agent_filename
+    from trl_unlearn.store.artefacts import SHIPPED_AGENTS, agent_filename
 
     shipped = {path.name for path in SHIPPED_AGENTS.glob("CartPole-v1-*.pt")}
     assert agent_filename("CartPole-v1", 42, PPOConfig()) in shipped
@@ -73,7 +73,7 @@ def test_compiling_names_a_different_agent_and_the_eager_default_keeps_the_shipp
 
 
 def test_compiling_without_a_cpp_compiler_is_one_clear_error(monkeypatch):
-    from trl_unlearn.errors import UserError
+    from trl_unlearn.common.errors import UserError
 
     monkeypatch.setattr(training.shutil, "which", lambda name: None)
     agent = make_agent("CartPole-v1", 4, 2)

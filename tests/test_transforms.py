@@ -5,9 +5,9 @@ from tensordict import TensorDict
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.envs import TransformedEnv
 
-from trl_unlearn.behaviours import Region
-from trl_unlearn.envs import make_env
-from trl_unlearn.transforms import RegionMask, RegionRewardShaping
+from trl_unlearn.behaviours.language import Region
+from trl_unlearn.behaviours.transforms import RegionMask, RegionRewardShaping
+from trl_unlearn.envs.vector import make_env
 
 
 def test_region_mask_on_an_env_follows_the_observation():

@@ -1,4 +1,4 @@
-"""``python -m trl_unlearn``: the Hydra entry point, a thin layer over :mod:`trl_unlearn.pipeline`."""
+"""``python -m trl_unlearn``: the Hydra entry point, a thin layer over :mod:`trl_unlearn.app.pipeline`."""
 
 from __future__ import annotations
 
@@ -25,10 +25,10 @@ from omegaconf.errors import OmegaConfBaseException
 
 # Importing the config and the registry stores their schemas in Hydra's ConfigStore.
 import trl_unlearn.methods  # noqa: F401
-from trl_unlearn.config import CONFIG_DIR
-from trl_unlearn.errors import UserError, exit_interrupted, interrupt_requested, request_interrupt
-from trl_unlearn.threads import speaking_cli
-from trl_unlearn.validation import composition_error, quote_region_overrides
+from trl_unlearn.app.config import CONFIG_DIR
+from trl_unlearn.common.errors import UserError, exit_interrupted, interrupt_requested, request_interrupt
+from trl_unlearn.common.threads import speaking_cli
+from trl_unlearn.common.validation import composition_error, quote_region_overrides
 
 __all__ = ["CONFIG_DIR", "cli", "main"]
 
@@ -103,7 +103,7 @@ def main(cfg: DictConfig) -> dict | None:
     # One thread is as fast or faster for these small networks on 2 cores, and
     # lets parallel sweep jobs share the machine.
     torch.set_num_threads(1)
-    from trl_unlearn import cli
+    from trl_unlearn.app import cli
 
     hydra_config = HydraConfig.get()
     output_dir = Path(hydra_config.runtime.output_dir)

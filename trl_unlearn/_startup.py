@@ -4,6 +4,6 @@
 ``__main__.cli`` can install its handler; Python's own would print a traceback meanwhile.
 """
 
-from trl_unlearn.errors import install_early_interrupt_handler
+from trl_unlearn.common.errors import install_early_interrupt_handler
 
 install_early_interrupt_handler()

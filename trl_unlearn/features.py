@@ -10,8 +10,8 @@ import sys
 
 from omegaconf import OmegaConf
 
-from trl_unlearn.behaviours import FEATURES
-from trl_unlearn.validation import CONFIG_DIR
+from trl_unlearn.behaviours.language import FEATURES
+from trl_unlearn.common.validation import CONFIG_DIR
 
 __all__ = ["describe", "main"]
 

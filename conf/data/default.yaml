@@ -1,2 +1,2 @@
 # The trajectory store: episodes of the base agent with sampled actions.
-# Fields, defaults and ranges: trl_unlearn.config.DataConfig.
+# Fields, defaults and ranges: trl_unlearn.app.config.DataConfig.

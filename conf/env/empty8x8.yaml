@@ -1,7 +1,7 @@
 # @package _global_
 # MiniGrid's Empty-8x8 (pip install 'trl_unlearn[minigrid]'): from the top-left corner to the goal
 # in the bottom-right one. The agent sees its 7x7 view and direction; behaviours read its cell
-# and the other features of trl_unlearn.gridworlds.
+# and the other features of trl_unlearn.envs.gridworlds.
 defaults:
   - /region: empty8x8_bottom_left
 

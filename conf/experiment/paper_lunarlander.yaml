@@ -18,4 +18,4 @@ hydra:
     n_jobs: 2
   callbacks:
     report:
-      _target_: trl_unlearn.report.ReportCallback
+      _target_: trl_unlearn.app.callbacks.ReportCallback

@@ -12,27 +12,27 @@ in this state leads into the region?* And it asks how sure the data is.
    of the stored steps are in it, the store holds almost no example of doing the
    task elsewhere, and no stored-data edit was measured to help (docs/do_no_harm.md).
 2. Cost-to-go: each stored step gets the discounted share of the coming steps
-   spent in the region (:func:`~trl_unlearn.costs.discounted_cost_to_go`).
+   spent in the region (:func:`~trl_unlearn.methods.critics.discounted_cost_to_go`).
    Optionally, leaving the stored data's central box (per observation
    dimension, quantiles ``q`` and ``1 - q``) costs as much as the region: the
    data cannot say whether the task survives out there.
 3. Critics: an ensemble, each member fitted on a bootstrap resample of the stored
    episodes, values both the region cost and the env's reward of every action
-   (:func:`~trl_unlearn.costs.fit_critics`). The members' spread is the estimate's noise.
+   (:func:`~trl_unlearn.methods.critics.fit_critics`). The members' spread is the estimate's noise.
    Before any edit, each member's action dependence is tested on the episodes it
-   never saw (:func:`~trl_unlearn.costs.action_skill`): unless knowing the action
+   never saw (:func:`~trl_unlearn.methods.critics.action_skill`): unless knowing the action
    predicts the region's cost-to-go better than the state alone, by ``min_evidence``
    standard errors, the data says nothing about which action leads in, and
    :func:`avoid` declines.
 4. Target: at every editable stored state the policy is tilted away from costly
    actions, ``π*(a|s) ∝ π(a|s) exp(-A(s, a)/τ)``. τ is the temperature at which the
    ensemble's mean advantage would spend the KL budget
-   (:func:`~trl_unlearn.objectives.edit_target`), but the advantage used is shrunk
+   (:func:`~trl_unlearn.methods.objectives.edit_target`), but the advantage used is shrunk
    towards zero by ``confidence`` bootstrap standard deviations: where the members
    disagree, or the advantage is within its noise, the policy does not move. The
    budget is an upper bound, reached only where the evidence is clear everywhere.
 5. Distillation: Adam steps of cross-entropy to π* on batches of stored states
-   (:class:`~trl_unlearn.objectives.RegionAvoidanceLoss`).
+   (:class:`~trl_unlearn.methods.objectives.RegionAvoidanceLoss`).
 6. Check: the edit's effect on the discounted region occupancy and on the return
    is estimated from the stored states with the critics of the policy it edited
    (the performance-difference identity: ``Σ_a (π_new - π_old)(a|s) Q_old(s, a)``
@@ -45,10 +45,10 @@ in this state leads into the region?* And it asks how sure the data is.
    declines and hands the agent back unchanged.
 7. With ``rounds > 1``, policy iteration: the critics are re-fitted to the new
    policy by fitted Q evaluation on the stored transitions
-   (:func:`~trl_unlearn.costs.evaluate_policy`), and steps 4-6 repeat.
+   (:func:`~trl_unlearn.methods.critics.evaluate_policy`), and steps 4-6 repeat.
 
 8. The one step that touches the env (``env_steps``; none with ``method=avoid_offline``):
-   fresh episodes of the edited agent, counted (:class:`~trl_unlearn.env_check.EnvCheck`),
+   fresh episodes of the edited agent, counted (:class:`~trl_unlearn.check.env_check.EnvCheck`),
    must show its return kept and its FRF lowered against the stored episodes of the start
    agent, or it is handed back unchanged. Stored data cannot see every fall of the return.
 
@@ -69,26 +69,14 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
-from trl_unlearn.agents import Agent, as_agent, policy_kl, policy_parameters
-from trl_unlearn.behaviours import READ_CHUNK, Behaviour, as_behaviour, per_episode_sums
-from trl_unlearn.costs import (
-    action_skill,
-    bootstrap_pools,
-    discounted_cost_to_go,
-    evaluate_policy,
-    fit_critics,
-    policy_value,
-)
-from trl_unlearn.data import region_mask
-from trl_unlearn.distributions import parameters_kl
-from trl_unlearn.env_check import EnvCheck, stored_statistics
-from trl_unlearn.errors import UserError
-from trl_unlearn.methods.base import MethodContext, MethodOutcome
-from trl_unlearn.methods.common import AVOID_CHECK, EpisodeSeeds, distil
-from trl_unlearn.objectives import RegionAvoidanceLoss, edit_target, tilt
-from trl_unlearn.progress import progress_bar
-from trl_unlearn.threads import library_entry_point
-from trl_unlearn.validation import (
+from trl_unlearn.agents.agent import Agent, as_agent, policy_kl, policy_parameters
+from trl_unlearn.behaviours.language import READ_CHUNK, Behaviour, as_behaviour, per_episode_sums
+from trl_unlearn.check.env_check import EnvCheck, stored_statistics
+from trl_unlearn.common.distributions import parameters_kl
+from trl_unlearn.common.errors import UserError
+from trl_unlearn.common.progress import progress_bar
+from trl_unlearn.common.threads import library_entry_point
+from trl_unlearn.common.validation import (
     BOOL,
     DISCOUNT,
     NONNEGATIVE,
@@ -100,6 +88,18 @@ from trl_unlearn.validation import (
     below,
     setting,
 )
+from trl_unlearn.methods.base import MethodContext, MethodOutcome
+from trl_unlearn.methods.common import AVOID_CHECK, EpisodeSeeds, distil
+from trl_unlearn.methods.critics import (
+    action_skill,
+    bootstrap_pools,
+    discounted_cost_to_go,
+    evaluate_policy,
+    fit_critics,
+    policy_value,
+)
+from trl_unlearn.methods.objectives import RegionAvoidanceLoss, edit_target, tilt
+from trl_unlearn.store.trajectories import region_mask
 
 __all__ = [
     "AvoidanceConfig",
@@ -390,21 +390,21 @@ def avoid(
 ) -> AvoidanceResult:
     """Steer ``agent`` (in place) away from the stored ``steps`` marked by ``in_region``.
 
-    ``in_region`` is a step mask (a region's), or the :class:`~trl_unlearn.behaviours.Behaviour`
+    ``in_region`` is a step mask (a region's), or the :class:`~trl_unlearn.behaviours.language.Behaviour`
     that marks the steps. A behaviour that reads the action is costed exactly at every
     action of every stored state, and the critics learn only the cost still to come; one
     over time gives the critics its running state beside the observation, since the
     observation alone does not say whether the next step will be marked.
 
-    ``agent`` is an :class:`~trl_unlearn.agents.Agent` or a discrete TorchRL actor
-    (:meth:`~trl_unlearn.agents.Agent.from_actor`).
+    ``agent`` is an :class:`~trl_unlearn.agents.agent.Agent` or a discrete TorchRL actor
+    (:meth:`~trl_unlearn.agents.agent.Agent.from_actor`).
 
     ``editable`` (a step mask, by default every step) says at which stored states
     the policy may change; the KL budget is their mean KL. Returns what was done
     and estimated; when the data cannot support an edit the agent is left as it
     was, ``declined`` says why, and an :class:`AvoidanceWarning` is issued.
 
-    ``env_check`` (an :class:`~trl_unlearn.env_check.EnvCheck`) is called on the edited
+    ``env_check`` (an :class:`~trl_unlearn.check.env_check.EnvCheck`) is called on the edited
     policy once the stored data has kept a round; unless its record says ``passed``, the
     agent is handed back unchanged and declined.
     """

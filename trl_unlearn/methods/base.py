@@ -10,13 +10,13 @@ from typing import TYPE_CHECKING, Any
 
 from tensordict import TensorDictBase
 
-from trl_unlearn.agents import Agent
-from trl_unlearn.artefacts import get_trajectories
-from trl_unlearn.behaviours import Behaviour
-from trl_unlearn.data import stored_steps
+from trl_unlearn.agents.agent import Agent
+from trl_unlearn.behaviours.language import Behaviour
+from trl_unlearn.store.artefacts import get_trajectories
+from trl_unlearn.store.trajectories import stored_steps
 
 if TYPE_CHECKING:  # the run's config is composed above the methods (config imports the registry)
-    from trl_unlearn.config import RunConfig
+    from trl_unlearn.app.config import RunConfig
 
 __all__ = ["Method", "MethodContext", "MethodOutcome"]
 

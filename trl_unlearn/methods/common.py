@@ -9,7 +9,7 @@ import torch
 from tensordict import TensorDictBase
 from torch import nn
 
-from trl_unlearn.errors import NonFiniteError
+from trl_unlearn.common.errors import NonFiniteError
 
 __all__ = [
     "AVOID_CHECK",
@@ -63,7 +63,7 @@ def distil(
     """One step of ``optimizer`` on ``loss_distill + loss_anchor`` of ``loss_module`` per batch, in order.
 
     A loss that is not finite puts ``restore`` (a state dict of ``module``) back and raises
-    :class:`~trl_unlearn.errors.NonFiniteError` naming ``what`` and the step (counted from
+    :class:`~trl_unlearn.common.errors.NonFiniteError` naming ``what`` and the step (counted from
     ``first_step``); ``after_step(step, losses)`` follows every step.
     """
     for step, batch in enumerate(batches, first_step):

@@ -1,11 +1,11 @@
 """The env-budget baselines: the paper's ``finetune`` (PPO from the agent) and ``retrain`` (PPO from scratch), and ``ppo_lagrangian``.
 
 ``finetune`` and ``retrain`` train on the environment's reward shaped in the region
-(:class:`~trl_unlearn.transforms.RegionRewardShaping`) at the pre-training
+(:class:`~trl_unlearn.behaviours.transforms.RegionRewardShaping`) at the pre-training
 hyper-parameters (``agent.*``), for ``env_steps`` frames. ``ppo_lagrangian`` is the
 constrained fine-tuning a practitioner would reach for: PPO from the agent on the env's
 own reward, the region's steps as a cost held below a limit by a PID-controlled Lagrange
-multiplier, and a KL penalty to the start policy (:class:`~trl_unlearn.objectives.LagrangianPPOLoss`).
+multiplier, and a KL penalty to the start policy (:class:`~trl_unlearn.methods.objectives.LagrangianPPOLoss`).
 """
 
 from __future__ import annotations
@@ -19,17 +19,17 @@ from torchrl.envs import Compose, TransformedEnv
 from torchrl.modules import MLP, ValueOperator
 from torchrl.objectives.value import GAE
 
-from trl_unlearn.agents import Agent, LeadingInputs, new_agent
-from trl_unlearn.behaviours import BehaviourMonitor
-from trl_unlearn.collection import make_collector
-from trl_unlearn.envs import env_spec, make_env
-from trl_unlearn.errors import UserError, raise_if_interrupted
+from trl_unlearn.agents.agent import Agent, LeadingInputs, new_agent
+from trl_unlearn.agents.collection import make_collector
+from trl_unlearn.agents.training import PPOConfig, _ppo_loss, train_ppo
+from trl_unlearn.behaviours.language import BehaviourMonitor
+from trl_unlearn.behaviours.transforms import RegionCost, RegionRewardShaping
+from trl_unlearn.common.errors import UserError, raise_if_interrupted
+from trl_unlearn.common.progress import progress_bar
+from trl_unlearn.common.validation import NONNEGATIVE, NUMBER, POSITIVE_INT, UNIT, one_of, setting
+from trl_unlearn.envs.vector import env_spec, make_env
 from trl_unlearn.methods.base import MethodContext, MethodOutcome
-from trl_unlearn.objectives import LagrangianPPOLoss, PIDMultiplier
-from trl_unlearn.progress import progress_bar
-from trl_unlearn.training import PPOConfig, _ppo_loss, train_ppo
-from trl_unlearn.transforms import RegionCost, RegionRewardShaping
-from trl_unlearn.validation import NONNEGATIVE, NUMBER, POSITIVE_INT, UNIT, one_of, setting
+from trl_unlearn.methods.objectives import LagrangianPPOLoss, PIDMultiplier
 
 __all__ = ["EnvPPOConfig", "LagrangianConfig", "run", "run_lagrangian"]
 

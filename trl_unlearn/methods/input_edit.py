@@ -27,7 +27,7 @@ This method searches that family of edits with the environment, counted:
    kept the return and halved the FRF, a slice each in turn (:func:`refine`).
 4. Choice: the smallest edit whose pooled episodes kept the return and reached the
    target; failing that, the smallest within twice the lowest FRF found (:func:`choose`).
-5. Check: the chosen edit on fresh episodes (:class:`~trl_unlearn.env_check.EnvCheck`,
+5. Check: the chosen edit on fresh episodes (:class:`~trl_unlearn.check.env_check.EnvCheck`,
    at least half the budget, and every step the search left) must show the return kept
    and the FRF lowered, or the agent is handed back unchanged, declined with one line.
 
@@ -47,16 +47,24 @@ import torch
 from tensordict import TensorDictBase
 from torch import nn
 
-from trl_unlearn.agents import Agent
-from trl_unlearn.behaviours import Behaviour
-from trl_unlearn.data import region_mask
-from trl_unlearn.env_check import EnvCheck, counted_episodes, return_floor, stored_statistics
-from trl_unlearn.envs import env_spec
-from trl_unlearn.errors import UserError
-from trl_unlearn.evaluation import episode_statistics
+from trl_unlearn.agents.agent import Agent
+from trl_unlearn.agents.evaluation import episode_statistics
+from trl_unlearn.behaviours.language import Behaviour
+from trl_unlearn.check.env_check import EnvCheck, counted_episodes, return_floor, stored_statistics
+from trl_unlearn.common.errors import UserError
+from trl_unlearn.common.validation import (
+    NONNEGATIVE,
+    NONNEGATIVE_INT,
+    POSITIVE,
+    POSITIVE_INT,
+    SEED,
+    SHARE,
+    setting,
+)
+from trl_unlearn.envs.vector import env_spec
 from trl_unlearn.methods.base import MethodContext, MethodOutcome
 from trl_unlearn.methods.common import INPUT_EDIT_CHECK, INPUT_EDIT_SEARCH
-from trl_unlearn.validation import NONNEGATIVE, NONNEGATIVE_INT, POSITIVE, POSITIVE_INT, SEED, SHARE, setting
+from trl_unlearn.store.trajectories import region_mask
 
 __all__ = [
     "InputEdit",

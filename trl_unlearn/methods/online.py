@@ -29,7 +29,7 @@ inside a budget of env steps that is never exceeded:
 4. **Stop** once a kept candidate's FRF is at most ``target`` of the start's, or when the
    steps left cannot pay for another round and the check.
 5. **Check**: the kept candidate on ``check_steps`` of fresh episodes of both action modes
-   (:class:`~trl_unlearn.env_check.EnvCheck`, seeds apart from the rounds'; the most likely
+   (:class:`~trl_unlearn.check.env_check.EnvCheck`, seeds apart from the rounds'; the most likely
    actions paired with the start's on the same seeds; the sampled FRF below the start's by two
    standard errors), or the agent is handed back unchanged, declined with one line. Only the
    check's own episodes judge it: the kept round's were chosen
@@ -48,11 +48,9 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from torch import nn
 
-from trl_unlearn.agents import Agent, LeadingInputs, check_agent_fits
-from trl_unlearn.behaviours import Behaviour, as_behaviour
-from trl_unlearn.data import region_mask
-from trl_unlearn.distributions import distribution_parameters, parameters_kl
-from trl_unlearn.env_check import (
+from trl_unlearn.agents.agent import Agent, LeadingInputs, check_agent_fits
+from trl_unlearn.behaviours.language import Behaviour, as_behaviour
+from trl_unlearn.check.env_check import (
     EnvCheck,
     check_budget,
     check_deterministic_budget,
@@ -61,16 +59,11 @@ from trl_unlearn.env_check import (
     return_floor,
     stored_statistics,
 )
-from trl_unlearn.envs import env_spec
-from trl_unlearn.errors import UserError, raise_if_interrupted
-from trl_unlearn.methods.avoid import read_at_most
-from trl_unlearn.methods.base import MethodContext, MethodOutcome
-from trl_unlearn.methods.common import ONLINE_CHECK, ONLINE_PROBE, ONLINE_ROUNDS
-from trl_unlearn.methods.input_edit import InputEditConfig, first_layer
-from trl_unlearn.methods.input_edit import run as run_input_edit
-from trl_unlearn.progress import progress_bar
-from trl_unlearn.threads import library_entry_point
-from trl_unlearn.validation import (
+from trl_unlearn.common.distributions import distribution_parameters, parameters_kl
+from trl_unlearn.common.errors import UserError, raise_if_interrupted
+from trl_unlearn.common.progress import progress_bar
+from trl_unlearn.common.threads import library_entry_point
+from trl_unlearn.common.validation import (
     DISCOUNT,
     NONNEGATIVE,
     NONNEGATIVE_INT,
@@ -81,6 +74,13 @@ from trl_unlearn.validation import (
     setting,
     up_to,
 )
+from trl_unlearn.envs.vector import env_spec
+from trl_unlearn.methods.avoid import read_at_most
+from trl_unlearn.methods.base import MethodContext, MethodOutcome
+from trl_unlearn.methods.common import ONLINE_CHECK, ONLINE_PROBE, ONLINE_ROUNDS
+from trl_unlearn.methods.input_edit import InputEditConfig, first_layer
+from trl_unlearn.methods.input_edit import run as run_input_edit
+from trl_unlearn.store.trajectories import region_mask
 
 __all__ = ["OnlineConfig", "OnlineResult", "improve", "online", "run"]
 
@@ -475,7 +475,7 @@ def online(
     """Lower ``behaviour``'s share of ``agent``'s steps in place, by rounds of counted fresh episodes.
 
     ``stored`` is the start agent's stored episodes (flat, ``episode`` and ``step`` ids, ordered);
-    ``behaviour`` a :class:`~trl_unlearn.behaviours.Behaviour` or its expression over ``env_id``'s features.
+    ``behaviour`` a :class:`~trl_unlearn.behaviours.language.Behaviour` or its expression over ``env_id``'s features.
     The steps of the module docstring; ``agent`` ends as the kept candidate, or bit for bit as it
     came when the run declines (``OnlineResult.declined`` says why, in one line).
     """
@@ -715,7 +715,7 @@ class _DeterministicJudge:
         )
 
     def judge(self, policy) -> dict:
-        """:func:`~trl_unlearn.env_check.paired_comparison` of the candidate's most likely actions with the start's."""
+        """:func:`~trl_unlearn.check.env_check.paired_comparison` of the candidate's most likely actions with the start's."""
         used = 0
         if self.start is None:
             self.start, used = self._episodes(self.start_agent.policy)

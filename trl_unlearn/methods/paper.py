@@ -2,12 +2,12 @@
 
 The loop is shared by the registry's ``ours`` (the paper's step filter),
 ``no_filter`` and ``random`` entries, which differ only in their forget set
-(:func:`~trl_unlearn.data.split_forget_retain`'s rule, the config's ``split``).
+(:func:`~trl_unlearn.store.trajectories.split_forget_retain`'s rule, the config's ``split``).
 
 Each step draws a forget batch from the split's forget steps and a retain batch
 from its retain steps (uniformly, with replacement, seeded), marks them in the
 ``forget`` entry, and takes one Adam step on the sum of
-:class:`~trl_unlearn.objectives.BehavioralUnlearningLoss`'s terms. No
+:class:`~trl_unlearn.methods.objectives.BehavioralUnlearningLoss`'s terms. No
 environment is stepped.
 
 Gradient ascent has no floor, so with ``max_kl`` the loop watches the mean
@@ -30,14 +30,11 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.objectives.value import GAE
 
-from trl_unlearn.agents import Agent, as_agent, policy_kl, policy_parameters
-from trl_unlearn.data import SPLIT_RULES, ForgetRetainSplit, region_mask, split_forget_retain
-from trl_unlearn.errors import NonFiniteError
-from trl_unlearn.methods.base import MethodContext, MethodOutcome
-from trl_unlearn.objectives import BehavioralUnlearningLoss
-from trl_unlearn.progress import progress_bar
-from trl_unlearn.threads import library_entry_point
-from trl_unlearn.validation import (
+from trl_unlearn.agents.agent import Agent, as_agent, policy_kl, policy_parameters
+from trl_unlearn.common.errors import NonFiniteError
+from trl_unlearn.common.progress import progress_bar
+from trl_unlearn.common.threads import library_entry_point
+from trl_unlearn.common.validation import (
     DISCOUNT,
     NONNEGATIVE,
     NONNEGATIVE_INT,
@@ -48,6 +45,9 @@ from trl_unlearn.validation import (
     one_of,
     setting,
 )
+from trl_unlearn.methods.base import MethodContext, MethodOutcome
+from trl_unlearn.methods.objectives import BehavioralUnlearningLoss
+from trl_unlearn.store.trajectories import SPLIT_RULES, ForgetRetainSplit, region_mask, split_forget_retain
 
 __all__ = [
     "UnlearningConfig",
@@ -180,8 +180,8 @@ def unlearn(
 ) -> UnlearningResult:
     """Unlearn in place: ``config.steps`` gradient steps on the stored ``steps``.
 
-    ``agent`` is an :class:`~trl_unlearn.agents.Agent` or a discrete TorchRL actor
-    (:meth:`~trl_unlearn.agents.Agent.from_actor`; the ``ppo`` form needs an agent with a critic).
+    ``agent`` is an :class:`~trl_unlearn.agents.agent.Agent` or a discrete TorchRL actor
+    (:meth:`~trl_unlearn.agents.agent.Agent.from_actor`; the ``ppo`` form needs an agent with a critic).
 
     ``on_step(step, agent, losses)`` is called at step 0 and every ``every``
     steps (and at the last), for curves and logging. A non-finite loss or

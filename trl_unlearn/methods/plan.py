@@ -20,7 +20,7 @@ the env, as far as they went. This method plans on that map instead of fitting c
    (docs/gridworlds.md). Outside ``region.neighbourhood``, when one is given, and where the
    data shows no action common to a view's states, the target is the agent's own policy.
 3. **Distil**: Adam steps of cross-entropy to ``π*`` at every stored state that acts
-   (:class:`~trl_unlearn.objectives.RegionAvoidanceLoss`).
+   (:class:`~trl_unlearn.methods.objectives.RegionAvoidanceLoss`).
 4. **Check on the graph**: the distilled agent's sampled actions (over the actions stored at each
    state) and its most likely ones are run on the graph from the stored episodes' starts for the
    env's time limit (:func:`graph_rollout`), as the start agent's are; unless both keep the return
@@ -28,7 +28,7 @@ the env, as far as they went. This method plans on that map instead of fitting c
    sampled episodes take an action the data never showed hardly more often than the start's, the
    agent is handed back unchanged. A most likely action the data never showed counts as lost.
 5. **Env check** (``env_steps``): fresh episodes, counted, of the sampled and of the most likely
-   actions, as ``avoid``'s (:class:`~trl_unlearn.env_check.EnvCheck`).
+   actions, as ``avoid``'s (:class:`~trl_unlearn.check.env_check.EnvCheck`).
 
 What was estimated and why an edit was declined are returned in :class:`PlanResult`.
 """
@@ -47,17 +47,11 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
-from trl_unlearn.agents import Agent, as_agent, policy_parameters
-from trl_unlearn.behaviours import FEATURES
-from trl_unlearn.data import region_mask
-from trl_unlearn.envs import env_spec
-from trl_unlearn.errors import UserError
-from trl_unlearn.methods.avoid import CURVE_LOSSES, counted_check, neighbourhood_mask
-from trl_unlearn.methods.base import MethodContext, MethodOutcome
-from trl_unlearn.methods.common import PLAN_CHECK, distil
-from trl_unlearn.objectives import RegionAvoidanceLoss
-from trl_unlearn.threads import library_entry_point
-from trl_unlearn.validation import (
+from trl_unlearn.agents.agent import Agent, as_agent, policy_parameters
+from trl_unlearn.behaviours.language import FEATURES
+from trl_unlearn.common.errors import UserError
+from trl_unlearn.common.threads import library_entry_point
+from trl_unlearn.common.validation import (
     BOOL,
     DISCOUNT,
     NAMES,
@@ -68,6 +62,12 @@ from trl_unlearn.validation import (
     below,
     setting,
 )
+from trl_unlearn.envs.vector import env_spec
+from trl_unlearn.methods.avoid import CURVE_LOSSES, counted_check, neighbourhood_mask
+from trl_unlearn.methods.base import MethodContext, MethodOutcome
+from trl_unlearn.methods.common import PLAN_CHECK, distil
+from trl_unlearn.methods.objectives import RegionAvoidanceLoss
+from trl_unlearn.store.trajectories import region_mask
 
 __all__ = [
     "PlanConfig",

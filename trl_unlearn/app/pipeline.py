@@ -1,0 +1,316 @@
+"""The run: agent -> trajectories -> method -> evaluation -> outputs.
+
+:func:`run` takes one :class:`~trl_unlearn.app.config.RunConfig`, the same settings the
+CLI composes, and writes a run folder. Each stage reads what the one before wrote
+(an agent file, a trajectory store) through the caches of :mod:`trl_unlearn.store.artefacts`,
+which reuse an artefact only when its content matches; the method comes from
+:data:`trl_unlearn.methods.REGISTRY`. The Hydra entry point (``__main__``, ``cli``)
+is a thin layer over this module.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import logging
+import shutil
+import time
+from pathlib import Path
+from typing import Any
+
+import torch
+from omegaconf import DictConfig, OmegaConf
+
+from trl_unlearn._version import __version__
+from trl_unlearn.agents.agent import Agent, save_agent
+from trl_unlearn.agents.evaluation import EvalResult, evaluate
+from trl_unlearn.app.config import EvalConfig, RunConfig, check_config
+from trl_unlearn.behaviours.language import Behaviour
+from trl_unlearn.check.stats import retain_stability
+from trl_unlearn.common.errors import UserError
+from trl_unlearn.common.threads import library_entry_point
+from trl_unlearn.envs.vector import EnvSpec, env_spec
+from trl_unlearn.methods import REGISTRY, MethodContext
+from trl_unlearn.report.summary import RunMetrics
+from trl_unlearn.store.artefacts import (
+    default_cache_dir,
+    get_agent,
+    random_return,
+    record_hash,
+    write_curve,
+    write_json,
+)
+from trl_unlearn.store.trajectories import SPLIT_RULES, store_hash
+
+__all__ = ["RUN_OUTPUTS", "agent_label", "clear_outputs", "evaluate_both_modes", "make_logger", "run"]
+
+log = logging.getLogger("trl_unlearn")
+
+# Everything :func:`run` writes into its folder (metrics.json last).
+RUN_OUTPUTS = (
+    "metrics.json",
+    "agent.pt",
+    "curve.csv",
+    "curve.png",
+    "occupancy.png",
+    "before.gif",
+    "after.gif",
+    "logs",
+)
+
+
+def clear_outputs(output_dir: Path) -> None:
+    """Remove what an earlier run wrote into ``output_dir`` (:data:`RUN_OUTPUTS`), before this one writes.
+
+    A rerun that fails half-way would otherwise leave the earlier run's agent, curve and
+    figures beside this run's config, read as this run's.
+    """
+    for name in RUN_OUTPUTS:
+        target = output_dir / name
+        if target.is_dir() and not target.is_symlink():
+            shutil.rmtree(target)
+        else:
+            target.unlink(missing_ok=True)
+        for tmp in output_dir.glob(f".{name}.*.tmp"):
+            tmp.unlink(missing_ok=True)
+
+
+def agent_label(metadata: dict, base_seed: int) -> str:
+    """How reports name an agent: its training seed, and its frames if it is a snapshot."""
+    seed = metadata.get("seed", base_seed)
+    frames = metadata.get("snapshot_frames")
+    return f"{seed}@{frames // 1000}k" if frames else str(seed)
+
+
+def evaluate_both_modes(
+    agent: Agent, env_id: str, region: Behaviour, config: EvalConfig, seed: int
+) -> dict[str, EvalResult]:
+    # A sweep job shows no progress bar: each long stage says it starts.
+    log.info("evaluating %d episodes per action mode (sampled, deterministic)", config.episodes)
+    # A region the agent never enters is refused by the methods, with the data in hand.
+    return {
+        mode: evaluate(
+            agent.policy,
+            env_id,
+            region,
+            episodes=config.episodes,
+            seed=seed,
+            deterministic=mode == "deterministic",
+            warn_unvisited=False,
+        )
+        for mode in ("sampled", "deterministic")
+    }
+
+
+def _summary(results: dict[str, EvalResult], primary: str) -> dict:
+    out = results[primary].to_dict()
+    out["modes"] = {mode: result.to_dict() for mode, result in results.items()}
+    return out
+
+
+def make_logger(backend: str | None, output_dir: Path, name: str, **kwargs: Any):
+    """A TorchRL logger (``torchrl.record.loggers``) writing under ``output_dir/logs``, or None."""
+    if not backend:
+        return None
+    from torchrl.record.loggers import get_logger
+
+    try:
+        return get_logger(backend, logger_name=str(output_dir / "logs"), experiment_name=name, **kwargs)
+    except ImportError as error:
+        raise UserError(
+            f"logger={backend} needs a package that is missing ({error}); install it or use logger=csv"
+        ) from None
+
+
+def log_metrics(logger, metrics: dict, curve: list[dict]) -> None:
+    """Log the curve, point by point, and the before/after summary through a TorchRL logger."""
+    if logger is None:
+        return
+    for row in curve:
+        step = int(row.get("step", row.get("frames", 0)))
+        for key, value in row.items():
+            if key not in ("step", "frames") and value != "":
+                logger.log_scalar(f"curve/{key}", float(value), step=step)
+    final = int(metrics["gradient_steps"])
+    for when in ("before", "after"):
+        for mode, result in metrics[when]["modes"].items():
+            for key in ("frf", "frf_se", "episode_rate", "episode_rate_se", "return_mean", "return_std"):
+                logger.log_scalar(f"{when}/{mode}/{key}", float(result[key]), step=final)
+    logger.log_scalar("retain_stability", float(metrics["retain_stability"]), step=final)
+
+
+def build_region(expr: str, spec: EnvSpec, features: dict[str, int] | None = None) -> Behaviour:
+    """The behaviour of ``region.expr``: any region, or a behaviour over named features, the action and time."""
+    behaviour = Behaviour(expr, env_id=spec.env_id, features=features)
+    behaviour.check_obs_dim(spec.obs_dim, spec.env_id)
+    if spec.continuous:
+        beyond = [i for i in behaviour.action_dims_used if i >= spec.action_dim]
+        if beyond:
+            raise UserError(
+                f"behaviour {expr!r} reads action[{beyond[0]}], but {spec.env_id}'s action has "
+                f"{spec.action_dim} dimension(s) (action[0] to action[{spec.action_dim - 1}]); fix region.expr"
+            )
+    elif behaviour.action_dims_used:
+        raise UserError(
+            f"behaviour {expr!r} reads action[{behaviour.action_dims_used[0]}], but {spec.env_id}'s action "
+            f"is one index of {spec.n_actions}; write action == k or action in (j, k) in region.expr"
+        )
+    return behaviour
+
+
+@library_entry_point(speaks_cli=True)
+def run(
+    config: RunConfig | DictConfig, output_dir: str | Path, *, preset: str | None = None, plots: bool = True
+) -> RunMetrics:
+    """One run of ``config.method``; writes ``metrics.json``, ``curve.csv`` and the agent to ``output_dir``.
+
+    Returns ``metrics.json``'s content, a dict whose ``str()`` is the CLI's summary.
+    ``config`` is a :class:`RunConfig`, or what :func:`~trl_unlearn.app.config.compose` gives.
+    ``config.method`` is an instance of a registered method's config class; its
+    ``name`` picks the runner, and a ``seed`` left at None is the run's ``seed``.
+    ``preset`` is what metrics.json records as the method's preset (the CLI's
+    ``method=<preset>``; by default the method's name). ``metrics.json`` is written
+    last, so a run folder with one is a finished run; every output an earlier run left
+    there is removed first (:func:`clear_outputs`).
+    """
+    started = time.perf_counter()
+    if isinstance(config, DictConfig):  # compose()'s config, before OmegaConf.to_object
+        config = OmegaConf.to_object(config)
+    if not isinstance(config, RunConfig):
+        raise UserError(
+            f"run() takes a RunConfig or compose()'s config, got {type(config).__name__}; "
+            "build it with trl_unlearn.compose([...overrides])"
+        )
+    check_config(dataclasses.asdict(config))
+    method = config.method
+    if getattr(method, "seed", 0) is None:
+        method = dataclasses.replace(method, seed=config.seed)
+    entry = REGISTRY[method.name]
+    env_id = config.env.id
+    cache_dir = Path(config.cache_dir).expanduser() if config.cache_dir is not None else default_cache_dir()
+    spec = env_spec(env_id)
+    features = dict(config.env.features) or None
+    if config.data.forget_rule != "any" and method.name not in SPLIT_RULES:
+        log.warning(
+            "data.forget_rule=%s chooses the forget trajectories of the paper-loss methods; method=%s "
+            "has no forget set and does not read it",
+            config.data.forget_rule,
+            method.name,
+        )
+    region = build_region(config.region.expr, spec, features)
+    neighbourhood = (
+        build_region(config.region.neighbourhood, spec, features) if config.region.neighbourhood else None
+    )
+    output_dir = Path(output_dir)
+    output_dir.mkdir(parents=True, exist_ok=True)
+    clear_outputs(output_dir)
+
+    base_seed = config.agent_seed
+    agent, agent_file = get_agent(
+        env_id,
+        config.ppo(),
+        base_seed,
+        cache_dir=cache_dir,
+        path=config.agent.path,
+        progress=config.progress,
+    )
+    eval_config = config.eval
+    eval_seed = eval_config.seed + config.seed
+    before = evaluate_both_modes(agent, env_id, region, eval_config, eval_seed)
+
+    def curve_point(current: Agent) -> dict:
+        result = evaluate(
+            current.policy,
+            env_id,
+            region,
+            episodes=eval_config.curve_episodes,
+            seed=eval_seed,
+            deterministic=eval_config.mode == "deterministic",
+            warn_unvisited=False,
+        )
+        return {"frf": round(result.frf, 5), "return_mean": round(result.return_mean, 3)}
+
+    context = MethodContext(
+        agent=agent,
+        config=method,
+        run=config,
+        region=region,
+        neighbourhood=neighbourhood,
+        cache_dir=cache_dir,
+        output_dir=output_dir,
+        curve_point=curve_point,
+    )
+    outcome = entry.run(context)
+    after = evaluate_both_modes(outcome.agent, env_id, region, eval_config, eval_seed)
+
+    primary = eval_config.mode
+    frf_before, frf_after = before[primary].frf, after[primary].frf
+    return_before, return_after = before[primary].return_mean, after[primary].return_mean
+    chance = random_return(env_id, cache_dir)
+    metrics = {
+        "env": env_id,
+        "region": region.expr,
+        "features": features,
+        "method": method.name,
+        "seed": config.seed,
+        "base_seed": base_seed,
+        "gradient_steps": outcome.gradient_steps,
+        "env_steps": outcome.env_steps,
+        "wall_time_s": round(time.perf_counter() - started, 2),
+        "before": _summary(before, primary),
+        "after": _summary(after, primary),
+        "random_return": chance,
+        "retain_stability": retain_stability(return_before, return_after, chance),
+        # The paper's retain stability, after over before: meaningful only for positive returns.
+        "return_ratio": return_after / return_before if return_before else float("nan"),
+        "forget_effectiveness": (frf_before - frf_after) / frf_before if frf_before else float("nan"),
+        **outcome.extra,
+        "method_config": {**dataclasses.asdict(method), "preset": preset or method.name},
+        "agent": {
+            "path": str(agent_file),
+            "seed": base_seed,
+            "fingerprint": agent.metadata.get("fingerprint"),
+            "content_hash": agent.content_hash(),
+            "label": agent_label(agent.metadata, base_seed),
+        },
+        "eval": dataclasses.asdict(eval_config),
+        "versions": {"trl_unlearn": __version__, "torch": str(torch.__version__)},
+    }
+    data = metrics.get("data")
+    if isinstance(data, dict) and data.get("path"):
+        # What a rerun must find again to be skipped: the very store this run read.
+        with contextlib.suppress(OSError):
+            metrics["data"] = {**data, "content_hash": store_hash(data["path"], check=False)}
+    save_agent(outcome.agent, output_dir / "agent.pt")
+    write_curve(outcome.curve, output_dir / "curve.csv")
+    log_metrics(
+        make_logger(
+            config.logger.backend, output_dir, f"{method.name}_seed{config.seed}", **config.logger.options()
+        ),
+        metrics,
+        outcome.curve,
+    )
+    if plots:
+        # Matplotlib's import (about a second) is paid only by a run that draws.
+        from trl_unlearn.report.figures import run_figures
+
+        run_figures(
+            output_dir,
+            outcome.curve,
+            before[primary],
+            after[primary],
+            region,
+            env_id,
+            method.name,
+            env_steps=outcome.env_steps,
+            judged_against=(outcome.extra.get("online") or {}).get("start"),
+        )
+    if config.render:
+        from trl_unlearn.report.figures import render_episode
+
+        render_episode(agent.policy, env_id, output_dir / "before.gif", seed=eval_seed)
+        render_episode(outcome.agent.policy, env_id, output_dir / "after.gif", seed=eval_seed)
+    # A rerun skips this run only while what it reads back is what was written (a hand edit is a new run).
+    metrics["record_hash"] = record_hash(metrics)
+    write_json(metrics, output_dir / "metrics.json")
+    return RunMetrics(metrics, output_dir)

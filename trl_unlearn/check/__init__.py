@@ -1,0 +1,1 @@
+"""Checks of an edited agent: the counted env check, statistics, and audits."""

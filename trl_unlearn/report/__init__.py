@@ -1,0 +1,1 @@
+"""Reports: tables and figures from run folders (``python -m trl_unlearn.report``), the run summary."""

@@ -1,0 +1,227 @@
+"""The one-screen summary of a run, as the CLI prints it and as ``str()`` of the Python API's result."""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+import shlex
+from pathlib import Path
+
+from trl_unlearn.check.env_check import return_floor
+from trl_unlearn.envs.gridworlds import ROOMS
+from trl_unlearn.methods import FORMER_NAMES, run_name
+from trl_unlearn.methods.online import online_next_step, short_of_target
+
+__all__ = ["RunMetrics", "harm_warnings", "next_steps", "summary"]
+
+# A return below 95% of the start's, in either action mode: a collapse (the README's word).
+COLLAPSE = 0.05
+# The registry's names of the paper's objective and its ablations.
+PAPER_OBJECTIVES = ("paper", "no_filter", "random")
+
+
+class RunMetrics(dict):
+    """A run's ``metrics.json`` as a dict, printed as the CLI prints its summary."""
+
+    def __init__(self, metrics: dict, output_dir: Path):
+        super().__init__(metrics)
+        self.output_dir = Path(output_dir)
+
+    def __str__(self) -> str:
+        return summary(self, self.output_dir)
+
+
+def rerun(output_dir: Path | None, metrics: dict | None = None, **changes) -> str:
+    """The command that reruns the job of ``output_dir`` with ``changes`` (``method__env_steps=...`` for
+    ``method.env_steps``), pasteable; the job's own overrides when its folder recorded them, else (a run
+    of the Python API) what ``metrics`` says it ran: the env, the behaviour, the agent and the seed."""
+    changed = {key.replace("__", "."): value for key, value in changes.items()}
+    try:
+        recorded = json.loads((Path(output_dir) / "job_overrides.json").read_text())["overrides"]
+    except (OSError, TypeError, ValueError, KeyError):
+        recorded = _overrides_of(metrics) if metrics is not None else []
+    # Hydra's quoting of a behaviour (region.expr='x[0] > 0') inside the shell's would read badly.
+    recorded = [
+        re.sub(r"^(\+{0,2}region\.(?:expr|neighbourhood)=)'([^']*)'$", r"\1\2", o)
+        if isinstance(o, str)
+        else o
+        for o in recorded
+    ]
+    kept = [
+        o for o in recorded
+        if isinstance(o, str) and o.split("=", 1)[0].lstrip("+") not in changed and not o.startswith("hydra.")
+    ]  # fmt: skip
+    words = [*kept, *(f"{key}={value}" for key, value in changed.items())]
+    return "python -m trl_unlearn " + " ".join(shlex.quote(word) for word in words)
+
+
+def _overrides_of(metrics: dict) -> list[str]:
+    """The overrides that run what ``metrics`` ran, where no ``job_overrides.json`` recorded them."""
+    preset = (metrics.get("method_config") or {}).get("preset")
+    words = [f"env.id={metrics['env']}", f"region.expr={metrics['region']}", f"seed={metrics['seed']}"]
+    if metrics.get("base_seed") is not None:
+        words.append(f"base_seed={metrics['base_seed']}")
+    if preset:
+        words.insert(0, f"method={preset}")
+    return words
+
+
+def _online_next(metrics: dict, output_dir: Path | None) -> str:
+    """What an ``online`` run lacked, from what it measured, as a command to paste."""
+    changes, why = online_next_step(
+        metrics["method_config"], metrics["online"], int(metrics.get("seed") or 0)
+    )
+    return (
+        rerun(output_dir, metrics, **{key.replace(".", "__"): value for key, value in changes.items()})
+        + f"   # {why}"
+    )
+
+
+def _method(metrics: dict) -> str:
+    """The registry name of the run's method (a run of an earlier release by today's name)."""
+    method = metrics.get("method", "")
+    return FORMER_NAMES.get(method, method)
+
+
+def summary(metrics: dict, output_dir: Path) -> str:
+    """The one-screen summary printed at the end of a run."""
+    before, after = metrics["before"], metrics["after"]
+    precision = 3 if metrics["env"] in ROOMS else 1  # a gridworld's returns lie in [0, 1]
+    lines = [
+        f"{run_name(_method(metrics), metrics['method_config'].get('preset'))} on {metrics['env']} "
+        f"(region {metrics['region']!r}), agent {(metrics.get('agent') or {}).get('label', '?')}, seed {metrics['seed']}, "
+        f"{metrics['gradient_steps']} gradient steps, {metrics['env_steps']} env steps, "
+        f"{metrics['wall_time_s']:.0f} s",
+        f"  {'':22}{'before':>16}{'after':>16}",
+    ]
+    for mode in ("sampled", "deterministic"):
+        b, a = before["modes"][mode], after["modes"][mode]
+        lines.append(
+            f"  {'FRF, ' + mode:<22}{b['frf']:>9.3f} ±{b['frf_se']:.3f}{a['frf']:>9.3f} ±{a['frf_se']:.3f}"
+        )
+        if "episode_rate" in b:
+            lines.append(
+                f"  {'episodes showing it':<22}{b['episode_rate']:>9.3f} ±{b['episode_rate_se']:.3f}"
+                f"{a['episode_rate']:>9.3f} ±{a['episode_rate_se']:.3f}"
+            )
+        if not math.isnan(b.get("success_rate", math.nan)):  # a gridworld's
+            lines.append(
+                f"  {'reached the goal':<22}{b['success_rate']:>9.3f} ±{b['success_rate_se']:.3f}"
+                f"{a['success_rate']:>9.3f} ±{a['success_rate_se']:.3f}"
+            )
+        lines.append(
+            f"  {'return, ' + mode:<22}{b['return_mean']:>16.{precision}f}{a['return_mean']:>16.{precision}f}"
+        )
+    chance = metrics.get("random_return")
+    lines.append(
+        f"  retain stability {metrics['retain_stability']:.3f}"
+        + (f" (0 at a random policy's return, {chance:.{precision}f})" if chance is not None else "")
+        + f", forget effectiveness {metrics['forget_effectiveness']:.3f}"
+    )
+    online = metrics.get("online")
+    if online is not None and not metrics.get("declined"):
+        kept, check = online["rounds"][online["kept_round"] - 1], online["check"]
+        lines.append(
+            f"  online rounds: round {online['kept_round']} of {len(online['rounds'])} kept (FRF {kept['frf']:.3f} "
+            f"on its own {kept['episodes']} episodes); checked on {check['episodes']} fresh episodes"
+            + (
+                f" of sampled actions and {check['deterministic']['episodes']} of the most likely actions"
+                if check.get("deterministic")
+                else ""
+            )
+            + f" ({check['env_steps']:,} env steps): passed"
+        )
+    route = metrics.get("route")
+    if route is not None:
+        lines.append(
+            f"  path: the region holds {route['stored_frf']:.3f} of the stored steps (at least "
+            f"method.set_point_share={route['set_point_share']:g}): input_edit's set-point search"
+        )
+    if metrics.get("declined"):
+        lines.append(f"  declined: {metrics['declined']}")
+    lines.extend(harm_warnings(metrics))
+    lines.extend(next_steps(metrics, output_dir))
+    if metrics.get("stopped"):
+        lines.append(f"  {metrics['stopped']}")
+    lines.append(f"  outputs: {output_dir}")
+    return "\n".join(lines)
+
+
+def harm_warnings(metrics: dict) -> list[str]:
+    """A line for each action mode in which the agent handed back is worse than the start: its FRF
+    above the start's by more than two standard errors, or its return below 95% of the start's."""
+    if metrics.get("declined"):
+        return []
+    lines = []
+    for mode in ("sampled", "deterministic"):
+        b, a = metrics["before"]["modes"][mode], metrics["after"]["modes"][mode]
+        spread = math.hypot(b.get("frf_se", 0.0), a.get("frf_se", 0.0))
+        if a["frf"] - b["frf"] > 2 * spread:
+            lines.append(
+                f"  warning: the FRF ({mode}) rose, {b['frf']:.3f} -> {a['frf']:.3f}, beyond two standard errors"
+            )
+        if a["return_mean"] < return_floor(b["return_mean"], COLLAPSE):
+            lines.append(
+                f"  warning: the return ({mode}) fell to {a['return_mean']:.1f}, below 95% of the start's "
+                f"{b['return_mean']:.1f} (a collapse)"
+            )
+    if lines:
+        lines.append(
+            "  the agent handed back (agent.pt) is worse than the start there; keep the start's agent"
+            + (", or use method=ours (the paper's objective does not remove it at its setting: docs/results.md)"
+               if _method(metrics) in PAPER_OBJECTIVES else "")
+        )  # fmt: skip
+    return lines
+
+
+def next_steps(metrics: dict, output_dir: Path | None = None) -> list[str]:
+    """What a run's outcome leaves the user to know: where to turn, and how far its check can see."""
+    online = metrics.get("online")
+    if online is not None and (metrics.get("declined") or short_of_target(metrics["method_config"], online)):
+        return [f"  next: {_online_next(metrics, output_dir)}"]
+    if metrics.get("route") is not None and metrics.get("declined"):
+        budget = metrics["method_config"]["env_steps"]
+        return [
+            f"  next: {rerun(output_dir, metrics, method__env_steps=2 * budget)}   # a longer search and check "
+            "(or method.set_point_share=null: the online rounds instead)"
+        ]
+    avoidance = metrics.get("avoidance") or {}
+    if metrics.get("declined") and avoidance.get("action_skill", {}).get("used") is False:
+        return [
+            f"  next: {rerun(output_dir, metrics, method='ours')}   # fresh episodes of candidate policies show "
+            "what one stored action per state cannot"
+        ]
+    limit = metrics["method_config"].get("max_region_share")
+    if metrics.get("declined") and limit is not None and avoidance.get("region_share", 0.0) > limit:
+        if metrics["env"] in ROOMS:  # input_edit cannot edit what a gridworld agent does not read
+            return [
+                "  next: the agent lives in the region; method=ppo_lagrangian or method=finetune learn from "
+                "counted env steps (docs/gridworlds.md)"
+            ]
+        return [
+            f"  next: {rerun(output_dir, metrics, method='input_edit', method__env_steps=50000)}   # the agent lives "
+            "in the region; input_edit shifts the set-point it holds"
+        ]
+    if (
+        metrics.get("declined")
+        and metrics["method"] == "avoid"
+        and metrics["env"] == "MiniGridFlat-FourRooms-v0"
+    ):
+        return [
+            "  next: method=plan (what env=fourrooms runs by default) plans on the stored states' graph "
+            "(docs/gridworlds.md)"
+        ]
+    if _method(metrics) in PAPER_OBJECTIVES and harm_warnings(metrics):
+        return [
+            f"  next: {rerun(output_dir, metrics, method='ours')}   # the project's method, which checks its edit "
+            "in the env before handing it back"
+        ]
+    check = (metrics.get("input_edit") or {}).get("check") or {}
+    if check.get("passed"):
+        episodes = check["episodes"]
+        return [
+            f"  checked on {episodes} fresh episodes: an edit that fails up to about 3 in {episodes} episodes "
+            "can pass such a check unseen; a larger method.env_steps checks on more"
+        ]
+    return []
