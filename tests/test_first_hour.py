@@ -100,3 +100,21 @@ def test_python_calls_with_arguments_of_the_wrong_kind_are_one_clear_error():
     ):
         with pytest.raises(UserError, match=re.escape(said)):
             call()
+
+
+@pytest.mark.parametrize("command", [["trl_unlearn.features"], ["trl_unlearn.report", "--help"]])
+def test_a_listing_piped_into_a_reader_that_has_gone_ends_quietly(command):
+    import os
+    import subprocess
+    import sys
+
+    read_end, write_end = os.pipe()
+    os.close(read_end)  # the reader (`| head`) has read what it wanted and gone: every write fails
+    try:
+        listing = subprocess.run(
+            [sys.executable, "-m", *command], stdout=write_end, stderr=subprocess.PIPE, text=True, timeout=120
+        )
+    finally:
+        os.close(write_end)
+    assert "Traceback" not in listing.stderr, listing.stderr
+    assert listing.returncode in (0, 1), listing.stderr

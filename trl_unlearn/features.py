@@ -11,6 +11,7 @@ import sys
 from omegaconf import OmegaConf
 
 from trl_unlearn.behaviours.language import FEATURES
+from trl_unlearn.common.errors import print_for_reader
 from trl_unlearn.common.validation import CONFIG_DIR
 
 __all__ = ["describe", "main"]
@@ -42,7 +43,7 @@ def main(argv: list[str] | None = None) -> int:
             file=sys.stderr,
         )
         return 2
-    print("\n".join(describe(env_id) for env_id in (args or FEATURES)))
+    print_for_reader("\n".join(describe(env_id) for env_id in (args or FEATURES)))
     return 0
 
 

@@ -91,3 +91,12 @@ def install_early_interrupt_handler() -> None:
         if signal.getsignal(signum) is default:
             with contextlib.suppress(ValueError):  # not the main thread
                 signal.signal(signum, _interrupted_while_starting)
+
+
+def print_for_reader(text: str) -> None:
+    """Print to stdout; a reader that has stopped reading (``| head``) ends it quietly, not with a traceback."""
+    try:
+        print(text, flush=True)
+    except BrokenPipeError:
+        # Nothing more can be written to it; the interpreter's own flush at exit would fail again.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())

@@ -26,7 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from trl_unlearn.check.stats import bootstrap_ci, iqm, probability_of_improvement, retain_stability
-from trl_unlearn.common.errors import UserError
+from trl_unlearn.common.errors import UserError, print_for_reader
 from trl_unlearn.common.validation import read_record
 from trl_unlearn.methods import FORMER_NAMES, label, order, run_name
 from trl_unlearn.report.paper_numbers import (
@@ -748,7 +748,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-figures", action="store_true", help="tables only")
     args = parser.parse_args(argv)
     try:
-        print(build_report(args.root, args.out, figures=not args.no_figures))
+        print_for_reader(build_report(args.root, args.out, figures=not args.no_figures))
     except UserError as error:
         print(f"error: {error}", file=sys.stderr)
         return 1 if isinstance(error, DiskFullError) else 2
