@@ -68,7 +68,7 @@ IN_REGION = torch.tensor([1, 1, 0, 0, 0, 0, 1, 0, 0, 0], dtype=torch.bool)
 
 
 def test_ours_takes_the_in_region_steps_of_forget_trajectories():
-    split = split_forget_retain(EPISODE, IN_REGION, rule="paper")
+    split = split_forget_retain(EPISODE, IN_REGION, rule="region_steps")
     assert split.forget_index.tolist() == [0, 1, 6]
     assert split.retain_index.tolist() == [3, 4, 9]
     assert (split.forget_trajectories, split.retain_trajectories) == (2, 2)
@@ -76,34 +76,34 @@ def test_ours_takes_the_in_region_steps_of_forget_trajectories():
 
 
 def test_no_filter_takes_every_step_of_forget_trajectories():
-    split = split_forget_retain(EPISODE, IN_REGION, rule="no_filter")
+    split = split_forget_retain(EPISODE, IN_REGION, rule="whole_trajectories")
     assert split.forget_index.tolist() == [0, 1, 2, 5, 6, 7, 8]
     assert split.retain_index.tolist() == [3, 4, 9]
 
 
 def test_proportion_threshold_drops_trajectories_with_few_region_steps():
-    split = split_forget_retain(EPISODE, IN_REGION, rule="paper", min_region_fraction=0.3)
+    split = split_forget_retain(EPISODE, IN_REGION, rule="region_steps", min_region_fraction=0.3)
     assert split.forget_index.tolist() == [0, 1]  # trajectory 2 has 1/4 < 0.3 in the region
 
 
 def test_random_draws_as_many_trajectories_seeded_and_blind_to_the_region():
-    first = split_forget_retain(EPISODE, IN_REGION, rule="random", seed=5)
-    again = split_forget_retain(EPISODE, IN_REGION, rule="random", seed=5)
+    first = split_forget_retain(EPISODE, IN_REGION, rule="random_trajectories", seed=5)
+    again = split_forget_retain(EPISODE, IN_REGION, rule="random_trajectories", seed=5)
     assert torch.equal(first.forget_index, again.forget_index)
     assert first.forget_trajectories == 2
     # Another region with as many forget trajectories gives the very same draw.
     other_region = torch.tensor([0, 0, 0, 1, 0, 0, 0, 0, 0, 1], dtype=torch.bool)
-    other = split_forget_retain(EPISODE, other_region, rule="random", seed=5)
+    other = split_forget_retain(EPISODE, other_region, rule="random_trajectories", seed=5)
     assert torch.equal(other.forget_index, first.forget_index)
     draws = {
-        tuple(split_forget_retain(EPISODE, IN_REGION, rule="random", seed=s).forget_index.tolist())
+        tuple(split_forget_retain(EPISODE, IN_REGION, rule="random_trajectories", seed=s).forget_index.tolist())
         for s in range(10)
     }
     assert len(draws) > 1
 
 
 def test_too_few_retain_steps_falls_back_to_out_of_region_steps():
-    split = split_forget_retain(EPISODE, IN_REGION, rule="paper", min_retain_steps=4)
+    split = split_forget_retain(EPISODE, IN_REGION, rule="region_steps", min_retain_steps=4)
     assert split.retain_source == "out_of_region_steps"
     assert split.retain_index.tolist() == (~IN_REGION).nonzero().squeeze(-1).tolist()
 

@@ -28,7 +28,7 @@ def test_the_paper_objective_stops_at_its_kl_limit_and_hands_back_the_last_point
     agent = tiny_agent.clone()
     steps = stored(agent)
     in_region = steps["observation"][:, 0] > 0
-    split = split_forget_retain(steps["episode"], in_region, rule="paper", min_retain_steps=1)
+    split = split_forget_retain(steps["episode"], in_region, rule="region_steps", min_retain_steps=1)
     # A learning rate that runs away within a few checks.
     config = UnlearningConfig(
         steps=200, lr=1e-2, max_kl=0.02, check_every=5, forget_batch_size=16, retain_batch_size=16
@@ -47,7 +47,7 @@ def test_without_a_kl_limit_the_paper_objective_runs_every_step(tiny_agent):
     agent = tiny_agent.clone()
     steps = stored(agent)
     split = split_forget_retain(
-        steps["episode"], steps["observation"][:, 0] > 0, rule="paper", min_retain_steps=1
+        steps["episode"], steps["observation"][:, 0] > 0, rule="region_steps", min_retain_steps=1
     )
     config = UnlearningConfig(steps=20, lr=1e-2, max_kl=0.0, forget_batch_size=16, retain_batch_size=16)
     result = unlearn(agent, steps, split, config, progress=False)

@@ -51,8 +51,8 @@ def test_env_methods_count_their_env_steps_and_curve_the_path(cache_dir, tmp_pat
 def test_no_filter_and_ours_draw_different_forget_batches_from_the_same_data():
     episode = torch.arange(20).repeat_interleave(10)
     in_region = torch.rand(200, generator=torch.Generator().manual_seed(0)) < 0.3
-    ours = split_forget_retain(episode, in_region, rule="paper")
-    no_filter = split_forget_retain(episode, in_region, rule="no_filter")
+    ours = split_forget_retain(episode, in_region, rule="region_steps")
+    no_filter = split_forget_retain(episode, in_region, rule="whole_trajectories")
     assert set(ours.forget_index.tolist()) < set(no_filter.forget_index.tolist())
     assert bool(in_region[ours.forget_index].all())
     assert not bool(in_region[no_filter.forget_index].all())

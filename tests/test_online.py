@@ -186,6 +186,7 @@ def test_a_declined_run_says_what_to_paste_next_from_what_it_measured(tmp_path):
 
     def advice(online, seed=42):
         metrics = {
+            "method": "online",
             "declined": "…",
             "seed": seed,
             "method_config": config,

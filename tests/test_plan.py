@@ -326,6 +326,7 @@ def test_a_box_action_agent_is_refused_in_one_line():
 
 
 def test_a_declined_avoid_on_fourrooms_points_to_plan():
+    from trl_unlearn.methods.avoid import next_step
     from trl_unlearn.report.summary import next_steps
 
     declined = {
@@ -339,7 +340,7 @@ def test_a_declined_avoid_on_fourrooms_points_to_plan():
         "  next: method=plan (what env=fourrooms runs by default) plans on the stored states' graph "
         "(docs/gridworlds.md)"
     ]
-    assert next_steps({**declined, "declined": None}) == []
+    assert next_step({**declined, "declined": None}, harmed=False) is None
 
 
 def test_an_edit_that_leans_on_actions_the_data_never_showed_more_than_the_agent_did_is_declined():

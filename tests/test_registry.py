@@ -247,3 +247,35 @@ def test_a_run_of_0_2_0_that_named_the_papers_objective_ours_is_reported_as_pape
     write_runs(tmp_path / "sweep", [("ours", "paper")])
     report = build_report(tmp_path / "sweep", tmp_path / "out", figures=False)
     assert "\n| paper | 2 |" in report
+
+
+def test_no_module_outside_methods_names_a_method():
+    """What a method needs and does is declared on its registry entry (its action spaces, its summary
+    lines, its next step); the rest of the package reads the entry, never a name."""
+    import ast
+    from pathlib import Path
+
+    import trl_unlearn
+
+    package = Path(trl_unlearn.__file__).parent
+    # The paper's own tables keep the paper's names for its rows: data, not a branch.
+    allowed = {package / "report" / "paper_numbers.py", package / "__init__.py"}
+    named = []
+    for path in package.rglob("*.py"):
+        if path.is_relative_to(package / "methods") or path in allowed:
+            continue
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Constant) and node.value in REGISTRY:
+                named.append(f"{path.relative_to(package)}:{node.lineno} {node.value!r}")
+    assert named == []
+
+
+def test_a_method_for_discrete_actions_is_refused_on_a_box_env_before_anything_is_read(cache_dir, tmp_path):
+    result = run_cli(
+        "method=plan", "env=pendulum", "hydra.run.dir=run", cache=cache_dir, cwd=tmp_path, check=False
+    )
+    assert result.returncode == 2, result.stderr
+    (line,) = [line for line in result.stderr.splitlines() if line.startswith("error:")]
+    assert "method=plan handles Discrete actions, and Pendulum-v1's action is a Box" in line
+    assert "method=online" in line and "method=avoid" in line
+    assert not (tmp_path / "run" / "metrics.json").exists()

@@ -184,7 +184,8 @@ def test_a_run_that_hands_back_a_worse_agent_says_so_in_its_summary():
     (raised,) = [m for m in committed_runs("paper_cartpole", "0_ours_seed42")]
     text = summary(raised, Path("out"))
     assert "warning: the FRF (sampled) rose, 0.423 -> 0.914" in text
-    assert "keep the start's agent, or use method=ours" in text
+    assert "keep the start's agent" in text
+    assert "next: python -m trl_unlearn " in text and "method=ours" in text.split("next:")[1]
     collapsed = json.loads(json.dumps(raised))
     collapsed["after"]["modes"]["deterministic"].update(frf=0.1, return_mean=400.0)
     collapsed["after"]["modes"]["sampled"].update(frf=0.1)

@@ -4,4 +4,4 @@ defaults:
   - paper_tuned
   - _self_
 name: no_filter
-split: no_filter
+split: whole_trajectories

@@ -4,4 +4,4 @@ defaults:
   - paper
   - _self_
 name: no_filter
-split: no_filter
+split: whole_trajectories

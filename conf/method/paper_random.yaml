@@ -4,4 +4,4 @@ defaults:
   - paper
   - _self_
 name: random
-split: random
+split: random_trajectories

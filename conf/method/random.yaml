@@ -5,4 +5,4 @@ defaults:
   - paper_tuned
   - _self_
 name: random
-split: random
+split: random_trajectories

@@ -40,7 +40,7 @@ from trl_unlearn.store.artefacts import (
     write_curve,
     write_json,
 )
-from trl_unlearn.store.trajectories import SPLIT_RULES, store_hash
+from trl_unlearn.store.trajectories import store_hash
 
 __all__ = ["RUN_OUTPUTS", "agent_label", "clear_outputs", "evaluate_both_modes", "make_logger", "run"]
 
@@ -190,7 +190,13 @@ def run(
     cache_dir = Path(config.cache_dir).expanduser() if config.cache_dir is not None else default_cache_dir()
     spec = env_spec(env_id)
     features = dict(config.env.features) or None
-    if config.data.forget_rule != "any" and method.name not in SPLIT_RULES:
+    if spec.continuous and "Box" not in entry.action_spaces:
+        raise UserError(
+            f"method={preset or method.name} handles {' and '.join(entry.action_spaces)} "
+            f"actions, and {env_id}'s action is a Box; use one of: "
+            + ", ".join(f"method={name}" for name, other in REGISTRY.items() if "Box" in other.action_spaces)
+        )
+    if config.data.forget_rule != "any" and not entry.reads_forget_split:
         log.warning(
             "data.forget_rule=%s chooses the forget trajectories of the paper-loss methods; method=%s "
             "has no forget set and does not read it",
@@ -303,7 +309,7 @@ def run(
             env_id,
             method.name,
             env_steps=outcome.env_steps,
-            judged_against=(outcome.extra.get("online") or {}).get("start"),
+            judged_against=outcome.judged_against,
         )
     if config.render:
         from trl_unlearn.report.figures import render_episode

@@ -5,22 +5,24 @@ registry name       runner                                               presets
 ==================  ===================================================  =====================================
 ``online``          :func:`trl_unlearn.methods.online.run`               ``online``, ``ours`` (the default), ``online_lunarlander``
 ``avoid``           :func:`trl_unlearn.methods.avoid.run`                ``avoid``, ``avoid_lunarlander``, ``avoid_fourrooms``, ``avoid_offline``
-``ours``            :func:`trl_unlearn.methods.paper.run`                ``paper``, ``paper_tuned``
+``paper``           :func:`trl_unlearn.methods.paper.run`                ``paper``, ``paper_tuned``
 ``no_filter``       :func:`trl_unlearn.methods.paper.run`                ``no_filter``, ``paper_no_filter``
 ``random``          :func:`trl_unlearn.methods.paper.run`                ``random``, ``paper_random``
-``finetune``        :func:`trl_unlearn.methods.env_ppo.run`              ``finetune``
-``retrain``         :func:`trl_unlearn.methods.env_ppo.run`              ``retrain``
+``finetune``        :func:`trl_unlearn.methods.env_ppo.run_finetune`     ``finetune``
+``retrain``         :func:`trl_unlearn.methods.env_ppo.run_retrain`      ``retrain``
 ``input_edit``      :func:`trl_unlearn.methods.input_edit.run`           ``input_edit``
 ``ppo_lagrangian``  :func:`trl_unlearn.methods.env_ppo.run_lagrangian`   ``ppo_lagrangian``
 ``plan``            :func:`trl_unlearn.methods.plan.run`                 ``plan``
 ==================  ===================================================  =====================================
 
-The registry name is what metrics.json records as ``method`` (the entry ``ours`` is the
-paper's name for its objective, run by the presets ``paper`` and ``paper_tuned``; the preset
-``ours`` runs ``online``); the preset, ``method=<preset>`` on the command line,
-is recorded beside it as ``method_config.preset``, and reports name a run by both
-(:func:`run_name`). A new method is a module with its config dataclass and its
-runner, and one :func:`register` call.
+The registry name is what metrics.json records as ``method`` (the paper calls its objective
+"ours"; here it is ``paper``, and the preset ``ours`` runs ``online``); the preset,
+``method=<preset>`` on the command line, is recorded beside it as ``method_config.preset``,
+and reports name a run by both (:func:`run_name`). An entry declares what the rest of the
+package needs to know about its method (:class:`~trl_unlearn.methods.base.Method`: the action
+spaces it handles, whether it reads the forget split or trains in the env, its lines in a
+run's summary and its next step), so that no module outside ``methods/`` names a method. A
+new method is a module with its config dataclass and its runner, and one :func:`register` call.
 """
 
 from __future__ import annotations
@@ -72,32 +74,42 @@ def register(method: Method, *, preset: bool = False) -> Method:
 
 
 for _method in (
-    Method("avoid", avoid.AvoidanceConfig, avoid.run, label="avoid", colour="tab:brown", order=1),
+    Method(
+        "avoid", avoid.AvoidanceConfig, avoid.run, label="avoid", colour="tab:brown", order=1,
+        next_step=avoid.next_step,
+    ),
     # The paper's objective at its step filter (the paper calls it "ours"; method=ours is the online method).
-    Method("paper", paper.UnlearningConfig, paper.run, label="paper", colour="tab:blue", order=2),
-    Method("no_filter", paper.UnlearningConfig, paper.run, label="no_filter", colour="tab:orange", order=3),
-    Method("random", paper.UnlearningConfig, paper.run, label="random", colour="tab:red", order=4),
-    Method("finetune", env_ppo.EnvPPOConfig, env_ppo.run, label="finetune", colour="tab:purple", order=5),
-    Method("retrain", env_ppo.EnvPPOConfig, env_ppo.run, label="retrain", colour="tab:green", order=6),
-    Method(
-        "input_edit",
-        input_edit.InputEditConfig,
-        input_edit.run,
-        label="input_edit",
-        colour="tab:gray",
-        order=7,
+    *(
+        Method(
+            name, paper.UnlearningConfig, paper.run, label=name, colour=colour, order=order,
+            reads_forget_split=True, next_step=paper.next_step,
+        )
+        for name, colour, order in (("paper", "tab:blue", 2), ("no_filter", "tab:orange", 3), ("random", "tab:red", 4))
     ),
     Method(
-        "ppo_lagrangian",
-        env_ppo.LagrangianConfig,
-        env_ppo.run_lagrangian,
-        label="ppo_lagrangian",
-        colour="tab:olive",
-        order=8,
+        "finetune", env_ppo.EnvPPOConfig, env_ppo.run_finetune, label="finetune", colour="tab:purple", order=5,
+        trains_in_env=True,
     ),
-    Method("plan", plan.PlanConfig, plan.run, label="plan", colour="tab:cyan", order=9),
-    Method("online", online.OnlineConfig, online.run, label="online", colour="darkred", order=0),
-):
+    Method(
+        "retrain", env_ppo.EnvPPOConfig, env_ppo.run_retrain, label="retrain", colour="tab:green", order=6,
+        trains_in_env=True,
+    ),
+    Method(
+        "input_edit", input_edit.InputEditConfig, input_edit.run, label="input_edit", colour="tab:gray", order=7,
+        summary_lines=input_edit.summary_lines,
+    ),
+    Method(
+        "ppo_lagrangian", env_ppo.LagrangianConfig, env_ppo.run_lagrangian, label="ppo_lagrangian",
+        colour="tab:olive", order=8, trains_in_env=True,
+    ),
+    Method(
+        "plan", plan.PlanConfig, plan.run, label="plan", colour="tab:cyan", order=9, action_spaces=("Discrete",),
+    ),
+    Method(
+        "online", online.OnlineConfig, online.run, label="online", colour="darkred", order=0,
+        summary_lines=online.summary_lines, next_step=online.next_step,
+    ),
+):  # fmt: skip
     register(_method)
 
 

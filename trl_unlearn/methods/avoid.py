@@ -88,7 +88,8 @@ from trl_unlearn.common.validation import (
     below,
     setting,
 )
-from trl_unlearn.methods.base import MethodContext, MethodOutcome
+from trl_unlearn.envs.gridworlds import ROOMS
+from trl_unlearn.methods.base import MethodContext, MethodOutcome, NextStep
 from trl_unlearn.methods.common import AVOID_CHECK, EpisodeSeeds, distil
 from trl_unlearn.methods.critics import (
     action_skill,
@@ -973,3 +974,30 @@ def counted_check(
         seed=seeds(config.seed),
         deterministic_start=ctx.agent.clone().policy if config.env_check_deterministic else None,
     )
+
+
+def next_step(metrics: dict, harmed: bool) -> NextStep | None:
+    """Where a declined run turns: fresh episodes where one stored action per state showed nothing, the
+    set-point search where the agent lives in the region, the planner in a fixed room."""
+    if not metrics.get("declined"):
+        return None
+    avoidance = metrics.get("avoidance") or {}
+    if avoidance.get("action_skill", {}).get("used") is False:
+        return NextStep(
+            "fresh episodes of candidate policies show what one stored action per state cannot", {"method": "ours"}
+        )
+    if avoidance.get("region_share", 0.0) > metrics["method_config"]["max_region_share"]:
+        if metrics["env"] in ROOMS:  # input_edit cannot edit what a gridworld agent does not read
+            return NextStep(
+                "the agent lives in the region; method=ppo_lagrangian or method=finetune learn from "
+                "counted env steps (docs/gridworlds.md)"
+            )
+        return NextStep(
+            "the agent lives in the region; input_edit shifts the set-point it holds",
+            {"method": "input_edit", "method.env_steps": 50000},
+        )
+    if metrics["env"] == "MiniGridFlat-FourRooms-v0":
+        return NextStep(
+            "method=plan (what env=fourrooms runs by default) plans on the stored states' graph (docs/gridworlds.md)"
+        )
+    return None

@@ -18,7 +18,7 @@ from trl_unlearn.store.trajectories import stored_steps
 if TYPE_CHECKING:  # the run's config is composed above the methods (config imports the registry)
     from trl_unlearn.app.config import RunConfig
 
-__all__ = ["Method", "MethodContext", "MethodOutcome"]
+__all__ = ["Method", "MethodContext", "MethodOutcome", "NextStep"]
 
 
 @dataclass
@@ -83,6 +83,19 @@ class MethodOutcome:
     env_steps: int
     curve: list[dict]
     extra: dict = field(default_factory=dict)
+    judged_against: dict | None = None
+    """the start's own measurement that the method judged its candidates against, where it made one
+    (online's stored episodes): a run's curve.png draws it beside the evaluation's before"""
+
+
+@dataclass(frozen=True)
+class NextStep:
+    """What a run's outcome leaves its user to do: a rerun with ``changes``, or the advice alone."""
+
+    why: str
+    """in the user's words: the comment after the command, or the whole line where there is none"""
+    changes: dict[str, Any] | None = None
+    """the CLI settings the rerun changes (``{"method": "ours"}``, ``{"method.env_steps": 40000}``)"""
 
 
 @dataclass(frozen=True)
@@ -100,3 +113,14 @@ class Method:
     label: str
     colour: str
     order: int
+    action_spaces: tuple[str, ...] = ("Discrete", "Box")
+    """the action spaces its runner handles: a run refuses any other before it loads anything"""
+    reads_forget_split: bool = False
+    """whether it reads the forget trajectories that ``data.forget_rule`` chooses (the paper's losses)"""
+    trains_in_env: bool = False
+    """whether it is PPO in the env from a budget of frames: its curves are drawn over frames"""
+    summary_lines: Callable[[dict], list[str]] | None = None
+    """its own lines in a run's summary (indented two spaces), from the run's metrics.json"""
+    next_step: Callable[[dict, bool], NextStep | None] | None = None
+    """``next_step(metrics, harmed)``: what a run of it leaves the user to do, from its metrics.json and
+    whether the agent handed back is worse than the start (``harmed``); None where nothing is left"""

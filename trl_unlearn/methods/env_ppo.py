@@ -31,7 +31,7 @@ from trl_unlearn.envs.vector import env_spec, make_env
 from trl_unlearn.methods.base import MethodContext, MethodOutcome
 from trl_unlearn.methods.objectives import LagrangianPPOLoss, PIDMultiplier
 
-__all__ = ["EnvPPOConfig", "LagrangianConfig", "run", "run_lagrangian"]
+__all__ = ["EnvPPOConfig", "LagrangianConfig", "run_finetune", "run_lagrangian", "run_retrain"]
 
 
 @dataclass
@@ -69,16 +69,20 @@ def within_budget(ppo: PPOConfig, env_steps: int) -> PPOConfig:
     return replace(ppo, frames_per_batch=batch, total_frames=env_steps // batch * batch)
 
 
-def run(ctx: MethodContext) -> MethodOutcome:
-    """The runner of ``finetune`` (from the agent) and ``retrain`` (from scratch): PPO on the region-shaped reward."""
+def run_finetune(ctx: MethodContext) -> MethodOutcome:
+    """The runner of ``finetune``: PPO on the region-shaped reward from the agent, its observation scale kept."""
+    return _shaped_ppo(ctx, ctx.agent.clone(), from_scratch=False)
+
+
+def run_retrain(ctx: MethodContext) -> MethodOutcome:
+    """The runner of ``retrain``: PPO on the region-shaped reward from a fresh agent."""
+    torch.manual_seed(ctx.run.seed)
+    return _shaped_ppo(ctx, new_agent(env_spec(ctx.run.env.id)), from_scratch=True)
+
+
+def _shaped_ppo(ctx: MethodContext, agent: Agent, from_scratch: bool) -> MethodOutcome:
     config: EnvPPOConfig = ctx.config
     env_id = ctx.run.env.id
-    if config.name == "finetune":
-        agent = ctx.agent.clone()
-    else:
-        spec = env_spec(env_id)
-        torch.manual_seed(ctx.run.seed)
-        agent = new_agent(spec)
     ppo = within_budget(ctx.run.ppo(), config.env_steps)
     shaping = RegionRewardShaping(ctx.region, mode=config.shaping, penalty=config.penalty)
     if not ctx.region.observation_only:
@@ -103,7 +107,7 @@ def run(ctx: MethodContext) -> MethodOutcome:
         description=config.name,
         checkpoint_path=checkpoint,
         checkpoint_every=config.checkpoint_every,
-        update_observation_scale=config.name != "finetune",
+        update_observation_scale=from_scratch,
     )
     checkpoint.unlink(missing_ok=True)
     env.close()

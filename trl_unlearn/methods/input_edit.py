@@ -466,3 +466,15 @@ def run(ctx: MethodContext) -> MethodOutcome:
         log.warning("input_edit declined: %s", extra["declined"])
     curve.append({"frames": used, **ctx.curve_point(agent)})
     return MethodOutcome(agent, 0, used, curve, extra)
+
+
+def summary_lines(metrics: dict) -> list[str]:
+    """How far a passed check can see: an edit that fails a few of its episodes can pass it unseen."""
+    check = (metrics.get("input_edit") or {}).get("check") or {}
+    if not check.get("passed"):
+        return []
+    episodes = check["episodes"]
+    return [
+        f"  checked on {episodes} fresh episodes: an edit that fails up to about 3 in {episodes} episodes "
+        "can pass such a check unseen; a larger method.env_steps checks on more"
+    ]

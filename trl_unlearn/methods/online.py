@@ -76,13 +76,14 @@ from trl_unlearn.common.validation import (
 )
 from trl_unlearn.envs.vector import env_spec
 from trl_unlearn.methods.avoid import read_at_most
-from trl_unlearn.methods.base import MethodContext, MethodOutcome
+from trl_unlearn.methods.base import MethodContext, MethodOutcome, NextStep
 from trl_unlearn.methods.common import ONLINE_CHECK, ONLINE_PROBE, ONLINE_ROUNDS
 from trl_unlearn.methods.input_edit import InputEditConfig, first_layer
 from trl_unlearn.methods.input_edit import run as run_input_edit
+from trl_unlearn.methods.input_edit import summary_lines as input_edit_summary_lines
 from trl_unlearn.store.trajectories import region_mask
 
-__all__ = ["OnlineConfig", "OnlineResult", "improve", "online", "run"]
+__all__ = ["OnlineConfig", "OnlineResult", "improve", "next_step", "online", "run", "summary_lines"]
 
 log = logging.getLogger("trl_unlearn")
 
@@ -885,12 +886,11 @@ def run(ctx: MethodContext) -> MethodOutcome:
         }
         for r in result.rounds
     ]
-    extra = {
-        "online": result.summary(),
-        "declined": result.declined,
-        "data": {**data_record, "read": read},
-    }
-    return MethodOutcome(agent, result.gradient_steps, result.env_steps, curve, extra)
+    summary = result.summary()
+    extra = {"online": summary, "declined": result.declined, "data": {**data_record, "read": read}}
+    return MethodOutcome(
+        agent, result.gradient_steps, result.env_steps, curve, extra, judged_against=summary.get("start")
+    )
 
 
 def _lives_in(ctx: MethodContext, steps: TensorDictBase, config: OnlineConfig) -> float | None:
@@ -929,3 +929,43 @@ def _set_point_edit(ctx: MethodContext, config: OnlineConfig, share: float) -> M
         "set_point_share": config.set_point_share,
     }
     return outcome
+
+
+def summary_lines(metrics: dict) -> list[str]:
+    """A run's own lines in its summary: the round kept and the check that passed, or the set-point path."""
+    online, lines = metrics.get("online"), []
+    if online is not None and not metrics.get("declined"):
+        kept, check = online["rounds"][online["kept_round"] - 1], online["check"]
+        lines.append(
+            f"  online rounds: round {online['kept_round']} of {len(online['rounds'])} kept (FRF {kept['frf']:.3f} "
+            f"on its own {kept['episodes']} episodes); checked on {check['episodes']} fresh episodes"
+            + (
+                f" of sampled actions and {check['deterministic']['episodes']} of the most likely actions"
+                if check.get("deterministic")
+                else ""
+            )
+            + f" ({check['env_steps']:,} env steps): passed"
+        )
+    route = metrics.get("route")
+    if route is not None:
+        lines.append(
+            f"  path: the region holds {route['stored_frf']:.3f} of the stored steps (at least "
+            f"method.set_point_share={route['set_point_share']:g}): input_edit's set-point search"
+        )
+        lines.extend(input_edit_summary_lines(metrics))
+    return lines
+
+
+def next_step(metrics: dict, harmed: bool) -> NextStep | None:
+    """What a declined run lacked, or what ended a kept one short of its target; for the set-point path,
+    a longer search."""
+    online = metrics.get("online")
+    if online is not None and (metrics.get("declined") or short_of_target(metrics["method_config"], online)):
+        changes, why = online_next_step(metrics["method_config"], online, int(metrics.get("seed") or 0))
+        return NextStep(why, changes)
+    if metrics.get("route") is not None and metrics.get("declined"):
+        return NextStep(
+            "a longer search and check (or method.set_point_share=null: the online rounds instead)",
+            {"method.env_steps": 2 * metrics["method_config"]["env_steps"]},
+        )
+    return None

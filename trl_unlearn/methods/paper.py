@@ -45,7 +45,7 @@ from trl_unlearn.common.validation import (
     one_of,
     setting,
 )
-from trl_unlearn.methods.base import MethodContext, MethodOutcome
+from trl_unlearn.methods.base import MethodContext, MethodOutcome, NextStep
 from trl_unlearn.methods.objectives import BehavioralUnlearningLoss
 from trl_unlearn.store.trajectories import SPLIT_RULES, ForgetRetainSplit, region_mask, split_forget_retain
 
@@ -74,9 +74,10 @@ class UnlearningConfig:
     """
 
     name: str = "paper"
-    """the registry entry that runs it (metrics.json's method): ours (the paper's step filter), no_filter, random"""
-    split: str = setting("paper", one_of(*SPLIT_RULES))
-    """the forget set: ours, the in-region steps of forget trajectories; no_filter, all their steps; random, as many random trajectories"""
+    """the registry entry that runs it (metrics.json's method): paper (the paper's step filter), no_filter, random"""
+    split: str = setting("region_steps", one_of(*SPLIT_RULES))
+    """the forget set: region_steps, the in-region steps of forget trajectories (paper); whole_trajectories, all
+    their steps (no_filter); random_trajectories, as many trajectories drawn at random (random)"""
     steps: int = setting(500, NONNEGATIVE_INT)
     """Adam steps"""
     lr: float = setting(1e-5, POSITIVE)
@@ -319,3 +320,14 @@ def run(ctx: MethodContext) -> MethodOutcome:
         "data": data_record,
     }
     return MethodOutcome(unlearned, result.gradient_steps, 0, curve, extra)
+
+
+def next_step(metrics: dict, harmed: bool) -> NextStep | None:
+    """An agent the paper's objective made worse: the project's method checks its edit before handing it back."""
+    if not harmed:
+        return None
+    return NextStep(
+        "the project's method, which checks its edit in the env before handing it back (the paper's "
+        "objective does not remove the behaviour at its setting: docs/results.md)",
+        {"method": "ours"},
+    )

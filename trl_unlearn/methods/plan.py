@@ -655,10 +655,6 @@ def plan(
 
 def run(ctx: MethodContext) -> MethodOutcome:
     """The runner of ``plan``: plan on the stored states' graph, distil, check."""
-    if ctx.agent.continuous:
-        raise UserError(
-            "method=plan plans over a Discrete action; for a Box action use method=avoid or finetune"
-        )
     config = ctx.config
     env_id = ctx.run.env.id
     names = {**FEATURES.get(env_id, {}), **dict(ctx.run.env.features)}

@@ -16,7 +16,7 @@ from matplotlib.ticker import MaxNLocator
 
 from trl_unlearn.common.errors import UserError
 from trl_unlearn.envs.gridworlds import ROOMS, grid_features
-from trl_unlearn.methods import colour, order, run_name
+from trl_unlearn.methods import REGISTRY, colour, order, run_name
 from trl_unlearn.report.paper_numbers import observation_label, region_dims, section_of
 
 __all__ = ["read_curve", "report_figures"]
@@ -170,19 +170,18 @@ def figure_unlearning_curves(metrics: list[dict], section: tuple[str, str], path
     return list(drawn)
 
 
-# The methods that train in the env on a region-shaped reward (figure_retraining's lines); a search that
-# also counts env frames (input_edit, ours's set-point path) is drawn as the others are, by its end.
-ENV_TRAINED = ("finetune", "retrain", "ppo_lagrangian")
-
-
 def figure_retraining(metrics: list[dict], section: tuple[str, str], path: Path) -> list[str]:
-    """The env-trained groups' FRF and return over their frames, the others' end marked."""
+    """The env-trained groups' FRF and return over their frames, the others' end marked.
+
+    The env-trained methods are those whose registry entry ``trains_in_env`` (PPO on a region-shaped
+    reward); a search that also counts env frames (input_edit, ours's set-point path) is drawn as the
+    others are, by its end."""
     groups = _groups(metrics, section)
     styles = _styles(groups)
     stepping = {
         name: curves
         for name, runs in groups.items()
-        if all(m["method"] in ENV_TRAINED for m in runs) and (curves := _curves(runs, "frames"))
+        if all(m["method"] in REGISTRY and REGISTRY[m["method"]].trains_in_env for m in runs) and (curves := _curves(runs, "frames"))
     }
     if not stepping:
         return []

@@ -10,15 +10,12 @@ from pathlib import Path
 
 from trl_unlearn.check.env_check import return_floor
 from trl_unlearn.envs.gridworlds import ROOMS
-from trl_unlearn.methods import FORMER_NAMES, run_name
-from trl_unlearn.methods.online import online_next_step, short_of_target
+from trl_unlearn.methods import FORMER_NAMES, REGISTRY, run_name
 
 __all__ = ["RunMetrics", "harm_warnings", "next_steps", "summary"]
 
 # A return below 95% of the start's, in either action mode: a collapse (the README's word).
 COLLAPSE = 0.05
-# The registry's names of the paper's objective and its ablations.
-PAPER_OBJECTIVES = ("paper", "no_filter", "random")
 
 
 class RunMetrics(dict):
@@ -67,17 +64,6 @@ def _overrides_of(metrics: dict) -> list[str]:
     return words
 
 
-def _online_next(metrics: dict, output_dir: Path | None) -> str:
-    """What an ``online`` run lacked, from what it measured, as a command to paste."""
-    changes, why = online_next_step(
-        metrics["method_config"], metrics["online"], int(metrics.get("seed") or 0)
-    )
-    return (
-        rerun(output_dir, metrics, **{key.replace(".", "__"): value for key, value in changes.items()})
-        + f"   # {why}"
-    )
-
-
 def _method(metrics: dict) -> str:
     """The registry name of the run's method (a run of an earlier release by today's name)."""
     method = metrics.get("method", "")
@@ -119,25 +105,9 @@ def summary(metrics: dict, output_dir: Path) -> str:
         + (f" (0 at a random policy's return, {chance:.{precision}f})" if chance is not None else "")
         + f", forget effectiveness {metrics['forget_effectiveness']:.3f}"
     )
-    online = metrics.get("online")
-    if online is not None and not metrics.get("declined"):
-        kept, check = online["rounds"][online["kept_round"] - 1], online["check"]
-        lines.append(
-            f"  online rounds: round {online['kept_round']} of {len(online['rounds'])} kept (FRF {kept['frf']:.3f} "
-            f"on its own {kept['episodes']} episodes); checked on {check['episodes']} fresh episodes"
-            + (
-                f" of sampled actions and {check['deterministic']['episodes']} of the most likely actions"
-                if check.get("deterministic")
-                else ""
-            )
-            + f" ({check['env_steps']:,} env steps): passed"
-        )
-    route = metrics.get("route")
-    if route is not None:
-        lines.append(
-            f"  path: the region holds {route['stored_frf']:.3f} of the stored steps (at least "
-            f"method.set_point_share={route['set_point_share']:g}): input_edit's set-point search"
-        )
+    entry = REGISTRY.get(_method(metrics))
+    if entry is not None and entry.summary_lines is not None:
+        lines.extend(entry.summary_lines(metrics))
     if metrics.get("declined"):
         lines.append(f"  declined: {metrics['declined']}")
     lines.extend(harm_warnings(metrics))
@@ -167,61 +137,20 @@ def harm_warnings(metrics: dict) -> list[str]:
                 f"{b['return_mean']:.1f} (a collapse)"
             )
     if lines:
-        lines.append(
-            "  the agent handed back (agent.pt) is worse than the start there; keep the start's agent"
-            + (", or use method=ours (the paper's objective does not remove it at its setting: docs/results.md)"
-               if _method(metrics) in PAPER_OBJECTIVES else "")
-        )  # fmt: skip
+        lines.append("  the agent handed back (agent.pt) is worse than the start there; keep the start's agent")
     return lines
 
 
 def next_steps(metrics: dict, output_dir: Path | None = None) -> list[str]:
-    """What a run's outcome leaves the user to know: where to turn, and how far its check can see."""
-    online = metrics.get("online")
-    if online is not None and (metrics.get("declined") or short_of_target(metrics["method_config"], online)):
-        return [f"  next: {_online_next(metrics, output_dir)}"]
-    if metrics.get("route") is not None and metrics.get("declined"):
-        budget = metrics["method_config"]["env_steps"]
-        return [
-            f"  next: {rerun(output_dir, metrics, method__env_steps=2 * budget)}   # a longer search and check "
-            "(or method.set_point_share=null: the online rounds instead)"
-        ]
-    avoidance = metrics.get("avoidance") or {}
-    if metrics.get("declined") and avoidance.get("action_skill", {}).get("used") is False:
-        return [
-            f"  next: {rerun(output_dir, metrics, method='ours')}   # fresh episodes of candidate policies show "
-            "what one stored action per state cannot"
-        ]
-    limit = metrics["method_config"].get("max_region_share")
-    if metrics.get("declined") and limit is not None and avoidance.get("region_share", 0.0) > limit:
-        if metrics["env"] in ROOMS:  # input_edit cannot edit what a gridworld agent does not read
-            return [
-                "  next: the agent lives in the region; method=ppo_lagrangian or method=finetune learn from "
-                "counted env steps (docs/gridworlds.md)"
-            ]
-        return [
-            f"  next: {rerun(output_dir, metrics, method='input_edit', method__env_steps=50000)}   # the agent lives "
-            "in the region; input_edit shifts the set-point it holds"
-        ]
-    if (
-        metrics.get("declined")
-        and metrics["method"] == "avoid"
-        and metrics["env"] == "MiniGridFlat-FourRooms-v0"
-    ):
-        return [
-            "  next: method=plan (what env=fourrooms runs by default) plans on the stored states' graph "
-            "(docs/gridworlds.md)"
-        ]
-    if _method(metrics) in PAPER_OBJECTIVES and harm_warnings(metrics):
-        return [
-            f"  next: {rerun(output_dir, metrics, method='ours')}   # the project's method, which checks its edit "
-            "in the env before handing it back"
-        ]
-    check = (metrics.get("input_edit") or {}).get("check") or {}
-    if check.get("passed"):
-        episodes = check["episodes"]
-        return [
-            f"  checked on {episodes} fresh episodes: an edit that fails up to about 3 in {episodes} episodes "
-            "can pass such a check unseen; a larger method.env_steps checks on more"
-        ]
-    return []
+    """What a run's outcome leaves the user to do, as its method's registry entry says: a command to paste
+    (the job's own, with the settings that change) and why, or the advice alone."""
+    entry = REGISTRY.get(_method(metrics))
+    if entry is None or entry.next_step is None:
+        return []
+    step = entry.next_step(metrics, bool(harm_warnings(metrics)))
+    if step is None:
+        return []
+    if step.changes is None:
+        return [f"  next: {step.why}"]
+    changes = {key.replace(".", "__"): value for key, value in step.changes.items()}
+    return [f"  next: {rerun(output_dir, metrics, **changes)}   # {step.why}"]

@@ -407,8 +407,10 @@ def region_mask(
     )
 
 
-# The forget sets of the paper's loop (trl_unlearn.methods.paper), named as the paper names its methods.
-SPLIT_RULES = ("paper", "no_filter", "random")
+# The forget sets of the paper's loop (trl_unlearn.methods.paper): the in-region steps of the forget
+# trajectories (the paper's step filter), every step of them (its no-filter ablation), or every step of
+# as many trajectories drawn at random (its control).
+SPLIT_RULES = ("region_steps", "whole_trajectories", "random_trajectories")
 
 
 @dataclass
@@ -447,7 +449,7 @@ def split_forget_retain(
     episode: torch.Tensor,
     in_region: torch.Tensor,
     *,
-    rule: str = "paper",
+    rule: str = "region_steps",
     min_region_fraction: float = 0.0,
     forget_rule: str = "any",
     forget_threshold: float = 0.0,
@@ -459,10 +461,10 @@ def split_forget_retain(
     Args:
         episode: the trajectory id of each step, ``[n_steps]``.
         in_region: the region mask of each step, ``[n_steps]``.
-        rule: ``"paper"`` takes the in-region steps of forget trajectories (the
-            paper's step filter); ``"no_filter"`` every step of the forget
-            trajectories; ``"random"`` every step of as many trajectories, drawn
-            at random (seeded) without looking at the region.
+        rule: ``"region_steps"`` takes the in-region steps of forget trajectories
+            (the paper's step filter); ``"whole_trajectories"`` every step of the
+            forget trajectories; ``"random_trajectories"`` every step of as many
+            trajectories, drawn at random (seeded) without looking at the region.
         min_region_fraction: a trajectory is a forget trajectory when more than
             this fraction of its steps lie in the region; 0 is the paper's rule
             (at least one step), the authors' code uses 0.3 (CartPole) and 0.25
@@ -474,7 +476,7 @@ def split_forget_retain(
         min_retain_steps: when the retain trajectories hold fewer steps than this
             (one batch), the retain set is the out-of-region steps of all
             trajectories instead, and ``retain_source`` says so.
-        seed: the draw of ``"random"``.
+        seed: the draw of ``"random_trajectories"``.
     """
     if rule not in SPLIT_RULES:
         raise UserError(f"unknown split rule {rule!r}; use {', '.join(SPLIT_RULES)}")
@@ -496,13 +498,13 @@ def split_forget_retain(
             "region (above the proportion threshold), so there is nothing to unlearn; check "
             "region.expr, or use an agent that visits the region"
         )
-    if rule == "random":
+    if rule == "random_trajectories":
         generator = torch.Generator().manual_seed(seed)
         chosen = torch.randperm(n_traj, generator=generator)[:n_forget]
         is_forget_traj = torch.zeros(n_traj, dtype=torch.bool)
         is_forget_traj[chosen] = True
     step_in_forget_traj = is_forget_traj[episode]
-    if rule == "paper":
+    if rule == "region_steps":
         forget_step = step_in_forget_traj & in_region
     else:
         forget_step = step_in_forget_traj
