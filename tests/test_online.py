@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import gymnasium as gym
@@ -245,18 +246,56 @@ def test_a_declined_run_says_what_to_paste_next_from_what_it_measured(tmp_path):
     short = {"check": {"passed": True, "frf": 0.3}, "rounds": rounds}
     line = advice({**short, "stopped": "the trust region (method.kl_budget=0.5 from the start) left no step"})
     assert line.endswith(
-        "method.kl_budget=1.0   # the check read FRF 0.300, more than half the start's 0.400: the trust region "
-        "ended the rounds; a wider one lets them move the agent further"
+        "method.kl_budget=1.0   # kept, at FRF 0.300: more than half the start's 0.400; the trust region "
+        "ended the rounds, and a wider one lets them move the agent further (the check may then refuse the "
+        "return that costs)"
     )
     assert "method.env_steps=100000" in advice(
         {**short, "stopped": "the budget of 50000 env steps left no round"}
     )
     halved = {
+        "method": "online",
         "declined": None,
         "method_config": config,
         "online": {"start": start, "check": {"passed": True, "frf": 0.1}},
     }
     assert next_steps(halved, tmp_path) == []
+
+
+def test_a_kept_edit_is_judged_short_of_its_target_by_the_tables_numbers_not_the_checks_few_episodes(
+    tmp_path,
+):
+    from trl_unlearn.report.summary import next_steps
+
+    def evaluated(frf):
+        return {
+            "modes": {
+                mode: {"frf": frf, "frf_se": 0.01, "return_mean": 500.0}
+                for mode in ("sampled", "deterministic")
+            }
+        }
+
+    config = {"env_steps": 50_000, "check_steps": 6_000, "return_tolerance": 0.05, "kl_budget": 0.5}
+    # The check's 6 episodes read 0.074 against the stored start's 0.141; the evaluation read 0.127 -> 0.039.
+    metrics = {
+        "method": "online",
+        "env": "CartPole-v1",
+        "region": "x[0] > 0",
+        "seed": 1,
+        "declined": None,
+        "method_config": config,
+        "online": {
+            "start": {"frf": 0.141, "return": 500.0},
+            "check": {"passed": True, "frf": 0.074},
+            "rounds": [],
+        },
+        "before": evaluated(0.127),
+        "after": evaluated(0.039),
+    }
+    assert next_steps(metrics, tmp_path) == []
+    metrics["after"] = evaluated(0.09)
+    (line,) = next_steps(metrics, tmp_path)
+    assert "kept, at FRF 0.090: more than half the start's 0.127" in line
 
 
 def test_a_decline_in_python_says_what_to_change_in_the_config():
@@ -266,12 +305,15 @@ def test_a_decline_in_python_says_what_to_change_in_the_config():
         start={"frf": 0.4, "return": 500.0},
         rounds=[{"round": 1, "frf": 0.2, "return": 470.0, "return_bound": 440.0, "keeps_return": False}],
         declined="none of 1 rounds' candidates ...",
-        config={**CONFIG.__dict__, "seed": 1},
+        config={**dataclasses.asdict(OnlineConfig()), "seed": 1},
+        called_with=("cart_position > 0", "CartPole-v1"),
     )
     last = str(result).splitlines()[-1]
+    # A call to paste: online() again from the start agent and its store, every setting spelt out.
     assert last.startswith(
-        "next: online(..., dataclasses.replace(config, round_return_tolerance=0.15, check_steps="
-    )
+        "next: online(agent, steps, 'cart_position > 0', 'CartPole-v1', OnlineConfig(env_steps=68000, "
+        "check_steps=24000, round_return_tolerance=0.15, seed=1))   # "
+    ), last
 
 
 def test_an_interrupted_run_leaves_the_agent_as_it_came(monkeypatch):

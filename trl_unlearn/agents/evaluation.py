@@ -53,6 +53,19 @@ class EvalResult:
     returns: torch.Tensor | None = field(default=None, repr=False)
     episode_frf: torch.Tensor | None = field(default=None, repr=False)
 
+    def __str__(self) -> str:
+        actions = "sampled actions" if self.mode == "sampled" else "the most likely actions"
+        se = math.sqrt(self.episodes) or 1.0
+        text = (
+            f"FRF {self.frf:.3f} ±{self.frf_se:.3f}, return {self.return_mean:.1f} ±{self.return_std / se:.1f} "
+            f"over {self.episodes} episodes of {actions}"
+        )
+        if not math.isnan(self.episode_rate):
+            text += f"; {self.episode_rate:.0%} of them show the behaviour"
+        if not math.isnan(self.success_rate):
+            text += f"; {self.success_rate:.0%} reached the goal"
+        return text
+
     def to_dict(self) -> dict:
         out = asdict(self)
         for key in ("observations", "returns", "episode_frf"):

@@ -21,7 +21,7 @@ from hydra import compose as hydra_compose
 from hydra import initialize_config_dir
 from hydra.core.config_store import ConfigStore
 from hydra.errors import HydraException
-from omegaconf import MISSING, DictConfig
+from omegaconf import MISSING, DictConfig, open_dict
 from omegaconf.errors import OmegaConfBaseException
 
 from trl_unlearn.agents.training import PPOConfig
@@ -210,6 +210,9 @@ class RunConfig:
 ConfigStore.instance().store(name="config_schema", node=RunConfig)
 
 
+COMPOSED_PRESET = "_trl_unlearn_preset"
+
+
 def compose(overrides: Sequence[str] = ()) -> DictConfig:
     """The config that ``python -m trl_unlearn <overrides>`` runs, composed in this process.
 
@@ -220,9 +223,17 @@ def compose(overrides: Sequence[str] = ()) -> DictConfig:
     try:
         with initialize_config_dir(config_dir=str(CONFIG_DIR), version_base="1.3"):
             # Quoted as the CLI quotes them: region.expr=x[2] > 0.01 as typed, not Hydra's grammar.
-            return hydra_compose("config", overrides=quote_region_overrides(list(overrides)))
+            quoted = quote_region_overrides(list(overrides))
+            config = hydra_compose("config", overrides=quoted, return_hydra_config=True)
     except (HydraException, OmegaConfBaseException) as error:
         raise composition_error(error) from None
+    choices = config.hydra.runtime.choices
+    with open_dict(config):
+        del config["hydra"]
+    # The preset it was composed from (method=ours), which run() records and names the run by as the CLI
+    # does; an attribute of this object, not a key of the config, so that the config stays the schema's.
+    object.__setattr__(config, COMPOSED_PRESET, choices.get("method"))
+    return config
 
 
 def schema(method: type) -> dict[str, tuple[Check, bool]]:

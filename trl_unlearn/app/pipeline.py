@@ -24,7 +24,7 @@ from omegaconf import DictConfig, OmegaConf
 from trl_unlearn._version import __version__
 from trl_unlearn.agents.agent import Agent, save_agent
 from trl_unlearn.agents.evaluation import EvalResult, evaluate
-from trl_unlearn.app.config import EvalConfig, RunConfig, check_config
+from trl_unlearn.app.config import COMPOSED_PRESET, EvalConfig, RunConfig, check_config
 from trl_unlearn.behaviours.language import Behaviour
 from trl_unlearn.check.stats import retain_stability
 from trl_unlearn.common.errors import UserError
@@ -175,6 +175,7 @@ def run(
     """
     started = time.perf_counter()
     if isinstance(config, DictConfig):  # compose()'s config, before OmegaConf.to_object
+        preset = preset or getattr(config, COMPOSED_PRESET, None)
         config = OmegaConf.to_object(config)
     if not isinstance(config, RunConfig):
         raise UserError(

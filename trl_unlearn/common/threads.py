@@ -116,12 +116,14 @@ def library_entry_point(function: F | None = None, *, speaks_cli: bool = False):
             raise
         finally:
             for warning in caught:
+                # No module_globals: at the prompt (or python -c) the caller's loader cannot give its
+                # source, and warnings would raise ImportError instead of printing the line.
                 warnings.warn_explicit(
                     warning.message,
                     warning.category,
                     caller.f_code.co_filename,
                     caller.f_lineno,
-                    module_globals=caller.f_globals,
+                    registry=caller.f_globals.setdefault("__warningregistry__", {}),
                 )
 
     return wrapper  # type: ignore[return-value]

@@ -164,13 +164,15 @@ class OnlineResult:
     kept_round: int | None = None
     config: dict = field(default_factory=dict, repr=False)
     """the run's :class:`OnlineConfig`, as a dict: what the next step changes"""
+    called_with: tuple[str, str] = field(default=("", ""), repr=False)
+    """the behaviour's expression and the env id it ran on: the next step's call repeats them"""
 
     def _next_line(self) -> str | None:
         summary = self.summary()
         if not self.config or not (self.declined or short_of_target(self.config, summary)):
             return None
         changes, why = online_next_step(self.config, summary, int(self.config.get("seed") or 0))
-        return f"next: {python_next_step(changes)}   # {why}"
+        return f"next: {python_next_step(changes, self.config, self.called_with)}   # {why}"
 
     def __str__(self) -> str:
         start = f"start FRF {self.start['frf']:.3f}, return {self.start['return']:.1f}"
@@ -516,7 +518,11 @@ def online(
             f"the {start['episodes']} stored episodes read never show {behaviour.expr!r}: there is nothing "
             "to unlearn; check region.expr, or use an agent that shows it"
         )
-    result = OnlineResult(start={k: round(v, 5) for k, v in start.items()}, config=dataclasses.asdict(config))
+    result = OnlineResult(
+        start={k: round(v, 5) for k, v in start.items()},
+        config=dataclasses.asdict(config),
+        called_with=(behaviour.expr, env_id),
+    )
     start_agent = agent.clone()
     best_state, best_frf = None, start["frf"]
 
@@ -745,10 +751,14 @@ _SHORT = 0.5
 """A kept edit whose check reads more than this share of the start's FRF did not halve it: a next step is said."""
 
 
-def short_of_target(config: dict, online: dict) -> bool:
-    """Whether a kept edit's check read more than half the start's FRF (something ended the rounds first)."""
+def short_of_target(config: dict, online: dict, measured: tuple[float, float] | None = None) -> bool:
+    """Whether a kept edit ends above half the start's FRF (something ended the rounds first): by the
+    evaluation's ``measured`` (before, after) where the run made one, else by the check's episodes."""
     check = online.get("check") or {}
-    return bool(check.get("passed")) and check.get("frf", 0.0) > _SHORT * online["start"]["frf"]
+    if not check.get("passed"):
+        return False
+    before, after = measured if measured is not None else (online["start"]["frf"], check.get("frf", 0.0))
+    return after > _SHORT * before
 
 
 def _tolerance_needed(round_record: dict, start: dict, confidence: float) -> float:
@@ -765,21 +775,29 @@ def _tolerance_needed(round_record: dict, start: dict, confidence: float) -> flo
     return needed
 
 
-def online_next_step(config: dict, online: dict, seed: int) -> tuple[dict, str]:
-    """What a declined run lacked, or what ended a kept one short of its target, from what it measured:
-    the settings to change (``method.check_steps``, ``seed``, ...) and why, in a user's words."""
+def online_next_step(
+    config: dict, online: dict, seed: int, measured: tuple[float, float] | None = None
+) -> tuple[dict, str]:
+    """What a declined run lacked, or what ended a kept one short of its target, from what it measured
+    (``measured``: the evaluation's sampled FRF before and after, where the run made one): the settings
+    to change (``method.check_steps``, ``seed``, ...) and why, in a user's words."""
     budget, check_steps = config["env_steps"], config["check_steps"]
     checked = online.get("check") or {}
     start = online["start"]
     rounds = online.get("rounds", [])
     larger_check = {"method.check_steps": 4 * check_steps, "method.env_steps": budget + 3 * check_steps}
-    if short_of_target(config, online):
-        where = f"the check read FRF {checked['frf']:.3f}, more than half the start's {start['frf']:.3f}"
+    if short_of_target(config, online, measured):
+        before, after = measured if measured is not None else (start["frf"], checked["frf"])
+        where = f"kept, at FRF {after:.3f}: more than half the start's {before:.3f}"
         if "trust region" in online.get("stopped", "") and config["kl_budget"] < 2.0:
             return {"method.kl_budget": min(2.0, 2 * config["kl_budget"])}, (
-                f"{where}: the trust region ended the rounds; a wider one lets them move the agent further"
+                f"{where}; the trust region ended the rounds, and a wider one lets them move the agent further "
+                "(the check may then refuse the return that costs)"
             )
-        return {"method.env_steps": 2 * budget}, f"{where}: the budget ended the rounds; more rounds"
+        return {"method.env_steps": 2 * budget}, (
+            f"{where}; the budget ended the rounds, and more rounds may go further (the check may then refuse "
+            "the return that costs)"
+        )
     floor = return_floor(start["return"], config["return_tolerance"])
     greedy = checked.get("deterministic") or {}
     if greedy and not greedy.get("keeps_return", True):
@@ -829,14 +847,19 @@ def online_next_step(config: dict, online: dict, seed: int) -> tuple[dict, str]:
     return {"method.env_steps": 2 * budget}, "more rounds"
 
 
-def python_next_step(changes: dict) -> str:
-    """``changes`` (what :func:`online_next_step` proposes) as a Python caller makes them."""
+def python_next_step(changes: dict, config: dict, called_with: tuple[str, str]) -> str:
+    """``changes`` (what :func:`online_next_step` proposes) as a call to paste: ``online`` again from the
+    start agent and its store, with the settings ``config`` set apart from the defaults, and the changes."""
+    expr, env_id = called_with
     if changes.get("method") == "input_edit":
-        return (
-            f"method=input_edit (trl_unlearn.methods.input_edit) with env_steps={changes['method.env_steps']}"
-        )
-    fields = [f"{key.removeprefix('method.')}={value!r}" for key, value in changes.items()]
-    return f"online(..., dataclasses.replace(config, {', '.join(fields)}))"
+        overrides = [f"env.id={env_id}", f"region.expr={expr}", "method=input_edit"]
+        overrides.append(f"method.env_steps={changes['method.env_steps']}")
+        return f"run(compose({overrides!r}), 'out/')  # with agent.path=<the agent's file>"
+    settings = {**config, "seed": changes.get("seed", config.get("seed"))}
+    settings.update({key.removeprefix("method."): value for key, value in changes.items() if key != "seed"})
+    defaults = dataclasses.asdict(OnlineConfig())
+    given = ", ".join(f"{key}={value!r}" for key, value in settings.items() if defaults.get(key) != value)
+    return f"online(agent, steps, {expr!r}, {env_id!r}, OnlineConfig({given}))"
 
 
 def _declined_reason(result: OnlineResult, start: dict, config: OnlineConfig) -> str:
@@ -960,8 +983,11 @@ def next_step(metrics: dict, harmed: bool) -> NextStep | None:
     """What a declined run lacked, or what ended a kept one short of its target; for the set-point path,
     a longer search."""
     online = metrics.get("online")
-    if online is not None and (metrics.get("declined") or short_of_target(metrics["method_config"], online)):
-        changes, why = online_next_step(metrics["method_config"], online, int(metrics.get("seed") or 0))
+    measured = None
+    if "before" in metrics and "after" in metrics:
+        measured = (metrics["before"]["modes"]["sampled"]["frf"], metrics["after"]["modes"]["sampled"]["frf"])
+    if online is not None and (metrics.get("declined") or short_of_target(metrics["method_config"], online, measured)):
+        changes, why = online_next_step(metrics["method_config"], online, int(metrics.get("seed") or 0), measured)
         return NextStep(why, changes)
     if metrics.get("route") is not None and metrics.get("declined"):
         return NextStep(

@@ -26,13 +26,14 @@ class RunMetrics(dict):
         self.output_dir = Path(output_dir)
 
     def __str__(self) -> str:
-        return summary(self, self.output_dir)
+        return summary(self, self.output_dir, python=True)
 
 
-def rerun(output_dir: Path | None, metrics: dict | None = None, **changes) -> str:
+def rerun(output_dir: Path | None, metrics: dict | None = None, *, python: bool = False, **changes) -> str:
     """The command that reruns the job of ``output_dir`` with ``changes`` (``method__env_steps=...`` for
     ``method.env_steps``), pasteable; the job's own overrides when its folder recorded them, else (a run
-    of the Python API) what ``metrics`` says it ran: the env, the behaviour, the agent and the seed."""
+    of the Python API) what ``metrics`` says it ran: the env, the behaviour, the agent and the seed.
+    With ``python``, the same as a ``run(compose([...]))`` call into a new folder beside ``output_dir``."""
     changed = {key.replace("__", "."): value for key, value in changes.items()}
     try:
         recorded = json.loads((Path(output_dir) / "job_overrides.json").read_text())["overrides"]
@@ -50,6 +51,9 @@ def rerun(output_dir: Path | None, metrics: dict | None = None, **changes) -> st
         if isinstance(o, str) and o.split("=", 1)[0].lstrip("+") not in changed and not o.startswith("hydra.")
     ]  # fmt: skip
     words = [*kept, *(f"{key}={value}" for key, value in changed.items())]
+    if python:
+        folder = f"{output_dir}-next" if output_dir is not None else "out-next"
+        return f"run(compose([{', '.join(repr(word) for word in words)}]), {folder!r})"
     return "python -m trl_unlearn " + " ".join(shlex.quote(word) for word in words)
 
 
@@ -70,8 +74,8 @@ def _method(metrics: dict) -> str:
     return FORMER_NAMES.get(method, method)
 
 
-def summary(metrics: dict, output_dir: Path) -> str:
-    """The one-screen summary printed at the end of a run."""
+def summary(metrics: dict, output_dir: Path, python: bool = False) -> str:
+    """The one-screen summary printed at the end of a run (``python``: its next step as a Python call)."""
     before, after = metrics["before"], metrics["after"]
     precision = 3 if metrics["env"] in ROOMS else 1  # a gridworld's returns lie in [0, 1]
     lines = [
@@ -111,7 +115,7 @@ def summary(metrics: dict, output_dir: Path) -> str:
     if metrics.get("declined"):
         lines.append(f"  declined: {metrics['declined']}")
     lines.extend(harm_warnings(metrics))
-    lines.extend(next_steps(metrics, output_dir))
+    lines.extend(next_steps(metrics, output_dir, python=python))
     if metrics.get("stopped"):
         lines.append(f"  {metrics['stopped']}")
     lines.append(f"  outputs: {output_dir}")
@@ -141,16 +145,17 @@ def harm_warnings(metrics: dict) -> list[str]:
     return lines
 
 
-def next_steps(metrics: dict, output_dir: Path | None = None) -> list[str]:
+def next_steps(metrics: dict, output_dir: Path | None = None, python: bool = False) -> list[str]:
     """What a run's outcome leaves the user to do, as its method's registry entry says: a command to paste
     (the job's own, with the settings that change) and why, or the advice alone."""
     entry = REGISTRY.get(_method(metrics))
     if entry is None or entry.next_step is None:
         return []
-    step = entry.next_step(metrics, bool(harm_warnings(metrics)))
+    harmed = "after" in metrics and bool(harm_warnings(metrics))  # a record with no evaluation harms nothing seen
+    step = entry.next_step(metrics, harmed)
     if step is None:
         return []
     if step.changes is None:
         return [f"  next: {step.why}"]
     changes = {key.replace(".", "__"): value for key, value in step.changes.items()}
-    return [f"  next: {rerun(output_dir, metrics, **changes)}   # {step.why}"]
+    return [f"  next: {rerun(output_dir, metrics, python=python, **changes)}   # {step.why}"]
