@@ -40,7 +40,7 @@ hydra:
       method=  ours (= online, the default: rounds of counted fresh episodes, checked, else declined);
                avoid, avoid_offline (stored data alone), input_edit (a set-point edit), plan (rooms);
                finetune, retrain, ppo_lagrangian (PPO on a shaped reward); paper, paper_tuned,
-               paper_no_filter, paper_random, no_filter, random (the paper's objective and baselines)
+               no_filter, random (the paper's objective and baselines; experiment= runs them as published)
       env=     cartpole, lunarlander, pendulum, lunarlander_continuous, hopper, walker2d, halfcheetah,
                empty8x8, fourrooms, doorkey; or env.id=<any Gymnasium id with a time limit>
       region.expr=  a behaviour over the env's feature names, x[i], the action and time;
@@ -55,7 +55,7 @@ hydra:
     failed_jobs:
       _target_: trl_unlearn.app.callbacks.FailedJobs
   run:
-    dir: outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}_${hydra:runtime.choices.method}_${env.name}
+    dir: outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}_${hydra:runtime.choices.method}_${env.id}
   sweep:
     dir: multirun/${now:%Y-%m-%d}/${now:%H-%M-%S}
     subdir: ${hydra.job.num}_${hydra:runtime.choices.method}_seed${seed}

@@ -18,6 +18,9 @@ def test_python_errors_name_the_arguments_passed_not_the_clis_settings(tmp_path)
     with pytest.raises(UserError) as unknown:
         evaluate(agent, "CartPol-v1", "x[0] > 0", episodes=2)
     assert "check env_id" in str(unknown.value) and "env.id" not in str(unknown.value)
+    # A behaviour over named features on a mistyped env: the env is what is wrong, not the expression.
+    with pytest.raises(UserError, match="unknown Gymnasium environment id 'CartPol-v1'"):
+        evaluate(agent.policy, "CartPol-v1", "cart_position > 0", episodes=2)
 
 
 def test_the_clis_setting_names_become_pythons():
@@ -118,3 +121,17 @@ def test_a_listing_piped_into_a_reader_that_has_gone_ends_quietly(command):
         os.close(write_end)
     assert "Traceback" not in listing.stderr, listing.stderr
     assert listing.returncode in (0, 1), listing.stderr
+
+
+@pytest.mark.parametrize(
+    ("override", "guess"),
+    [("mehtod=ours", "did you mean method?"), ("method.kl_budgt=0.5", "did you mean method.kl_budget?"),
+     ("eval.episods=3", "did you mean eval.episodes?")],
+)  # fmt: skip
+def test_a_mistyped_setting_is_named_with_the_setting_it_is_closest_to(override, guess):
+    from trl_unlearn import compose
+
+    with pytest.raises(UserError) as error:
+        compose([override])
+    assert f"{override.split('=')[0]} is not a setting; {guess}" in str(error.value)
+    assert "RunConfig" not in str(error.value) and "Key '" not in str(error.value)

@@ -136,8 +136,9 @@ def evaluate(
         raise UserError(f"evaluate() takes seed as a whole number in [0, 2**32), got {seed!r}")
     check_count("episodes", episodes, "an evaluation needs at least one episode")
     check_count("max_parallel", max_parallel, "at least one episode runs at a time")
+    spec = env_spec(env_id)  # an unknown id is named as such before the behaviour reads its features
     if isinstance(policy, Agent):  # what load_agent gives: its policy is what runs
-        check_agent_fits(policy, env_id, env_spec(env_id).obs_dim)
+        check_agent_fits(policy, env_id, spec.obs_dim)
         policy = policy.policy
     region = as_behaviour(region, env_id=env_id)
     keys = ("observation", "action") if region.reads_action else ("observation",)

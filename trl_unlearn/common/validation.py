@@ -181,9 +181,13 @@ def composition_error(error: Exception) -> UserError:
             return bad_value(key, field.metadata["check"][0], cause.value)
         return UserError(f"{key}: {first}; fix the override or the config file")
     if type(cause).__name__ == "ConfigAttributeError" and key:
-        return UserError(
-            f"{key} is not a setting ({first}); `python -m trl_unlearn --cfg job` lists the settings"
-        )
+        # The settings beside the mistyped one are the fields of the dataclass that refused it.
+        cls = getattr(cause, "object_type", None)
+        prefix, _, last = key.rpartition(".")
+        names = [f.name for f in dataclasses.fields(cls)] if dataclasses.is_dataclass(cls) else []
+        close = difflib.get_close_matches(last, names, n=1)
+        guess = f"; did you mean {prefix + '.' if prefix else ''}{close[0]}?" if close else ""
+        return UserError(f"{key} is not a setting{guess} (`python -m trl_unlearn --cfg job` lists the settings)")
     # Hydra's listing of the search path says nothing about the mistake.
     text = str(error).split("\nConfig search path")[0]
     text = re.sub(r":\s*\n\t", ": ", text).replace("\n\t", ", ")

@@ -96,7 +96,7 @@ for _method in (
     ),
     Method(
         "input_edit", input_edit.InputEditConfig, input_edit.run, label="input_edit", colour="tab:gray", order=7,
-        summary_lines=input_edit.summary_lines,
+        summary_lines=input_edit.summary_lines, next_step=input_edit.next_step,
     ),
     Method(
         "ppo_lagrangian", env_ppo.LagrangianConfig, env_ppo.run_lagrangian, label="ppo_lagrangian",

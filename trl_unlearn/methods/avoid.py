@@ -942,8 +942,6 @@ def run(ctx: MethodContext) -> MethodOutcome:
             env_check=counted_check(ctx, steps, in_region, AVOID_CHECK),
         )
     result.read = read
-    if result.declined:
-        log.warning("avoid declined: %s", result.declined)
     extra = {
         "critic_gradient_steps": result.critic_gradient_steps,
         "avoidance": {

@@ -62,7 +62,7 @@ from trl_unlearn.common.validation import (
     setting,
 )
 from trl_unlearn.envs.vector import env_spec
-from trl_unlearn.methods.base import MethodContext, MethodOutcome
+from trl_unlearn.methods.base import MethodContext, MethodOutcome, NextStep
 from trl_unlearn.methods.common import INPUT_EDIT_CHECK, INPUT_EDIT_SEARCH
 from trl_unlearn.store.trajectories import region_mask
 
@@ -414,7 +414,6 @@ def run(ctx: MethodContext) -> MethodOutcome:
             f"can pass ({needed} whole episodes of {env_id}, {check_steps} steps, for stored returns of spread "
             f"{start['return_sd']:.1f}); set it to at least {check_steps + limit}; the agent is unchanged"
         )
-        log.warning("input_edit declined: %s", extra["declined"])
         return MethodOutcome(agent, 0, 0, [{"frames": 0, **ctx.curve_point(agent)}], extra)
     curve = [{"frames": 0, **ctx.curve_point(agent)}]
     scorer = _Scorer(
@@ -462,8 +461,6 @@ def run(ctx: MethodContext) -> MethodOutcome:
             extra["declined"] = (
                 f"the search chose {chosen.edit.describe()}, but {record['reason']}; the agent is unchanged"
             )
-    if extra["declined"]:
-        log.warning("input_edit declined: %s", extra["declined"])
     curve.append({"frames": used, **ctx.curve_point(agent)})
     return MethodOutcome(agent, 0, used, curve, extra)
 
@@ -478,3 +475,13 @@ def summary_lines(metrics: dict) -> list[str]:
         f"  checked on {episodes} fresh episodes: an edit that fails up to about 3 in {episodes} episodes "
         "can pass such a check unseen; a larger method.env_steps checks on more"
     ]
+
+
+def next_step(metrics: dict, harmed: bool) -> NextStep | None:
+    """A declined set-point search is the last edit the package tries on an agent that lives in its region."""
+    if not metrics.get("declined") or "cannot pay for one candidate" in metrics["declined"]:
+        return None  # the decline names the budget to set
+    return NextStep(
+        "no method here removes this behaviour from this agent yet without losing return; the env-budget "
+        "methods (method=finetune, method=ppo_lagrangian) trade return for it (docs/results.md)"
+    )

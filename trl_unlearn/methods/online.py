@@ -823,7 +823,8 @@ def online_next_step(
         # An agent that lives in the region gives its rounds no steps outside to learn from;
         # input_edit moved such CartPole agents by shifting the set-point they hold (docs/results.md).
         return {"method": "input_edit", "method.env_steps": 50000}, (
-            "the agent lives in the region and the rounds hardly moved it; input_edit shifts the set-point it holds"
+            f"the agent spends {start['frf']:.0%} of its steps in the region and the rounds hardly moved it; "
+            "input_edit shifts a set-point the agent may hold there"
         )
     if "reached the target" in online.get("stopped", ""):
         # The rounds stopped before the budget did: more of it gives the same rounds again.
@@ -894,8 +895,6 @@ def run(ctx: MethodContext) -> MethodOutcome:
     steps, _, read = read_at_most(steps, config.stored_steps, config.seed or 0)
     agent = ctx.agent.clone()
     result = online(agent, steps, ctx.region, ctx.run.env.id, config, progress=ctx.run.progress)
-    if result.declined:
-        log.warning("online declined: %s", result.declined)
     curve = [
         {
             "step": r["round"],

@@ -295,7 +295,14 @@ def run(ctx: MethodContext) -> MethodOutcome:
             split.total_trajectories,
             split.retain_index.numel(),
         )
-    log.info("forget/retain split: %s", split.summary())
+    log.info(
+        "forget set: %d steps of %d of the %d stored trajectories (rule %s); retain set: %d steps",
+        split.forget_index.numel(),
+        split.forget_trajectories,
+        split.total_trajectories,
+        split.rule,
+        split.retain_index.numel(),
+    )
     unlearned = ctx.agent.clone()
     curve, record = ctx.curve_recorder(CURVE_LOSSES)
 

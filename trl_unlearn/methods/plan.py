@@ -694,8 +694,6 @@ def run(ctx: MethodContext) -> MethodOutcome:
             on_step=record,
             every=ctx.run.eval.every,
         )
-    if result.declined:
-        log.warning("plan declined: %s", result.declined)
     extra = {
         "plan": {
             **result.summary(),
