@@ -4,6 +4,7 @@ that wrote the mistake, and tables that say what they cannot tell."""
 import re
 
 import pytest
+import torch
 
 from trl_unlearn import Region, evaluate, load_agent, load_shipped_agent
 from trl_unlearn.common.errors import UserError
@@ -135,3 +136,42 @@ def test_a_mistyped_setting_is_named_with_the_setting_it_is_closest_to(override,
         compose([override])
     assert f"{override.split('=')[0]} is not a setting; {guess}" in str(error.value)
     assert "RunConfig" not in str(error.value) and "Key '" not in str(error.value)
+
+
+@pytest.mark.parametrize(
+    ("change", "said"),
+    [({"target": 5.0}, "config.target must be a number in (0, 1], got 5.0"),
+     ({"target": float("nan")}, "config.target must be a number in (0, 1], got nan"),
+     ({"seed": "a"}, "config.seed must be an integer"),
+     ({"env_steps": 10**30}, "config.env_steps must be a positive integer up to"),
+     ({"return_tolerance": -3.0}, "config.return_tolerance must be a number in [0, 1]"),
+     ({"lr": 1e308}, "config.lr must be a number in (0, 0.1]")],
+)  # fmt: skip
+def test_a_python_config_out_of_range_is_refused_as_the_clis_would_be(change, said):
+    import dataclasses
+
+    from tensordict import TensorDict
+
+    from trl_unlearn import OnlineConfig, online
+
+    agent = load_shipped_agent("CartPole-v1", 44)
+    stored = TensorDict({"observation": torch.zeros(3, 4)}, [3])
+    with pytest.raises(UserError) as error:
+        online(agent, stored, "x[0] > 0", "CartPole-v1", dataclasses.replace(OnlineConfig(), **change))
+    assert said in str(error.value)
+
+
+def test_a_budget_that_pays_for_no_round_is_refused_at_the_size_that_would():
+    from tensordict import TensorDict
+
+    from trl_unlearn import OnlineConfig, online
+
+    agent = load_shipped_agent("CartPole-v1", 44)
+    stored = TensorDict({"observation": torch.zeros(3, 4)}, [3])
+    config = OnlineConfig()
+    with pytest.raises(UserError) as error:
+        online(agent, stored, "x[0] > 0", "CartPole-v1", config.__class__(env_steps=10_000))
+    # 4,000 round steps, twice 2,000 most-likely-action steps, 6,000 check steps.
+    assert f"at least {config.round_steps + 2 * config.deterministic_steps + config.check_steps}" in str(
+        error.value
+    )

@@ -44,6 +44,8 @@ __all__ = [
     "Check",
     "bad_value",
     "check_count",
+    "check_settings",
+    "checked_config",
     "composition_error",
     "dotted_value",
     "fields_of",
@@ -156,6 +158,27 @@ def dotted_value(config: dict, dotted: str) -> tuple[bool, Any]:
             return False, None
         node = node[part]
     return True, node
+
+
+def check_settings(settings: Any, name: str = "config") -> None:
+    """Raise :class:`UserError` for the first field of the dataclass instance ``settings`` outside its range:
+    what :func:`check_config` holds the CLI's settings to, for a config built in Python (``OnlineConfig(...)``)."""
+    values = dataclasses.asdict(settings)
+    for key, (expected, accepts), nullable in fields_of(type(settings)):
+        present, value = dotted_value(values, key)
+        if present and not (value is None and nullable) and not accepts(value):
+            raise UserError(f"{name}.{key} must be {expected}, got {value!r}")
+
+
+def checked_config(config: Any, cls: type, function: str) -> Any:
+    """``config`` when it is a ``cls`` with every setting in range, else one :class:`UserError` naming it."""
+    if not isinstance(config, cls):
+        raise UserError(
+            f"{function}() takes config as {'an' if cls.__name__[0] in 'AEIOU' else 'a'} {cls.__name__}, got {type(config).__name__}; build one with "
+            f"{cls.__name__}(...)"
+        )
+    check_settings(config)
+    return config
 
 
 def bad_value(key: str, expected: str, value: Any) -> UserError:

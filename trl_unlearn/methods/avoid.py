@@ -86,6 +86,7 @@ from trl_unlearn.common.validation import (
     SEED,
     SHARE,
     below,
+    checked_config,
     setting,
 )
 from trl_unlearn.envs.gridworlds import ROOMS
@@ -410,6 +411,7 @@ def avoid(
     agent is handed back unchanged and declined.
     """
     agent = as_agent(agent)
+    config = checked_config(config, AvoidanceConfig, "avoid")
     if steps.shape[0] == 0:
         raise UserError(
             "avoid got no stored steps; give it the agent's stored episodes "

@@ -71,6 +71,7 @@ from trl_unlearn.common.validation import (
     SEED,
     SHARE,
     UNIT,
+    checked_config,
     setting,
     up_to,
 )
@@ -482,13 +483,10 @@ def online(
     The steps of the module docstring; ``agent`` ends as the kept candidate, or bit for bit as it
     came when the run declines (``OnlineResult.declined`` says why, in one line).
     """
-    for name, value, kind in (
-        ("agent", agent, Agent),
-        ("stored", stored, TensorDictBase),
-        ("config", config, OnlineConfig),
-    ):
+    for name, value, kind in (("agent", agent, Agent), ("stored", stored, TensorDictBase)):
         if not isinstance(value, kind):
             raise UserError(f"online() takes {name} as a {kind.__name__}, got {type(value).__name__}")
+    config = checked_config(config, OnlineConfig, "online")
     if stored.numel() == 0:
         raise UserError(
             "online() got no stored steps: collect some with collect_trajectories, then stored_steps"
@@ -498,11 +496,14 @@ def online(
     # The check spends half its steps on the most likely actions: refused here, before any round.
     check_deterministic_budget(env_id, config.check_steps, "method.check_steps", deterministic=True)
     limit = check_budget(env_id, config.check_steps, "method.check_steps")
-    if config.env_steps < config.round_steps + config.check_steps:
+    # The first round also measures the start's most likely actions, on the same seeds as its own.
+    first_round = config.round_steps + 2 * config.deterministic_steps
+    if config.env_steps < first_round + config.check_steps:
         raise UserError(
             f"method.env_steps={config.env_steps} pays for no round of method.round_steps="
-            f"{config.round_steps} beside the check's method.check_steps={config.check_steps}; set "
-            f"method.env_steps to at least {config.round_steps + config.check_steps}"
+            f"{config.round_steps} (and twice method.deterministic_steps={config.deterministic_steps}) beside "
+            f"the check's method.check_steps={config.check_steps}; set method.env_steps to at least "
+            f"{first_round + config.check_steps}"
         )
     if config.round_steps < limit:
         raise UserError(

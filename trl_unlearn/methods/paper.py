@@ -42,6 +42,7 @@ from trl_unlearn.common.validation import (
     POSITIVE_INT,
     SEED,
     UNIT,
+    checked_config,
     one_of,
     setting,
 )
@@ -191,6 +192,7 @@ def unlearn(
     an :class:`UnlearningWarning`.
     """
     agent = as_agent(agent)
+    config = checked_config(config, UnlearningConfig, "unlearn")
     loss_module = BehavioralUnlearningLoss(
         agent.policy, alpha=config.alpha, beta=config.beta, policy_loss=config.policy_loss
     )

@@ -60,6 +60,7 @@ from trl_unlearn.common.validation import (
     POSITIVE,
     SEED,
     below,
+    checked_config,
     setting,
 )
 from trl_unlearn.envs.vector import env_spec
@@ -545,6 +546,7 @@ def plan(
     fails a check.
     """
     agent = as_agent(agent)
+    config = checked_config(config, PlanConfig, "plan")
     if agent.continuous:
         raise UserError(
             "method=plan plans over a Discrete action; for a Box action use method=avoid or finetune"
