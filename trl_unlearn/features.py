@@ -11,7 +11,7 @@ import sys
 from omegaconf import OmegaConf
 
 from trl_unlearn.behaviours.language import FEATURES
-from trl_unlearn.common.errors import print_for_reader
+from trl_unlearn.common.errors import command, print_for_reader
 from trl_unlearn.common.validation import CONFIG_DIR
 
 __all__ = ["describe", "main"]
@@ -25,6 +25,7 @@ def describe(env_id: str) -> str:
     return "\n".join([f"{env_id}:"] + [f"  {name} = x[{index}]" for name, index in names.items()])
 
 
+@command
 def main(argv: list[str] | None = None) -> int:
     args = sys.argv[1:] if argv is None else argv
     presets = CONFIG_DIR / "env"

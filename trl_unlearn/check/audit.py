@@ -39,7 +39,7 @@ from trl_unlearn.agents.rollouts import collect_episodes
 from trl_unlearn.agents.training import PPOConfig, train_ppo
 from trl_unlearn.behaviours.language import Behaviour, Region
 from trl_unlearn.check.stats import roc_auc
-from trl_unlearn.common.errors import UserError
+from trl_unlearn.common.errors import UserError, command
 from trl_unlearn.envs.vector import make_env
 from trl_unlearn.store.artefacts import default_cache_dir, get_trajectories, write_json
 from trl_unlearn.store.trajectories import load_trajectories, region_mask, stored_steps
@@ -254,6 +254,7 @@ def audit_relearn(run_dir: Path, reference_dir: Path | None, budget: int) -> dic
     return result
 
 
+@command
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="python -m trl_unlearn.check.audit", description=__doc__.splitlines()[0]

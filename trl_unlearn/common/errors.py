@@ -5,6 +5,7 @@ in the seconds those imports take.
 """
 
 import contextlib
+import functools
 import os
 import signal
 import sys
@@ -70,12 +71,42 @@ def _interrupted_while_starting(signum, frame) -> None:
     exit_interrupted(STARTING)
 
 
+# The package's commands: ``python -m <one of these>``.
+COMMANDS = ("trl_unlearn", "trl_unlearn.__main__", "trl_unlearn.report", "trl_unlearn.features", "trl_unlearn.check.audit")
+
+
 def _starting_the_cli() -> bool:
-    """Whether this process is ``python -m trl_unlearn`` or ``trl-unlearn``, still importing."""
+    """Whether this process is one of the package's commands (:data:`COMMANDS`, ``trl-unlearn``), still importing."""
     if sys.argv[:1] == ["-m"]:
         # Python's -m: argv[0] is "-m" while the module named after it is found (and its package imported).
-        return bool({"trl_unlearn", "trl_unlearn.__main__"} & set(getattr(sys, "orig_argv", ())))
+        return bool(set(COMMANDS) & set(getattr(sys, "orig_argv", ())))
     return bool(sys.argv) and Path(sys.argv[0]).name == "trl-unlearn"
+
+
+def command(main):
+    """Decorate a command's ``main(argv)`` (the report, the features, the audit): a Ctrl-C or SIGTERM at any
+    moment is one line and exit 130; what it writes is written whole or not at all, so nothing is left half-done."""
+
+    @functools.wraps(main)
+    def wrapper(argv=None):
+        def interrupt(signum, frame):
+            raise KeyboardInterrupt
+
+        previous = [(s, signal.getsignal(s)) for s in (signal.SIGINT, signal.SIGTERM)]
+        with contextlib.suppress(ValueError):  # not the main thread: Python's own handling stays
+            for signum, _ in previous:
+                signal.signal(signum, interrupt)
+        try:
+            return main(argv)
+        except KeyboardInterrupt:
+            print("error: interrupted: nothing half-written was left; rerun the command", file=sys.stderr)
+            return 130
+        finally:
+            with contextlib.suppress(ValueError, TypeError):
+                for signum, handler in previous:
+                    signal.signal(signum, handler)
+
+    return wrapper
 
 
 def install_early_interrupt_handler() -> None:

@@ -26,7 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from trl_unlearn.check.stats import bootstrap_ci, iqm, probability_of_improvement, retain_stability
-from trl_unlearn.common.errors import UserError, print_for_reader
+from trl_unlearn.common.errors import UserError, command, print_for_reader
 from trl_unlearn.common.validation import read_record
 from trl_unlearn.methods import FORMER_NAMES, label, order, run_name
 from trl_unlearn.report.paper_numbers import (
@@ -741,6 +741,7 @@ def _unwritable(out_dir: Path, error: OSError) -> UserError:
     )
 
 
+@command
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m trl_unlearn.report", description=__doc__.splitlines()[0])
     parser.add_argument("root", help="a run folder or a multirun (sweep) folder")
