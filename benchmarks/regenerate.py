@@ -414,7 +414,7 @@ def report_from_rows(folder: Path, out: Path, table: str | None = None) -> None:
     expand(rows, runs_dir)
     out.mkdir(parents=True, exist_ok=True)
     subprocess.run(
-        [sys.executable, "-m", "trl_unlearn.report.tables", str(runs_dir), "--out", str(out)],
+        [sys.executable, "-m", "trl_unlearn.report", str(runs_dir), "--out", str(out)],
         cwd=ROOT,
         check=True,
         stdout=subprocess.DEVNULL,
@@ -494,7 +494,7 @@ def rerun(names: list[str], args) -> int:
         subprocess.run(headline.command.format(out=out), shell=True, cwd=ROOT, check=True)
         minutes = (time.perf_counter() - start) / 60
         # Every headline folder gets a report and figures drawn from its runs.
-        subprocess.run([sys.executable, "-m", "trl_unlearn.report.tables", str(out)], cwd=ROOT, check=True)
+        subprocess.run([sys.executable, "-m", "trl_unlearn.report", str(out)], cwd=ROOT, check=True)
         now = runs(out)
         moved = moves(runs(RESULTS / name), now)
         moved_total += len(moved)

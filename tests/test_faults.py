@@ -811,7 +811,7 @@ def test_retain_stability_reads_a_worse_agent_as_less_stable_on_negative_returns
     assert retain_stability(-500, -352, -500) != retain_stability(-500, -352, -500), "no skill: NaN"
 
 
-def test_a_collapse_is_retain_stability_below_095_on_negative_returns_too():
+def test_a_collapse_is_a_return_below_95_percent_of_the_start_on_negative_returns_too():
     from trl_unlearn.report.tables import collapsed
 
     def run(before, after):
@@ -822,7 +822,7 @@ def test_a_collapse_is_retain_stability_below_095_on_negative_returns_too():
             "after": {"modes": {m: {"return_mean": after} for m in modes}},
         }
 
-    assert not collapsed(run(-102, -105))  # lost 3 of the 398 points it had over chance
+    assert not collapsed(run(-102, -105))  # 3% below the start's -102
     assert collapsed(run(-102, -480))
     assert not collapsed(run(-400, -352))  # an improvement
 

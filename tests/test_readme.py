@@ -138,7 +138,7 @@ def test_each_quick_start_command_does_what_its_comment_says(tmp_path):
         check, budget = EXPECTED[command]
         args = shlex.split(command)[2:]  # after `python -m`
         module, args = args[0], args[1:]
-        if module == "trl_unlearn.report.tables":
+        if module == "trl_unlearn.report":
             argv = [str(sweep)]
             output = sweep
         else:
@@ -146,7 +146,7 @@ def test_each_quick_start_command_does_what_its_comment_says(tmp_path):
             where = "hydra.sweep.dir" if "-m" in args else "hydra.run.dir"
             argv = [*args, *SMALL, *budget, f"{where}={output}"]
         result = run_cli(*argv, module=module, cache=cache, cwd=work, timeout=900)
-        if module == "trl_unlearn.report.tables":
+        if module == "trl_unlearn.report":
             check(runs(output), result, sweep)
         else:
             check(runs(output), result)

@@ -220,3 +220,120 @@ def test_no_value_in_any_field_of_a_metrics_json_gives_the_report_a_traceback(tm
     del runs[0]["before"]["episode_rate"]
     (tmp_path / "run0" / "metrics.json").write_text(json.dumps(runs[0]))
     build_report(tmp_path, figures=False)
+
+
+def sweep_with_curves(tmp_path) -> tuple[Path, list[float]]:
+    """A two-seed-like sweep of one group: two runs that took rounds (one with an undone round, one that
+    stopped early), one without a curve (the set-point path); their FRFs after."""
+    template = committed_runs("do_no_harm", "pool_moderate")[0]
+    curves = {
+        "0_seed1": "step,env_steps,frf,frf_se,return_mean,return_se,episodes,kept\n"
+        "1,2000,0.30,0.01,500,0,40,1\n2,4000,0.50,0.01,300,0,40,0\n3,6000,0.20,0.01,500,0,40,1\n",
+        "1_seed2": "step,env_steps,frf,frf_se,return_mean,return_se,episodes,kept\n"
+        "1,2000,0.36,0.01,500,0,40,1\n2,4000,0.10,0.01,200,0,40,0\n",
+        "2_seed3": None,
+    }
+    afters = [0.21, 0.33, 0.03]
+    for seed, ((name, curve), after) in enumerate(zip(curves.items(), afters, strict=True), 1):
+        metrics = json.loads(json.dumps(template))
+        metrics["seed"] = seed
+        metrics["before"]["frf"] = 0.42
+        metrics["after"]["frf"] = after
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "metrics.json").write_text(json.dumps(metrics))
+        if curve:
+            (tmp_path / name / "curve.csv").write_text(curve)
+    return tmp_path, afters
+
+
+def test_figure_one_holds_undone_rounds_ends_at_the_tables_frf_and_names_its_band_once(tmp_path, monkeypatch):
+    import statistics
+
+    from matplotlib.collections import PolyCollection
+
+    from trl_unlearn.report import figures
+
+    drawn = {}
+
+    def keep(fig, path, *args, **kwargs):
+        drawn[path.name] = fig
+
+    monkeypatch.setattr(figures, "_save", keep)
+    root, afters = sweep_with_curves(tmp_path)
+    text = build_report(root)
+    (ax,) = drawn["curves_cartpole.png"].axes
+    (line, tail) = [ln for ln in ax.lines if len(ln.get_xdata()) and ln.get_marker() == "."]
+    # An undone round is drawn at the agent the run holds: round 2 of each run went back to round 1.
+    assert list(line.get_xdata()) == [0, 1, 2] and line.get_ydata()[2] == pytest.approx((0.30 + 0.36) / 2)
+    # Round 3 rests on one run: drawn apart, faint, and the band stops at round 2.
+    assert list(tail.get_xdata()) == [2, 3] and tail.get_alpha() < 1 and "one run" in tail.get_label()
+    (band,) = [c for c in ax.collections if isinstance(c, PolyCollection)]
+    assert band.get_paths()[0].vertices[:, 0].max() == 2
+    # The diamond is the table's FRF after: the mean over all three runs, not the two that took rounds.
+    (diamond,) = [ln for ln in ax.lines if ln.get_marker() == "D" and len(ln.get_xdata())]
+    assert diamond.get_ydata()[0] == pytest.approx(statistics.fmean(afters))
+    row = next(r for r in text.splitlines() if r.startswith("| ours (avoid) |"))
+    assert f"| {statistics.fmean(afters):.3f} ± {statistics.pstdev(afters):.3f} |" in row
+    # One band, named alike in the caption, the title and the legend; the episodes each point rests on.
+    caption = next(r for r in text.splitlines() if r.startswith("**Figure 1.**"))
+    assert figures.CURVE_BAND in caption and figures.CURVE_BAND in ax.get_title()
+    legend = " ".join(t.get_text() for t in ax.get_legend().get_texts())
+    assert "SE" not in legend and "min-max" not in ax.get_title() + legend + caption
+    assert "rests on 40 fresh episodes" in ax.get_xlabel()
+    numbers = [int(r.split()[1].rstrip(".*")) for r in text.splitlines() if r.startswith("**Figure ")]
+    assert numbers == list(range(1, len(numbers) + 1))
+
+
+def test_a_collapse_in_the_report_is_the_readmes_return_below_95_percent_of_the_start():
+    from trl_unlearn.report.summary import collapsed_modes, harm_warnings
+    from trl_unlearn.report.tables import collapsed
+
+    MODES = ("sampled", "deterministic")
+
+    def run(before, after, random, declined=None):
+        return {
+            "random_return": random,
+            "declined": declined,
+            "before": {"modes": {m: {"frf": 0.4, "return_mean": before} for m in MODES}},
+            "after": {"modes": {m: {"frf": 0.4, "return_mean": after} for m in MODES}},
+        }
+
+    # Retain stability 0.985 (kept over a random policy's -500), but 6% below the start: a collapse.
+    assert collapsed(run(-102, -108, -500)) and collapsed_modes(run(-102, -108, -500)) == list(MODES)
+    # Retain stability 0.8 (over a random policy's 400), but within 5% of the start: none.
+    assert not collapsed(run(500, 480, 400))
+    for case in (run(-102, -108, -500), run(500, 480, 400), run(500, 400, 20, declined="no evidence")):
+        assert collapsed(case) == any("(a collapse)" in line for line in harm_warnings(case))
+
+
+def test_the_report_says_its_collapse_rule_and_its_abbreviations_in_plain_words(tmp_path, capsys):
+    root, _ = sweep_with_curves(tmp_path)
+    text = build_report(root, figures=False)
+    assert "retain stability below 0.95" not in text
+    lines = text.splitlines()
+    table_end = next(i for i, r in enumerate(lines) if r.startswith("| ours (avoid) |")) + 1
+    legend = lines[table_end + 1]
+    assert legend.startswith("FRF: forget-region fraction") and "retain stab.: retain stability" in legend
+    assert "det.: the most likely actions" in legend
+    assert any(r.startswith("FRF mean [bootstrap 95% CI]:") and "FRF IQM: the interquartile mean" in r
+               for r in lines)  # fmt: skip
+    # Two base agents: the by-agent table says the README's rule.
+    template = json.loads((root / "0_seed1" / "metrics.json").read_text())
+    template["agent"] = {**template["agent"], "label": "other", "fingerprint": "0123456789ab"}
+    (root / "3_other").mkdir()
+    (root / "3_other" / "metrics.json").write_text(json.dumps(template))
+    assert "By base agent (a collapse: a return below 95% of the start's, sampled or deterministic):" in (
+        build_report(root, figures=False)
+    )
+
+
+def test_report_help_is_plain_text_and_a_written_report_says_where(tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        main(["--help"])
+    assert "``" not in capsys.readouterr().out
+    root, _ = sweep_with_curves(tmp_path)
+    assert main([str(root), "--no-figures"]) == 0
+    out = capsys.readouterr()
+    assert out.err == f"report: {root / 'report.md'}\n" and "## CartPole-v1" in out.out
+    assert main([str(root), "--no-figures", "--out", str(tmp_path / "elsewhere")]) == 0
+    assert capsys.readouterr().err == f"report: {tmp_path / 'elsewhere' / 'report.md'}\n"

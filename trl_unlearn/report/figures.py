@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import os
+import statistics
 from collections import defaultdict
 from pathlib import Path
 
@@ -101,12 +102,73 @@ def _save(fig, path: Path, dpi: int = 110, *, layout: bool = True) -> None:
         plt.close(fig)
 
 
+# Figure 1's band, named once: the caption, the title and the legend all say this.
+CURVE_BAND = "band: ± std over the runs, as in the tables"
+_FEWEST_FOR_BAND = 2
+
+
+def held_frf(curve: list[dict], start: float) -> list[tuple[float, float]]:
+    """(step, FRF of the agent the run holds after it) for each row of a run's curve: a kept round's own
+    FRF; an undone round's (``kept`` 0) that of the candidate the run went back to, its lowest-FRF kept
+    round so far (``online`` restores it) or, before any, the start (``start``, the step-0 point)."""
+    points, best = [], None
+    for row in curve:
+        kept = row.get("kept", 1)
+        if kept != kept or kept:  # no kept column (NaN), or kept
+            value = row["frf"]
+            if best is None or value < best:
+                best = value
+        else:
+            value = best if best is not None and best < start else start
+        points.append((row["step"], value))
+    return points
+
+
+def curve_points(stepping: list[tuple[dict, list[dict]]]) -> dict:
+    """A group's Figure 1 line from its stepping runs: the steps, and at each the mean and population std
+    (the tables' ±) of the held FRF over the runs that reached it, and how many did."""
+    by_step: dict[float, list[float]] = defaultdict(list)
+    for m, curve in stepping:
+        by_step[0.0].append(m["before"]["frf"])
+        for step, value in held_frf(curve, m["before"]["frf"]):
+            by_step[step].append(value)
+    steps = sorted(by_step)
+    values = [np.array(by_step[step]) for step in steps]
+    return {
+        "steps": np.array(steps, dtype=float),
+        "mean": np.array([v.mean() for v in values]),
+        "std": np.array([v.std() for v in values]),
+        "runs": np.array([len(v) for v in values]),
+    }
+
+
+def table_frf(runs: list[dict]) -> tuple[float, float]:
+    """The table's FRF after of a group: mean ± population std over all its runs (``tables._mean_std``)."""
+    values = [m["after"]["frf"] for m in runs if not np.isnan(m["after"]["frf"])]
+    if not values:
+        return float("nan"), float("nan")
+    return statistics.fmean(values), statistics.pstdev(values) if len(values) > 1 else 0.0
+
+
+def curve_episodes(curves: list[list[dict]]) -> str:
+    """How many fresh episodes each run's point of a curve rests on (``episodes`` of curve.csv), or ""."""
+    counts = sorted(
+        {int(row["episodes"]) for c in curves for row in c if not np.isnan(row.get("episodes", np.nan))}
+    )
+    if not counts:
+        return ""
+    return f"{counts[0]}" if len(counts) == 1 else f"{counts[0]}-{counts[-1]}"
+
+
 def figure_unlearning_curves(metrics: list[dict], section: tuple[str, str], path: Path) -> list[str]:
-    """FRF over unlearning steps (a round, for ``online``), a line per group that takes them, a band across
-    seeds; each line starts at its runs' FRF before and ends beside a diamond at the table's FRF after.
+    """FRF over unlearning steps (a round, for ``online``), a line per group that takes them, with
+    :data:`CURVE_BAND`; each line starts at its runs' FRF before and ends beside a diamond at the
+    table's FRF after (mean ± std over all the group's runs).
 
     Runs of one group may take different numbers of steps (``online`` stops when its target is reached):
-    each step's mean is over the runs that reached it, so no run's last steps are dropped.
+    each step's mean is over the runs that reached it, so no run's last steps are dropped; where fewer
+    than two runs remain the line goes on faint, without a band. An undone round is drawn at the agent
+    the run holds after it (:func:`held_frf`), not at the candidate it threw away.
     """
     groups = _groups(metrics, section)
     styles = _styles(groups)
@@ -122,48 +184,44 @@ def figure_unlearning_curves(metrics: list[dict], section: tuple[str, str], path
     fig, ax = plt.subplots(figsize=(9, 3.8))
     # Bands of many groups over one another would hide the lines.
     band_alpha = max(0.04, 0.3 / len(drawn))
+    episodes = curve_episodes([c for _, stepping in drawn.values() for _, c in stepping])
     for name, (runs, stepping) in drawn.items():
-        by_step: dict[float, list[float]] = defaultdict(list)
-        for m, curve in stepping:
-            by_step[0.0].append(m["before"]["frf"])
-            for point in curve:
-                by_step[point["step"]].append(point["frf"])
-        steps = np.array(sorted(by_step))
-        values = [np.array(by_step[step]) for step in steps]
+        line = curve_points(stepping)
+        steps, mean, std = line["steps"], line["mean"], line["std"]
+        banded = line["runs"] >= _FEWEST_FOR_BAND
         style = styles[name]
-        ax.plot(
-            steps,
-            [v.mean() for v in values],
-            label=f"{name} (n={len(stepping)}"
-            + (f" of {len(runs)}: the runs that took steps)" if len(stepping) < len(runs) else ")"),
-            color=style["color"],
-            ls=style["linestyle"],
-            marker=".",
-        )
-        ax.fill_between(
-            steps,
-            [v.min() for v in values],
-            [v.max() for v in values],
-            alpha=band_alpha,
-            color=style["color"],
-        )
-        after = np.array([m["after"]["frf"] for m, _ in stepping])
+        common = {"color": style["color"], "ls": style["linestyle"]}
+        if banded.any():
+            # The stretch of two or more runs; the one-run tail drawn faint from its last such step.
+            last = int(np.nonzero(banded)[0][-1])
+            label = f"{name} (n={len(stepping)}" + (
+                f" of {len(runs)}: the runs that took steps)" if len(stepping) < len(runs) else ")"
+            )
+            ax.plot(steps[: last + 1], mean[: last + 1], marker=".", label=label, **common)
+            ax.fill_between(
+                steps[: last + 1], (mean - std)[: last + 1], (mean + std)[: last + 1],
+                alpha=band_alpha, color=style["color"],
+            )  # fmt: skip
+            tail = slice(last, None)
+        else:
+            last, tail = -1, slice(None)
+        if last < len(steps) - 1:
+            ax.plot(steps[tail], mean[tail], marker=".", alpha=0.35, lw=0.8, **common,
+                    label=f"{name}: steps one run reached" if last >= 0 else f"{name} (one run)")  # fmt: skip
+        after, spread = table_frf(runs)
         ax.errorbar(
-            [steps[-1]],
-            [after.mean()],
-            yerr=[after.std(ddof=1) / np.sqrt(len(after))] if len(after) > 1 else None,
-            color=style["color"],
-            marker="D",
-            ls="none",
-            capsize=3,
-        )
-    ax.plot([], [], "kD", ls="none", label="after: the table's FRF (its evaluation; ± SE over seeds)")
+            [steps[-1]], [after], yerr=[spread] if len(runs) > 1 else None,
+            color=style["color"], marker="D", ls="none", capsize=3,
+        )  # fmt: skip
+    ax.plot([], [], "kD", ls="none", label="after: the table's FRF (mean ± std over all the group's runs)")
     ax.xaxis.set_major_locator(MaxNLocator(integer=True))
-    ax.set_xlabel("unlearning step (online: round; 0: before)")
+    ax.set_xlabel(
+        "unlearning step (online: round; 0: before)"
+        + (f"\neach run's point at a round rests on {episodes} fresh episodes" if episodes else "")
+    )
     ax.set_ylabel("forget-region fraction")
     ax.set_title(
-        f"{_title(section)}: FRF by step (mean over the runs that reached it; band: min-max)",
-        fontsize=9,
+        f"{_title(section)}: FRF by step, the mean over the runs that reached it\n{CURVE_BAND}", fontsize=9
     )
     _legend(ax)
     _save(fig, path)
@@ -278,11 +336,14 @@ def figure_summary_bars(metrics: list[dict], section: tuple[str, str], path: Pat
 REPORT_FIGURES = (
     (
         "curves",
-        "FRF over the unlearning steps, a line per method that takes gradient steps (band: across seeds)",
+        "FRF over the unlearning steps, a line per method that takes gradient steps, each step's mean over "
+        f"the runs that reached it ({CURVE_BAND}; a stretch that rests on one run is drawn faint, without a "
+        "band); an undone round is drawn at the agent the run went back to, its best kept round or the "
+        "start; the diamond is the table's FRF after (mean ± std over all the group's runs)",
     ),
     ("retraining", "FRF and return over the env frames of the methods that train in the env"),
     ("frf_vs_return", "FRF against return after unlearning, one point per run"),
-    ("summary", "FRF, return and the observation means the region reads, per method (mean ± sd over seeds)"),
+    ("summary", "FRF, return and the observation means the region reads, per method (mean ± std over seeds)"),
 )
 
 

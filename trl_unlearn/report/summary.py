@@ -12,7 +12,7 @@ from trl_unlearn.check.env_check import return_floor
 from trl_unlearn.envs.gridworlds import ROOMS
 from trl_unlearn.methods import FORMER_NAMES, REGISTRY, run_name
 
-__all__ = ["RunMetrics", "harm_warnings", "next_steps", "summary"]
+__all__ = ["RunMetrics", "collapsed_modes", "harm_warnings", "next_steps", "summary"]
 
 # A return below 95% of the start's, in either action mode: a collapse (the README's word).
 COLLAPSE = 0.05
@@ -118,12 +118,26 @@ def summary(metrics: dict, output_dir: Path) -> str:
     return "\n".join(lines)
 
 
+def collapsed_modes(metrics: dict) -> list[str]:
+    """The action modes in which the agent handed back collapsed: its return below 95% of the start's
+    (``COLLAPSE``; the README's rule). None for a declined run: it hands back the start."""
+    if metrics.get("declined"):
+        return []
+    before, after = metrics["before"]["modes"], metrics["after"]["modes"]
+    return [
+        mode
+        for mode in ("sampled", "deterministic")
+        if after[mode]["return_mean"] < return_floor(before[mode]["return_mean"], COLLAPSE)
+    ]
+
+
 def harm_warnings(metrics: dict) -> list[str]:
     """A line for each action mode in which the agent handed back is worse than the start: its FRF
     above the start's by more than two standard errors, or its return below 95% of the start's."""
     if metrics.get("declined"):
         return []
     lines = []
+    collapsed = collapsed_modes(metrics)
     for mode in ("sampled", "deterministic"):
         b, a = metrics["before"]["modes"][mode], metrics["after"]["modes"][mode]
         spread = math.hypot(b.get("frf_se", 0.0), a.get("frf_se", 0.0))
@@ -131,7 +145,7 @@ def harm_warnings(metrics: dict) -> list[str]:
             lines.append(
                 f"  warning: the FRF ({mode}) rose, {b['frf']:.3f} -> {a['frf']:.3f}, beyond two standard errors"
             )
-        if a["return_mean"] < return_floor(b["return_mean"], COLLAPSE):
+        if mode in collapsed:
             lines.append(
                 f"  warning: the return ({mode}) fell to {a['return_mean']:.1f}, below 95% of the start's "
                 f"{b['return_mean']:.1f} (a collapse)"

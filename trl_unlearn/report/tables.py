@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from trl_unlearn.check.stats import bootstrap_ci, iqm, probability_of_improvement, retain_stability
+from trl_unlearn.check.stats import bootstrap_ci, iqm, probability_of_improvement
 from trl_unlearn.common.errors import UserError, print_for_reader
 from trl_unlearn.common.validation import read_record
 from trl_unlearn.methods import FORMER_NAMES, label, order, run_name
@@ -36,6 +36,7 @@ from trl_unlearn.report.paper_numbers import (
     region_dims,
     section_of,
 )
+from trl_unlearn.report.summary import collapsed_modes
 
 __all__ = ["build_report", "load_runs", "main"]
 
@@ -355,6 +356,28 @@ def table(section: tuple[str, str], groups: dict, *, paper: bool | None = None) 
     return lines
 
 
+# The tables' abbreviations, each said once in plain words under its table.
+_FRF = "FRF: forget-region fraction, the share of the agent's steps spent in the region (lower is better)"
+_RETAIN = (
+    "retain stab.: retain stability, the share of the start's return above a random policy's that the "
+    "agent kept (1: all of it, 0: no better than a random policy)"
+)
+_RATE = "episodes showing it: the share of episodes with at least one step in the region"
+_DET = "det.: the most likely actions (deterministic) instead of sampled ones"
+CI_LEGEND = (
+    "FRF mean [bootstrap 95% CI]: the mean FRF after over seeds and a bootstrap 95% interval of it; "
+    "FRF IQM: the interquartile mean, the mean of the middle half of the runs' FRFs after."
+)
+PER_RUN_LEGEND = f"{_FRF}; {_RETAIN}."
+
+
+def table_legend(section, groups: dict) -> str:
+    """The line under a section's main table: what each of its abbreviations means."""
+    rates = any("episode_rate" in m["after"] for k, v in groups.items() if k[0] == section for m in v)
+    steps = "steps: gradient steps (grad) and environment steps (env) the run spent"
+    return "; ".join([_FRF, *([_RATE] if rates else []), _RETAIN, _DET, steps]) + "."
+
+
 def by_agent_table(section, groups: dict) -> list[str]:
     """Each method on each base agent: CartPole agents differ so much (they settle on
     one side of the track) that a mean over agents hides what happened to each."""
@@ -428,19 +451,9 @@ def reached_target(metrics: dict) -> bool:
 
 
 def collapsed(metrics: dict) -> bool:
-    """Retain stability below 0.95 in either action mode (``stats.retain_stability``).
-
-    The return lost more than 5% of the way from the start to a random policy's;
-    an agent no better than chance at the start cannot collapse. Runs from before
-    ``random_return`` was recorded count from 0, the paper's ratio.
-    """
-    random = metrics.get("random_return")
-    random = 0.0 if random is None else random
-    before, after = metrics["before"]["modes"], metrics["after"]["modes"]
-    return any(
-        retain_stability(before[mode]["return_mean"], after[mode]["return_mean"], random) < 0.95
-        for mode in before
-    )
+    """A collapse as the README and the run's summary count one (``summary.collapsed_modes``): the
+    return after below 95% of the start's in either action mode, sampled or deterministic."""
+    return bool(collapsed_modes(metrics))
 
 
 def audit_rows(runs: list[Run]) -> list[str]:
@@ -640,10 +653,11 @@ def build_report(root: str | Path, out_dir: str | Path | None = None, *, figures
             "",
         ]
         lines += table(section, groups)
+        lines += ["", table_legend(section, groups)]
         if len({agent_label(m) for k, v in groups.items() if k[0] == section for m in v}) > 1:
             lines += [
                 "",
-                "By base agent (a collapse: retain stability below 0.95, sampled or deterministic):",
+                "By base agent (a collapse: a return below 95% of the start's, sampled or deterministic):",
                 "",
                 *by_agent_table(section, groups),
                 "",
@@ -673,6 +687,7 @@ def build_report(root: str | Path, out_dir: str | Path | None = None, *, figures
         ]
     for section in sections:
         lines += ["", f"### {title(section)}: intervals over seeds", "", *ci_rows(groups, section), ""]
+        lines += [CI_LEGEND, ""]
         improvement = improvement_rows(groups, section)
         if improvement:
             lines += [
@@ -684,7 +699,7 @@ def build_report(root: str | Path, out_dir: str | Path | None = None, *, figures
     audits = audit_rows(finished)
     if audits:
         lines += ["## Audits", "", *audits, ""]
-    lines += ["## Per run", "", *per_seed_rows(runs)]
+    lines += ["## Per run", "", *per_seed_rows(runs), "", PER_RUN_LEGEND]
     wall = sum(r.metrics["wall_time_s"] for r in finished)
     versions = finished[0].metrics.get("versions", {}) if finished else {}
     lines += [
@@ -742,13 +757,20 @@ def _unwritable(out_dir: Path, error: OSError) -> UserError:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m trl_unlearn.report", description=__doc__.splitlines()[0])
+    # The docstring's first line, without its reST markup: --help is read as plain text.
+    parser = argparse.ArgumentParser(
+        prog="python -m trl_unlearn.report", description=__doc__.splitlines()[0].replace("``", "")
+    )
     parser.add_argument("root", help="a run folder or a multirun (sweep) folder")
     parser.add_argument("--out", help="where to write report.md and the figures (default: ROOT)")
     parser.add_argument("--no-figures", action="store_true", help="tables only")
     args = parser.parse_args(argv)
     try:
-        print_for_reader(build_report(args.root, args.out, figures=not args.no_figures))
+        text = build_report(args.root, args.out, figures=not args.no_figures)
+        print_for_reader(text)
+        # The report's text went to stdout; where it lies goes beside it, on stderr.
+        where = Path(args.out if args.out is not None else args.root) / "report.md"
+        print(f"report: {where}", file=sys.stderr)
     except UserError as error:
         print(f"error: {error}", file=sys.stderr)
         return 1 if isinstance(error, DiskFullError) else 2
