@@ -182,6 +182,35 @@ def _end(status: int) -> NoReturn:
     os._exit(status)
 
 
+# What Hydra writes into a run folder before the run's own checks: its log and .hydra/ (multirun.yaml in a sweep's).
+_HYDRA_WRITES = ("__main__.log", ".hydra", "config.yaml", "hydra.yaml", "overrides.yaml", "multirun.yaml")
+
+
+def _planted_link(overrides: list[str]) -> Path | None:
+    """A symbolic link where Hydra will write, in a run or sweep folder named on the command line.
+
+    Hydra opens these before the run starts, and writing through a link would change its target;
+    a folder Hydra names itself (a new timestamped one) holds nothing yet.
+    """
+    for override in overrides:
+        key, _, value = override.partition("=")
+        if key.lstrip("+") not in ("hydra.run.dir", "hydra.sweep.dir") or not value or "${" in value:
+            continue
+        root = Path(value).expanduser()
+        # The run folder, .hydra/ in it, and a sweep's job folders one level down with their .hydra/.
+        folders = [root, root / ".hydra"]
+        with contextlib.suppress(OSError):
+            if root.is_dir() and not root.is_symlink():
+                jobs = [job for job in root.iterdir() if job.is_dir() and not job.is_symlink()]
+                folders += [folder for job in jobs[:10_000] for folder in (job, job / ".hydra")]
+        for folder in folders:
+            for name in _HYDRA_WRITES:
+                with contextlib.suppress(OSError):
+                    if (folder / name).is_symlink():
+                        return folder / name
+    return None
+
+
 def cli() -> None:
     """The console entry point: ``python -m trl_unlearn`` and ``trl-unlearn``."""
     # Past a file-size limit, a write fails (EFBIG, one line above) instead of killing the process.
@@ -198,6 +227,14 @@ def cli() -> None:
         arg in ("-m", "--multirun") or arg.lower() == "hydra.mode=multirun" for arg in sys.argv[1:]
     )
     sys.argv = [sys.argv[0], *quote_region_overrides(sys.argv[1:], multirun=multirun)]
+    planted = _planted_link(sys.argv[1:])
+    if planted is not None:
+        print(
+            f"error: {planted} is a symbolic link where the run writes its own file; remove it or pick another "
+            "hydra.run.dir (or hydra.sweep.dir)",
+            file=sys.stderr,
+        )
+        _end(2)
     asked_for_traceback = os.environ.get("HYDRA_FULL_ERROR") == "1"
     # Hydra prints a config it cannot compose over several lines and exits 1; raised
     # instead, its error becomes the same one line and exit status as a bad value.
