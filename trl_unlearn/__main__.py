@@ -129,7 +129,12 @@ def _run(cfg: DictConfig, cli, hydra_config, output_dir: Path, multirun: bool) -
             )
     except UserError as error:
         _fail(output_dir, str(error), 2, multirun)
+    except MemoryError:
+        _out_of_memory(cli, output_dir, "a memory allocation failed", multirun)
     except (OSError, RuntimeError) as error:
+        if isinstance(error, RuntimeError) and "can't allocate memory" in str(error):
+            _out_of_memory(cli, output_dir, " ".join(str(error).split())[:160], multirun)
+            return None
         what = _no_space(error)
         if what is None:
             raise
@@ -149,6 +154,19 @@ def _run(cfg: DictConfig, cli, hydra_config, output_dir: Path, multirun: bool) -
         print(f"error: {INTERRUPTED}", file=sys.stderr)
         sys.exit(130)
     return None
+
+
+def _out_of_memory(cli, output_dir: Path, what: str, multirun: bool) -> None:
+    with contextlib.suppress(OSError):
+        # Whatever the run wrote before it ran out is part of a result that is not there.
+        cli.pipeline.clear_outputs(output_dir)
+    _fail(
+        output_dir,
+        f"out of memory ({what}); lower agent.frames_per_batch, agent.num_envs, data.episodes or eval.episodes, "
+        "or free memory, and rerun",
+        1,
+        multirun,
+    )
 
 
 def _on_interrupt(signum, frame) -> None:

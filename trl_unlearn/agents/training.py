@@ -41,6 +41,7 @@ from trl_unlearn.common.validation import (
     POSITIVE,
     POSITIVE_INT,
     UNIT,
+    integers,
     setting,
     up_to,
 )
@@ -49,6 +50,10 @@ __all__ = ["PPOConfig", "TrainingResult", "train_ppo"]
 
 log = logging.getLogger("trl_unlearn")
 
+# A batch's frames, and a minibatch's: 2**20 frames of the largest observations here (MuJoCo's) is a few
+# hundred MB of tensors, where 1e9 asked for 16 GB and ended in the allocator's error.
+MAX_BATCH = 2**20
+
 
 @dataclass
 class PPOConfig:
@@ -56,13 +61,13 @@ class PPOConfig:
 
     total_frames: int = setting(500_000, POSITIVE_INT)
     """environment frames in all"""
-    frames_per_batch: int = setting(2048, POSITIVE_INT)
+    frames_per_batch: int = setting(2048, integers(1, MAX_BATCH))
     """frames collected per update, a multiple of num_envs"""
-    num_envs: int = setting(8, POSITIVE_INT)
+    num_envs: int = setting(8, integers(1, 1024))
     """sub-environments stepped together"""
     epochs: int = setting(10, POSITIVE_INT)
     """passes over each batch"""
-    minibatch_size: int = setting(64, POSITIVE_INT)
+    minibatch_size: int = setting(64, integers(1, MAX_BATCH))
     """frames per gradient step"""
     lr: float = setting(3e-4, up_to(1.0))
     """Adam's learning rate (above 1 the first updates leave the policy's probabilities NaN)"""
@@ -440,9 +445,14 @@ def _save_checkpoint(
 ) -> None:
     problem = unsound(agent)
     if problem is not None:
-        # Never a checkpoint a rerun would resume into the same dead end; the caller checks the agent it gets.
-        log.warning("not checkpointing at frame %d: the agent is unusable (%s)", frames, problem)
-        return
+        # Never a checkpoint a rerun would resume into the same dead end, and no more frames spent on it:
+        # the checkpoint it came from (a finite one that still sent training here) is set aside.
+        if Path(path).exists():
+            _set_aside(Path(path), f"training from it made the agent unusable by frame {frames}", then="the run stops")
+        raise UserError(
+            f"training made the agent unusable by frame {frames} ({problem}); its checkpoint was set aside, so "
+            "a rerun trains from the start; if it happens again, lower agent.lr"
+        )
     state = {
         "config": asdict(config),
         "seed": seed,
