@@ -828,14 +828,18 @@ def test_a_collapse_is_a_return_below_95_percent_of_the_start_on_negative_return
 
 
 def test_the_random_policys_return_is_measured_once_per_env_and_cached(tmp_path):
-    from trl_unlearn.store.artefacts import random_return
+    from trl_unlearn.store.artefacts import random_return, record_hash
 
     measured = random_return("CartPole-v1", tmp_path)
     assert 10 < measured < 40  # a uniform policy keeps CartPole's pole up ~20 steps
     (cached,) = (tmp_path / "baselines").glob("CartPole-v1-*.json")
-    record = {"env_id": "CartPole-v1", "episodes": 100, "seed": 0}  # the record its name promises
-    cached.write_text(json.dumps({**record, "return_mean": 12.5}))
+    # The record its name promises, with its hash: read back as it is.
+    record = {"env_id": "CartPole-v1", "episodes": 100, "seed": 0, "return_mean": 12.5}
+    cached.write_text(json.dumps({**record, "record_hash": record_hash(record)}))
     assert random_return("CartPole-v1", tmp_path) == 12.5
+    # Edited by hand to a value CartPole can return (its maximum), the hash no longer matches: measured again.
+    cached.write_text(json.dumps({**record, "return_mean": 500.0, "record_hash": record_hash(record)}))
+    assert random_return("CartPole-v1", tmp_path) == measured
 
 
 @pytest.mark.slow

@@ -148,11 +148,12 @@ def test_actions_are_checked_in_every_chunk_of_a_store_not_only_its_last(store, 
         data.load_trajectories(store, env_id="CartPole-v1")
 
 
-def test_a_store_with_huge_finite_rewards_is_refused(store):
+@pytest.mark.parametrize("reward", [3e38, 1e8])
+def test_a_store_with_huge_finite_rewards_is_refused(store, reward):
     from trl_unlearn.store.trajectories import load_trajectories
 
-    forge(store, "next/reward.memmap", np.float32, lambda r: r.__setitem__(slice(5, 10), 3e38))
-    with pytest.raises(UserError, match=r"holds rewards past ±1e\+09"):
+    forge(store, "next/reward.memmap", np.float32, lambda r: r.__setitem__(slice(5, 10), reward))
+    with pytest.raises(UserError, match=r"holds rewards past ±1e\+05"):
         load_trajectories(store, env_id="CartPole-v1")
 
 

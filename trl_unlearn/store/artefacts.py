@@ -464,7 +464,8 @@ def _cached_random_return(path: Path, env_id: str) -> float | None:
     """The cached baseline at ``path`` if it is the record its name promises, with a plausible return, else
     None (it is measured again and the file rewritten): a NaN, inf or 1e308 there became the run's metric.
 
-    Plausible: finite, and within ``REWARD_BOUND`` per step of the env's longest episode.
+    Its promise: its ``record_hash`` matches its content; and plausible: finite, and within
+    ``REWARD_BOUND`` per step of the env's longest episode.
     """
     try:
         record = json.loads(path.read_text())
@@ -472,6 +473,11 @@ def _cached_random_return(path: Path, env_id: str) -> float | None:
         promised = {"env_id": env_id, "episodes": RANDOM_EPISODES, "seed": RANDOM_SEED}
         if any(record.get(key) != expected for key, expected in promised.items()):
             raise ValueError(f"the record is not {promised}")
+        if record.get("record_hash") != record_hash(record):
+            # A value inside the plausible range (500.0 on CartPole) still decides retain stability.
+            raise ValueError(
+                "its record hash does not match its content: it was edited after it was measured"
+            )
         if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
             raise ValueError(f"return_mean {value!r} is not a finite number")
         longest = env_spec(env_id).max_episode_steps or 100_000
@@ -509,15 +515,13 @@ def random_return(env_id: str, cache_dir: Path) -> float:
     )
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        write_json(
-            {
-                "env_id": env_id,
-                "episodes": RANDOM_EPISODES,
-                "seed": RANDOM_SEED,
-                "return_mean": result.return_mean,
-            },
-            path,
-        )
+        record = {
+            "env_id": env_id,
+            "episodes": RANDOM_EPISODES,
+            "seed": RANDOM_SEED,
+            "return_mean": result.return_mean,
+        }
+        write_json({**record, "record_hash": record_hash(record)}, path)
     except OSError as error:
         log.warning("could not cache the random policy's return in %s (%s)", path, error)
     return result.return_mean

@@ -328,8 +328,9 @@ def load_trajectories(
     return TensorDictReplayBuffer(storage=TensorStorage(steps), batch_size=256)
 
 
-# Past any env's reward per step: 3e38 is finite, and overflows the critics fitted on it.
-REWARD_BOUND = 1e9
+# Past any env's reward per step by a thousandfold (LunarLander's crash is -100, MuJoCo's steps give tens):
+# 3e38 is finite and overflows the critics fitted on it, and 1e8 on CartPole is a damaged store.
+REWARD_BOUND = 1e5
 _STORED_KEYS = ("observation", "action", "episode", "step", ("next", "reward"))
 
 
