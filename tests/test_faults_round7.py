@@ -105,3 +105,27 @@ def test_a_checkpoint_that_sends_training_past_the_weight_bound_stops_it_at_the_
     with pytest.raises(UserError, match=r"training made the agent unusable by frame \d+ .*lower agent.lr"):
         train(tiny_agent.clone())
     assert not checkpoint.exists() and (tmp_path / "agent.ckpt.damaged").is_file()
+
+
+def test_a_metrics_json_edited_after_its_run_is_listed_as_invalid_and_a_report_of_none_fails(tmp_path):
+    import json
+
+    from tests.test_faults import valid_metrics
+    from trl_unlearn.common.errors import UserError
+    from trl_unlearn.report.tables import build_report
+    from trl_unlearn.store.artefacts import record_hash
+
+    for name, stability in (("kept", 0.98), ("edited", 0.98)):
+        metrics = valid_metrics()
+        metrics["retain_stability"] = stability
+        metrics["record_hash"] = record_hash(metrics)
+        if name == "edited":
+            metrics["retain_stability"] = 0.123456  # schema-valid, after the hash was made
+        (tmp_path / "sweep" / name).mkdir(parents=True)
+        (tmp_path / "sweep" / name / "metrics.json").write_text(json.dumps(metrics))
+    report = build_report(tmp_path / "sweep", figures=False)
+    assert "edited/metrics.json was edited after its run (its record_hash does not match); rerun it" in report
+    assert "0.123" not in report
+    (tmp_path / "sweep" / "kept" / "metrics.json").unlink()
+    with pytest.raises(UserError, match=r"the one run under .* could not be read as a run's"):
+        build_report(tmp_path / "sweep", figures=False)

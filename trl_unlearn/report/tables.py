@@ -37,6 +37,7 @@ from trl_unlearn.report.paper_numbers import (
     section_of,
 )
 from trl_unlearn.report.summary import collapsed_modes
+from trl_unlearn.store.artefacts import record_hash
 
 __all__ = ["build_report", "load_runs", "main"]
 
@@ -150,6 +151,9 @@ def _read_metrics(folder: Path, overrides: list[str] | None) -> tuple[dict | Non
     problem = metrics_problem(metrics)
     if problem is not None:
         return None, f"{metrics_file}: {problem}"
+    if "record_hash" in metrics and metrics["record_hash"] != record_hash(metrics):
+        # Runs before 0.3.0 carry no hash; a run that wrote one vouches for every number in the file.
+        return None, f"{metrics_file} was edited after its run (its record_hash does not match); rerun it"
     metrics["method"] = FORMER_NAMES.get(metrics["method"], metrics["method"])
     try:
         recorded = json.loads(read_record(folder / "job_overrides.json"))["overrides"]
@@ -738,6 +742,12 @@ def build_report(root: str | Path, out_dir: str | Path | None = None, *, figures
             partial.unlink(missing_ok=True)
     except OSError as error:
         raise _unwritable(out_dir, error) from None
+    if invalid and not finished:
+        raise UserError(
+            f"{'the one run' if len(runs) == 1 else f'none of the {len(runs)} runs'} under {root} could "
+            f"{'not ' if len(runs) == 1 else ''}be read as a run's (listed, with why, in {out_dir / 'report.md'}); "
+            "rerun it" + ("" if len(runs) == 1 else "s")
+        )
     return text
 
 
