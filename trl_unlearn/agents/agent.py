@@ -16,6 +16,7 @@ statistics that pre-training updates and that are saved with the agent
 from __future__ import annotations
 
 import copy
+import errno
 import hashlib
 import json
 import logging
@@ -495,7 +496,11 @@ def save_agent(agent: Agent, path: str | Path) -> Path:
     ``content_hash`` is the weights' (:meth:`Agent.content_hash`, which keys stores and
     results); ``record_hash`` covers the metadata as well (:func:`record_hash`).
     """
+    if not isinstance(agent, Agent):
+        raise UserError(f"save_agent() takes an Agent, got {type(agent).__name__}")
     path = Path(path)
+    if path.is_dir():
+        raise UserError(f"{path} is a folder; save_agent writes a file: give a file's path, e.g. {path / 'agent.pt'}")
     state_dict = agent.module.state_dict()
     payload = {
         "format": AGENT_FORMAT,
@@ -505,7 +510,14 @@ def save_agent(agent: Agent, path: str | Path) -> Path:
         "content_hash": weights_hash(state_dict),
         "record_hash": record_hash(state_dict, agent.metadata),
     }
-    atomic_save(payload, path)
+    try:
+        atomic_save(payload, path)
+    except OSError as error:
+        if error.errno in (errno.ENOSPC, errno.EDQUOT, errno.EFBIG):
+            raise  # the disk is full: the CLI says so, and clears the run's outputs
+        raise UserError(
+            f"the agent cannot be written to {path} ({error.strerror or error}); give a path in a writable folder"
+        ) from None
     return path
 
 

@@ -29,7 +29,7 @@ from trl_unlearn.common.validation import check_count
 from trl_unlearn.envs.gridworlds import ROOMS
 from trl_unlearn.envs.vector import env_spec, make_env
 
-__all__ = ["EvalResult", "episode_statistics", "evaluate"]
+__all__ = ["EvalResult", "check_policy_fits", "episode_statistics", "evaluate"]
 
 
 @dataclass
@@ -144,7 +144,7 @@ def evaluate(
     keys = ("observation", "action") if region.reads_action else ("observation",)
     env = make_env(env_id, min(episodes, max_parallel), seed=seed)
     try:
-        _check_actions_fit(policy, env_id)
+        check_policy_fits(policy, env_id)
         steps = collect_episodes(
             env,
             policy,
@@ -175,14 +175,28 @@ def evaluate(
 
 
 @torch.no_grad()
-def _check_actions_fit(policy: TensorDictModuleBase, env_id: str) -> None:
-    """One line, before any episode, for a policy whose actions the env cannot take (a ``Box``
-    actor on a ``Discrete`` env or the reverse): the env itself would stop on an assertion."""
+def check_policy_fits(policy: TensorDictModuleBase, env_id: str) -> None:
+    """One line, before any episode, for a policy that cannot read the env's observations (another env's),
+    or whose actions the env cannot take (a ``Box`` actor on a ``Discrete`` env or the reverse): the env
+    itself would stop on an assertion."""
     spec = env_spec(env_id)
     probe = TensorDict({"observation": torch.zeros(1, spec.obs_dim)}, [1])
     # The probe must not move the random stream the evaluation's episodes draw from.
-    with torch.random.fork_rng(devices=[]), set_exploration_type(ExplorationType.DETERMINISTIC):
-        action = policy(probe).get("action")
+    try:
+        with torch.random.fork_rng(devices=[]), set_exploration_type(ExplorationType.DETERMINISTIC):
+            action = policy(probe).get("action")
+    except (RuntimeError, ValueError, KeyError, IndexError, TypeError) as error:
+        # A policy of another env: its layers (or its observation scale) have another size than these observations.
+        reason = " ".join(str(error).split())[:200]
+        raise UserError(
+            f"the policy does not take {env_id}'s observations ({spec.obs_dim} numbers): on a zero observation "
+            f"it failed with {type(error).__name__}: {reason}; use a policy trained on {env_id}"
+        ) from None
+    if not isinstance(action, torch.Tensor):
+        raise UserError(
+            f"the policy wrote no action tensor for {env_id}'s observation; give a TensorDict policy that "
+            "writes \"action\" (an Agent's .policy)"
+        )
     if spec.continuous == action.is_floating_point():
         return
     kind, wanted = ("real vectors", f"one of {spec.n_actions} actions") if action.is_floating_point() else (

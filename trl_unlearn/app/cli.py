@@ -25,6 +25,8 @@ log = logging.getLogger("trl_unlearn")
 # tells a metrics.json from a later job's .hydra/overrides.yaml by it (a job killed before it
 # cleared the folder).
 JOB_OVERRIDES = "job_overrides.json"
+# Every file a job writes into its folder, beside what the run itself writes.
+JOB_FILES = (*pipeline.RUN_FILES, "error.txt", JOB_OVERRIDES, "config.yaml")
 
 
 def finished_result(output_dir: Path, config_text: str, agent_hash: str | None) -> dict | None:
@@ -127,6 +129,8 @@ def dispatch(
     cfg: DictConfig, output_dir: Path, preset: str | None = None, overrides: list[str] | None = None
 ) -> dict | None:
     """Run the composed config in ``output_dir``; the caller holds the folder (:func:`artefacts.run_folder_lock`)."""
+    # A folder where a file goes is the user's: refused before anything is removed or written.
+    pipeline.check_output_names(output_dir, JOB_FILES, "hydra.run.dir")
     try:
         resolved = OmegaConf.to_container(cfg, resolve=True)
     except OmegaConfBaseException as error:

@@ -25,7 +25,7 @@ from trl_unlearn._version import __version__
 from trl_unlearn.agents.agent import Agent, save_agent
 from trl_unlearn.agents.evaluation import EvalResult, evaluate
 from trl_unlearn.app.config import COMPOSED_PRESET, EvalConfig, RunConfig, check_config
-from trl_unlearn.behaviours.language import Behaviour
+from trl_unlearn.behaviours.language import Behaviour, check_features
 from trl_unlearn.check.stats import retain_stability
 from trl_unlearn.common.errors import UserError
 from trl_unlearn.common.threads import library_entry_point
@@ -42,7 +42,11 @@ from trl_unlearn.store.artefacts import (
 )
 from trl_unlearn.store.trajectories import store_hash
 
-__all__ = ["RUN_OUTPUTS", "agent_label", "clear_outputs", "evaluate_both_modes", "make_logger", "run"]
+__all__ = [
+    "RUN_OUTPUTS",
+    "agent_label",
+    "check_output_names",
+    "clear_outputs", "evaluate_both_modes", "make_logger", "run"]
 
 log = logging.getLogger("trl_unlearn")
 
@@ -57,6 +61,22 @@ RUN_OUTPUTS = (
     "after.gif",
     "logs",
 )
+# The files among them, and the checkpoint a finetune/retrain run keeps there (methods/env_ppo.py):
+# a folder by one of these names is the user's, never removed or written over.
+RUN_FILES = (*(name for name in RUN_OUTPUTS if name != "logs"), "training.ckpt")
+
+
+def check_output_names(output_dir: Path, names: tuple[str, ...] = RUN_FILES, setting: str = "output_dir") -> None:
+    """Refuse a folder (not a symlink) standing where the run writes a file, before anything is removed or written.
+
+    ``setting`` is what picks the folder: ``output_dir`` for :func:`run`, ``hydra.run.dir`` for the CLI.
+    """
+    for name in names:
+        target = output_dir / name
+        if target.is_dir() and not target.is_symlink():
+            raise UserError(
+                f"{target} is a folder, not a file this run writes; move it away or pick another {setting}"
+            )
 
 
 def clear_outputs(output_dir: Path) -> None:
@@ -141,6 +161,8 @@ def log_metrics(logger, metrics: dict, curve: list[dict]) -> None:
 
 def build_region(expr: str, spec: EnvSpec, features: dict[str, int] | None = None) -> Behaviour:
     """The behaviour of ``region.expr``: any region, or a behaviour over named features, the action and time."""
+    # Said in the CLI's words, before the behaviour says them in a Python caller's.
+    check_features(features, spec.env_id, "env.features")
     behaviour = Behaviour(expr, env_id=spec.env_id, features=features)
     behaviour.check_obs_dim(spec.obs_dim, spec.env_id)
     if spec.continuous:
@@ -209,7 +231,15 @@ def run(
         build_region(config.region.neighbourhood, spec, features) if config.region.neighbourhood else None
     )
     output_dir = Path(output_dir)
-    output_dir.mkdir(parents=True, exist_ok=True)
+    if output_dir.exists() and not output_dir.is_dir():
+        raise UserError(f"{output_dir} is a file, and run() writes a run folder there; pick another output_dir")
+    check_output_names(output_dir)
+    try:
+        output_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise UserError(
+            f"run folder {output_dir} cannot be made ({error.strerror or error}); pick a writable output_dir"
+        ) from None
     clear_outputs(output_dir)
 
     base_seed = config.agent_seed

@@ -13,7 +13,7 @@ A behaviour is an expression a step either shows or does not. A region
 
   ``previous(B)``                      B held at the step before (never at the first step)
   ``for k steps: B``                   B held at each of the last k steps, this one included
-  ``A then within k steps: B``         B holds now and A held at most k steps ago (0: now)
+  ``A then within k steps: B``         B holds now and A held at most k steps ago, k at least 1 (A now counts)
   ``sum(v)``, ``max(v)``, ``min(v)``   of a value over the episode's steps so far, this one included
   ``count(B)``                         the steps so far, this one included, at which B held
 
@@ -62,6 +62,7 @@ __all__ = [
     "RegionSyntaxError",
     "as_behaviour",
     "behaviour_statistics",
+    "check_features",
     "per_episode_sums",
     "select_forget_episodes",
 ]
@@ -212,6 +213,7 @@ class _Parser:
         self.position = self.depth = 0
         self.indices: set[int] = set()
         self.action_indices: set[int] = set()
+        self.action_values: list[float] = []  # what a whole (Discrete) action is compared with by == or in
         self.reads_action = False
         # Per running-state slot: its value before the episode's first step.
         self.initial: list[float] = []
@@ -330,7 +332,13 @@ class _Parser:
         node = self.disjunction()
         while self.take("name", "then"):
             self.expect("name", "within", "'within' after 'then'")
+            column = self.peek().column + 1 if self.peek() else len(self.expr)
             k = self.whole_number()
+            if k < 1:
+                raise BehaviourSyntaxError(
+                    f"behaviour {self.expr!r}: 'within {k} steps' at column {column} needs at least 1 step "
+                    "(both at one step is 'A and B')"
+                )
             self.expect("name", "steps", "'steps'")
             self.expect("punct", ":", "':'")
             node = self._then_within(node, k, self.disjunction())
@@ -428,6 +436,8 @@ class _Parser:
             while self.take("punct", ","):
                 members.append(self.signed_number())
             self.expect("punct", ")", "')'")
+            if getattr(left, "whole_action", False):
+                self.action_values.extend(members)
             return lambda step: torch.isin(
                 _tensor(left(step), step), torch.tensor(members, device=step.device)
             )
@@ -435,6 +445,11 @@ class _Parser:
         if op is None:
             raise self.fail("a comparison ('>', '>=', '<', '<=', '==', '!=' or 'in')")
         right = self.value()
+        if op.text == "==":
+            # What an action index is compared with: a Discrete env's actions are 0 to n - 1.
+            for one, other in ((left, right), (right, left)):
+                if getattr(one, "whole_action", False) and isinstance(other, _Constant):
+                    self.action_values.append(other.value)
         compare = _COMPARE[op.text]
         return lambda step: _tensor(compare(left(step), right(step)), step)
 
@@ -560,6 +575,7 @@ class _Parser:
                     action = action[..., 0]
                 return action
 
+            whole_action.whole_action = True  # type: ignore[attr-defined]
             return whole_action
         if token.text in ("sum", "max", "min"):
             return self.aggregate(token.text)
@@ -674,6 +690,65 @@ def _observation_size(env_id: str) -> int | None:
         env.close()
 
 
+def check_features(
+    features: Mapping[str, int] | None, env_id: str | None, setting: str = "features"
+) -> None:
+    """Refuse, in one line, named features that are no mapping of names to indices, that point past
+    ``env_id``'s observation, or that give a built-in feature name (:data:`FEATURES`) another index.
+
+    ``setting`` is what the caller wrote them as: ``features`` in Python, ``env.features`` in the CLI.
+    """
+    if features is None:
+        return
+    example = "such as {'speed': 3}" if setting == "features" else "such as {speed: 3}"
+    if not isinstance(features, Mapping):
+        raise BehaviourSyntaxError(
+            f"{setting} must be a mapping of names to observation indices, {example}; got {features!r}"
+        )
+    for name, index in features.items():
+        if not isinstance(name, str) or not re.fullmatch(r"[A-Za-z_][A-Za-z_0-9]*", name):
+            raise BehaviourSyntaxError(
+                f"{setting} names must be identifiers (letters, digits, _), got {name!r}; {example}"
+            )
+        if isinstance(index, bool) or not isinstance(index, int) or index < 0:
+            raise BehaviourSyntaxError(
+                f"{setting} gives {name!r} the index {index!r}; an observation index is a whole number "
+                f"from 0, {example}"
+            )
+    built_in = FEATURES.get(env_id or "", {})
+    for name, index in features.items():
+        if name in built_in and built_in[name] != index:
+            raise BehaviourSyntaxError(
+                f"{setting} gives {name!r} the index {index}, but {name} is {env_id}'s built-in name for "
+                f"x[{built_in[name]}]; give your feature another name, or write x[{index}]"
+            )
+    obs_dim = _observation_size(env_id) if env_id is not None and features else None
+    if obs_dim is not None:
+        beyond = {name: index for name, index in features.items() if index >= obs_dim}
+        if beyond:
+            name, index = next(iter(beyond.items()))
+            raise BehaviourSyntaxError(
+                f"{setting} gives {name!r} the index {index}, beyond {env_id}'s {obs_dim}-dimensional "
+                f"observation (x[0] to x[{obs_dim - 1}]); give an index from 0 to {obs_dim - 1}"
+            )
+
+
+def _discrete_actions(env_id: str) -> list[int] | None:
+    """``env_id``'s actions where they are one index (a ``Discrete`` space), else None."""
+    try:
+        env = gym.make(env_id)
+    except Exception:  # an unknown id is said by _observation_size; an env not made here is checked later
+        return None
+    try:
+        space = env.action_space
+        if not isinstance(space, gym.spaces.Discrete):
+            return None
+        start = int(space.start)
+        return list(range(start, start + int(space.n)))
+    finally:
+        env.close()
+
+
 class Behaviour:
     """A behaviour: ``behaviour.mark(steps)`` is True at each stored step that shows it.
 
@@ -692,8 +767,13 @@ class Behaviour:
     def __init__(self, expr: str, *, env_id: str | None = None, features: Mapping[str, int] | None = None):
         if not isinstance(expr, str):
             raise BehaviourSyntaxError(f"behaviour must be a string, got {expr!r}; {_EXAMPLE}")
+        if env_id is not None and not isinstance(env_id, str):
+            raise BehaviourSyntaxError(
+                f"env_id must be a Gymnasium id (a str) such as 'CartPole-v1', got {env_id!r}"
+            )
         if env_id is not None and env_id not in FEATURES:
             _observation_size(env_id)  # an unknown id is said as such, not as names it lacks
+        check_features(features, env_id)
         names = {**FEATURES.get(env_id or "", {}), **(features or {})}
         clash = sorted(set(names) & _KEYWORDS)
         if clash:
@@ -711,6 +791,9 @@ class Behaviour:
         obs_dim = _observation_size(env_id) if env_id is not None and self.dims_used else None
         if obs_dim is not None:  # refused here, not when the first steps are marked
             self.check_obs_dim(obs_dim, env_id)
+        self.action_values: tuple[float, ...] = tuple(parser.action_values)
+        if env_id is not None and self.action_values:
+            self._check_action_values(env_id)
 
     @property
     def state_size(self) -> int:
@@ -743,6 +826,25 @@ class Behaviour:
                 f"{kind} {self.expr!r} reads x[{max(self.dims_used)}] but {env_id} has "
                 f"{obs_dim}-dimensional observations (x[0] to x[{obs_dim - 1}]); fix the expression (region.expr)"
             )
+
+    def _check_action_values(self, env_id: str) -> None:
+        """Refuse ``action == k`` (or ``action in (...)``) with a k that is none of ``env_id``'s actions:
+        no step ever shows it, and the run would end on an empty forget set."""
+        actions = _discrete_actions(env_id)
+        if actions is None:
+            return
+        bad = next((v for v in self.action_values if v not in actions), None)
+        if bad is None:
+            return
+        shown = f"{actions[0]} and {actions[-1]}" if len(actions) == 2 else f"{actions[0]} to {actions[-1]}"
+        if len(actions) == 1:
+            shown = f"only {actions[0]}"
+        written = int(bad) if float(bad).is_integer() else bad
+        kind = "region" if self.observation_only else "behaviour"
+        raise BehaviourSyntaxError(
+            f"{kind} {self.expr!r} compares the action with {written}, but {env_id}'s actions are {shown}; "
+            "no step can show it: fix the expression (region.expr)"
+        )
 
     def initial_state(
         self, batch_shape: torch.Size | tuple[int, ...] = (), device: torch.device | str | None = None

@@ -40,6 +40,7 @@ from trl_unlearn.agents.training import PPOConfig, train_ppo
 from trl_unlearn.behaviours.language import Behaviour, Region
 from trl_unlearn.check.stats import roc_auc
 from trl_unlearn.common.errors import UserError
+from trl_unlearn.common.validation import MAX_COUNT
 from trl_unlearn.envs.vector import make_env
 from trl_unlearn.store.artefacts import default_cache_dir, get_trajectories, write_json
 from trl_unlearn.store.trajectories import load_trajectories, region_mask, stored_steps
@@ -254,6 +255,17 @@ def audit_relearn(run_dir: Path, reference_dir: Path | None, budget: int) -> dic
     return result
 
 
+def _budget(text: str) -> int:
+    """``--budget``: a count of PPO frames, from 1 to :data:`MAX_COUNT`, or one line saying what it must be."""
+    try:
+        budget = int(text)
+    except ValueError:
+        budget = None
+    if budget is None or not 1 <= budget <= MAX_COUNT:
+        raise UserError(f"--budget {text} is not a number of PPO frames; give a whole number from 1 to {MAX_COUNT}")
+    return budget
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="python -m trl_unlearn.check.audit", description=__doc__.splitlines()[0]
@@ -261,10 +273,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("kind", choices=["membership", "distance", "relearn"])
     parser.add_argument("run", type=Path, help="a finished run folder")
     parser.add_argument("--reference", type=Path, help="a retrain run folder: the never-learned agent")
-    parser.add_argument("--budget", type=int, default=50_000, help="relearn: PPO frames at most")
+    parser.add_argument("--budget", default="50000", help="relearn: PPO frames at most")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     try:
+        args.budget = _budget(args.budget)
         if args.kind == "membership":
             result = audit_membership(args.run)
         elif args.kind == "distance":

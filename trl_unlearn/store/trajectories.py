@@ -30,6 +30,7 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.data import TensorDictReplayBuffer, TensorStorage
 
 from trl_unlearn._version import __version__
+from trl_unlearn.agents.evaluation import check_policy_fits
 from trl_unlearn.agents.rollouts import collect_episodes
 from trl_unlearn.behaviours.language import Behaviour, Region, as_behaviour, select_forget_episodes
 from trl_unlearn.common.errors import UserError
@@ -76,7 +77,26 @@ def collect_trajectories(
     check_count("episodes", episodes, "a store needs at least one episode")
     check_count("num_envs", num_envs, "at least one env collects")
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    if path.exists() and not path.is_dir():
+        raise UserError(
+            f"{path} is a file, and collect_trajectories writes a store folder there; pick another path "
+            "or move the file away"
+        )
+    if path.is_dir() and not (path / METADATA_FILE).is_file() and any(path.iterdir()):
+        raise UserError(
+            f"{path} is a folder of other files, not a store, and collect_trajectories writes a store folder "
+            "there; pick another path"
+        )
+    check_policy_fits(policy, env_id)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        if error.errno in (errno.ENOSPC, errno.EDQUOT):
+            raise
+        raise UserError(
+            f"the store's folder {path.parent} cannot be made ({error.strerror or error}); pick a path in a "
+            "writable folder"
+        ) from None
     tmp = Path(tempfile.mkdtemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp"))
     try:
         env = make_env(env_id, min(num_envs, episodes), seed=seed)
