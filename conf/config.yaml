@@ -40,7 +40,8 @@ hydra:
       method=  ours (= online, the default: rounds of counted fresh episodes, checked, else declined);
                avoid, avoid_offline (stored data alone), input_edit (a set-point edit), plan (rooms);
                finetune, retrain, ppo_lagrangian (PPO on a shaped reward); paper, paper_tuned,
-               no_filter, random (the paper's objective and baselines; experiment= runs them as published)
+               no_filter, random (the paper's objective and baselines), paper_no_filter, paper_random
+               (the baselines at the paper's own setting)
       env=     cartpole, lunarlander, pendulum, lunarlander_continuous, hopper, walker2d, halfcheetah,
                empty8x8, fourrooms, doorkey; or env.id=<any Gymnasium id with a time limit>
       region.expr=  a behaviour over the env's feature names, x[i], the action and time;
