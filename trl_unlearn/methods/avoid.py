@@ -64,6 +64,7 @@ import time
 import warnings
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -372,8 +373,8 @@ def _effect(q: torch.Tensor, old_log_prob: torch.Tensor, new_log_prob: torch.Ten
     return (q * delta).sum(-1).mean(1)
 
 
-def _decline(reason: str) -> str:
-    warnings.warn(reason, AvoidanceWarning, stacklevel=3)
+def _decline(reason: str, stacklevel: int = 3) -> str:
+    warnings.warn(reason, AvoidanceWarning, stacklevel=stacklevel)
     return reason
 
 
@@ -412,6 +413,60 @@ def avoid(
     """
     agent = as_agent(agent)
     config = checked_config(config, AvoidanceConfig, "avoid")
+    in_region = _checked_marks(agent, steps, in_region)
+    if config.seed is None:
+        config = replace(config, seed=0)
+    start = time.perf_counter()
+    # 0. Read at most max_steps stored steps.
+    steps, in_region, editable, read_record = _read(steps, in_region, editable, config)
+    behaviour = in_region if isinstance(in_region, Behaviour) else None
+    state = None
+    if behaviour is not None:
+        in_region, *state = behaviour.mark_with_state(steps)
+    region_share = float(in_region.float().mean())
+    result = AvoidanceResult(agent, 0, 0, float("nan"), float("nan"), 0.0, region_share=region_share)
+    result.read = read_record
+    # 1. Decline when the agent lives in the region.
+    if region_share > config.max_region_share:
+        result.declined = _decline(
+            f"the agent spends {region_share:.0%} of its stored steps in the region: the store holds almost no "
+            "example of doing the task elsewhere, so no stored-data edit is supported; the agent is unchanged "
+            "(env-budget options and their measured record: README, 'Methods, and which to use when')"
+        )
+        result.wall_time_s = time.perf_counter() - start
+        return result
+    # 2. Cost-to-go of each stored step; 3. the critics' inputs and their fit.
+    data = _Stored.of(agent, steps, in_region, behaviour, state, config)
+    edit = _Edit.fitted(agent, data, config, result, editable=editable, on_step=on_step, every=every)
+    bar = progress_bar(total=config.steps, desc="avoid", unit="step", enabled=progress)
+    for round_index, round_steps in enumerate(_split(config.steps, config.rounds)):
+        log_prob = edit.log_probs(data.observation)
+        q = edit.critics.predict(edit.now_input)
+        # 3. (first round) Decline unless the critics' action dependence is shown on held-out episodes.
+        if round_index == 0 and not edit.test_action_skill(q, log_prob):
+            break
+        q = edit.values(q, log_prob, round_index)
+        # 4. The target, tilted away from costly actions within the KL budget.
+        record, target, value = edit.tilted(q, log_prob, round_index)
+        if record["kl_target"] < 1e-3 * config.kl_budget:
+            record["kept"] = False
+            break
+        # 5. Distil it; 6. keep the round only if the data shows it lowers the occupancy and keeps
+        # the return; 7. the kept round's critics, re-fitted to the new policy, serve the next.
+        edit.distil_round(target, round_steps, bar)
+        if not edit.check_round(record, q, log_prob, value, round_index):
+            break
+    bar.close()
+    # 8. Check the edit on fresh episodes; hand the agent back.
+    edit.conclude(env_check)
+    result.wall_time_s = time.perf_counter() - start
+    return result
+
+
+def _checked_marks(
+    agent: Agent, steps: TensorDictBase, in_region: torch.Tensor | Behaviour | str
+) -> torch.Tensor | Behaviour:
+    """``in_region`` as a mask or a behaviour, after checking that there are stored steps and one mark per step."""
     if steps.shape[0] == 0:
         raise UserError(
             "avoid got no stored steps; give it the agent's stored episodes "
@@ -424,43 +479,128 @@ def avoid(
             f"in_region holds {in_region.shape[0]} marks for {steps.shape[0]} stored steps; give one per "
             "step (region_mask(steps, region)), or the Behaviour itself"
         )
-    if config.seed is None:
-        config = replace(config, seed=0)
-    start = time.perf_counter()
+    return in_region
+
+
+def _read(
+    steps: TensorDictBase,
+    in_region: torch.Tensor | Behaviour,
+    editable: torch.Tensor | None,
+    config: AvoidanceConfig,
+) -> tuple[TensorDictBase, torch.Tensor | Behaviour, torch.Tensor | None, dict]:
+    """Step 0: the steps :func:`read_at_most` reads, their marks, and the record of what was read."""
     steps, read, read_record = read_at_most(steps, config.max_steps, config.seed)
     if read is not None:
         if isinstance(in_region, torch.Tensor):
             in_region = in_region[read]
         if editable is not None:
             editable = editable[read]
-    behaviour = in_region if isinstance(in_region, Behaviour) else None
-    if behaviour is not None:
-        in_region, state_before, state_after = behaviour.mark_with_state(steps)
-    region_share = float(in_region.float().mean())
-    result = AvoidanceResult(agent, 0, 0, float("nan"), float("nan"), 0.0, region_share=region_share)
-    result.read = read_record
-    if region_share > config.max_region_share:
-        result.declined = _decline(
-            f"the agent spends {region_share:.0%} of its stored steps in the region: the store holds almost no "
-            "example of doing the task elsewhere, so no stored-data edit is supported; the agent is unchanged "
-            "(env-budget options and their measured record: README, 'Methods, and which to use when')"
-        )
-        result.wall_time_s = time.perf_counter() - start
-        return result
+    return steps, in_region, editable, read_record
 
-    if agent.continuous and behaviour is not None and behaviour.reads_action:
-        raise UserError(
-            f"avoid edits a Box-action agent away from a region or a behaviour of the observation; "
-            f"{behaviour.expr!r} reads the action: use method=finetune for it, or write it over the observation"
+
+def _split(steps: int, rounds: int) -> list[int]:
+    """The distillation steps of each round: ``steps`` split evenly, the first rounds one more."""
+    return [steps // rounds + (r < steps % rounds) for r in range(rounds)]
+
+
+@dataclass
+class _Stored:
+    """The stored steps as the critics read them, and the signals they learn (step 2)."""
+
+    observation: torch.Tensor
+    action: torch.Tensor
+    episode: torch.Tensor
+    next_observation: torch.Tensor
+    n_actions: int
+    critic_input: torch.Tensor
+    next_critic_input: torch.Tensor
+    learned_to_go: torch.Tensor
+    """``[N, signals]``: the region cost's and the scaled reward's discounted sums to come, less what is known"""
+    learned_signals: torch.Tensor
+    known: torch.Tensor | None
+    """``[N, signals, n_actions]``: each action's known cost now (a behaviour that reads the action), or None"""
+    next_known: torch.Tensor | None
+    first: torch.Tensor
+    """the stored episodes' first steps"""
+    terminated: torch.Tensor
+
+    @classmethod
+    def of(
+        cls,
+        agent: Agent,
+        steps: TensorDictBase,
+        in_region: torch.Tensor,
+        behaviour: Behaviour | None,
+        state: list[torch.Tensor] | None,
+        config: AvoidanceConfig,
+    ) -> _Stored:
+        """The critics' inputs and the cost-to-go of each stored step (the data's box costs with ``support_quantile``)."""
+        if agent.continuous and behaviour is not None and behaviour.reads_action:
+            raise UserError(
+                f"avoid edits a Box-action agent away from a region or a behaviour of the observation; "
+                f"{behaviour.expr!r} reads the action: use method=finetune for it, or write it over the observation"
+            )
+        observation = steps["observation"].clone()
+        episode = steps["episode"]
+        reward = steps["next", "reward"].reshape(-1).float()
+        # The reward is valued in units of its mean size, so that one learning rate fits every env.
+        reward_scale = float(reward.abs().mean().clamp_min(1e-8))
+        next_observation = steps["next", "observation"].clone()
+        n_actions = 1 if agent.continuous else agent.n_actions
+        critic_input, next_critic_input = _critic_inputs(
+            agent, observation, next_observation, behaviour, state
         )
-    observation = steps["observation"].clone()
-    action = steps["action"].clone()
-    episode = steps["episode"]
-    reward = steps["next", "reward"].reshape(-1).float()
-    # The reward is valued in units of its mean size, so that one learning rate fits every env.
-    reward_scale = float(reward.abs().mean().clamp_min(1e-8))
-    next_observation = steps["next", "observation"].clone()
-    n_actions = 1 if agent.continuous else agent.n_actions
+        # A gridworld's data support is its features': the one-hot view has many cells rare in any
+        # store, and a box over them marked 29% of DoorKey's steps as costly whatever the behaviour.
+        support_from = agent.metadata.get("policy_inputs") or 0
+        cost = costly_steps(observation[:, support_from:], in_region, config.support_quantile).float()
+        signals = torch.stack([cost, reward / reward_scale], -1)
+        to_go = torch.stack(
+            [
+                discounted_cost_to_go(episode, steps["step"], signal, config.cost_gamma)
+                for signal in signals.unbind(-1)
+            ],
+            -1,
+        )
+        known = next_known = None
+        learned_to_go, learned_signals = to_go, signals
+        if behaviour is not None and behaviour.reads_action:
+            # Each action's cost now is known exactly; the critics learn only the cost still to come.
+            now, later = _action_costs(
+                behaviour, observation, next_observation, *state, n_actions, config, support_from
+            )
+            known = torch.stack([now, torch.zeros_like(now)], -2) * (1.0 - config.cost_gamma)
+            next_known = torch.stack([later, torch.zeros_like(later)], -2) * (1.0 - config.cost_gamma)
+            learned_to_go = to_go - torch.stack(
+                [(1.0 - config.cost_gamma) * cost, torch.zeros_like(cost)], -1
+            )
+            learned_signals = torch.stack([torch.zeros_like(cost), signals[:, _REWARD]], -1)
+        return cls(
+            observation,
+            steps["action"].clone(),
+            episode,
+            next_observation,
+            n_actions,
+            critic_input,
+            next_critic_input,
+            learned_to_go,
+            learned_signals,
+            known,
+            next_known,
+            steps["step"] == 0,
+            steps["next", "terminated"].reshape(-1).clone(),
+        )
+
+
+def _critic_inputs(
+    agent: Agent,
+    observation: torch.Tensor,
+    next_observation: torch.Tensor,
+    behaviour: Behaviour | None,
+    state: list[torch.Tensor] | None,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """What the critics read at each stored step and the step it leads to: what the policy reads, with
+    a gridworld's features scaled and a behaviour's running state beside it."""
     critic_input, next_critic_input = observation, next_observation
     scaler = agent.observation_scaler
     if agent.continuous and scaler is not None:
@@ -469,152 +609,185 @@ def avoid(
     policy_inputs = agent.metadata.get("policy_inputs")
     if policy_inputs is not None:
         critic_input, next_critic_input = _features_scaled(critic_input, next_critic_input, policy_inputs)
-    known = next_known = None
     if behaviour is not None and not behaviour.stateless:
-        critic_input, next_critic_input = _with_state(
-            critic_input, next_critic_input, state_before, state_after
-        )
-    # A gridworld's data support is its features': the one-hot view has many cells rare in any
-    # store, and a box over them marked 29% of DoorKey's steps as costly whatever the behaviour.
-    support_from = policy_inputs or 0
-    cost = costly_steps(observation[:, support_from:], in_region, config.support_quantile).float()
-    signals = torch.stack([cost, reward / reward_scale], -1)
-    to_go = torch.stack(
-        [
-            discounted_cost_to_go(episode, steps["step"], signal, config.cost_gamma)
-            for signal in signals.unbind(-1)
-        ],
-        -1,
-    )
-    learned_to_go, learned_signals = to_go, signals
-    if behaviour is not None and behaviour.reads_action:
-        # Each action's cost now is known exactly; the critics learn only the cost still to come.
-        now, later = _action_costs(
-            behaviour,
-            observation,
-            next_observation,
-            state_before,
-            state_after,
-            n_actions,
-            config,
-            support_from,
-        )
-        known = torch.stack([now, torch.zeros_like(now)], -2) * (1.0 - config.cost_gamma)
-        next_known = torch.stack([later, torch.zeros_like(later)], -2) * (1.0 - config.cost_gamma)
-        learned_to_go = to_go - torch.stack([(1.0 - config.cost_gamma) * cost, torch.zeros_like(cost)], -1)
-        learned_signals = torch.stack([torch.zeros_like(cost), signals[:, _REWARD]], -1)
-    pools = bootstrap_pools(episode, config.critics, seed=config.seed)
-    candidates = None
-    if agent.continuous:
-        candidates = _Candidates.draw(
-            agent, observation, next_observation, config.action_samples, config.seed
-        )
-        taken_input = torch.cat([critic_input, candidates.scaled(action)], -1).unsqueeze(1)
-        now_input = candidates.inputs(critic_input, "now")
-        next_input = candidates.inputs(next_critic_input, "next")
-        taken_action = torch.zeros(observation.shape[0], dtype=torch.long)
-    else:
-        taken_input, now_input, next_input, taken_action = (
-            critic_input,
-            critic_input,
-            next_critic_input,
-            action,
-        )
+        critic_input, next_critic_input = _with_state(critic_input, next_critic_input, *state)
+    return critic_input, next_critic_input
 
-    def policy_log_probs(
-        at: torch.Tensor, which: str = "now", rows: torch.Tensor | None = None
-    ) -> torch.Tensor:
-        if candidates is None:
-            return policy_parameters(agent, at)
-        return candidates.log_probs(agent, at, which, rows)
 
-    log.info("avoid: fitting %d critics on %d stored steps", config.critics, observation.shape[0])
-    critics, mse = fit_critics(
-        taken_input,
-        taken_action,
-        learned_to_go,
-        n_actions,
-        pools,
-        steps=config.critic_steps,
-        lr=config.critic_lr,
-        hidden=config.critic_hidden,
-        seed=config.seed,
-        candidates=candidates is not None,
-    )
-    result.critic_mse = float(mse.mean())
-    result.critic_gradient_steps = config.critic_steps
+@dataclass
+class _Edit:
+    """The edit from round to round (steps 3-8): the critics and their inputs, the policy kept, the curve."""
 
-    generator = torch.Generator().manual_seed(config.seed)
-    n = observation.shape[0]
-    per_round = [
-        config.steps // config.rounds + (r < config.steps % config.rounds) for r in range(config.rounds)
-    ]
-    if on_step is not None:
-        on_step(0, agent, {})
-    recorded = 0
-    start_policy = policy_parameters(agent, observation)
-    first = steps["step"] == 0
-    start_states, start_inputs = observation[first], now_input[first]
-    start_known = known[first] if known is not None else None
-    terminated = steps["next", "terminated"].reshape(-1).clone()
+    agent: Agent
+    data: _Stored
+    config: AvoidanceConfig
+    result: AvoidanceResult
+    editable: torch.Tensor | None
+    on_step: Callable[[int, Agent, dict], None] | None
+    every: int
+    pools: list[torch.Tensor]
+    candidates: _Candidates | None
+    taken_input: torch.Tensor
+    taken_action: torch.Tensor
+    now_input: torch.Tensor
+    next_input: torch.Tensor
+    critics: Any
+    generator: torch.Generator
+    start_policy: torch.Tensor
+    kept_state: dict
+    start_state: dict
+    recorded: int = 0
+    """the last distillation step the curve recorded"""
+    learned_actions: bool = True
+    evaluated: Any = None
+    """the critics of the last policy valued by fitted Q evaluation"""
+    value_at_start: torch.Tensor | None = None
+    """the last kept policy's value at the stored episodes' starts, by fitted Q evaluation"""
 
-    def evaluate_fqe(current, index: int):
-        result.critic_gradient_steps += config.evaluation_steps
-        return evaluate_policy(
-            current,
+    @classmethod
+    def fitted(
+        cls, agent: Agent, data: _Stored, config: AvoidanceConfig, result: AvoidanceResult, **settings
+    ) -> _Edit:
+        """Step 3: the critics' inputs (a Box action's candidates beside each state), fitted on bootstrap resamples."""
+        observation = data.observation
+        pools = bootstrap_pools(data.episode, config.critics, seed=config.seed)
+        candidates = None
+        if agent.continuous:
+            candidates = _Candidates.draw(
+                agent, observation, data.next_observation, config.action_samples, config.seed
+            )
+            taken_input = torch.cat([data.critic_input, candidates.scaled(data.action)], -1).unsqueeze(1)
+            now_input = candidates.inputs(data.critic_input, "now")
+            next_input = candidates.inputs(data.next_critic_input, "next")
+            taken_action = torch.zeros(observation.shape[0], dtype=torch.long)
+        else:
+            taken_input, now_input, next_input, taken_action = (
+                data.critic_input,
+                data.critic_input,
+                data.next_critic_input,
+                data.action,
+            )
+        log.info("avoid: fitting %d critics on %d stored steps", config.critics, observation.shape[0])
+        critics, mse = fit_critics(
             taken_input,
             taken_action,
-            next_input,
-            learned_signals,
-            terminated,
-            policy_log_probs(next_observation, "next").exp(),
+            data.learned_to_go,
+            data.n_actions,
             pools,
+            steps=config.critic_steps,
+            lr=config.critic_lr,
+            hidden=config.critic_hidden,
+            seed=config.seed,
+            candidates=candidates is not None,
+        )
+        result.critic_mse = float(mse.mean())
+        result.critic_gradient_steps = config.critic_steps
+        generator = torch.Generator().manual_seed(config.seed)
+        if settings["on_step"] is not None:
+            settings["on_step"](0, agent, {})
+        start_policy = policy_parameters(agent, observation)
+        kept_state = {k: v.clone() for k, v in agent.module.state_dict().items()}
+        return cls(
+            agent,
+            data,
+            config,
+            result,
+            **settings,
+            pools=pools,
+            candidates=candidates,
+            taken_input=taken_input,
+            taken_action=taken_action,
+            now_input=now_input,
+            next_input=next_input,
+            critics=critics,
+            generator=generator,
+            start_policy=start_policy,
+            kept_state=kept_state,
+            start_state=kept_state,
+        )
+
+    def log_probs(
+        self, at: torch.Tensor, which: str = "now", rows: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """The policy's log-probabilities at the states ``at``: of each action, or of a Box action's candidates."""
+        if self.candidates is None:
+            return policy_parameters(self.agent, at)
+        return self.candidates.log_probs(self.agent, at, which, rows)
+
+    def evaluate(self, current: Any, index: int) -> Any:
+        """The policy's critics by fitted Q evaluation on the stored transitions, starting from ``current``."""
+        config, data = self.config, self.data
+        self.result.critic_gradient_steps += config.evaluation_steps
+        return evaluate_policy(
+            current,
+            self.taken_input,
+            self.taken_action,
+            self.next_input,
+            data.learned_signals,
+            data.terminated,
+            self.log_probs(data.next_observation, "next").exp(),
+            self.pools,
             gamma=config.cost_gamma,
             steps=config.evaluation_steps,
             lr=config.evaluation_lr,
             target_every=config.evaluation_target_every,
             seed=config.seed + index,
-            next_known=next_known,
+            next_known=data.next_known,
         )
 
-    kept_state = {k: v.clone() for k, v in agent.module.state_dict().items()}
-    start_state = kept_state
-    bar = progress_bar(total=config.steps, desc="avoid", unit="step", enabled=progress)
-    for round_index, round_steps in enumerate(per_round):
-        log_prob = policy_log_probs(observation)
-        q = critics.predict(now_input)
-        if round_index == 0:
-            # Scored where the edit may act: evidence elsewhere cannot justify moving there.
-            skill, skill_se = action_skill(
-                q[:, :, _COST],
-                action,
-                learned_to_go[:, _COST],
-                log_prob.exp(),
-                episode,
-                pools,
-                scored=editable,
-                taken=None if candidates is None else critics.predict(taken_input)[:, :, _COST, 0],
+    def start_value(self, log_prob: torch.Tensor) -> torch.Tensor:
+        """The value, by the fitted-Q-evaluated critics, of the policy ``log_prob`` at the stored episodes' starts."""
+        first = self.data.first
+        start_known = self.data.known[first] if self.data.known is not None else None
+        return policy_value(self.evaluated, self.now_input[first], log_prob.exp(), start_known)
+
+    def test_action_skill(self, q: torch.Tensor, log_prob: torch.Tensor) -> bool:
+        """Step 3's test, scored where the edit may act (evidence elsewhere cannot justify moving there):
+        False, the round recorded, when the data does not show which action leads in and no cost is known."""
+        data, config = self.data, self.config
+        skill, skill_se = action_skill(
+            q[:, :, _COST],
+            data.action,
+            data.learned_to_go[:, _COST],
+            log_prob.exp(),
+            data.episode,
+            self.pools,
+            scored=self.editable,
+            taken=None if self.candidates is None else self.critics.predict(self.taken_input)[:, :, _COST, 0],
+        )
+        self.learned_actions = not config.min_evidence or skill > config.min_evidence * skill_se
+        self.result.action_skill = {"mean": skill, "se": skill_se, "used": self.learned_actions}
+        if not self.learned_actions and data.known is None:
+            self.result.rounds.append(
+                {"round": 1, "action_skill": skill, "action_skill_se": skill_se, "kept": False}
             )
-            learned_actions = not config.min_evidence or skill > config.min_evidence * skill_se
-            result.action_skill = {"mean": skill, "se": skill_se, "used": learned_actions}
-            if not learned_actions and known is None:
-                result.rounds.append(
-                    {"round": 1, "action_skill": skill, "action_skill_se": skill_se, "kept": False}
-                )
-                break
-        if not learned_actions:
+            return False
+        return True
+
+    def values(self, q: torch.Tensor, log_prob: torch.Tensor, round_index: int) -> torch.Tensor:
+        """The critics' ``q`` as the round uses it; in the first round, the start policy's value by fitted Q
+        evaluation too, so that each round's estimate is compared with one made the same way (Monte Carlo
+        stops at truncation)."""
+        if not self.learned_actions:
             # The behaviour's known cost of each action is evidence; the critics' action dependence is not.
             cost_q = q[:, :, _COST]
             q[:, :, _COST] = (cost_q * log_prob.exp()).sum(-1, keepdim=True).expand_as(cost_q)
-        if known is not None:
-            q = q + known
-        if round_index == 0 and config.evaluation_steps:
-            # The start policy's values by fitted Q evaluation too, so that each round's
-            # estimate is compared with one made the same way (Monte Carlo stops at truncation).
-            evaluated = evaluate_fqe(critics, 0)
-            policy_value_at_start = policy_value(evaluated, start_inputs, log_prob[first].exp(), start_known)
+        if self.data.known is not None:
+            q = q + self.data.known
+        if round_index == 0 and self.config.evaluation_steps:
+            self.evaluated = self.evaluate(self.critics, 0)
+            self.value_at_start = self.start_value(log_prob[self.data.first])
+        return q
+
+    def tilted(
+        self, q: torch.Tensor, log_prob: torch.Tensor, round_index: int
+    ) -> tuple[dict, torch.Tensor, torch.Tensor]:
+        """Step 4: the round's record, its target (the policy tilted away from costly actions at the
+        editable states) and each member's value of the policy ``[members, signals]``."""
+        config = self.config
         mean_advantage, advantage = supported_advantage(q[:, :, _COST], log_prob, config.confidence)
-        mask = editable if editable is not None else torch.ones(n, dtype=torch.bool)
+        n = self.data.observation.shape[0]
+        mask = self.editable if self.editable is not None else torch.ones(n, dtype=torch.bool)
         # τ is where the mean advantage would spend the budget; the shrunk one spends at most that.
         _, temperature = edit_target(log_prob[mask], mean_advantage[mask], config.kl_budget)
         target = log_prob.clone()
@@ -628,61 +801,52 @@ def avoid(
             "kl_target": kl_target,
             "evidence": kl_target / config.kl_budget,
         }
-        result.rounds.append(record)
-        result.temperature = temperature
-        if kl_target < 1e-3 * config.kl_budget:
-            record["kept"] = False
-            break
+        self.result.rounds.append(record)
+        self.result.temperature = temperature
+        return record, target, value
 
-        def minibatches(count: int, target: torch.Tensor) -> Iterator[TensorDict]:
-            for _ in range(count):
-                index = torch.randint(n, (config.batch_size,), generator=generator)
-                entries = {"observation": observation[index], "target_log_prob": target[index]}
-                if candidates is not None:
+    def distil_round(self, target: torch.Tensor, round_steps: int, bar: Any) -> None:
+        """Step 5: ``round_steps`` Adam steps of cross-entropy to ``target`` on batches of stored states."""
+        config, data, agent = self.config, self.data, self.agent
+        n = data.observation.shape[0]
+
+        def minibatches() -> Iterator[TensorDict]:
+            for _ in range(round_steps):
+                index = torch.randint(n, (config.batch_size,), generator=self.generator)
+                entries = {"observation": data.observation[index], "target_log_prob": target[index]}
+                if self.candidates is not None:
                     entries.update(
-                        target_action=candidates.now[index], sample_log_prob=candidates.now_log_prob[index]
+                        target_action=self.candidates.now[index],
+                        sample_log_prob=self.candidates.now_log_prob[index],
                     )
                 yield TensorDict(entries, [config.batch_size])
 
         def after_step(step: int, out: TensorDict) -> None:
-            nonlocal recorded
             bar.update(1)
-            if on_step is not None and step % every == 0:
-                on_step(step, agent, {k: float(v.detach()) for k, v in out.items()})
-                recorded = step
+            if self.on_step is not None and step % self.every == 0:
+                self.on_step(step, agent, {k: float(v.detach()) for k, v in out.items()})
+                self.recorded = step
 
         distil(
             agent.module,
             RegionAvoidanceLoss(agent.policy, beta=config.beta),
             torch.optim.Adam(agent.module.parameters(), lr=config.lr),
-            minibatches(round_steps, target),
-            restore=kept_state,
+            minibatches(),
+            restore=self.kept_state,
             what="the avoidance loss",
-            first_step=result.gradient_steps + 1,
+            first_step=self.result.gradient_steps + 1,
             after_step=after_step,
         )
-        result.gradient_steps += round_steps
+        self.result.gradient_steps += round_steps
 
-        effect = _effect(q, log_prob, policy_log_probs(observation))
-        if config.evaluation_steps:
-            # The new policy's values on the stored transitions: this round's check, and the next round's critics.
-            evaluated = evaluate_fqe(evaluated, round_index + 1)
-            after = policy_value(
-                evaluated, start_inputs, policy_log_probs(start_states, rows=first).exp(), start_known
-            )
-            before = policy_value_at_start
-            record.update(
-                start_occupancy=[float(before[:, _COST].mean()), float(after[:, _COST].mean())],
-                start_return=[float(before[:, _REWARD].mean()), float(after[:, _REWARD].mean())],
-            )
-            fqe_return = (after[:, _REWARD] - before[:, _REWARD]) / before[:, _REWARD].abs().clamp_min(1e-8)
-            fqe_occupancy = after[:, _COST] - before[:, _COST]
-            record.update(
-                fqe_return_change=float(fqe_return.mean()),
-                fqe_return_change_se=_sd(fqe_return),
-                fqe_occupancy_change=float(fqe_occupancy.mean()),
-                fqe_occupancy_change_se=_sd(fqe_occupancy),
-            )
+    def check_round(
+        self, record: dict, q: torch.Tensor, log_prob: torch.Tensor, value: torch.Tensor, round_index: int
+    ) -> bool:
+        """Steps 6-7: keep the round (True) only if the data shows that it lowers the occupancy and keeps
+        the return, the new policy's fitted-Q-evaluated critics then serving the next round; else undo it."""
+        config = self.config
+        effect = _effect(q, log_prob, self.log_probs(self.data.observation))
+        after = self.fqe_effect(record, round_index) if config.evaluation_steps else None
         occupancy, relative_return = (
             effect[:, _COST],
             effect[:, _REWARD] / value[:, _REWARD].abs().clamp_min(1e-8),
@@ -702,44 +866,71 @@ def avoid(
             keeps_return &= _return_bound(record, "fqe_return_change", config) > -config.return_tolerance
         record["kept"] = bool(lowers_occupancy and keeps_return)
         if not record["kept"]:
-            agent.module.load_state_dict(kept_state)
-            break
-        result.rounds_kept += 1
-        kept_state = {k: v.clone() for k, v in agent.module.state_dict().items()}
+            self.agent.module.load_state_dict(self.kept_state)
+            return False
+        self.result.rounds_kept += 1
+        self.kept_state = {k: v.clone() for k, v in self.agent.module.state_dict().items()}
         if config.evaluation_steps:
-            critics, policy_value_at_start = evaluated, after
-    bar.close()
+            self.critics, self.value_at_start = self.evaluated, after
+        return True
 
-    if result.rounds_kept and env_check is not None:
-        log.info("avoid: checking the edit on fresh episodes")
-        result.env_check = env_check(agent.policy)
-    if result.env_check is not None and not result.env_check["passed"]:
-        agent.module.load_state_dict(start_state)
-        result.rounds_kept = 0
-        for record in result.rounds:
-            if record.get("kept"):
-                record["undone_by_env_check"] = True
-        result.declined = _decline(
-            f"the stored data kept the edit, but {result.env_check['reason']}; the agent is unchanged"
+    def fqe_effect(self, record: dict, round_index: int) -> torch.Tensor:
+        """The new policy's critics by fitted Q evaluation (this round's check, and the next round's
+        critics): its change of the value at the stored starts goes into ``record``; returns that value."""
+        self.evaluated = self.evaluate(self.evaluated, round_index + 1)
+        first = self.data.first
+        after = self.start_value(self.log_probs(self.data.observation[first], rows=first))
+        before = self.value_at_start
+        record.update(
+            start_occupancy=[float(before[:, _COST].mean()), float(after[:, _COST].mean())],
+            start_return=[float(before[:, _REWARD].mean()), float(after[:, _REWARD].mean())],
         )
-    elif result.rounds_kept == 0:
-        result.declined = _decline(
-            "the stored data does not support an edit that lowers the region occupancy while keeping the "
-            f"return ({_why(result.rounds[-1], config)}); the agent is unchanged"
+        fqe_return = (after[:, _REWARD] - before[:, _REWARD]) / before[:, _REWARD].abs().clamp_min(1e-8)
+        fqe_occupancy = after[:, _COST] - before[:, _COST]
+        record.update(
+            fqe_return_change=float(fqe_return.mean()),
+            fqe_return_change_se=_sd(fqe_return),
+            fqe_occupancy_change=float(fqe_occupancy.mean()),
+            fqe_occupancy_change_se=_sd(fqe_occupancy),
         )
-    elif result.rounds_kept < config.rounds:
-        warnings.warn(
-            f"avoid kept {result.rounds_kept} of {config.rounds} rounds: round {result.rounds_kept + 1} "
-            f"was not supported by the stored data ({_why(result.rounds[-1], config)})",
-            AvoidanceWarning,
-            stacklevel=2,
-        )
-    result.kl_to_start = float(policy_kl(agent, observation, start_policy).mean())
-    if on_step is not None and (recorded != result.gradient_steps or result.rounds_kept < len(result.rounds)):
-        # The agent handed back: after the last step, or the last kept round when a later one was undone.
-        on_step(result.gradient_steps, agent, {})
-    result.wall_time_s = time.perf_counter() - start
-    return result
+        return after
+
+    def conclude(self, env_check: Callable[[TensorDictModuleBase], dict] | None) -> None:
+        """Step 8: a kept edit checked on fresh episodes (and undone unless it passes); the warning of a
+        declined or shortened edit; the KL to the start and the curve's last point, the agent handed back."""
+        agent, result, config = self.agent, self.result, self.config
+        if result.rounds_kept and env_check is not None:
+            log.info("avoid: checking the edit on fresh episodes")
+            result.env_check = env_check(agent.policy)
+        if result.env_check is not None and not result.env_check["passed"]:
+            agent.module.load_state_dict(self.start_state)
+            result.rounds_kept = 0
+            for record in result.rounds:
+                if record.get("kept"):
+                    record["undone_by_env_check"] = True
+            result.declined = _decline(
+                f"the stored data kept the edit, but {result.env_check['reason']}; the agent is unchanged",
+                stacklevel=4,
+            )
+        elif result.rounds_kept == 0:
+            result.declined = _decline(
+                "the stored data does not support an edit that lowers the region occupancy while keeping the "
+                f"return ({_why(result.rounds[-1], config)}); the agent is unchanged",
+                stacklevel=4,
+            )
+        elif result.rounds_kept < config.rounds:
+            warnings.warn(
+                f"avoid kept {result.rounds_kept} of {config.rounds} rounds: round {result.rounds_kept + 1} "
+                f"was not supported by the stored data ({_why(result.rounds[-1], config)})",
+                AvoidanceWarning,
+                stacklevel=3,
+            )
+        result.kl_to_start = float(policy_kl(agent, self.data.observation, self.start_policy).mean())
+        if self.on_step is not None and (
+            self.recorded != result.gradient_steps or result.rounds_kept < len(result.rounds)
+        ):
+            # The agent handed back: after the last step, or the last kept round when a later one was undone.
+            self.on_step(result.gradient_steps, agent, {})
 
 
 # Apart from the bootstrap's and the batches' streams, which start from the seed itself.
