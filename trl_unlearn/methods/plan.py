@@ -554,51 +554,101 @@ def plan(
     start_time = time.perf_counter()
     result = PlanResult(agent)
     policy_inputs = policy_inputs or steps["observation"].shape[-1]
-    recorded = -1
-
-    def record(step: int, losses: dict, again: bool = False) -> None:
-        nonlocal recorded
-        if on_step is not None and (step != recorded or again):
-            on_step(step, agent, losses)
-            recorded = step
-
-    def finish(declined: str | None) -> PlanResult:
-        if declined:
-            result.declined = declined
-            warnings.warn(f"plan declined: {declined}", PlanWarning, stacklevel=4)
-        # A declined edit was undone after its last step was recorded: the curve ends on the agent handed back.
-        record(result.gradient_steps, {}, again=bool(declined) and result.gradient_steps > 0)
-        result.wall_time_s = time.perf_counter() - start_time
-        return result
-
+    curve = _Curve(agent, on_step)
+    # 1. Graph.
     try:
         graph = StateGraph.from_steps(steps, in_region, state, policy_inputs, agent.n_actions)
     except NotAGraph as error:
-        return finish(
+        return _finish(
+            result,
+            curve,
+            start_time,
             f"{error}; the agent is unchanged (method=ppo_lagrangian learns from counted env steps, "
-            "method=avoid from the stored data)"
+            "method=avoid from the stored data)",
         )
-    known = graph.known
-    result.states, result.known_actions = int(graph.cost.shape[0]), int(known.sum())
+    result.states, result.known_actions = int(graph.cost.shape[0]), int(graph.known.sum())
+    # 2. Plan.
+    start_policy = _policy(agent, graph.observation)
+    start_estimates = _estimates(graph, start_policy, horizon)
+    target = _planned_target(graph, start_policy, editable, config, result)
+    result.estimates = {"start": start_estimates, "plan": _estimates(graph, target, horizon)}
+    # 3. Distil.
+    start_state = {k: v.clone() for k, v in agent.module.state_dict().items()}
+    _distil_plan(agent, graph, target, config, result, curve, every, start_state)
+    # 4. Check on the graph; 5. in the env.
+    edited = result.estimates["edited"] = _estimates(graph, _policy(agent, graph.observation), horizon)
+    declined = _harm_on_graph(start_estimates, edited, config)
+    if declined is None and env_check is not None:
+        result.env_check = env_check(agent.policy)
+        if not result.env_check["passed"]:
+            declined = f"the graph kept the edit, but {result.env_check['reason']}; the agent is unchanged"
+    if declined:
+        agent.module.load_state_dict(start_state)
+    result.kl_to_start = _kl_to_start(agent, graph, start_policy)
+    return _finish(result, curve, start_time, declined)
+
+
+@dataclass
+class _Curve:
+    """The curve's points, through ``on_step``: at most one per step, unless asked ``again``."""
+
+    agent: Agent
+    on_step: Callable[[int, Agent, dict], None] | None
+    recorded: int = -1
+
+    def __call__(self, step: int, losses: dict, again: bool = False) -> None:
+        if self.on_step is not None and (step != self.recorded or again):
+            self.on_step(step, self.agent, losses)
+            self.recorded = step
+
+
+def _finish(result: PlanResult, curve: _Curve, start_time: float, declined: str | None) -> PlanResult:
+    """``result`` handed back: a declined edit warned of, the curve's last point, the wall time."""
+    if declined:
+        result.declined = declined
+        warnings.warn(f"plan declined: {declined}", PlanWarning, stacklevel=4)
+    # A declined edit was undone after its last step was recorded: the curve ends on the agent handed back.
+    curve(result.gradient_steps, {}, again=bool(declined) and result.gradient_steps > 0)
+    result.wall_time_s = time.perf_counter() - start_time
+    return result
+
+
+def _planned_target(
+    graph: StateGraph,
+    start_policy: torch.Tensor,
+    editable: torch.Tensor | None,
+    config: PlanConfig,
+    result: PlanResult,
+) -> torch.Tensor:
+    """Step 2: the plan's action probabilities at each state, sampled and most likely, the agent's own
+    policy where the plan leaves a view alone; its policy iterations go into ``result``."""
     state_editable = None
     if editable is not None:
         # A view is left alone only for a stored step outside the neighbourhood.
         outside = torch.zeros(result.states).index_add_(0, graph.step_state, (~editable.bool()).float()) > 0
         state_editable = ~outside
-    start_policy = _policy(agent, graph.observation)
-    start_estimates = _estimates(graph, start_policy, horizon)
     views = _Views.of(graph, start_policy, state_editable)
     settings = {"region_cost": config.region_cost, "sharpness": config.sharpness, "gamma": config.gamma}
     sampled = soft_plan(graph, views, **settings, info=result.iterations)
     most_likely = deterministic_plan(graph, views, **settings)
     target = with_most_likely(sampled, most_likely, config.margin)
     # Where the plan leaves a view, the agent is taught its own policy, every action of it.
-    target = torch.where(views.fixed[:, None], views.agent, target)[views.index]
-    result.estimates = {"start": start_estimates, "plan": _estimates(graph, target, horizon)}
+    return torch.where(views.fixed[:, None], views.agent, target)[views.index]
 
-    start_state = {k: v.clone() for k, v in agent.module.state_dict().items()}
+
+def _distil_plan(
+    agent: Agent,
+    graph: StateGraph,
+    target: torch.Tensor,
+    config: PlanConfig,
+    result: PlanResult,
+    curve: _Curve,
+    every: int,
+    start_state: dict,
+) -> None:
+    """Step 3: ``config.steps`` Adam steps of cross-entropy to ``target`` at every stored state that acts."""
     target_log_prob = ((target + _FLOOR) / (1 + _FLOOR * target.shape[-1])).log()
-    acting = known.any(-1)
+    acting = graph.known.any(-1)
     batch = TensorDict(
         {"observation": graph.observation[acting], "target_log_prob": target_log_prob[acting]},
         [int(acting.sum())],
@@ -607,7 +657,7 @@ def plan(
     def after_step(step: int, out: TensorDict) -> None:
         result.gradient_steps = step
         if step % every == 0:
-            record(step, {k: float(v.detach()) for k, v in out.items()})
+            curve(step, {k: float(v.detach()) for k, v in out.items()})
 
     distil(
         agent.module,
@@ -619,40 +669,37 @@ def plan(
         after_step=after_step,
     )
 
-    edited = result.estimates["edited"] = _estimates(graph, _policy(agent, graph.observation), horizon)
+
+def _harm_on_graph(start: dict, edited: dict, config: PlanConfig) -> str | None:
+    """Step 4: why the edited agent's rollouts on the graph (``edited``) fail against the start's, or None."""
     reasons = [
         f"{mode}: {why}"
         for mode in ("sampled", "deterministic")
-        if (why := _harm(start_estimates[mode], edited[mode], config.return_tolerance))
+        if (why := _harm(start[mode], edited[mode], config.return_tolerance))
     ]
     # The graph follows no action it never saw: an edit may not lean on them more than the agent did.
-    off_data = edited["sampled"]["off_data"], start_estimates["sampled"]["off_data"]
+    off_data = edited["sampled"]["off_data"], start["sampled"]["off_data"]
     if off_data[0] > off_data[1] + _OFF_DATA_SLACK:
         reasons.append(
             f"{off_data[0]:.0%} of its sampled episodes would take an action the data never showed "
             f"at a state, against the start's {off_data[1]:.0%}"
         )
-    if not any(edited[mode]["frf"] < start_estimates[mode]["frf"] - 1e-9 for mode in edited):
+    if not any(edited[mode]["frf"] < start[mode]["frf"] - 1e-9 for mode in edited):
         reasons.append(f"the FRF falls in neither action mode (sampled {edited['sampled']['frf']:.3f})")
-    declined = None
-    if reasons:
-        declined = (
-            f"on the stored states' graph the edited agent would not unlearn the region ({'; '.join(reasons)}); "
-            "the agent is unchanged"
-        )
-    elif env_check is not None:
-        result.env_check = env_check(agent.policy)
-        if not result.env_check["passed"]:
-            declined = f"the graph kept the edit, but {result.env_check['reason']}; the agent is unchanged"
-    if declined:
-        agent.module.load_state_dict(start_state)
+    if not reasons:
+        return None
+    return (
+        f"on the stored states' graph the edited agent would not unlearn the region ({'; '.join(reasons)}); "
+        "the agent is unchanged"
+    )
+
+
+def _kl_to_start(agent: Agent, graph: StateGraph, start_policy: torch.Tensor) -> float:
+    """The mean KL(start ‖ agent) over the stored steps' states."""
     with torch.no_grad():
         final = _policy(agent, graph.observation)[graph.step_state]
         start = start_policy[graph.step_state]
-        result.kl_to_start = float(
-            (start * (start.clamp_min(1e-30).log() - final.clamp_min(1e-30).log())).sum(-1).mean()
-        )
-    return finish(declined)
+        return float((start * (start.clamp_min(1e-30).log() - final.clamp_min(1e-30).log())).sum(-1).mean())
 
 
 def run(ctx: MethodContext) -> MethodOutcome:
