@@ -599,8 +599,7 @@ def _critic_inputs(
     behaviour: Behaviour | None,
     state: list[torch.Tensor] | None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """What the critics read at each stored step and the step it leads to: what the policy reads, with
-    a gridworld's features scaled and a behaviour's running state beside it."""
+    """The critics' inputs at each stored step and the next: what the policy reads, a behaviour's state beside."""
     critic_input, next_critic_input = observation, next_observation
     scaler = agent.observation_scaler
     if agent.continuous and scaler is not None:
@@ -742,8 +741,7 @@ class _Edit:
         return policy_value(self.evaluated, self.now_input[first], log_prob.exp(), start_known)
 
     def test_action_skill(self, q: torch.Tensor, log_prob: torch.Tensor) -> bool:
-        """Step 3's test, scored where the edit may act (evidence elsewhere cannot justify moving there):
-        False, the round recorded, when the data does not show which action leads in and no cost is known."""
+        """Step 3's test: False (the round recorded) if the data shows no action leading in and no cost is known."""
         data, config = self.data, self.config
         skill, skill_se = action_skill(
             q[:, :, _COST],
@@ -765,9 +763,7 @@ class _Edit:
         return True
 
     def values(self, q: torch.Tensor, log_prob: torch.Tensor, round_index: int) -> torch.Tensor:
-        """The critics' ``q`` as the round uses it; in the first round, the start policy's value by fitted Q
-        evaluation too, so that each round's estimate is compared with one made the same way (Monte Carlo
-        stops at truncation)."""
+        """The round's ``q``: action dependence dropped where not shown, known costs added (first: the start's FQE)."""
         if not self.learned_actions:
             # The behaviour's known cost of each action is evidence; the critics' action dependence is not.
             cost_q = q[:, :, _COST]
@@ -775,6 +771,8 @@ class _Edit:
         if self.data.known is not None:
             q = q + self.data.known
         if round_index == 0 and self.config.evaluation_steps:
+            # The start policy's values by fitted Q evaluation too, so that each round's
+            # estimate is compared with one made the same way (Monte Carlo stops at truncation).
             self.evaluated = self.evaluate(self.critics, 0)
             self.value_at_start = self.start_value(log_prob[self.data.first])
         return q
@@ -782,8 +780,7 @@ class _Edit:
     def tilted(
         self, q: torch.Tensor, log_prob: torch.Tensor, round_index: int
     ) -> tuple[dict, torch.Tensor, torch.Tensor]:
-        """Step 4: the round's record, its target (the policy tilted away from costly actions at the
-        editable states) and each member's value of the policy ``[members, signals]``."""
+        """Step 4: the round's record, the target (tilted away from costly actions) and each member's value."""
         config = self.config
         mean_advantage, advantage = supported_advantage(q[:, :, _COST], log_prob, config.confidence)
         n = self.data.observation.shape[0]
@@ -842,10 +839,10 @@ class _Edit:
     def check_round(
         self, record: dict, q: torch.Tensor, log_prob: torch.Tensor, value: torch.Tensor, round_index: int
     ) -> bool:
-        """Steps 6-7: keep the round (True) only if the data shows that it lowers the occupancy and keeps
-        the return, the new policy's fitted-Q-evaluated critics then serving the next round; else undo it."""
+        """Steps 6-7: keep the round (True) only if the data shows the occupancy falls and the return holds."""
         config = self.config
         effect = _effect(q, log_prob, self.log_probs(self.data.observation))
+        # The new policy's values on the stored transitions: this round's check, and the next round's critics.
         after = self.fqe_effect(record, round_index) if config.evaluation_steps else None
         occupancy, relative_return = (
             effect[:, _COST],
@@ -875,8 +872,7 @@ class _Edit:
         return True
 
     def fqe_effect(self, record: dict, round_index: int) -> torch.Tensor:
-        """The new policy's critics by fitted Q evaluation (this round's check, and the next round's
-        critics): its change of the value at the stored starts goes into ``record``; returns that value."""
+        """Step 7: the new policy's critics by FQE, its start value's change recorded; returns that value."""
         self.evaluated = self.evaluate(self.evaluated, round_index + 1)
         first = self.data.first
         after = self.start_value(self.log_probs(self.data.observation[first], rows=first))
@@ -896,8 +892,7 @@ class _Edit:
         return after
 
     def conclude(self, env_check: Callable[[TensorDictModuleBase], dict] | None) -> None:
-        """Step 8: a kept edit checked on fresh episodes (and undone unless it passes); the warning of a
-        declined or shortened edit; the KL to the start and the curve's last point, the agent handed back."""
+        """Step 8: check a kept edit on fresh episodes; warn of a declined or shortened one; the last curve point."""
         agent, result, config = self.agent, self.result, self.config
         if result.rounds_kept and env_check is not None:
             log.info("avoid: checking the edit on fresh episodes")

@@ -620,8 +620,7 @@ def _planned_target(
     config: PlanConfig,
     result: PlanResult,
 ) -> torch.Tensor:
-    """Step 2: the plan's action probabilities at each state, sampled and most likely, the agent's own
-    policy where the plan leaves a view alone; its policy iterations go into ``result``."""
+    """Step 2: the target at each state, from the sampled and most likely plans (the agent's own where fixed)."""
     state_editable = None
     if editable is not None:
         # A view is left alone only for a stored step outside the neighbourhood.
