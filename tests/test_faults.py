@@ -709,7 +709,7 @@ def test_the_report_lists_a_metrics_json_left_by_an_earlier_run_into_the_folder_
     (tmp_path / "run" / "metrics.json").write_text(json.dumps(valid_metrics()))
     (tmp_path / "run" / "job_overrides.json").write_text('{"overrides": ["seed=1"]}')
     # The report is written, listing it, and fails: no run could be read.
-    with pytest.raises(UserError, match="the one run under .* could not be read"):
+    with pytest.raises(UserError, match=r"the one run under .* could not be read"):
         build_report(tmp_path, figures=False)
     text = (tmp_path / "report.md").read_text()
     assert "**1 of 1 runs are invalid**" in text and "is an earlier run's" in text
