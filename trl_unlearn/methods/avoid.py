@@ -419,10 +419,7 @@ def avoid(
     start = time.perf_counter()
     # 0. Read at most max_steps stored steps.
     steps, in_region, editable, read_record = _read(steps, in_region, editable, config)
-    behaviour = in_region if isinstance(in_region, Behaviour) else None
-    state = None
-    if behaviour is not None:
-        in_region, *state = behaviour.mark_with_state(steps)
+    in_region, behaviour, state = _marked(in_region, steps)
     region_share = float(in_region.float().mean())
     result = AvoidanceResult(agent, 0, 0, float("nan"), float("nan"), 0.0, region_share=region_share)
     result.read = read_record
@@ -496,6 +493,16 @@ def _read(
         if editable is not None:
             editable = editable[read]
     return steps, in_region, editable, read_record
+
+
+def _marked(
+    in_region: torch.Tensor | Behaviour, steps: TensorDictBase
+) -> tuple[torch.Tensor, Behaviour | None, list[torch.Tensor] | None]:
+    """The step mask, the behaviour that marks it (None: a mask given) and its running state before and after."""
+    if not isinstance(in_region, Behaviour):
+        return in_region, None, None
+    marks, *state = in_region.mark_with_state(steps)
+    return marks, in_region, state
 
 
 def _split(steps: int, rounds: int) -> list[int]:
