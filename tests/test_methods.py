@@ -16,13 +16,15 @@ def metrics_of(path):
     return json.loads((path / "metrics.json").read_text())
 
 
-@pytest.mark.parametrize("method", ["no_filter", "random"])
-def test_stored_data_baselines_run_like_ours(cache_dir, tmp_path, method):
+@pytest.mark.parametrize(
+    ("method", "rule"), [("no_filter", "whole_trajectories"), ("random", "random_trajectories")]
+)
+def test_stored_data_baselines_run_like_ours(cache_dir, tmp_path, method, rule):
     run_cli(*TINY, f"method={method}", "hydra.run.dir=run", cache=cache_dir, cwd=tmp_path)
     metrics = metrics_of(tmp_path / "run")
     assert metrics["method"] == method
     assert metrics["gradient_steps"] == 10 and metrics["env_steps"] == 0
-    assert metrics["split"]["rule"] == method
+    assert metrics["split"]["rule"] == rule
 
 
 @pytest.mark.parametrize(("method", "frames"), [("finetune", 2048), ("retrain", 4096)])

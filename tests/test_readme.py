@@ -89,9 +89,10 @@ def trains_and_runs_acrobot(metrics, result):
     assert run["env"] == "Acrobot-v1"
 
 
-# One round of 4,000 env steps beside the check's 8,000 (two episodes in each of its parts).
+# One round of 4,000 env steps (and its most likely actions', twice 2,000 in the first round)
+# beside the check's 8,000 (two episodes in each of its parts).
 LUNARLANDER_SMALL = [
-    "method.env_steps=12000",
+    "method.env_steps=16000",
     "method.round_steps=4000",
     "method.deterministic_steps=2000",
     "method.check_steps=8000",
