@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import atexit
 import contextlib
 import errno
 import logging
@@ -13,7 +12,6 @@ import sys
 import tempfile
 import traceback
 from pathlib import Path
-from typing import NoReturn
 
 import hydra
 import torch
@@ -26,7 +24,13 @@ from omegaconf.errors import OmegaConfBaseException
 # Importing the config and the registry stores their schemas in Hydra's ConfigStore.
 import trl_unlearn.methods  # noqa: F401
 from trl_unlearn.app.config import CONFIG_DIR
-from trl_unlearn.common.errors import UserError, exit_interrupted, interrupt_requested, request_interrupt
+from trl_unlearn.common.errors import (
+    UserError,
+    end_process,
+    exit_interrupted,
+    interrupt_requested,
+    request_interrupt,
+)
 from trl_unlearn.common.threads import speaking_cli
 from trl_unlearn.common.validation import composition_error, quote_region_overrides
 
@@ -186,20 +190,6 @@ def _quiet_about_a_full_disk(unraisable) -> None:
         sys.__unraisablehook__(unraisable)
 
 
-def _end(status: int) -> NoReturn:
-    """Exit now, after what the interpreter's teardown must do: the libraries' exit handlers and the logs.
-
-    The rest of the teardown takes seconds after torch, and in it Python hands SIGINT back to its
-    default action: a Ctrl-C there killed the process with no line.
-    """
-    atexit._run_exitfuncs()
-    logging.shutdown()
-    for stream in (sys.stdout, sys.stderr):
-        with contextlib.suppress(OSError, ValueError):
-            stream.flush()
-    os._exit(status)
-
-
 # What Hydra writes into a run folder before the run's own checks: its log and .hydra/ (multirun.yaml in a sweep's).
 _HYDRA_WRITES = ("__main__.log", ".hydra", "config.yaml", "hydra.yaml", "overrides.yaml", "multirun.yaml")
 
@@ -252,7 +242,7 @@ def cli() -> None:
             "hydra.run.dir (or hydra.sweep.dir)",
             file=sys.stderr,
         )
-        _end(2)
+        end_process(2)
     asked_for_traceback = os.environ.get("HYDRA_FULL_ERROR") == "1"
     # Hydra prints a config it cannot compose over several lines and exits 1; raised
     # instead, its error becomes the same one line and exit status as a bad value.
@@ -300,7 +290,7 @@ def cli() -> None:
         # Hydra's exit and the interpreter's shutdown run outside any handler of ours.
         if not ignored:
             signal.signal(signal.SIGINT, _on_interrupt_after_the_run)
-    _end(status)
+    end_process(status)
 
 
 if __name__ == "__main__":

@@ -11,7 +11,7 @@ import sys
 from omegaconf import OmegaConf
 
 from trl_unlearn.behaviours.language import FEATURES
-from trl_unlearn.common.errors import command, print_for_reader
+from trl_unlearn.common.errors import command, end_process, print_for_reader
 from trl_unlearn.common.validation import CONFIG_DIR
 
 __all__ = ["describe", "main"]
@@ -49,4 +49,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    end_process(main())

@@ -39,7 +39,7 @@ from trl_unlearn.agents.rollouts import collect_episodes
 from trl_unlearn.agents.training import PPOConfig, train_ppo
 from trl_unlearn.behaviours.language import Behaviour, Region
 from trl_unlearn.check.stats import roc_auc
-from trl_unlearn.common.errors import UserError, command
+from trl_unlearn.common.errors import UserError, command, end_process
 from trl_unlearn.common.validation import MAX_COUNT
 from trl_unlearn.envs.vector import make_env
 from trl_unlearn.store.artefacts import default_cache_dir, get_trajectories, write_json
@@ -295,4 +295,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    end_process(main())

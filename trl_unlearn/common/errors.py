@@ -4,12 +4,15 @@ Nothing heavy is imported here: the package imports this before torch, to catch 
 in the seconds those imports take.
 """
 
+import atexit
 import contextlib
 import functools
+import logging
 import os
 import signal
 import sys
 from pathlib import Path
+from typing import NoReturn
 
 
 class UserError(Exception):
@@ -104,7 +107,10 @@ def command(main):
         finally:
             with contextlib.suppress(ValueError, TypeError):
                 for signum, handler in previous:
-                    signal.signal(signum, handler)
+                    # In a command's own process the work is done and written: a Ctrl-C while it exits
+                    # changes nothing (the starting handler's "before any work" would be untrue).
+                    ended = handler is _interrupted_while_starting
+                    signal.signal(signum, signal.SIG_IGN if ended else handler)
 
     return wrapper
 
@@ -131,3 +137,17 @@ def print_for_reader(text: str) -> None:
     except BrokenPipeError:
         # Nothing more can be written to it; the interpreter's own flush at exit would fail again.
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+
+
+def end_process(status: int) -> NoReturn:
+    """Exit now, after what the interpreter's teardown must do: the libraries' exit handlers and the logs.
+
+    The rest of the teardown takes seconds after torch, and in it Python hands SIGINT back to its
+    default action: a Ctrl-C there killed the process with no line.
+    """
+    atexit._run_exitfuncs()
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(OSError, ValueError):
+            stream.flush()
+    os._exit(status)

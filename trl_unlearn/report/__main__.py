@@ -1,7 +1,7 @@
 """``python -m trl_unlearn.report <run or sweep dir>``: see :mod:`trl_unlearn.report.tables`."""
 
-import sys
 
+from trl_unlearn.common.errors import end_process
 from trl_unlearn.report.tables import main
 
-sys.exit(main())
+end_process(main())
