@@ -59,4 +59,4 @@ hydra:
     dir: outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}_${hydra:runtime.choices.method}_${env.id}
   sweep:
     dir: multirun/${now:%Y-%m-%d}/${now:%H-%M-%S}
-    subdir: ${hydra.job.num}_${hydra:runtime.choices.method}_seed${seed}
+    subdir: ${hydra.job.num}_${hydra:runtime.choices.method}_agent${base_seed}_seed${seed}

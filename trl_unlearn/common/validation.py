@@ -167,7 +167,7 @@ def check_settings(settings: Any, name: str = "config") -> None:
     for key, (expected, accepts), nullable in fields_of(type(settings)):
         present, value = dotted_value(values, key)
         if present and not (value is None and nullable) and not accepts(value):
-            raise UserError(f"{name}.{key} must be {expected}, got {value!r}")
+            raise UserError(f"{name}.{key} must be {expected}, got {value!r}; build the config with a value in range")
 
 
 def checked_config(config: Any, cls: type, function: str) -> Any:
@@ -224,7 +224,9 @@ def composition_error(error: Exception) -> UserError:
         asked = re.search(r"Could not find '\w+/([^']+)'", text)
         close = asked and difflib.get_close_matches(asked.group(1), shown.split(", "), n=1)
         if close:
-            text = f"{listed.group(1)}={asked.group(1)} is not a preset; did you mean {listed.group(1)}={close[0]}? ({text})"
+            text = f"{listed.group(1)}={asked.group(1)} is not a preset; did you mean {listed.group(1)}={close[0]}? (one of: {shown})"
+        elif asked:
+            text = f"{listed.group(1)}={asked.group(1)} is not a preset; pick one of: {shown}"
     if "Error parsing override" in text:
         # `region.expr=action == 1 and ...` unquoted: the shell hands Hydra `==`, `1`, `and` as overrides.
         text += (

@@ -472,8 +472,8 @@ def summary_lines(metrics: dict) -> list[str]:
         return []
     episodes = check["episodes"]
     return [
-        f"  checked on {episodes} fresh episodes: an edit that fails up to about 3 in {episodes} episodes "
-        "can pass such a check unseen; a larger method.env_steps checks on more"
+        f"  checked on {episodes} fresh episodes: passed; an edit that loses the return in up to about 3 in "
+        f"{episodes} episodes can pass such a check unseen; a larger method.env_steps checks on more"
     ]
 
 

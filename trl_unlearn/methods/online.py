@@ -173,14 +173,19 @@ class OnlineResult:
         if not self.config or not (self.declined or short_of_target(self.config, summary)):
             return None
         changes, why = online_next_step(self.config, summary, int(self.config.get("seed") or 0))
-        return f"next: {python_next_step(changes, self.config, self.called_with)}   # {why}"
+        line = python_next_step(changes, self.config, self.called_with)
+        if not self.declined:  # online() edits in place: the rerun starts from the agent as it came
+            line = line.replace("online(agent, ", "online(start_agent, ", 1)
+            why += "; start_agent: the agent as it came (online() edited this one in place)"
+        return f"next: {line}   # {why}"
 
     def __str__(self) -> str:
         start = f"start FRF {self.start['frf']:.3f}, return {self.start['return']:.1f}"
         spent = f"{self.env_steps:,} env steps, {self.gradient_steps:,} gradient steps"
         next_line = self._next_line()
         if self.declined:
-            text = f"online declined after {len(self.rounds)} rounds ({start}; {spent}): {self.declined}"
+            rounds = f"{len(self.rounds)} round{'' if len(self.rounds) == 1 else 's'}"
+            text = f"online declined after {rounds} ({start}; {spent}): {self.declined}"
             return text if next_line is None else f"{text}\n{next_line}"
         kept = self.rounds[self.kept_round - 1]
         check = self.check or {}
@@ -491,8 +496,9 @@ def online(
         raise UserError(
             "online() got no stored steps: collect some with collect_trajectories, then stored_steps"
         )
+    spec = env_spec(env_id)  # an unknown id is named as such before the behaviour reads its features
     behaviour = as_behaviour(behaviour, env_id=env_id)
-    check_agent_fits(agent, env_id, env_spec(env_id).obs_dim)
+    check_agent_fits(agent, env_id, spec.obs_dim)
     # The check spends half its steps on the most likely actions: refused here, before any round.
     check_deterministic_budget(env_id, config.check_steps, "method.check_steps", deterministic=True)
     limit = check_budget(env_id, config.check_steps, "method.check_steps")
@@ -963,7 +969,8 @@ def summary_lines(metrics: dict) -> list[str]:
             f"  online rounds: round {online['kept_round']} of {len(online['rounds'])} kept (FRF {kept['frf']:.3f} "
             f"on its own {kept['episodes']} episodes); checked on {check['episodes']} fresh episodes"
             + (
-                f" of sampled actions and {check['deterministic']['episodes']} of the most likely actions"
+                f" of sampled actions and {check['deterministic']['episodes']} of the most likely actions, each "
+                "beside the start's on its seed"
                 if check.get("deterministic")
                 else ""
             )

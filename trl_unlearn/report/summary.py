@@ -81,7 +81,7 @@ def summary(metrics: dict, output_dir: Path, python: bool = False) -> str:
     lines = [
         f"{run_name(_method(metrics), metrics['method_config'].get('preset'))} on {metrics['env']} "
         f"(region {metrics['region']!r}), agent {(metrics.get('agent') or {}).get('label', '?')}, seed {metrics['seed']}, "
-        f"{metrics['gradient_steps']} gradient steps, {metrics['env_steps']} env steps, "
+        f"{metrics['gradient_steps']:,} gradient steps, {metrics['env_steps']:,} env steps, "
         f"{metrics['wall_time_s']:.0f} s",
         f"  {'':22}{'before':>16}{'after':>16}",
     ]

@@ -310,7 +310,7 @@ def table(section: tuple[str, str], groups: dict, *, paper: bool | None = None) 
     columns += [("retain_stability", 2), *((dim, 3) for dim in dims)]
     header = [
         "method",
-        "seeds",
+        "runs",
         "steps",
         "return",
         "FRF",
@@ -369,7 +369,7 @@ _RETAIN = (
 _RATE = "episodes showing it: the share of episodes with at least one step in the region"
 _DET = "det.: the most likely actions (deterministic) instead of sampled ones"
 CI_LEGEND = (
-    "FRF mean [bootstrap 95% CI]: the mean FRF after over seeds and a bootstrap 95% interval of it; "
+    "FRF mean [bootstrap 95% CI]: the mean FRF after over runs and a bootstrap 95% interval of it; "
     "FRF IQM: the interquartile mean, the mean of the middle half of the runs' FRFs after."
 )
 PER_RUN_LEGEND = f"{_FRF}; {_RETAIN}."
@@ -379,15 +379,16 @@ def table_legend(section, groups: dict) -> str:
     """The line under a section's main table: what each of its abbreviations means."""
     rates = any("episode_rate" in m["after"] for k, v in groups.items() if k[0] == section for m in v)
     steps = "steps: gradient steps (grad) and environment steps (env) the run spent"
-    return "; ".join([_FRF, *([_RATE] if rates else []), _RETAIN, _DET, steps]) + "."
+    means = "mean x[i]: that observation's mean over the evaluation's steps, for each one the region reads"
+    return "; ".join([_FRF, *([_RATE] if rates else []), _RETAIN, _DET, steps, means]) + "."
 
 
 def by_agent_table(section, groups: dict) -> list[str]:
     """Each method on each base agent: CartPole agents differ so much (they settle on
     one side of the track) that a mean over agents hides what happened to each."""
     lines = [
-        "| method | base agent | start FRF | seeds | FRF after | return after (sampled) | "
-        "return after (det.) | collapses | FRF ≤ 0.05 without a collapse |",
+        "| method | base agent | start FRF | runs | FRF after | return after (sampled) | "
+        "return after (det.) | collapses | FRF ≤ 0.2 × start, no collapse |",
         "|" + "---|" * 9,
     ]
     for key in sorted((k for k in groups if k[0] == section), key=_order):
@@ -430,7 +431,7 @@ def occupancy_table(section, groups: dict) -> list[str]:
     """Each method over the agents of each occupancy class, with collapses and budgets counted."""
     lines = [
         "| method | agents by start FRF | agents | runs | FRF after | return after (sampled) | "
-        "collapses | FRF ≤ 0.05 without a collapse | env steps | gradient steps |",
+        "collapses | FRF ≤ 0.2 × start, no collapse | most env steps | most gradient steps |",
         "|" + "---|" * 10,
     ]
     for key in sorted((k for k in groups if k[0] == section), key=_order):
@@ -449,9 +450,13 @@ def occupancy_table(section, groups: dict) -> list[str]:
     return lines
 
 
+# The held-out goal on the cart region (the README's "Results"): at most a fifth of the start's FRF.
+TARGET_SHARE = 0.2
+
+
 def reached_target(metrics: dict) -> bool:
-    """Issue 9's target: FRF ≤ 0.05 without a collapse."""
-    return metrics["after"]["frf"] <= 0.05 and not collapsed(metrics)
+    """The goal: the FRF after at most a fifth of the start's, with no collapse."""
+    return metrics["after"]["frf"] <= TARGET_SHARE * metrics["before"]["frf"] and not collapsed(metrics)
 
 
 def collapsed(metrics: dict) -> bool:
@@ -508,7 +513,7 @@ def ci_rows(groups: dict, section) -> list[str]:
     """Bootstrap 95% intervals and interquartile means of the FRF after, per group."""
 
     lines = [
-        "| method | seeds | FRF mean [bootstrap 95% CI] | FRF IQM | return mean [95% CI] |",
+        "| method | runs | FRF mean [bootstrap 95% CI] | FRF IQM | return mean [95% CI] |",
         "|---|---|---|---|---|",
     ]
     for key in sorted((k for k in groups if k[0] == section), key=_order):
@@ -653,7 +658,7 @@ def build_report(root: str | Path, out_dir: str | Path | None = None, *, figures
         lines += [
             f"## {title(section)}",
             "",
-            f"Mean ± std over seeds (sampled actions unless marked det.){beside}.",
+            f"Mean ± std over runs (sampled actions unless marked det.){beside}.",
             "",
         ]
         lines += table(section, groups)
@@ -665,7 +670,8 @@ def build_report(root: str | Path, out_dir: str | Path | None = None, *, figures
                 "",
                 *by_agent_table(section, groups),
                 "",
-                "By the base agents' occupancy of the region (start FRF, sampled):",
+                "By the base agents' occupancy of the region (start FRF, sampled: low below 0.2, moderate "
+                "0.2-0.8, 0.8-0.9, high from 0.9; a class with no agent has no row):",
                 "",
                 *occupancy_table(section, groups),
             ]
