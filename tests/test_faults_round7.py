@@ -129,3 +129,42 @@ def test_a_metrics_json_edited_after_its_run_is_listed_as_invalid_and_a_report_o
     (tmp_path / "sweep" / "kept" / "metrics.json").unlink()
     with pytest.raises(UserError, match=r"the one run under .* could not be read as a run's"):
         build_report(tmp_path / "sweep", figures=False)
+
+
+@pytest.mark.parametrize("where", ["agent.pt", "logs/store"])
+def test_an_input_inside_what_the_run_clears_is_refused_and_kept(tmp_path, where):
+    run = tmp_path / "run"
+    (run / where).parent.mkdir(parents=True, exist_ok=True)
+    (run / where).write_bytes(b"the user's own file")
+    setting = "agent.path" if where == "agent.pt" else "data.path"
+    result = run_cli(
+        "method=paper",
+        f"{setting}={run / where}",
+        f"hydra.run.dir={run}",
+        cache=tmp_path / "c",
+        cwd=tmp_path,
+        check=False,
+    )
+    assert result.returncode == 2 and f"{setting}={run / where} lies where this run writes" in result.stderr
+    assert (run / where).read_bytes() == b"the user's own file"
+
+
+def test_a_logs_folder_holding_the_users_files_is_refused_not_emptied(tmp_path):
+    run = tmp_path / "run"
+    (run / "logs").mkdir(parents=True)
+    (run / "logs" / "keep").write_text("mine")
+    result = run_cli("method=paper", f"hydra.run.dir={run}", cache=tmp_path / "c", cwd=tmp_path, check=False)
+    assert result.returncode == 2 and "holds files this run's logger did not write" in result.stderr
+    assert (run / "logs" / "keep").read_text() == "mine"
+
+
+@pytest.mark.parametrize("added", ["+method.stepz=5", "+agent.bogus=1", "+whatever=3"])
+def test_a_key_added_with_plus_that_no_setting_reads_is_refused(added):
+    from omegaconf import OmegaConf
+
+    from trl_unlearn.app.config import check_config, compose
+    from trl_unlearn.common.errors import UserError
+
+    with pytest.raises(UserError, match=r"is not a setting \(added with \+\?\)"):
+        check_config(OmegaConf.to_container(compose(["method=paper", added]), resolve=True))
+    check_config(OmegaConf.to_container(compose(["method=paper", "+env.features={speed: 1}"]), resolve=True))

@@ -136,6 +136,8 @@ def dispatch(
     except OmegaConfBaseException as error:
         forget_result(output_dir)
         raise UserError(f"the config does not resolve: {error}".replace("\n", " ")) from None
+    inputs = {key: (resolved.get(key.split(".")[0]) or {}).get("path") for key in ("agent.path", "data.path")}
+    pipeline.check_inputs_kept(output_dir, inputs, ("error.txt", JOB_OVERRIDES))
     config_text = OmegaConf.to_yaml(resolved)
     if resolved.get("stage") == "unlearn":
         finished = finished_result(output_dir, config_text, _current_agent_hash(cfg, resolved))

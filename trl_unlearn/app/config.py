@@ -12,7 +12,9 @@ run of the CLI's.
 
 from __future__ import annotations
 
+import dataclasses
 import importlib.util
+import typing
 from collections.abc import Sequence
 from dataclasses import dataclass, field, fields
 from typing import Any
@@ -245,6 +247,21 @@ def schema(method: type) -> dict[str, tuple[Check, bool]]:
     }
 
 
+def _unknown_key(config: dict, cls: type, prefix: str = "") -> str | None:
+    """The first key of ``config`` that is no field of the dataclass ``cls`` (nested ones too), or None."""
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    hints = typing.get_type_hints(cls)
+    for key, value in config.items():
+        if key not in fields:
+            return f"{prefix}{key}"
+        hint = hints[key]
+        if dataclasses.is_dataclass(hint) and isinstance(value, dict):
+            found = _unknown_key(value, hint, f"{prefix}{key}.")
+            if found is not None:
+                return found
+    return None
+
+
 def check_config(config: dict) -> None:
     """Raise :class:`UserError` for the first value of the wrong type or range in a resolved config."""
     method = config.get("method")
@@ -255,6 +272,10 @@ def check_config(config: dict) -> None:
         present, value = dotted_value(config, key)
         if present and not (value is None and nullable) and not accepts(value):
             raise bad_value(key, expected, value)
+    added = _unknown_key(config, RunConfig) or _unknown_key(method, REGISTRY[name].config, "method.")
+    if added is not None:
+        # `+key=value` adds a key Hydra's schema does not hold; no part of the run would read it.
+        raise UserError(f"{added} is not a setting (added with +?); `python -m trl_unlearn --cfg job` lists them")
     agent = config.get("agent", {})
     frames, envs = agent.get("frames_per_batch"), agent.get("num_envs")
     if isinstance(frames, int) and isinstance(envs, int) and envs > 0 and frames % envs:

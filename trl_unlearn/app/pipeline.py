@@ -45,8 +45,13 @@ from trl_unlearn.store.trajectories import store_hash
 __all__ = [
     "RUN_OUTPUTS",
     "agent_label",
+    "check_inputs_kept",
     "check_output_names",
-    "clear_outputs", "evaluate_both_modes", "make_logger", "run"]
+    "clear_outputs",
+    "evaluate_both_modes",
+    "make_logger",
+    "run",
+]
 
 log = logging.getLogger("trl_unlearn")
 
@@ -66,7 +71,9 @@ RUN_OUTPUTS = (
 RUN_FILES = (*(name for name in RUN_OUTPUTS if name != "logs"), "training.ckpt")
 
 
-def check_output_names(output_dir: Path, names: tuple[str, ...] = RUN_FILES, setting: str = "output_dir") -> None:
+def check_output_names(
+    output_dir: Path, names: tuple[str, ...] = RUN_FILES, setting: str = "output_dir"
+) -> None:
     """Refuse a folder (not a symlink) standing where the run writes a file, before anything is removed or written.
 
     ``setting`` is what picks the folder: ``output_dir`` for :func:`run`, ``hydra.run.dir`` for the CLI.
@@ -77,6 +84,30 @@ def check_output_names(output_dir: Path, names: tuple[str, ...] = RUN_FILES, set
             raise UserError(
                 f"{target} is a folder, not a file this run writes; move it away or pick another {setting}"
             )
+
+
+def check_inputs_kept(output_dir: Path, inputs: dict[str, Any], names: tuple[str, ...] = ()) -> None:
+    """Refuse a run whose inputs (``{setting: path}``: the agent file, the store) lie where it clears its
+    outputs, or a ``logs`` that holds files no logger wrote: clearing them would delete the user's own."""
+    cleared = [output_dir / name for name in (*RUN_OUTPUTS, "training.ckpt", *names)]
+    for setting, path in inputs.items():
+        if path is None:
+            continue
+        given = Path(str(path)).expanduser().absolute()
+        for target in cleared:
+            if given == target.absolute() or target.absolute() in given.parents:
+                raise UserError(
+                    f"{setting}={path} lies where this run writes {target.name} (it would be removed first); "
+                    "move it out of the run folder or pick another run folder"
+                )
+    logs = output_dir / "logs"
+    if logs.is_symlink():
+        return
+    if logs.exists() and (not logs.is_dir() or any(not entry.is_dir() for entry in logs.iterdir())):
+        raise UserError(
+            f"{logs} holds files this run's logger did not write (a logger writes one folder per run there); "
+            "move them away or pick another run folder"
+        )
 
 
 def clear_outputs(output_dir: Path) -> None:
@@ -232,8 +263,11 @@ def run(
     )
     output_dir = Path(output_dir)
     if output_dir.exists() and not output_dir.is_dir():
-        raise UserError(f"{output_dir} is a file, and run() writes a run folder there; pick another output_dir")
+        raise UserError(
+            f"{output_dir} is a file, and run() writes a run folder there; pick another output_dir"
+        )
     check_output_names(output_dir)
+    check_inputs_kept(output_dir, {"agent.path": config.agent.path, "data.path": config.data.path})
     try:
         output_dir.mkdir(parents=True, exist_ok=True)
     except OSError as error:
