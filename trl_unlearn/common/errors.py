@@ -115,19 +115,20 @@ def command(main):
     return wrapper
 
 
-def install_early_interrupt_handler() -> None:
+def install_early_interrupt_handler(replacing=None) -> None:
     """Make a Ctrl-C or SIGTERM during the CLI's imports one line and exit 130 (the CLI installs its own next).
 
-    Only in the CLI's own process, and only over Python's default handler: a program that
-    imports the library keeps its Ctrl-C.
+    Only in the CLI's own process, and only over Python's default handler (or ``replacing``, the
+    first one ``_startup`` set before this module was imported, put back to the default elsewhere):
+    a program that imports the library keeps its Ctrl-C.
     """
-    if not _starting_the_cli():
-        return
+    starting = _starting_the_cli()
     # SIGTERM (a scheduler's, timeout's) as SIGINT: its default action ended the process with 143 and no line.
     for signum, default in ((signal.SIGINT, signal.default_int_handler), (signal.SIGTERM, signal.SIG_DFL)):
-        if signal.getsignal(signum) is default:
+        current = signal.getsignal(signum)
+        if current is default or (replacing is not None and current is replacing):
             with contextlib.suppress(ValueError):  # not the main thread
-                signal.signal(signum, _interrupted_while_starting)
+                signal.signal(signum, _interrupted_while_starting if starting else default)
 
 
 def print_for_reader(text: str) -> None:
