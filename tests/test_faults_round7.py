@@ -168,3 +168,18 @@ def test_a_key_added_with_plus_that_no_setting_reads_is_refused(added):
     with pytest.raises(UserError, match=r"is not a setting \(added with \+\?\)"):
         check_config(OmegaConf.to_container(compose(["method=paper", added]), resolve=True))
     check_config(OmegaConf.to_container(compose(["method=paper", "+env.features={speed: 1}"]), resolve=True))
+
+
+def test_a_report_says_how_many_runs_no_record_hash_vouches_for(tmp_path):
+    import json
+
+    from tests.test_faults import valid_metrics
+    from trl_unlearn.report.tables import build_report
+    from trl_unlearn.store.artefacts import record_hash
+
+    hashed = valid_metrics()
+    hashed["record_hash"] = record_hash(hashed)
+    for name, metrics in (("hashed", hashed), ("bare", valid_metrics())):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "metrics.json").write_text(json.dumps(metrics))
+    assert "1 of 2 runs carry no record hash" in build_report(tmp_path, figures=False)

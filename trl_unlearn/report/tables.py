@@ -646,6 +646,14 @@ def build_report(root: str | Path, out_dir: str | Path | None = None, *, figures
             *(f"- {run.invalid}" for run in invalid),
             "",
         ]
+    unvouched = [r for r in finished if "record_hash" not in r.metrics]
+    if unvouched:
+        # Runs before 0.3.0 wrote none; a file whose hash was removed reads the same, so it is said.
+        lines += [
+            f"{len(unvouched)} of {len(finished)} runs carry no record hash (runs before 0.3.0 wrote none, and "
+            "a removed one reads the same): no hash vouches that their numbers are the run's.",
+            "",
+        ]
     for section in sections:
         env, region = section
         beside = (
