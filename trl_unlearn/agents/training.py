@@ -41,6 +41,7 @@ from trl_unlearn.common.validation import (
     POSITIVE,
     POSITIVE_INT,
     UNIT,
+    checked_config,
     integers,
     setting,
     up_to,
@@ -128,6 +129,7 @@ def train_ppo(
     ``checkpoint_path``, the agent, optimiser and frame count are saved every
     ``checkpoint_every`` frames, and a checkpoint found there at start is resumed.
     """
+    config = checked_config(config, PPOConfig, "train_ppo")
     torch.manual_seed(seed)
     policy, value = agent.policy, agent.value
     loss_module = _ppo_loss(policy, value, config)
