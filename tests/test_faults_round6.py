@@ -228,3 +228,36 @@ def test_the_relearn_audit_refuses_a_budget_that_is_no_frame_count(cache_dir, fi
     assert not (finished_run / "audit.json").exists()
     assert json.loads((finished_run / "metrics.json").read_text()) == before
     assert Path(finished_run).is_dir()
+
+
+# --- red team round 3: raw exceptions from the Python API ------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("settings", "said"),
+    [
+        ({"lr": -1.0}, "config.lr must be"),
+        ({"lr": float("nan")}, "config.lr must be"),
+        ({"frames_per_batch": 0}, "config.frames_per_batch must be"),
+        ({"total_frames": -5}, "config.total_frames must be"),
+    ],
+)
+def test_train_ppo_refuses_a_config_out_of_range(cartpole_agent, settings, said):
+    import copy
+
+    from trl_unlearn.agents.training import PPOConfig, train_ppo
+    from trl_unlearn.envs.vector import make_env
+
+    agent = copy.deepcopy(cartpole_agent)
+    env = make_env("CartPole-v1", 2)
+    with pytest.raises(UserError, match=said):
+        train_ppo(agent, env, PPOConfig(**settings), seed=0, progress=False)
+    env.close()
+
+
+@pytest.mark.parametrize("num_envs", [0, -1, 2.5])
+def test_make_env_refuses_a_count_of_envs_that_is_no_count(num_envs):
+    from trl_unlearn.envs.vector import make_env
+
+    with pytest.raises(UserError, match="num_envs must be a positive integer"):
+        make_env("CartPole-v1", num_envs)

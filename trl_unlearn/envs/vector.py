@@ -28,6 +28,7 @@ from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from trl_unlearn.common.errors import UserError
+from trl_unlearn.common.validation import check_count
 from trl_unlearn.envs.gridworlds import register_rooms
 
 register_rooms()
@@ -261,6 +262,7 @@ def make_env(env_id: str, num_envs: int, seed: int | None = None) -> GymVectorEn
     seeded ``seed, seed + 1, ...`` at the first reset.
     """
     env_spec(env_id)  # fail early, with a clear message, on a bad id or space
+    check_count("num_envs", num_envs, "pass how many copies of the env to step together, such as 8")
     vector_env = SyncVectorEnv([lambda: gym.make(env_id)] * num_envs, autoreset_mode=AutoresetMode.SAME_STEP)
     env = GymVectorEnv(vector_env)
     if seed is not None:
