@@ -261,3 +261,51 @@ def test_make_env_refuses_a_count_of_envs_that_is_no_count(num_envs):
 
     with pytest.raises(UserError, match="num_envs must be a positive integer"):
         make_env("CartPole-v1", num_envs)
+
+
+def _two_steps():
+    import torch
+    from tensordict import TensorDict
+
+    return TensorDict({"observation": torch.zeros(2, 4), "action": torch.zeros(2, dtype=torch.long)}, [2])
+
+
+@pytest.mark.parametrize(
+    ("steps", "in_region", "kwargs", "said"),
+    [
+        (None, "x[0] > 0", {}, r"^avoid takes steps as a TensorDict of stored steps, got NoneType"),
+        ("two", "nan", {}, r"^in_region must be a boolean tensor \(or 0/1 integers\), got a float32 tensor"),
+        ("two", "x[0] > 0", {"editable": "zeros2f"}, r"^editable must be a boolean tensor"),
+        ("two", "x[0] > 0", {"editable": "zeros3b"}, r"^editable holds 3 marks for 2 stored steps"),
+        ("two", "twos", {}, r"^in_region must be a boolean tensor \(or 0/1 integers\), got a int64"),
+        ("two", [True, False], {}, r"^in_region must be a boolean tensor of one mark per stored step, got list"),
+    ],
+)
+def test_avoid_refuses_steps_and_masks_of_the_wrong_kind(cartpole_agent, steps, in_region, kwargs, said):
+    import torch
+
+    from trl_unlearn import AvoidanceConfig, avoid
+
+    masks = {
+        "nan": torch.full((2,), float("nan")),
+        "twos": torch.full((2,), 2),
+        "zeros2f": torch.zeros(2),
+        "zeros3b": torch.zeros(3, dtype=torch.bool),
+    }
+    steps = _two_steps() if steps == "two" else steps
+    in_region = masks.get(in_region, in_region) if isinstance(in_region, str) else in_region
+    kwargs = {k: masks[v] for k, v in kwargs.items()}
+    with pytest.raises(UserError, match=said) as error:
+        avoid(cartpole_agent.clone(), steps, in_region, AvoidanceConfig(), progress=False, **kwargs)
+    assert "\n" not in str(error.value)
+
+
+def test_avoid_reads_a_0_1_integer_mask_as_marks(cartpole_agent):
+    import torch
+
+    from trl_unlearn.methods.avoid import _checked_marks
+
+    marks, editable = _checked_marks(
+        cartpole_agent, _two_steps(), torch.tensor([0, 1]), torch.tensor([1, 1], dtype=torch.uint8)
+    )
+    assert marks.dtype == torch.bool and marks.tolist() == [False, True] and editable.tolist() == [True, True]

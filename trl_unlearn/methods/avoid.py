@@ -413,7 +413,7 @@ def avoid(
     """
     agent = as_agent(agent)
     config = checked_config(config, AvoidanceConfig, "avoid")
-    in_region = _checked_marks(agent, steps, in_region)
+    in_region, editable = _checked_marks(agent, steps, in_region, editable)
     if config.seed is None:
         config = replace(config, seed=0)
     start = time.perf_counter()
@@ -461,9 +461,18 @@ def avoid(
 
 
 def _checked_marks(
-    agent: Agent, steps: TensorDictBase, in_region: torch.Tensor | Behaviour | str
-) -> torch.Tensor | Behaviour:
-    """``in_region`` as a mask or a behaviour, after checking that there are stored steps and one mark per step."""
+    agent: Agent,
+    steps: TensorDictBase,
+    in_region: torch.Tensor | Behaviour | str,
+    editable: torch.Tensor | None = None,
+) -> tuple[torch.Tensor | Behaviour, torch.Tensor | None]:
+    """``in_region`` as a mask or a behaviour, and ``editable`` as a mask, after checking that there are
+    stored steps and one boolean mark per step."""
+    if not isinstance(steps, TensorDictBase) or steps.batch_dims == 0:
+        raise UserError(
+            f"avoid takes steps as a TensorDict of stored steps, got {type(steps).__name__}; give it the "
+            "agent's stored episodes (stored_steps(collect_trajectories(agent.policy, env_id, folder)))"
+        )
     if steps.shape[0] == 0:
         raise UserError(
             "avoid got no stored steps; give it the agent's stored episodes "
@@ -471,12 +480,34 @@ def _checked_marks(
         )
     if isinstance(in_region, str):
         in_region = as_behaviour(in_region, env_id=agent.metadata.get("env_id"))
-    if isinstance(in_region, torch.Tensor) and in_region.shape[0] != steps.shape[0]:
+    if not isinstance(in_region, Behaviour):
+        in_region = _step_mask("in_region", in_region, steps.shape[0], "region_mask(steps, region)), or the Behaviour itself")
+    if editable is not None:
+        editable = _step_mask("editable", editable, steps.shape[0], "a boolean tensor), or None for every step")
+    return in_region, editable
+
+
+def _step_mask(name: str, mask: Any, n: int, how: str) -> torch.Tensor:
+    """``mask`` as a boolean tensor of one mark per stored step (0/1 integers are read as marks), else a UserError."""
+    if not isinstance(mask, torch.Tensor):
         raise UserError(
-            f"in_region holds {in_region.shape[0]} marks for {steps.shape[0]} stored steps; give one per "
-            "step (region_mask(steps, region)), or the Behaviour itself"
+            f"{name} must be a boolean tensor of one mark per stored step, got {type(mask).__name__}; give one "
+            f"per step ({how}"
         )
-    return in_region
+    integer = not mask.dtype.is_floating_point and not mask.dtype.is_complex and mask.dtype != torch.bool
+    if mask.dtype != torch.bool and not (integer and bool(((mask == 0) | (mask == 1)).all())):
+        raise UserError(
+            f"{name} must be a boolean tensor (or 0/1 integers), got a {str(mask.dtype).removeprefix('torch.')} "
+            f"tensor; give one mark per step ({how}"
+        )
+    if mask.ndim != 1:
+        raise UserError(
+            f"{name} has shape {tuple(mask.shape)} for {n} stored steps; give one mark per step, a tensor "
+            f"of shape ({n},) ({how}"
+        )
+    if mask.shape[0] != n:
+        raise UserError(f"{name} holds {mask.shape[0]} marks for {n} stored steps; give one per step ({how}")
+    return mask.bool()
 
 
 def _read(
