@@ -278,7 +278,12 @@ def _two_steps():
         ("two", "x[0] > 0", {"editable": "zeros2f"}, r"^editable must be a boolean tensor"),
         ("two", "x[0] > 0", {"editable": "zeros3b"}, r"^editable holds 3 marks for 2 stored steps"),
         ("two", "twos", {}, r"^in_region must be a boolean tensor \(or 0/1 integers\), got a int64"),
-        ("two", [True, False], {}, r"^in_region must be a boolean tensor of one mark per stored step, got list"),
+        (
+            "two",
+            [True, False],
+            {},
+            r"^in_region must be a boolean tensor of one mark per stored step, got list",
+        ),
     ],
 )
 def test_avoid_refuses_steps_and_masks_of_the_wrong_kind(cartpole_agent, steps, in_region, kwargs, said):

@@ -481,9 +481,13 @@ def _checked_marks(
     if isinstance(in_region, str):
         in_region = as_behaviour(in_region, env_id=agent.metadata.get("env_id"))
     if not isinstance(in_region, Behaviour):
-        in_region = _step_mask("in_region", in_region, steps.shape[0], "region_mask(steps, region)), or the Behaviour itself")
+        in_region = _step_mask(
+            "in_region", in_region, steps.shape[0], "region_mask(steps, region)), or the Behaviour itself"
+        )
     if editable is not None:
-        editable = _step_mask("editable", editable, steps.shape[0], "a boolean tensor), or None for every step")
+        editable = _step_mask(
+            "editable", editable, steps.shape[0], "a boolean tensor), or None for every step"
+        )
     return in_region, editable
 
 
