@@ -13,6 +13,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import logging
+import os
 import shutil
 import time
 from pathlib import Path
@@ -196,6 +197,11 @@ def run(
     there is removed first (:func:`clear_outputs`).
     """
     started = time.perf_counter()
+    if not isinstance(output_dir, (str, os.PathLike)):
+        raise UserError(
+            f"run() takes output_dir as a str or Path, got {type(output_dir).__name__} {output_dir!r}; "
+            "pass the folder the run writes to, such as run(config, 'runs/first')"
+        )
     if isinstance(config, DictConfig):  # compose()'s config, before OmegaConf.to_object
         preset = preset or getattr(config, COMPOSED_PRESET, None)
         config = OmegaConf.to_object(config)
