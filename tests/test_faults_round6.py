@@ -314,3 +314,30 @@ def test_avoid_reads_a_0_1_integer_mask_as_marks(cartpole_agent):
         cartpole_agent, _two_steps(), torch.tensor([0, 1]), torch.tensor([1, 1], dtype=torch.uint8)
     )
     assert marks.dtype == torch.bool and marks.tolist() == [False, True] and editable.tolist() == [True, True]
+
+
+@pytest.mark.parametrize("output_dir", [5, None, b"runs"])
+def test_run_refuses_an_output_dir_that_is_no_path(tmp_path, output_dir):
+    from trl_unlearn import compose, run
+
+    config = compose(["method=paper", f"cache_dir={tmp_path / 'cache'}"])
+    with pytest.raises(UserError, match=r"^run\(\) takes output_dir as a str or Path, got"):
+        run(config, output_dir)
+    assert not (tmp_path / "cache").exists()
+
+
+@pytest.mark.parametrize(
+    ("overrides", "said"),
+    [
+        (
+            "method=paper",
+            r"^compose\(\) takes a list of overrides, got str 'method=paper'; .*compose\(\['method=paper'\]\)",
+        ),
+        ([5], r"^compose\(\) takes overrides as strings, got 5 \(int\)"),
+    ],
+)
+def test_compose_takes_a_list_of_overrides(overrides, said):
+    from trl_unlearn import compose
+
+    with pytest.raises(UserError, match=said):
+        compose(overrides)

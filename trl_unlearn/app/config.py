@@ -220,6 +220,20 @@ def compose(overrides: Sequence[str] = ()) -> DictConfig:
     config Hydra cannot compose raises :class:`~trl_unlearn.common.errors.UserError` with the
     CLI's one line.
     """
+    if isinstance(overrides, (str, bytes)) or not isinstance(overrides, Sequence):
+        raise UserError(
+            f"compose() takes a list of overrides, got {type(overrides).__name__} {overrides!r}; "
+            f"pass them as a list, such as compose([{overrides!r}])"
+            if isinstance(overrides, str)
+            else f"compose() takes a list of overrides, got {type(overrides).__name__}; pass them as a list, "
+            "such as compose(['method=paper'])"
+        )
+    bad = [override for override in overrides if not isinstance(override, str)]
+    if bad:
+        raise UserError(
+            f"compose() takes overrides as strings, got {bad[0]!r} ({type(bad[0]).__name__}); "
+            "write each as key=value, such as compose(['method=paper', 'seed=1'])"
+        )
     try:
         with initialize_config_dir(config_dir=str(CONFIG_DIR), version_base="1.3"):
             # Quoted as the CLI quotes them: region.expr=x[2] > 0.01 as typed, not Hydra's grammar.
