@@ -341,3 +341,28 @@ def test_compose_takes_a_list_of_overrides(overrides, said):
 
     with pytest.raises(UserError, match=said):
         compose(overrides)
+
+
+def test_collect_trajectories_into_an_unwritable_folder_is_one_line(cartpole_agent):
+    from trl_unlearn import collect_trajectories
+
+    with pytest.raises(UserError, match=r"^the store's folder /proc cannot be made or written to"):
+        collect_trajectories(cartpole_agent.policy, "CartPole-v1", "/proc/xx", episodes=2, progress=False)
+
+
+@pytest.mark.parametrize("metadata", [{"x": object()}, ["x"]])
+def test_collect_trajectories_refuses_metadata_json_cannot_hold(cartpole_agent, tmp_path, metadata):
+    from trl_unlearn import collect_trajectories
+
+    with pytest.raises(
+        UserError, match=r"^collect_trajectories( takes metadata as a dict|' metadata must hold)"
+    ):
+        collect_trajectories(
+            cartpole_agent.policy,
+            "CartPole-v1",
+            tmp_path / "s",
+            episodes=2,
+            metadata=metadata,
+            progress=False,
+        )
+    assert list(tmp_path.iterdir()) == []

@@ -87,17 +87,30 @@ def collect_trajectories(
             f"{path} is a folder of other files, not a store, and collect_trajectories writes a store folder "
             "there; pick another path"
         )
+    if metadata is not None:
+        if not isinstance(metadata, dict):
+            raise UserError(
+                f"collect_trajectories takes metadata as a dict, got {type(metadata).__name__}; pass a dict of "
+                "JSON values, such as metadata={'agent': 'cartpole-44'}"
+            )
+        try:
+            json.dumps(metadata)
+        except (TypeError, ValueError) as error:
+            raise UserError(
+                f"collect_trajectories' metadata must hold only JSON values (str, number, bool, None, list, dict), "
+                f"and {error}; convert those values, such as with str()"
+            ) from None
     check_policy_fits(policy, env_id)
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp"))
     except OSError as error:
         if error.errno in (errno.ENOSPC, errno.EDQUOT):
             raise
         raise UserError(
-            f"the store's folder {path.parent} cannot be made ({error.strerror or error}); pick a path in a "
-            "writable folder"
+            f"the store's folder {path.parent} cannot be made or written to ({error.strerror or error}); "
+            "pick a path in a writable folder"
         ) from None
-    tmp = Path(tempfile.mkdtemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp"))
     try:
         env = make_env(env_id, min(num_envs, episodes), seed=seed)
         bar = progress_bar(total=episodes, desc="collect", unit="episode", enabled=progress)
