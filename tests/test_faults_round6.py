@@ -366,3 +366,16 @@ def test_collect_trajectories_refuses_metadata_json_cannot_hold(cartpole_agent, 
             progress=False,
         )
     assert list(tmp_path.iterdir()) == []
+
+
+def test_save_agent_refuses_a_fifo_and_keeps_it(cartpole_agent, tmp_path):
+    import stat
+
+    from trl_unlearn import save_agent
+
+    fifo = tmp_path / "pipe"
+    os.mkfifo(fifo)
+    with pytest.raises(UserError, match=r"pipe is not a regular file \(a device, FIFO or socket\)"):
+        save_agent(cartpole_agent, fifo)
+    assert stat.S_ISFIFO(os.lstat(fifo).st_mode)
+    assert [p.name for p in tmp_path.iterdir()] == ["pipe"]

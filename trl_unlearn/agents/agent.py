@@ -501,6 +501,12 @@ def save_agent(agent: Agent, path: str | Path) -> Path:
     path = Path(path)
     if path.is_dir():
         raise UserError(f"{path} is a folder; save_agent writes a file: give a file's path, e.g. {path / 'agent.pt'}")
+    # The write renames a new file over path: a device, FIFO or socket there would be replaced by it.
+    if not path.is_symlink() and path.exists() and not path.is_file():
+        raise UserError(
+            f"{path} is not a regular file (a device, FIFO or socket), and save_agent would replace it with one; "
+            "give the path of a new or regular file, such as agent.pt"
+        )
     state_dict = agent.module.state_dict()
     payload = {
         "format": AGENT_FORMAT,
