@@ -228,3 +228,154 @@ def test_the_relearn_audit_refuses_a_budget_that_is_no_frame_count(cache_dir, fi
     assert not (finished_run / "audit.json").exists()
     assert json.loads((finished_run / "metrics.json").read_text()) == before
     assert Path(finished_run).is_dir()
+
+
+# --- red team round 3: raw exceptions from the Python API ------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("settings", "said"),
+    [
+        ({"lr": -1.0}, "config.lr must be"),
+        ({"lr": float("nan")}, "config.lr must be"),
+        ({"frames_per_batch": 0}, "config.frames_per_batch must be"),
+        ({"total_frames": -5}, "config.total_frames must be"),
+    ],
+)
+def test_train_ppo_refuses_a_config_out_of_range(cartpole_agent, settings, said):
+    import copy
+
+    from trl_unlearn.agents.training import PPOConfig, train_ppo
+    from trl_unlearn.envs.vector import make_env
+
+    agent = copy.deepcopy(cartpole_agent)
+    env = make_env("CartPole-v1", 2)
+    with pytest.raises(UserError, match=said):
+        train_ppo(agent, env, PPOConfig(**settings), seed=0, progress=False)
+    env.close()
+
+
+@pytest.mark.parametrize("num_envs", [0, -1, 2.5])
+def test_make_env_refuses_a_count_of_envs_that_is_no_count(num_envs):
+    from trl_unlearn.envs.vector import make_env
+
+    with pytest.raises(UserError, match="num_envs must be a positive integer"):
+        make_env("CartPole-v1", num_envs)
+
+
+def _two_steps():
+    import torch
+    from tensordict import TensorDict
+
+    return TensorDict({"observation": torch.zeros(2, 4), "action": torch.zeros(2, dtype=torch.long)}, [2])
+
+
+@pytest.mark.parametrize(
+    ("steps", "in_region", "kwargs", "said"),
+    [
+        (None, "x[0] > 0", {}, r"^avoid takes steps as a TensorDict of stored steps, got NoneType"),
+        ("two", "nan", {}, r"^in_region must be a boolean tensor \(or 0/1 integers\), got a float32 tensor"),
+        ("two", "x[0] > 0", {"editable": "zeros2f"}, r"^editable must be a boolean tensor"),
+        ("two", "x[0] > 0", {"editable": "zeros3b"}, r"^editable holds 3 marks for 2 stored steps"),
+        ("two", "twos", {}, r"^in_region must be a boolean tensor \(or 0/1 integers\), got a int64"),
+        (
+            "two",
+            [True, False],
+            {},
+            r"^in_region must be a boolean tensor of one mark per stored step, got list",
+        ),
+    ],
+)
+def test_avoid_refuses_steps_and_masks_of_the_wrong_kind(cartpole_agent, steps, in_region, kwargs, said):
+    import torch
+
+    from trl_unlearn import AvoidanceConfig, avoid
+
+    masks = {
+        "nan": torch.full((2,), float("nan")),
+        "twos": torch.full((2,), 2),
+        "zeros2f": torch.zeros(2),
+        "zeros3b": torch.zeros(3, dtype=torch.bool),
+    }
+    steps = _two_steps() if steps == "two" else steps
+    in_region = masks.get(in_region, in_region) if isinstance(in_region, str) else in_region
+    kwargs = {k: masks[v] for k, v in kwargs.items()}
+    with pytest.raises(UserError, match=said) as error:
+        avoid(cartpole_agent.clone(), steps, in_region, AvoidanceConfig(), progress=False, **kwargs)
+    assert "\n" not in str(error.value)
+
+
+def test_avoid_reads_a_0_1_integer_mask_as_marks(cartpole_agent):
+    import torch
+
+    from trl_unlearn.methods.avoid import _checked_marks
+
+    marks, editable = _checked_marks(
+        cartpole_agent, _two_steps(), torch.tensor([0, 1]), torch.tensor([1, 1], dtype=torch.uint8)
+    )
+    assert marks.dtype == torch.bool and marks.tolist() == [False, True] and editable.tolist() == [True, True]
+
+
+@pytest.mark.parametrize("output_dir", [5, None, b"runs"])
+def test_run_refuses_an_output_dir_that_is_no_path(tmp_path, output_dir):
+    from trl_unlearn import compose, run
+
+    config = compose(["method=paper", f"cache_dir={tmp_path / 'cache'}"])
+    with pytest.raises(UserError, match=r"^run\(\) takes output_dir as a str or Path, got"):
+        run(config, output_dir)
+    assert not (tmp_path / "cache").exists()
+
+
+@pytest.mark.parametrize(
+    ("overrides", "said"),
+    [
+        (
+            "method=paper",
+            r"^compose\(\) takes a list of overrides, got str 'method=paper'; .*compose\(\['method=paper'\]\)",
+        ),
+        ([5], r"^compose\(\) takes overrides as strings, got 5 \(int\)"),
+    ],
+)
+def test_compose_takes_a_list_of_overrides(overrides, said):
+    from trl_unlearn import compose
+
+    with pytest.raises(UserError, match=said):
+        compose(overrides)
+
+
+def test_collect_trajectories_into_an_unwritable_folder_is_one_line(cartpole_agent):
+    from trl_unlearn import collect_trajectories
+
+    with pytest.raises(UserError, match=r"^the store's folder /proc cannot be made or written to"):
+        collect_trajectories(cartpole_agent.policy, "CartPole-v1", "/proc/xx", episodes=2, progress=False)
+
+
+@pytest.mark.parametrize("metadata", [{"x": object()}, ["x"]])
+def test_collect_trajectories_refuses_metadata_json_cannot_hold(cartpole_agent, tmp_path, metadata):
+    from trl_unlearn import collect_trajectories
+
+    with pytest.raises(
+        UserError, match=r"^collect_trajectories( takes metadata as a dict|' metadata must hold)"
+    ):
+        collect_trajectories(
+            cartpole_agent.policy,
+            "CartPole-v1",
+            tmp_path / "s",
+            episodes=2,
+            metadata=metadata,
+            progress=False,
+        )
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_save_agent_refuses_a_fifo_and_keeps_it(cartpole_agent, tmp_path):
+    import stat
+
+    from trl_unlearn import save_agent
+
+    fifo = tmp_path / "pipe"
+    os.mkfifo(fifo)
+    with pytest.raises(UserError, match=r"pipe is not a regular file \(a device, FIFO or socket\)"):
+        save_agent(cartpole_agent, fifo)
+    assert stat.S_ISFIFO(os.lstat(fifo).st_mode)
+    assert [p.name for p in tmp_path.iterdir()] == ["pipe"]
