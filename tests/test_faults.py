@@ -211,8 +211,9 @@ def test_an_edited_agent_does_not_reuse_the_store_of_the_agent_it_came_from(tmp_
 # --- 1b. training checkpoints: hashed, and a damaged one is set aside ------------------
 
 
-def short_training(agent, checkpoint, frames):
-    """``frames`` PPO frames on CartPole, checkpointing after every batch of 256 at ``checkpoint``."""
+def short_training(agent, checkpoint, frames, **kwargs):
+    """``frames`` PPO frames on CartPole, checkpointing after every batch of 256 at ``checkpoint``
+    (``kwargs``: more of ``train_ppo``'s, such as ``on_batch``)."""
     from trl_unlearn.agents.training import PPOConfig, train_ppo
     from trl_unlearn.envs.vector import make_env
 
@@ -226,6 +227,7 @@ def short_training(agent, checkpoint, frames):
             progress=False,
             checkpoint_path=checkpoint,
             checkpoint_every=256,
+            **kwargs,
         )
     finally:
         env.close()

@@ -65,35 +65,14 @@ def test_a_checkpoint_that_sends_training_past_the_weight_bound_stops_it_at_the_
     tiny_agent, tmp_path
 ):
     """A finite, rehashed checkpoint whose first moments are 1e5: resumed, its next batch sends a weight
-    past 1e6; training stops there with one line (it ran the whole budget, checkpointing nothing) and the
+    past 1e6; training stops there with one line (it used to run the whole budget, checkpointing nothing) and the
     checkpoint is set aside."""
-    from tests.test_faults import rehashed
-    from trl_unlearn.agents.training import PPOConfig, train_ppo
+    from tests.test_faults import rehashed, short_training
     from trl_unlearn.common.errors import UserError
-    from trl_unlearn.envs.vector import make_env
 
     checkpoint = tmp_path / "agent.ckpt"
-    config = PPOConfig(total_frames=2048, frames_per_batch=256, num_envs=2, epochs=1)
-
-    def train(agent, **kwargs):
-        env = make_env("CartPole-v1", 2)
-        try:
-            return train_ppo(
-                agent,
-                env,
-                config,
-                seed=0,
-                progress=False,
-                checkpoint_path=checkpoint,
-                checkpoint_every=256,
-                **kwargs,
-            )
-        finally:
-            env.close()
-
-    train(
-        tiny_agent.clone(), on_batch=lambda frames, agent: frames >= 512
-    )  # killed after its first checkpoint
+    # Killed after its first checkpoint (at 256 frames) of 2,048.
+    short_training(tiny_agent.clone(), checkpoint, 2048, on_batch=lambda frames, agent: frames >= 512)
     state = torch.load(checkpoint, weights_only=True)
 
     def huge_moments(state):
@@ -103,7 +82,7 @@ def test_a_checkpoint_that_sends_training_past_the_weight_bound_stops_it_at_the_
     rehashed(huge_moments)(state)
     torch.save(state, checkpoint)
     with pytest.raises(UserError, match=r"training made the agent unusable by frame \d+ .*lower agent.lr"):
-        train(tiny_agent.clone())
+        short_training(tiny_agent.clone(), checkpoint, 2048)
     assert not checkpoint.exists() and (tmp_path / "agent.ckpt.damaged").is_file()
 
 
