@@ -147,6 +147,9 @@ def test_a_key_added_with_plus_that_no_setting_reads_is_refused(added):
     with pytest.raises(UserError, match=r"is not a setting \(added with \+\?\)"):
         check_config(OmegaConf.to_container(compose(["method=paper", added]), resolve=True))
     check_config(OmegaConf.to_container(compose(["method=paper", "+env.features={speed: 1}"]), resolve=True))
+    # `++` (add or override) on a sweep over methods of different settings is read by those that have it.
+    forced = OmegaConf.to_container(compose(["method=paper", "++method.env_steps=2048"]), resolve=True)
+    check_config(forced, frozenset({"method.env_steps"}))
 
 
 def test_a_report_says_how_many_runs_no_record_hash_vouches_for(tmp_path):

@@ -79,10 +79,15 @@ def forget_result(output_dir: Path, config_text: str | None = None) -> None:
             (output_dir / name).unlink(missing_ok=True)
 
 
-def _current_agent_hash(cfg: DictConfig, resolved: dict) -> str | None:
+def _forced(overrides: list[str] | None) -> frozenset:
+    """The keys the command line set with ``++`` (add or override)."""
+    return frozenset(o.split("=", 1)[0][2:] for o in overrides or () if o.startswith("++"))
+
+
+def _current_agent_hash(cfg: DictConfig, resolved: dict, forced: frozenset) -> str | None:
     """The content hash of the agent this config starts from now, or None where there is none yet."""
     try:
-        check_config(resolved)
+        check_config(resolved, forced)
         config: RunConfig = OmegaConf.to_object(cfg)
         cache_dir = _cache_dir(config)
         ppo = config.ppo()
@@ -140,7 +145,9 @@ def dispatch(
     pipeline.check_inputs_kept(output_dir, inputs, ("error.txt", JOB_OVERRIDES))
     config_text = OmegaConf.to_yaml(resolved)
     if resolved.get("stage") == "unlearn":
-        finished = finished_result(output_dir, config_text, _current_agent_hash(cfg, resolved))
+        finished = finished_result(
+            output_dir, config_text, _current_agent_hash(cfg, resolved, _forced(overrides))
+        )
         if finished is not None:
             # A rerun of a sweep in its old folder: this job already finished with this config.
             log.info("skipping: %s already holds a finished run of this config, agent and store", output_dir)
@@ -149,7 +156,7 @@ def dispatch(
                 artefacts.write_json({"overrides": list(overrides)}, output_dir / JOB_OVERRIDES)
             return finished
     forget_result(output_dir, config_text)
-    check_config(resolved)
+    check_config(resolved, _forced(overrides))
     config: RunConfig = OmegaConf.to_object(cfg)
     cache_dir = _cache_dir(config)
     artefacts.check_cache_dir(cache_dir)

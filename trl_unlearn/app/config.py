@@ -261,23 +261,28 @@ def schema(method: type) -> dict[str, tuple[Check, bool]]:
     }
 
 
-def _unknown_key(config: dict, cls: type, prefix: str = "") -> str | None:
-    """The first key of ``config`` that is no field of the dataclass ``cls`` (nested ones too), or None."""
+def _unknown_key(config: dict, cls: type, prefix: str = "", forced: frozenset = frozenset()) -> str | None:
+    """The first key of ``config`` that is no field of the dataclass ``cls`` (nested ones too) and was not
+    forced in (``forced``: keys set with ``++``), or None."""
     fields = {f.name: f for f in dataclasses.fields(cls)}
     hints = typing.get_type_hints(cls)
     for key, value in config.items():
         if key not in fields:
+            if f"{prefix}{key}" in forced:
+                continue
             return f"{prefix}{key}"
         hint = hints[key]
         if dataclasses.is_dataclass(hint) and isinstance(value, dict):
-            found = _unknown_key(value, hint, f"{prefix}{key}.")
+            found = _unknown_key(value, hint, f"{prefix}{key}.", forced)
             if found is not None:
                 return found
     return None
 
 
-def check_config(config: dict) -> None:
-    """Raise :class:`UserError` for the first value of the wrong type or range in a resolved config."""
+def check_config(config: dict, forced: frozenset = frozenset()) -> None:
+    """Raise :class:`UserError` for the first value of the wrong type or range in a resolved config, or a key
+    no setting reads; ``forced``: keys set with ``++`` (add or override), which a sweep over methods of
+    different settings sets on all of them, read by those that have them."""
     method = config.get("method")
     name = method.get("name") if isinstance(method, dict) else None
     if name not in REGISTRY:
@@ -286,10 +291,14 @@ def check_config(config: dict) -> None:
         present, value = dotted_value(config, key)
         if present and not (value is None and nullable) and not accepts(value):
             raise bad_value(key, expected, value)
-    added = _unknown_key(config, RunConfig) or _unknown_key(method, REGISTRY[name].config, "method.")
+    added = _unknown_key(config, RunConfig, "", forced) or _unknown_key(
+        method, REGISTRY[name].config, "method.", forced
+    )
     if added is not None:
         # `+key=value` adds a key Hydra's schema does not hold; no part of the run would read it.
-        raise UserError(f"{added} is not a setting (added with +?); `python -m trl_unlearn --cfg job` lists them")
+        raise UserError(
+            f"{added} is not a setting (added with +?); `python -m trl_unlearn --cfg job` lists them"
+        )
     agent = config.get("agent", {})
     frames, envs = agent.get("frames_per_batch"), agent.get("num_envs")
     if isinstance(frames, int) and isinstance(envs, int) and envs > 0 and frames % envs:
