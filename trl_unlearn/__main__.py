@@ -29,6 +29,7 @@ from trl_unlearn.common.errors import (
     end_process,
     exit_interrupted,
     interrupt_requested,
+    reader_gone,
     request_interrupt,
 )
 from trl_unlearn.common.threads import speaking_cli
@@ -260,7 +261,7 @@ def cli() -> None:
         status = 2
     except BrokenPipeError:
         # `--help | head`: the reader has what it wanted; nothing more can be written to it.
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        reader_gone()
     except (OSError, RuntimeError) as error:
         what = _no_space(error)
         if what is not None:

@@ -12,7 +12,11 @@ import sys
 
 
 def _interrupted(signum, frame) -> None:
-    os.write(2, b"error: interrupted while starting, before any work: nothing was written; rerun the command\n")
+    # The words of common.errors.STARTING, which cannot be imported yet.
+    os.write(
+        2,
+        b"error: interrupted while starting, before any work: nothing was written; rerun the command to start again\n",
+    )
     os._exit(130)
 
 

@@ -131,13 +131,18 @@ def install_early_interrupt_handler(replacing=None) -> None:
                 signal.signal(signum, _interrupted_while_starting if starting else default)
 
 
+def reader_gone() -> None:
+    """After a BrokenPipeError on stdout (``| head``): nothing more can be written to it, and the
+    interpreter's own flush at exit would fail again, so stdout goes to /dev/null."""
+    os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+
+
 def print_for_reader(text: str) -> None:
     """Print to stdout; a reader that has stopped reading (``| head``) ends it quietly, not with a traceback."""
     try:
         print(text, flush=True)
     except BrokenPipeError:
-        # Nothing more can be written to it; the interpreter's own flush at exit would fail again.
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        reader_gone()
 
 
 def end_process(status: int) -> NoReturn:
