@@ -86,7 +86,7 @@ def main() -> None:
     before = episode_statistics(steps, region, "sampled")
     in_region = region(steps["observation"])
     # avoid() edits the actor in place; Agent.from_actor(actor) is the agent it wraps it in.
-    config = AvoidanceConfig(steps=300, kl_budget=0.3, critic_steps=1000, evaluation_steps=500)
+    config = AvoidanceConfig(steps=300, kl_budget=0.3, critic_steps=600, evaluation_steps=300)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", AvoidanceWarning)
         result = avoid(actor, steps, in_region, config, progress=False)

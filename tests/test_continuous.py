@@ -304,6 +304,7 @@ def test_avoid_moves_a_box_action_away_from_the_actions_that_lead_into_the_regio
         evaluation_target_every=100,
         support_quantile=0.0,
         env_steps=0,
+        action_samples=4,  # one action dimension needs few candidates; the default 16 took 80 s here
     )
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", AvoidanceWarning)  # a second round may find nothing more to do

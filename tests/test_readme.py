@@ -130,27 +130,31 @@ def test_every_quick_start_command_has_its_promise_checked_here():
     assert all(comment for _, comment in quick_start()), "each command says what it does"
 
 
-def test_each_quick_start_command_does_what_its_comment_says(tmp_path):
+def _runs_on_its_own(command: str) -> bool:
+    return not command.startswith("python -m trl_unlearn.report")
+
+
+# One test per command, so that the workers share them out; the report reads the sweep before it.
+@pytest.mark.parametrize(
+    "command", [command for command, _ in quick_start() if _runs_on_its_own(command)], ids=str
+)
+def test_each_quick_start_command_does_what_its_comment_says(command, tmp_path):
     cache = tmp_path / "cache"
     work = tmp_path / "work"
     work.mkdir()
-    sweep = None
-    for number, (command, comment) in enumerate(quick_start()):
-        check, budget = EXPECTED[command]
-        args = shlex.split(command)[2:]  # after `python -m`
-        module, args = args[0], args[1:]
-        if module == "trl_unlearn.report":
-            argv = [str(sweep)]
-            output = sweep
-        else:
-            output = work / f"run{number}"
-            where = "hydra.sweep.dir" if "-m" in args else "hydra.run.dir"
-            argv = [*args, *SMALL, *budget, f"{where}={output}"]
-        result = run_cli(*argv, module=module, cache=cache, cwd=work, timeout=900)
-        if module == "trl_unlearn.report":
-            check(runs(output), result, sweep)
-        else:
-            check(runs(output), result)
-        if "-m" in args:
-            sweep = output
-        print(f"{command}  # {comment}: as promised")
+    commands = [line for line, _ in quick_start()]
+    following = commands[commands.index(command) + 1 :]
+    reports = [
+        line for line in following[: next((i for i, c in enumerate(following) if _runs_on_its_own(c)), None)]
+    ]
+    args = shlex.split(command)[3:]  # after `python -m trl_unlearn`
+    check, budget = EXPECTED[command]
+    output = work / "run"
+    where = "hydra.sweep.dir" if "-m" in args else "hydra.run.dir"
+    result = run_cli(*args, *SMALL, *budget, f"{where}={output}", cache=cache, cwd=work, timeout=900)
+    check(runs(output), result)
+    for report in reports:
+        report_check, _ = EXPECTED[report]
+        report_check(
+            runs(output), run_cli(str(output), module="trl_unlearn.report", cache=cache, cwd=work), output
+        )

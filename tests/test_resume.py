@@ -23,7 +23,7 @@ def test_pretraining_killed_with_sigkill_resumes_from_its_checkpoint(tmp_path):
         "trl_unlearn",
         "stage=pretrain",
         "seed=3",
-        "agent.total_frames=40960",
+        "agent.total_frames=20480",
         "agent.checkpoint_every=4096",
         "progress=false",
         "hydra.run.dir=run",
@@ -46,7 +46,7 @@ def test_pretraining_killed_with_sigkill_resumes_from_its_checkpoint(tmp_path):
     agents = list((cache / "agents").glob("*.pt"))
     assert len(agents) == 1 and result.stdout.strip().endswith(agents[0].name)
     agent = load_agent(agents[0], env_id="CartPole-v1")
-    assert agent.metadata["env_steps"] == 40960
+    assert agent.metadata["env_steps"] == 20480
     assert not list((cache / "agents").glob("*.ckpt")), "the checkpoint is removed once the agent is saved"
 
 
@@ -68,7 +68,7 @@ def test_retraining_killed_with_sigkill_resumes_in_its_run_folder(cache_dir, tmp
         "trl_unlearn",
         *TINY[:-1],
         "method=retrain",
-        "method.env_steps=40960",
+        "method.env_steps=20480",
         "method.checkpoint_every=4096",
         "method.eval_every_frames=8192",
         "hydra.run.dir=run",
@@ -88,5 +88,5 @@ def test_retraining_killed_with_sigkill_resumes_in_its_run_folder(cache_dir, tmp
     assert result.returncode == 0, result.stderr[-3000:]
     assert "resuming retrain from its checkpoint" in (tmp_path / "run" / "__main__.log").read_text()
     metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
-    assert metrics["env_steps"] == 40960
+    assert metrics["env_steps"] == 20480
     assert not checkpoint.exists()

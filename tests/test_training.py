@@ -39,6 +39,49 @@ def test_the_sampler_draws_what_the_policy_draws():
     assert torch.equal(drawn["action_log_prob"], expected["action_log_prob"])
 
 
+@pytest.mark.parametrize(("env_id", "entropy_coeff"), [("CartPole-v1", 0.01), ("Pendulum-v1", 0.0)])
+def test_the_training_loss_is_clip_ppo_loss_bit_for_bit_loss_and_gradients(env_id, entropy_coeff):
+    from torchrl.objectives import ClipPPOLoss
+    from torchrl.objectives.value import GAE
+
+    from trl_unlearn.agents.agent import new_agent
+    from trl_unlearn.envs.vector import env_spec
+
+    torch.manual_seed(0)
+    agent = new_agent(env_spec(env_id))
+    collector = collection.make_collector(
+        make_env(env_id, 8, seed=0), agent, frames_per_batch=512, total_frames=512
+    )
+    batch = next(iter(collector))
+    collector.shutdown()
+    GAE(gamma=0.99, lmbda=0.95, value_network=agent.value, average_gae=False)(batch)
+    flat = batch.reshape(-1).select(*training._PPO_KEYS)
+    config = PPOConfig(entropy_coeff=entropy_coeff)
+    ours = training._ppo_loss(agent.policy, agent.value, config)
+    settings = {
+        "clip_epsilon": 0.2,
+        "critic_coeff": 0.5,
+        "loss_critic_type": "l2",
+        "normalize_advantage": True,
+    }
+    torchrls = ClipPPOLoss(
+        agent.policy,
+        agent.value,
+        entropy_coeff=entropy_coeff,
+        entropy_bonus=entropy_coeff > 0,
+        functional=False,
+        **settings,
+    )
+    parameters = list(agent.module.parameters())
+    for start in range(0, 512, 64):
+        minibatch = flat[start : start + 64]
+        for name in ours.out_keys:
+            assert torch.equal(ours(minibatch)[name], torchrls(minibatch)[name]), name
+        mine = torch.autograd.grad(training._minibatch_loss(ours, compile=False)(minibatch), parameters)
+        theirs = torch.autograd.grad(training._minibatch_loss(torchrls, compile=False)(minibatch), parameters)
+        assert all(torch.equal(a, b) for a, b in zip(mine, theirs, strict=True))
+
+
 def test_the_compiled_loss_is_the_eager_loss_up_to_rounding():
     from torchrl.objectives import ClipPPOLoss
     from torchrl.objectives.value import GAE
