@@ -33,7 +33,7 @@ from common import append_result, cartpole_ppo_batch
 
 from trl_unlearn.agents.agent import make_agent
 from trl_unlearn.agents.collection import make_collector, rollout_sampler
-from trl_unlearn.agents.training import _PPO_KEYS, PPOConfig, _minibatch_loss, _ppo_loss
+from trl_unlearn.agents.training import _PPO_KEYS, PPOConfig, _loss_operators, _minibatch_loss, _ppo_loss
 from trl_unlearn.envs.vector import make_env
 
 BATCHES = 6
@@ -78,7 +78,7 @@ def reference_collection() -> float:
 
 
 def ours_loss(agent, compile: bool):
-    loss_module = _ppo_loss(agent.policy, agent.value, PPOConfig())  # what training builds
+    loss_module = _ppo_loss(*_loss_operators(agent), PPOConfig())  # what training builds
     return _minibatch_loss(loss_module, compile=compile), list(loss_module.parameters())
 
 

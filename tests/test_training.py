@@ -40,7 +40,7 @@ def test_the_sampler_draws_what_the_policy_draws():
 
 
 @pytest.mark.parametrize(("env_id", "entropy_coeff"), [("CartPole-v1", 0.01), ("Pendulum-v1", 0.0)])
-def test_the_training_loss_is_clip_ppo_loss_bit_for_bit_loss_and_gradients(env_id, entropy_coeff):
+def test_the_training_loss_is_clip_ppo_loss_on_the_agents_operators_bit_for_bit(env_id, entropy_coeff):
     from torchrl.objectives import ClipPPOLoss
     from torchrl.objectives.value import GAE
 
@@ -57,7 +57,9 @@ def test_the_training_loss_is_clip_ppo_loss_bit_for_bit_loss_and_gradients(env_i
     GAE(gamma=0.99, lmbda=0.95, value_network=agent.value, average_gae=False)(batch)
     flat = batch.reshape(-1).select(*training._PPO_KEYS)
     config = PPOConfig(entropy_coeff=entropy_coeff)
-    ours = training._ppo_loss(agent.policy, agent.value, config)
+    ours = training._ppo_loss(*training._loss_operators(agent), config)
+    # A make_agent CartPole agent's loss runs plain-tensor views of its modules; a Box agent's, its own.
+    assert isinstance(ours.actor_network, training._CategoricalActor) == (env_id == "CartPole-v1")
     settings = {
         "clip_epsilon": 0.2,
         "critic_coeff": 0.5,
@@ -73,6 +75,7 @@ def test_the_training_loss_is_clip_ppo_loss_bit_for_bit_loss_and_gradients(env_i
         **settings,
     )
     parameters = list(agent.module.parameters())
+    assert [id(p) for p in ours.parameters()] == [id(p) for p in torchrls.parameters()], "the same clip order"
     for start in range(0, 512, 64):
         minibatch = flat[start : start + 64]
         for name in ours.out_keys:

@@ -24,8 +24,10 @@ from typing import Any
 
 import torch
 from tensordict import TensorDict, TensorDictBase
-from tensordict.nn import TensorDictModuleBase
+from tensordict.nn import TensorDictModule, TensorDictModuleBase
+from torch.distributions import Categorical
 from torchrl.envs import EnvBase
+from torchrl.modules import ActorValueOperator, ProbabilisticActor, ValueOperator
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
@@ -131,10 +133,9 @@ def train_ppo(
     """
     config = checked_config(config, PPOConfig, "train_ppo")
     torch.manual_seed(seed)
-    policy, value = agent.policy, agent.value
-    loss_module = _ppo_loss(policy, value, config)
+    loss_module = _ppo_loss(*_loss_operators(agent), config)
     advantage_module = GAE(
-        gamma=config.gamma, lmbda=config.gae_lambda, value_network=value, average_gae=False
+        gamma=config.gamma, lmbda=config.gae_lambda, value_network=agent.value, average_gae=False
     )
     minibatch_loss = _minibatch_loss(loss_module, compile=config.compile)
     scaler = agent.observation_scaler if update_observation_scale else None
@@ -221,6 +222,62 @@ class ClipPPOLossTerms(ClipPPOLoss):
         )
         self._clear_weakrefs(tensordict, out, "actor_network_params", "critic_network_params")
         return out
+
+
+class _CategoricalActor(TensorDictModuleBase):
+    """``make_agent``'s actor for the loss: the same trunk and head modules, called on plain tensors.
+
+    ``ClipPPOLoss`` needs only ``get_dist``; ``agent.policy`` gives the same distribution through
+    three ``TensorDictModule`` layers, whose bookkeeping was about 0.1 of a CartPole minibatch step
+    (the arithmetic is the same, bit for bit: ``tests/test_training.py``).
+    """
+
+    def __init__(self, trunk: torch.nn.Module, head: torch.nn.Module) -> None:
+        super().__init__()
+        self.trunk, self.head = trunk, head
+        self.in_keys, self.out_keys = ["observation"], ["logits"]
+
+    def get_dist(self, tensordict: TensorDictBase) -> Categorical:
+        return Categorical(logits=self.head(self.trunk(tensordict.get("observation"))))
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        return tensordict.set("logits", self.head(self.trunk(tensordict.get("observation"))))
+
+
+class _Critic(TensorDictModuleBase):
+    """``make_agent``'s critic for the loss, as :class:`_CategoricalActor` is its actor."""
+
+    def __init__(self, trunk: torch.nn.Module, head: torch.nn.Module) -> None:
+        super().__init__()
+        self.trunk, self.head = trunk, head
+        self.in_keys, self.out_keys = ["observation"], ["state_value"]
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        return tensordict.set("state_value", self.head(self.trunk(tensordict.get("observation"))))
+
+
+def _loss_operators(agent: Agent) -> tuple[TensorDictModuleBase, TensorDictModuleBase]:
+    """The actor and critic the PPO loss runs: plain-tensor views of a ``make_agent`` network, else
+    ``agent.policy`` and ``agent.value`` as they are (a Box-action agent, a user's own actor)."""
+    if not agent.continuous and isinstance(agent.module, ActorValueOperator):
+        trunk, actor, value = agent.module.module
+        parts = list(actor.module) if isinstance(actor, ProbabilisticActor) else []
+        if (
+            isinstance(trunk, TensorDictModule)
+            and trunk.in_keys == ["observation"]
+            and trunk.out_keys == ["hidden"]
+            and len(parts) == 2
+            and isinstance(parts[0], TensorDictModule)
+            and parts[0].in_keys == ["hidden"]
+            and parts[0].out_keys == ["logits"]
+            and parts[1].distribution_class is Categorical
+            and not parts[1].distribution_kwargs
+            and isinstance(value, ValueOperator)
+            and value.in_keys == ["hidden"]
+            and value.out_keys == ["state_value"]
+        ):
+            return _CategoricalActor(trunk.module, parts[0].module), _Critic(trunk.module, value.module)
+    return agent.policy, agent.value
 
 
 def _ppo_loss(
