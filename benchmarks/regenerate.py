@@ -528,7 +528,9 @@ def main() -> int:
         "--jobs", type=int, default=2, help="canaries at a time (default 2, the sweeps' n_jobs)"
     )
     parser.add_argument(
-        "--report", action="store_true", help="rebuild report.md, figures and table.md from the rows"
+        "--report",
+        action="store_true",
+        help="rebuild report.md, figures and table.md from the rows (with no names, the README speed table too)",
     )
     parser.add_argument(
         "--out", type=Path, help="with --report: write OUT/<folder>/ instead of the folder itself"
@@ -551,6 +553,8 @@ def main() -> int:
             print(
                 f"{name}: report.md{', table.md' if table else ''} and figures from {rows_file(folder).name}"
             )
+        if not args.names and not args.out:
+            subprocess.run([sys.executable, str(ROOT / "benchmarks" / "speed_table.py")], check=True)
         return 0
     names = args.names or list(HEADLINES)
     unknown = [name for name in names if name not in HEADLINES]

@@ -4,7 +4,7 @@
     python benchmarks/speed_table.py --check    # exit 1 if README.md's table is not what RESULTS.md gives
 
 Each row is one benchmark's latest section: our figure beside its reference, measured in the
-same invocation, as a ratio, with the goal, the command, the commit and the date. Nothing here
+same invocation, as a ratio, with the goal, the command and the commit. Nothing here
 is typed by hand: a new measurement is a new section appended by its script
 (``bench_default_run.py``, ``bench_pretrain.py``), then this. ``regenerate.py --report`` runs it too.
 """
@@ -28,7 +28,7 @@ BEGIN, END = "<!-- speed table: benchmarks/speed_table.py -->", "<!-- end of spe
 class Section:
     title: str
     command: str
-    stamp: str  # "commit abc1234, 2026-12-24 19:00"
+    stamp: str  # "commit abc1234"
     rows: list[dict[str, str]]
 
 
@@ -37,7 +37,7 @@ def sections(text: str) -> list[Section]:
     for block in re.split(r"^### ", text, flags=re.MULTILINE)[1:]:
         lines = block.splitlines()
         command = re.search(r"`([^`]+)`", block)
-        stamp = re.search(r"(commit \S+, \d{4}-\d\d-\d\d \d\d:\d\d)", block)
+        stamp = re.search(r"(commit [^,\s]+)", block)
         table = [line for line in lines if line.startswith("|")]
         if not (command and stamp and len(table) >= 3):
             continue
@@ -70,7 +70,7 @@ def _whole_run(row: dict[str, str]) -> tuple[str, str, str]:
 
 ROWS = [
     Row(
-        "the default run (`python -m trl_unlearn`, store cached) / plain PPO, 102,400 CartPole frames",
+        "the default run (store cached) / plain PPO, 102,400 CartPole frames",
         "A run against plain PPO for 102,400 frames (whole processes, medians)",
         "bench_default_run.py",
         _whole_run,
@@ -78,21 +78,21 @@ ROWS = [
         command_lacks="--args",
     ),
     Row(
-        "`method=ours env=lunarlander` (store cached) / the same plain PPO",
+        "`method=ours env=lunarlander` / the same",
         "A run against plain PPO for 102,400 frames (whole processes, medians)",
         "bench_default_run.py --args env=lunarlander",
         _whole_run,
         "under 180 s",
     ),
     Row(
-        "pre-training, as shipped (eager) / plain-PyTorch PPO, CartPole, 102,400 frames",
+        "pre-training (eager) / plain-PyTorch PPO, CartPole, 102,400 frames",
         "Pre-training throughput (ours, eager and compiled / plain-PyTorch reference)",
         "--env CartPole-v1 --frames 102400",
         _pretrain("ratio", "ours frames/s"),
         "≥ 1.0",
     ),
     Row(
-        "pre-training, `agent.compile=true`, inductor cache warm / the same",
+        "pre-training, `agent.compile=true` (cache warm) / the same",
         "Pre-training throughput (ours, eager and compiled / plain-PyTorch reference)",
         "--env CartPole-v1 --frames 102400",
         _pretrain("ratio compiled", "ours compiled frames/s"),
@@ -115,7 +115,7 @@ def latest(found: list[Section], row: Row) -> Section | None:
 def table(results: str) -> str:
     found = sections(results)
     lines = [
-        "| measured, ours / its reference in the same invocation | ours | reference | ratio | goal | command, commit |",
+        "| ours / reference | ours | reference | ratio | goal | command, commit |",
         "|---|---|---|---|---|---|",
     ]
     for row in ROWS:

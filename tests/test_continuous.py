@@ -127,6 +127,31 @@ def test_the_kl_of_tanh_normals_is_the_kl_of_their_normals():
     )
 
 
+@pytest.mark.parametrize(("start", "current"), [((0.3, 0.5), (-0.4, 0.8)), ((1.5, 0.3), (0.2, 1.2))])
+def test_the_kl_of_two_tanh_normals_is_their_actions_kl_by_numerical_integration(start, current):
+    from torchrl.modules import TanhNormal
+
+    from trl_unlearn.common.distributions import parameters_kl
+
+    low, high = torch.tensor([-2.0]), torch.tensor([2.0])
+    p, q = (
+        TanhNormal(torch.tensor([[loc]]), torch.tensor([[scale]]), low=low, high=high)
+        for loc, scale in (start, current)
+    )
+    # KL(p ‖ q) = ∫ p(a) log p(a)/q(a) da over the squashed action a in (-2, 2), on a fine grid in
+    # the pre-tanh variable u (a = 2 tanh u), where the density p(a) da = N(u) du has no edge to resolve.
+    u = torch.linspace(-12.0, 12.0, 400_001, dtype=torch.float64)
+    action = (2.0 * torch.tanh(u)).clamp(-2.0 + 1e-6, 2.0 - 1e-6).float().reshape(-1, 1, 1)
+    log_p, log_q = p.log_prob(action).double().squeeze(), q.log_prob(action).double().squeeze()
+    density_u = torch.distributions.Normal(*map(float, start)).log_prob(u).exp()
+    numerical = torch.trapezoid(density_u * (log_p - log_q), u)
+    closed_form = parameters_kl(
+        (torch.tensor([[start[0]]]), torch.tensor([[start[1]]])),
+        (torch.tensor([[current[0]]]), torch.tensor([[current[1]]])),
+    )
+    assert float(closed_form) == pytest.approx(float(numerical), rel=2e-3, abs=1e-4)
+
+
 def test_a_critic_of_candidates_values_each_state_and_action_as_one_input():
     critics = CriticEnsemble(4, 1, signals=2, members=3, candidates=True)
     inputs = torch.randn(7, 5, 4)  # 7 states, 5 candidate actions each
