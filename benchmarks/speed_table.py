@@ -60,8 +60,12 @@ class Row:
     command_lacks: str | None = None
 
 
-def _pretrain(ratio_key: str, ours_key: str) -> Callable[[dict[str, str]], tuple[str, str, str]]:
-    return lambda row: (f"{row[ours_key]} frames/s", f"{row['reference frames/s']} frames/s", row[ratio_key])
+def _pretrain(row: dict[str, str]) -> tuple[str, str, str]:
+    return (
+        f"{row['ours frames/s']} frames/s (compiled {row['ours compiled frames/s']})",
+        f"{row['reference frames/s']} frames/s",
+        f"{row['ratio']} ({row['ratio compiled']})",
+    )
 
 
 def _whole_run(row: dict[str, str]) -> tuple[str, str, str]:
@@ -70,7 +74,7 @@ def _whole_run(row: dict[str, str]) -> tuple[str, str, str]:
 
 ROWS = [
     Row(
-        "the default run (store cached) / plain PPO, 102,400 CartPole frames",
+        "the default run (store cached) / plain PPO training 102,400 CartPole frames",
         "A run against plain PPO for 102,400 frames (whole processes, medians)",
         "bench_default_run.py",
         _whole_run,
@@ -85,18 +89,11 @@ ROWS = [
         "under 180 s",
     ),
     Row(
-        "pre-training (eager) / plain-PyTorch PPO, CartPole, 102,400 frames",
+        "pre-training, eager (`agent.compile=true`, cache warm) / plain-PyTorch PPO, CartPole, 102,400 frames",
         "Pre-training throughput (ours, eager and compiled / plain-PyTorch reference)",
         "--env CartPole-v1 --frames 102400",
-        _pretrain("ratio", "ours frames/s"),
-        "≥ 1.0",
-    ),
-    Row(
-        "pre-training, `agent.compile=true` (cache warm) / the same",
-        "Pre-training throughput (ours, eager and compiled / plain-PyTorch reference)",
-        "--env CartPole-v1 --frames 102400",
-        _pretrain("ratio compiled", "ours compiled frames/s"),
-        "≥ 1.3",
+        _pretrain,
+        "≥ 1.0 (≥ 1.3)",
     ),
 ]
 
