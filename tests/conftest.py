@@ -82,6 +82,7 @@ def tiny_agent():
     from trl_unlearn.agents.training import PPOConfig, train_ppo
     from trl_unlearn.envs.vector import make_env
 
+    torch.manual_seed(0)  # the same agent whichever test a worker ran first
     agent = make_agent("CartPole-v1", 4, 2)
     env = make_env("CartPole-v1", 4)
     train_ppo(agent, env, PPOConfig(total_frames=2048, epochs=2), seed=0, progress=False)

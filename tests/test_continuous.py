@@ -152,6 +152,24 @@ def test_the_kl_of_two_tanh_normals_is_their_actions_kl_by_numerical_integration
     assert float(closed_form) == pytest.approx(float(numerical), rel=2e-3, abs=1e-4)
 
 
+def test_a_saturated_box_agents_stored_log_probability_is_what_a_loss_rescoring_its_action_gives():
+    from trl_unlearn.agents.collection import make_collector
+
+    torch.manual_seed(0)
+    agent = make_continuous_agent(PENDULUM, 3, [-2.0], [2.0])
+    last = [m for m in agent.policy.modules() if isinstance(m, torch.nn.Linear)][-1]
+    with torch.no_grad():
+        last.bias.fill_(8.0)  # pre-tanh loc about 8: tanh rounds in float32
+    collector = make_collector(make_env(PENDULUM, 8, seed=0), agent, frames_per_batch=1024, total_frames=1024)
+    batch = next(iter(collector)).reshape(-1)
+    collector.shutdown()
+    with torch.no_grad():
+        rescored = agent.policy.get_dist(batch.select("observation").clone()).log_prob(batch["action"])
+    assert float(batch["action"].abs().max()) > 1.99999  # saturated
+    # TanhNormal's own scoring of its last draw differed by up to 3.8 nats here.
+    torch.testing.assert_close(batch["action_log_prob"], rescored, rtol=0, atol=1e-5)
+
+
 def test_a_critic_of_candidates_values_each_state_and_action_as_one_input():
     critics = CriticEnsemble(4, 1, signals=2, members=3, candidates=True)
     inputs = torch.randn(7, 5, 4)  # 7 states, 5 candidate actions each

@@ -104,8 +104,9 @@ def test_an_agent_whose_critic_overflows_is_refused(tiny_agent, tmp_path, monkey
     agent = tiny_agent.clone()
     with torch.no_grad():
         parameters = dict(agent.module.named_parameters())
-        parameters["module.2.module.weight"][0, 0] = 3e38
-        parameters["module.2.module.weight"][0, 1] = -3e38
+        # Every hidden unit weighed 3e38: the value overflows wherever the hidden units' sum is past
+        # 1.2 (two entries of ±3e38 overflowed only on some agents: the test depended on test order).
+        parameters["module.2.module.weight"][0, :] = 3e38
     assert unsound(agent.clone()) is not None
     save_agent(agent, tmp_path / "agent.pt")
     with pytest.raises(UserError, match=r"module.2.module.weight holds a weight of 3e\+38"):

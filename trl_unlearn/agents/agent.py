@@ -284,6 +284,28 @@ def _build(metadata: dict) -> Agent:
     )
 
 
+class StoredActionTanhNormal(TanhNormal):
+    """A ``TanhNormal`` whose sample's log-probability is the one a loss later gives the stored action.
+
+    ``TanhNormal.rsample_and_log_prob`` (what a ``ProbabilisticActor`` calls) scores the exact
+    pre-tanh draw; ``ClipPPOLoss`` and the methods' ratios rescore the stored float32 action,
+    inverting its tanh. Near saturation the two disagree: by up to 3.8 nats, 1.7 on average, on a
+    Pendulum batch at a pre-tanh ``loc`` of 8 (``tests/test_continuous.py``), so a PPO ratio that
+    must start at 1 did not. Here the sample is scored as it is stored; the draws are the same.
+    """
+
+    def rsample_and_log_prob(self, sample_shape: torch.Size | tuple[int, ...] = ()):
+        sample = self.rsample(sample_shape)
+        return sample, self.log_prob(sample)
+
+    def sample_and_log_prob(self, sample_shape: torch.Size | tuple[int, ...] = ()):
+        sample = self.sample(sample_shape)
+        return sample, self.log_prob(sample)
+
+    def log_prob(self, value: torch.Tensor) -> torch.Tensor:
+        return super().log_prob(value.clone())  # a copy: never the transform's remembered draw
+
+
 def make_continuous_agent(env_id: str, obs_dim: int, low: Any, high: Any, hidden: int = 64) -> Agent:
     """A freshly initialised agent for an env with ``obs_dim`` inputs and a ``Box`` action in ``[low, high]``.
 
@@ -307,7 +329,7 @@ def make_continuous_agent(env_id: str, obs_dim: int, low: Any, high: Any, hidden
     policy = ProbabilisticActor(
         TensorDictModule(policy_net, in_keys=["scaled_observation"], out_keys=["loc", "scale"]),
         in_keys=["loc", "scale"],
-        distribution_class=TanhNormal,
+        distribution_class=StoredActionTanhNormal,
         distribution_kwargs={"low": low_t, "high": high_t, "tanh_loc": False},
         return_log_prob=True,
     )
@@ -500,7 +522,9 @@ def save_agent(agent: Agent, path: str | Path) -> Path:
         raise UserError(f"save_agent() takes an Agent, got {type(agent).__name__}")
     path = Path(path)
     if path.is_dir():
-        raise UserError(f"{path} is a folder; save_agent writes a file: give a file's path, e.g. {path / 'agent.pt'}")
+        raise UserError(
+            f"{path} is a folder; save_agent writes a file: give a file's path, e.g. {path / 'agent.pt'}"
+        )
     # The write renames a new file over path: a device, FIFO or socket there would be replaced by it.
     if not path.is_symlink() and path.exists() and not path.is_file():
         raise UserError(
