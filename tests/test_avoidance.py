@@ -201,7 +201,9 @@ def test_avoid_turns_the_policy_away_from_the_action_that_enters_the_region(roun
         {"observation": torch.tensor([[x, 0.0, 0.0, 0.0] for x in (-0.15, -0.05)])}, [2]
     )
     right_before = agent.policy.get_dist(near_boundary.clone()).probs[:, 1]
-    config = AvoidanceConfig(steps=200, critic_steps=600, evaluation_steps=300, kl_budget=0.1, rounds=rounds)
+    config = AvoidanceConfig(
+        steps=200, critic_steps=600, evaluation_steps=300, kl_budget=0.1, rounds=rounds, critics=3
+    )  # three members show the direction; five took 1.6x the time
     result = avoid(agent, steps, in_region, config, progress=False)
     right_after = agent.policy.get_dist(near_boundary.clone()).probs[:, 1]
     assert (right_after < right_before - 0.1).all()
@@ -222,7 +224,7 @@ def test_a_second_round_moves_the_policy_further_from_the_region():
         torch.manual_seed(0)
         agent = make_agent("CartPole-v1", 4, 2)
         config = AvoidanceConfig(
-            steps=200, critic_steps=600, evaluation_steps=300, kl_budget=0.05, rounds=rounds
+            steps=200, critic_steps=600, evaluation_steps=300, kl_budget=0.05, rounds=rounds, critics=3
         )
         avoid(agent, steps, in_region, config, progress=False)
         right[rounds] = float(agent.policy.get_dist(near_boundary.clone()).probs[0, 1].detach())
@@ -311,7 +313,9 @@ def test_a_neighbourhood_confines_the_edit_to_the_states_near_the_region():
     x = steps["observation"][:, 0]
     in_region = x > 0
     probe = TensorDict({"observation": torch.tensor([[x, 0.0, 0.0, 0.0] for x in (-0.05, -0.3)])}, [2])
-    config = AvoidanceConfig(steps=500, critic_steps=600, evaluation_steps=300, kl_budget=0.1, rounds=1)
+    config = AvoidanceConfig(
+        steps=500, critic_steps=600, evaluation_steps=300, kl_budget=0.1, rounds=1, critics=3
+    )
     moved = {}
     for name, editable in (("everywhere", None), ("near", x > -0.1)):
         torch.manual_seed(0)

@@ -220,18 +220,18 @@ def test_avoid_on_a_store_above_max_steps_reads_whole_episodes_and_says_how_many
 
 
 def test_lunarlander_runs_ours_with_its_measured_budget(cache_dir, tmp_path):
+    from trl_unlearn import compose
+
     config = run_cli("env=lunarlander", "--cfg", "job", cache=cache_dir, cwd=tmp_path).stdout
     assert (
         "name: online" in config and "env_steps: 320000" in config and "round_return_tolerance: 0.2" in config
     )
-    cartpole = run_cli("--cfg", "job", cache=cache_dir, cwd=tmp_path).stdout
-    assert "name: online" in cartpole and "env_steps: 50000" in cartpole
-    overridden = run_cli(
-        "env=lunarlander", "method.env_steps=100000", "--cfg", "job", cache=cache_dir, cwd=tmp_path
-    )
-    assert "env_steps: 100000" in overridden.stdout
-    avoid = run_cli("env=lunarlander", "method=avoid", "--cfg", "job", cache=cache_dir, cwd=tmp_path).stdout
-    assert "kl_budget: 0.07" in avoid and "neighbourhood: ${.expr}" in avoid
+    # The same composition in this process (compose() is the CLI's), at a fraction of a process each.
+    cartpole = compose([]).method
+    assert cartpole.name == "online" and cartpole.env_steps == 50000
+    assert compose(["env=lunarlander", "method.env_steps=100000"]).method.env_steps == 100000
+    avoid = compose(["env=lunarlander", "method=avoid"])
+    assert avoid.method.kl_budget == 0.07 and avoid.region.neighbourhood == avoid.region.expr
 
 
 def test_method_ours_prints_no_note_about_older_releases(cache_dir, tmp_path):

@@ -1030,8 +1030,8 @@ def test_ctrl_c_exits_130_with_one_line_and_keeps_the_checkpoint(tmp_path):
     process.send_signal(signal.SIGINT)
     # Seconds on an idle machine; the margin is for a loaded one (a timeout here was seen once
     # with four other processes on two cores).
-    _, stderr = process.communicate(timeout=180)
-    assert process.returncode == 130
+    stdout, stderr = process.communicate(timeout=180)
+    assert process.returncode == 130, (stdout[-1500:], stderr[-3000:])  # once 0 in CI, not seen since
     (line,) = [line for line in stderr.splitlines() if line.startswith("error:")]
     assert "interrupted" in line and "checkpoint is kept" in line and "Traceback" not in stderr
     assert len(list(cache.glob("agents/*.ckpt"))) == 1 and not list(cache.glob("agents/*.pt"))

@@ -99,28 +99,38 @@ LUNARLANDER_SMALL = [
     "data.episodes=20",
 ]
 
+# For the commands whose promise is what was run, not what it achieved: the online method at the least
+# budget its check allows on CartPole (tests/conftest.py's ONLINE_TINY).
+LEAST = [
+    "method.env_steps=7000",
+    "method.round_steps=1000",
+    "method.check_steps=4000",
+    "method.deterministic_steps=1000",
+    "method.stored_steps=2000",
+]
+
 # What each command's comment promises, and the budgets it runs at here beside SMALL.
 EXPECTED = {
     "python -m trl_unlearn": (removes_the_cart_from_the_right, []),
-    "python -m trl_unlearn region.expr='x[2] > 0.01'": (runs_the_pole_region, ["method.env_steps=20000"]),
-    "python -m trl_unlearn base_seed=42": (runs_agent_42, ["method.env_steps=20000"]),
+    "python -m trl_unlearn region.expr='x[2] > 0.01'": (runs_the_pole_region, LEAST),
+    "python -m trl_unlearn base_seed=42": (runs_agent_42, LEAST),
     "python -m trl_unlearn method=ours env=lunarlander": (
         runs_lunarlanders_preset,
         LUNARLANDER_SMALL,
     ),
     "python -m trl_unlearn region.expr='action == 1 and cart_position > 0'": (
         runs_an_action_behaviour,
-        ["method.env_steps=20000"],
+        LEAST,
     ),
     "python -m trl_unlearn -m base_seed=42,43,44 seed=1,2": (
         sweeps_three_agents_and_two_seeds,
-        ["method.env_steps=14000", "data.episodes=30"],
+        [*LEAST, "data.episodes=30"],
     ),
     "python -m trl_unlearn.report multirun/<date>/<time>": (reports_the_sweep, []),
     "python -m trl_unlearn method=paper": (runs_the_papers_setting, []),
     "python -m trl_unlearn env.id=Acrobot-v1 region.expr='x[0] > 0.5'": (
         trains_and_runs_acrobot,
-        ["agent.total_frames=4096", "method.env_steps=14000", "data.episodes=20"],
+        ["agent.total_frames=4096", *LEAST, "data.episodes=20"],
     ),
 }
 
