@@ -1013,7 +1013,13 @@ def start_pretraining(cache, cwd, seed, frames=200_000):
         "hydra.run.dir=pretrain",
     ]
     process = subprocess.Popen(
-        args, cwd=cwd, env=cli_env(cache), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+        args,
+        cwd=cwd,
+        env=cli_env(cache),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=interactive,  # run from a backgrounded shell, it trained all 200,000 frames
     )
     deadline = time.monotonic() + 120
     while not list(cache.glob("agents/*.ckpt")):
@@ -1031,7 +1037,7 @@ def test_ctrl_c_exits_130_with_one_line_and_keeps_the_checkpoint(tmp_path):
     # Seconds on an idle machine; the margin is for a loaded one (a timeout here was seen once
     # with four other processes on two cores).
     stdout, stderr = process.communicate(timeout=180)
-    assert process.returncode == 130, (stdout[-1500:], stderr[-3000:])  # once 0 in CI, not seen since
+    assert process.returncode == 130, (stdout[-1500:], stderr[-3000:])
     (line,) = [line for line in stderr.splitlines() if line.startswith("error:")]
     assert "interrupted" in line and "checkpoint is kept" in line and "Traceback" not in stderr
     assert len(list(cache.glob("agents/*.ckpt"))) == 1 and not list(cache.glob("agents/*.pt"))

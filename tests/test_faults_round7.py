@@ -39,6 +39,8 @@ def test_a_ctrl_c_in_any_command_is_one_line_and_130(tmp_path, command, after):
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
         text=True,
+        # As a terminal starts it: from a backgrounded shell SIGINT comes ignored, and stays so.
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     time.sleep(after)
     process.send_signal(signal.SIGINT)

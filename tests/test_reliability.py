@@ -18,19 +18,30 @@ def comparable(metrics):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("method", ["paper_tuned", "no_filter", "random"])
-def test_same_config_and_seed_give_identical_metrics(cache_dir, tmp_path, method):
+def test_same_config_and_seed_give_identical_metrics(cache_dir, tmp_path):
+    methods = ("paper_tuned", "no_filter", "random")
+    # One sweep over the methods, twice: each job of the second is the first's again (two processes, not six).
     for name in ("a", "b"):
         run_cli(
-            *TINY,
-            f"method={method}",
-            "method.lr=1e-3",
-            f"hydra.run.dir={name}",
+            "-m",
+            # ++: the keys of one method set on all the sweep's (the unknown-key check allows them).
+            *[f"++{o}" if o.startswith("method.") else o for o in TINY],
+            f"method={','.join(methods)}",
+            "++method.lr=1e-3",
+            f"hydra.sweep.dir={name}",
             cache=cache_dir,
             cwd=tmp_path,
         )
-    first, second = (json.loads((tmp_path / n / "metrics.json").read_text()) for n in ("a", "b"))
-    assert comparable(first) == comparable(second)
+    runs = {
+        name: {
+            json.loads(p.read_text())["method_config"]["preset"]: json.loads(p.read_text())
+            for p in (tmp_path / name).rglob("metrics.json")
+        }
+        for name in ("a", "b")
+    }
+    assert sorted(runs["a"]) == sorted(runs["b"]) == sorted(methods)
+    for method in methods:
+        assert comparable(runs["a"][method]) == comparable(runs["b"][method]), method
 
 
 def test_short_pretraining_is_deterministic():
