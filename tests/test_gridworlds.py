@@ -256,6 +256,9 @@ def test_a_room_drawn_anew_each_episode_is_declined_by_plan_in_one_line(cache_di
     metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
     assert metrics["declined"].startswith("the agent sees different things in one state")
     assert metrics["env_steps"] == 0 and "declined: the agent sees different things" in result.stdout
+    # The agent handed back is the start bit for bit: its evaluation is not played a second time.
+    assert metrics["after"] == metrics["before"]
+    assert (tmp_path / "run" / "__main__.log").read_text().count("evaluating") == 1
 
 
 @pytest.mark.parametrize("room", ["empty8x8", "fourrooms", "doorkey"])

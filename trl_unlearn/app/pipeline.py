@@ -317,8 +317,14 @@ def run(
         output_dir=output_dir,
         curve_point=curve_point,
     )
+    start_hash = agent.content_hash()
     outcome = entry.run(context)
-    after = evaluate_both_modes(outcome.agent, env_id, region, eval_config, eval_seed)
+    # An agent handed back bit for bit (a decline) would play the evaluation's seeded episodes exactly
+    # as before: its "after" is the "before" (100 LunarLander episodes per mode are about 12 s).
+    unchanged = outcome.agent.content_hash() == start_hash
+    after = (
+        before if unchanged else evaluate_both_modes(outcome.agent, env_id, region, eval_config, eval_seed)
+    )
 
     primary = eval_config.mode
     frf_before, frf_after = before[primary].frf, after[primary].frf
