@@ -24,15 +24,15 @@ from typing import Any
 
 import torch
 from tensordict import TensorDict, TensorDictBase
-from tensordict.nn import TensorDictModule, TensorDictModuleBase
+from tensordict.nn import TensorDictModuleBase
 from torch.distributions import Categorical
 from torchrl.envs import EnvBase
-from torchrl.modules import ActorValueOperator, ProbabilisticActor, ValueOperator
+from torchrl.modules import ActorValueOperator, ValueOperator
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
 from trl_unlearn.agents.agent import WEIGHT_BOUND, Agent, atomic_save, unsound
-from trl_unlearn.agents.collection import make_collector
+from trl_unlearn.agents.collection import make_collector, policy_sampler
 from trl_unlearn.common.errors import UserError, raise_if_interrupted
 from trl_unlearn.common.progress import progress_bar
 from trl_unlearn.common.threads import library_entry_point
@@ -259,24 +259,11 @@ class _Critic(TensorDictModuleBase):
 def _loss_operators(agent: Agent) -> tuple[TensorDictModuleBase, TensorDictModuleBase]:
     """The actor and critic the PPO loss runs: plain-tensor views of a ``make_agent`` network, else
     ``agent.policy`` and ``agent.value`` as they are (a Box-action agent, a user's own actor)."""
-    if not agent.continuous and isinstance(agent.module, ActorValueOperator):
-        trunk, actor, value = agent.module.module
-        parts = list(actor.module) if isinstance(actor, ProbabilisticActor) else []
-        if (
-            isinstance(trunk, TensorDictModule)
-            and trunk.in_keys == ["observation"]
-            and trunk.out_keys == ["hidden"]
-            and len(parts) == 2
-            and isinstance(parts[0], TensorDictModule)
-            and parts[0].in_keys == ["hidden"]
-            and parts[0].out_keys == ["logits"]
-            and parts[1].distribution_class is Categorical
-            and not parts[1].distribution_kwargs
-            and isinstance(value, ValueOperator)
-            and value.in_keys == ["hidden"]
-            and value.out_keys == ["state_value"]
-        ):
-            return _CategoricalActor(trunk.module, parts[0].module), _Critic(trunk.module, value.module)
+    # The policy's shape is the one the collection's sampler reads; the critic must hang off its trunk.
+    sampler = policy_sampler(agent.policy)
+    value = agent.module.module[-1] if isinstance(agent.module, ActorValueOperator) else None
+    if sampler is not None and isinstance(value, ValueOperator) and value.in_keys == ["hidden"]:
+        return _CategoricalActor(sampler.trunk, sampler.policy_head), _Critic(sampler.trunk, value.module)
     return agent.policy, agent.value
 
 
