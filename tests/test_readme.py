@@ -154,9 +154,7 @@ def test_each_quick_start_command_does_what_its_comment_says(command, tmp_path):
     work.mkdir()
     commands = [line for line, _ in quick_start()]
     following = commands[commands.index(command) + 1 :]
-    reports = [
-        line for line in following[: next((i for i, c in enumerate(following) if _runs_on_its_own(c)), None)]
-    ]
+    reports = following[: next((i for i, c in enumerate(following) if _runs_on_its_own(c)), None)]
     args = shlex.split(command)[3:]  # after `python -m trl_unlearn`
     check, budget = EXPECTED[command]
     output = work / "run"
