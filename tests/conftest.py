@@ -1,7 +1,12 @@
+import contextlib
+import json
 import os
+import select
 import shutil
+import signal
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -44,6 +49,36 @@ AVOID_CHECKS_OFF = [
 ]
 
 
+class _WarmPython:
+    """This worker's :mod:`tests.warm_python` server, started at its first CLI run."""
+
+    def __init__(self) -> None:
+        self.server: subprocess.Popen | None = None
+
+    def run(self, request: dict, timeout: float) -> int:
+        if self.server is None or self.server.poll() is not None:
+            self.server = subprocess.Popen(
+                [sys.executable, str(ROOT / "tests" / "warm_python.py")],
+                stdin=subprocess.PIPE,
+                stdout=subprocess.PIPE,
+                env={**os.environ, "PYTHONPATH": str(ROOT)},
+                text=True,
+            )
+        self.server.stdin.write(json.dumps(request) + "\n")
+        self.server.stdin.flush()
+        pid = json.loads(self.server.stdout.readline())["pid"]
+        ready, _, _ = select.select([self.server.stdout], [], [], timeout)
+        if not ready:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(pid, signal.SIGKILL)
+            self.server.stdout.readline()
+            raise subprocess.TimeoutExpired(request["argv"], timeout)
+        return json.loads(self.server.stdout.readline())["returncode"]
+
+
+_WARM = _WarmPython()
+
+
 def run_cli(
     *overrides: str,
     cache: Path,
@@ -52,18 +87,36 @@ def run_cli(
     module: str = "trl_unlearn",
     script: Path | None = None,
     timeout: int = 300,
+    warm: bool = True,
 ) -> subprocess.CompletedProcess:
-    """Run ``python -m trl_unlearn`` (or ``python <script>``) in a subprocess, as a user would."""
+    """Run ``python -m trl_unlearn`` (or ``python <script>``) in a fresh process, as a user would.
+
+    ``warm``: the process is forked from a Python that has torch and torchrl imported
+    (:mod:`tests.warm_python`), 4 s sooner; ``warm=False`` starts the interpreter itself.
+    """
     env = {**os.environ, "TRL_UNLEARN_CACHE": str(cache), "PYTHONPATH": str(ROOT), "HYDRA_FULL_ERROR": "0"}
     command = [str(script)] if script is not None else ["-m", module]
-    result = subprocess.run(
-        [sys.executable, *command, *overrides],
-        cwd=cwd,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-    )
+    if warm:
+        with tempfile.TemporaryDirectory() as streams:
+            request = {"argv": list(overrides), "env": env, "cwd": str(cwd)}
+            request.update({"script": str(script)} if script is not None else {"module": module})
+            request.update(stdout=f"{streams}/stdout", stderr=f"{streams}/stderr")
+            returncode = _WARM.run(request, timeout)
+            result = subprocess.CompletedProcess(
+                [sys.executable, *command, *overrides],
+                returncode,
+                Path(request["stdout"]).read_text(),
+                Path(request["stderr"]).read_text(errors="backslashreplace"),
+            )
+    else:
+        result = subprocess.run(
+            [sys.executable, *command, *overrides],
+            cwd=cwd,
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=timeout,
+        )
     if check and result.returncode != 0:
         raise AssertionError(f"exit {result.returncode}\nstdout:\n{result.stdout}\nstderr:\n{result.stderr}")
     return result

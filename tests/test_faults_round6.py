@@ -2,13 +2,11 @@
 
 import json
 import os
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 
-from tests.conftest import ROOT, TINY, TINY_BUDGET, run_cli
+from tests.conftest import TINY, TINY_BUDGET, run_cli
 from tests.test_faults import one_error_line
 from trl_unlearn.common.errors import UserError
 
@@ -214,15 +212,12 @@ def finished_run(cache_dir, tmp_path_factory):
 
 
 @pytest.mark.parametrize("budget", ["-5", "0", "99999999999999999999", "many"])
-def test_the_relearn_audit_refuses_a_budget_that_is_no_frame_count(cache_dir, finished_run, budget):
+def test_the_relearn_audit_refuses_a_budget_that_is_no_frame_count(cache_dir, finished_run, budget, tmp_path):
     before = json.loads((finished_run / "metrics.json").read_text())
-    result = subprocess.run(
-        [sys.executable, "-m", "trl_unlearn.check.audit", "relearn", str(finished_run), "--budget", budget],
-        env={**os.environ, "PYTHONPATH": str(ROOT), "TRL_UNLEARN_CACHE": str(cache_dir)},
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
+    result = run_cli(
+        "relearn", str(finished_run), "--budget", budget,
+        module="trl_unlearn.check.audit", cache=cache_dir, cwd=tmp_path, check=False,
+    )  # fmt: skip
     assert result.returncode == 2, result.stderr[-3000:]
     assert f"--budget {budget} is not a number of PPO frames" in one_error_line(result)
     assert not (finished_run / "audit.json").exists()
