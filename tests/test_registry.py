@@ -1,5 +1,6 @@
 """One registry of methods: a new method is one file and one entry, and every table and figure shows it."""
 
+import dataclasses
 import importlib
 import json
 import sys
@@ -278,4 +279,44 @@ def test_a_method_for_discrete_actions_is_refused_on_a_box_env_before_anything_i
     (line,) = [line for line in result.stderr.splitlines() if line.startswith("error:")]
     assert "method=plan handles Discrete actions, and Pendulum-v1's action is a Box" in line
     assert "method=online" in line and "method=avoid" in line
+    assert not (tmp_path / "run" / "metrics.json").exists()
+
+
+def run_toy_in_process(tmp_path, toy_module, runner):
+    """``run()`` of the toy method with ``runner`` as its runner, on the shipped agent 42."""
+    from trl_unlearn import compose, run
+
+    REGISTRY["toy"] = dataclasses.replace(REGISTRY["toy"], run=runner)
+    config = compose(["method=toy", *TINY_BUDGET, f"cache_dir={tmp_path / 'cache'}"])
+    return run(config, tmp_path / "run", plots=False)
+
+
+def test_a_method_that_refuses_its_input_says_so_before_any_evaluation_episode(tmp_path, toy_module, monkeypatch):
+    from trl_unlearn.app import pipeline
+    from trl_unlearn.common.errors import UserError
+
+    evaluated = []
+    monkeypatch.setattr(pipeline, "evaluate_both_modes", lambda *args: evaluated.append(args))
+
+    def refuses(ctx):
+        raise UserError("nothing to unlearn")
+
+    with pytest.raises(UserError, match="nothing to unlearn"):
+        run_toy_in_process(tmp_path, toy_module, refuses)
+    assert evaluated == []
+
+
+def test_a_method_that_edits_the_agent_it_was_given_is_refused_and_writes_no_result(tmp_path, toy_module):
+    import torch
+
+    from trl_unlearn.common.errors import UserError
+    from trl_unlearn.methods import MethodOutcome
+
+    def edits_in_place(ctx):
+        with torch.no_grad():
+            next(ctx.agent.module.parameters()).add_(1.0)
+        return MethodOutcome(ctx.agent, 1, 0, [])
+
+    with pytest.raises(UserError, match=r"method=toy edited the agent it was given .* ctx\.agent\.clone\(\)"):
+        run_toy_in_process(tmp_path, toy_module, edits_in_place)
     assert not (tmp_path / "run" / "metrics.json").exists()

@@ -293,7 +293,6 @@ def run(
     )
     eval_config = config.eval
     eval_seed = eval_config.seed + config.seed
-    before = evaluate_both_modes(agent, env_id, region, eval_config, eval_seed)
 
     def curve_point(current: Agent) -> dict:
         result = evaluate(
@@ -319,6 +318,15 @@ def run(
     )
     start_hash = agent.content_hash()
     outcome = entry.run(context)
+    if agent.content_hash() != start_hash:
+        raise UserError(
+            f"method={preset or method.name} edited the agent it was given (MethodContext.agent) in place; "
+            "a runner edits ctx.agent.clone() and hands that back"
+        )
+    # The start is evaluated after the method, so that a method refusing its input (nothing to unlearn,
+    # a budget too small) says so before these episodes (LunarLander: 9 s). The figures are the same:
+    # the episodes are seeded and draw from their own random stream, which leaves the method's alone.
+    before = evaluate_both_modes(agent, env_id, region, eval_config, eval_seed)
     # An agent handed back bit for bit (a decline) would play the evaluation's seeded episodes exactly
     # as before: its "after" is the "before" (100 LunarLander episodes per mode are about 12 s).
     unchanged = outcome.agent.content_hash() == start_hash
