@@ -122,6 +122,14 @@ def run_cli(
     return result
 
 
+@pytest.fixture
+def unshipped_random_returns(monkeypatch, tmp_path):
+    """No shipped random-policy returns: each is measured and cached, as for an env without one."""
+    from trl_unlearn.store import artefacts
+
+    monkeypatch.setattr(artefacts, "SHIPPED_RANDOM_RETURNS", tmp_path / "none.json")
+
+
 @pytest.fixture(scope="session")
 def cache_dir(tmp_path_factory) -> Path:
     """One cache shared by the session's CLI tests, so the tiny agent is trained once."""

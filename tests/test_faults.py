@@ -832,7 +832,7 @@ def test_a_collapse_is_a_return_below_95_percent_of_the_start_on_negative_return
     assert not collapsed(run(-400, -352))  # an improvement
 
 
-def test_the_random_policys_return_is_measured_once_per_env_and_cached(tmp_path):
+def test_the_random_policys_return_is_measured_once_per_env_and_cached(tmp_path, unshipped_random_returns):
     from trl_unlearn.store.artefacts import random_return, record_hash
 
     measured = random_return("CartPole-v1", tmp_path)
@@ -845,6 +845,38 @@ def test_the_random_policys_return_is_measured_once_per_env_and_cached(tmp_path)
     # Edited by hand to a value CartPole can return (its maximum), the hash no longer matches: measured again.
     cached.write_text(json.dumps({**record, "return_mean": 500.0, "record_hash": record_hash(record)}))
     assert random_return("CartPole-v1", tmp_path) == measured
+
+
+@pytest.mark.parametrize("env_id", ["CartPole-v1", "Pendulum-v1"])
+def test_the_shipped_random_returns_are_what_a_measurement_gives_now(env_id):
+    from trl_unlearn.store.artefacts import SHIPPED_RANDOM_RETURNS, random_return_record
+
+    assert json.loads(SHIPPED_RANDOM_RETURNS.read_text())[env_id] == random_return_record(env_id)
+
+
+def test_a_fresh_cache_reads_the_shipped_random_return_and_plays_no_episode(tmp_path, monkeypatch):
+    from trl_unlearn.store import artefacts
+
+    shipped = json.loads(artefacts.SHIPPED_RANDOM_RETURNS.read_text())["MiniGridFlat-DoorKey-8x8-v0"]
+    monkeypatch.setattr(artefacts, "evaluate", lambda *args, **kwargs: pytest.fail("an episode was played"))
+    assert artefacts.random_return("MiniGridFlat-DoorKey-8x8-v0", tmp_path) == shipped["return_mean"]
+
+
+@pytest.mark.parametrize("change", ["another gymnasium", "edited"])
+def test_a_shipped_random_return_of_other_versions_or_edited_is_measured_again(tmp_path, monkeypatch, change):
+    from trl_unlearn.store import artefacts
+
+    records = json.loads(artefacts.SHIPPED_RANDOM_RETURNS.read_text())
+    record = records["CartPole-v1"]
+    if change == "edited":
+        record["return_mean"] = 500.0
+    else:
+        record["versions"]["gymnasium"] = "0.29.1"
+        record["record_hash"] = artefacts.record_hash(record)
+    (tmp_path / "shipped.json").write_text(json.dumps(records))
+    monkeypatch.setattr(artefacts, "SHIPPED_RANDOM_RETURNS", tmp_path / "shipped.json")
+    assert artefacts.random_return("CartPole-v1", tmp_path / "cache") == pytest.approx(20.64)
+    assert (tmp_path / "cache" / "baselines").is_dir()  # measured, and cached
 
 
 @pytest.mark.slow

@@ -228,7 +228,9 @@ def test_a_rerun_folder_whose_metrics_json_is_nested_past_the_limit_or_a_stub_is
     ],
     ids=["deep", "bare_nan", "nan", "string", "huge", "another_env"],
 )
-def test_a_cached_random_return_that_is_not_its_record_or_not_plausible_is_measured_again(tmp_path, text):
+def test_a_cached_random_return_that_is_not_its_record_or_not_plausible_is_measured_again(
+    tmp_path, text, unshipped_random_returns
+):
     import math
 
     from trl_unlearn.store.artefacts import random_return

@@ -18,8 +18,10 @@
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import hashlib
+import importlib.metadata
 import json
 import logging
 import math
@@ -54,12 +56,14 @@ __all__ = [
     "agent_fingerprint",
     "check_cache_dir",
     "default_cache_dir",
+    "env_packages",
     "fingerprint",
     "get_agent",
     "get_trajectories",
     "load_shipped_agent",
     "pretrain",
     "random_return",
+    "random_return_record",
     "remove_stale_temporaries",
     "run_folder_lock",
     "train_agent",
@@ -71,6 +75,7 @@ __all__ = [
 log = logging.getLogger("trl_unlearn")
 
 SHIPPED_AGENTS = Path(__file__).parents[1] / "pretrained"
+SHIPPED_RANDOM_RETURNS = SHIPPED_AGENTS / "random_returns.json"
 
 
 def default_cache_dir() -> Path:
@@ -462,28 +467,9 @@ def uniform_policy(spec: EnvSpec) -> TensorDictModuleBase:
 
 def _cached_random_return(path: Path, env_id: str) -> float | None:
     """The cached baseline at ``path`` if it is the record its name promises, with a plausible return, else
-    None (it is measured again and the file rewritten): a NaN, inf or 1e308 there became the run's metric.
-
-    Its promise: its ``record_hash`` matches its content; and plausible: finite, and within
-    ``REWARD_BOUND`` per step of the env's longest episode.
-    """
+    None (it is measured again and the file rewritten): a NaN, inf or 1e308 there became the run's metric."""
     try:
-        record = json.loads(path.read_text())
-        value = record["return_mean"]
-        promised = {"env_id": env_id, "episodes": RANDOM_EPISODES, "seed": RANDOM_SEED}
-        if any(record.get(key) != expected for key, expected in promised.items()):
-            raise ValueError(f"the record is not {promised}")
-        if record.get("record_hash") != record_hash(record):
-            # A value inside the plausible range (500.0 on CartPole) still decides retain stability.
-            raise ValueError(
-                "its record hash does not match its content: it was edited after it was measured"
-            )
-        if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-            raise ValueError(f"return_mean {value!r} is not a finite number")
-        longest = env_spec(env_id).max_episode_steps or 100_000
-        if abs(value) > REWARD_BOUND * longest:
-            raise ValueError(f"return_mean {value!r} is past what {env_id} can return")
-        return float(value)
+        return _checked_random_return(json.loads(path.read_text()), env_id)
     except FileNotFoundError:
         return None
     except (OSError, ValueError, KeyError, TypeError, AttributeError, RecursionError) as error:
@@ -495,16 +481,51 @@ def _cached_random_return(path: Path, env_id: str) -> float | None:
         return None
 
 
-def random_return(env_id: str, cache_dir: Path) -> float:
-    """The mean return of a uniformly random policy on ``env_id``: the zero of retain stability.
+def _checked_random_return(record: dict, env_id: str) -> float:
+    """``record``'s return, where it is the record of ``env_id`` that :func:`random_return_record` makes.
 
-    Measured once per env (100 seeded episodes) and cached in ``cache_dir/baselines``;
-    where the cache cannot be written it is measured again, a second or two.
+    Its promise: its ``record_hash`` matches its content; and plausible: finite, and within
+    ``REWARD_BOUND`` per step of the env's longest episode. Else a ValueError says what is wrong.
     """
-    path = cache_dir / "baselines" / f"{env_id}-random-{RANDOM_EPISODES}ep-seed{RANDOM_SEED}.json"
-    cached = _cached_random_return(path, env_id)
-    if cached is not None:
-        return cached
+    value = record["return_mean"]
+    promised = {"env_id": env_id, "episodes": RANDOM_EPISODES, "seed": RANDOM_SEED}
+    if any(record.get(key) != expected for key, expected in promised.items()):
+        raise ValueError(f"the record is not {promised}")
+    if record.get("record_hash") != record_hash(record):
+        # A value inside the plausible range (500.0 on CartPole) still decides retain stability.
+        raise ValueError("its record hash does not match its content: it was edited after it was measured")
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        raise ValueError(f"return_mean {value!r} is not a finite number")
+    longest = env_spec(env_id).max_episode_steps or 100_000
+    if abs(value) > REWARD_BOUND * longest:
+        raise ValueError(f"return_mean {value!r} is past what {env_id} can return")
+    return float(value)
+
+
+def env_packages(env_id: str) -> dict[str, str]:
+    """The installed versions of the packages whose code plays ``env_id``'s episodes.
+
+    Gymnasium always; Box2D, MuJoCo or MiniGrid for their envs; this package for the envs it wraps
+    (the ``MiniGridFlat-*`` gridworlds). A measurement taken under other versions is not reused.
+    """
+    import gymnasium
+
+    entry = gymnasium.spec(env_id).entry_point
+    entry = entry if isinstance(entry, str) else f"{entry.__module__}.{entry.__qualname__}"
+    versions = {"gymnasium": importlib.metadata.version("gymnasium")}
+    for marker, package in (("box2d", "box2d"), ("mujoco", "mujoco"), ("minigrid", "minigrid"),
+                            ("gridworlds", "minigrid")):  # fmt: skip
+        if marker in entry.lower():
+            with contextlib.suppress(importlib.metadata.PackageNotFoundError):
+                versions[package] = importlib.metadata.version(package)
+    if entry.startswith("trl_unlearn."):
+        versions["trl_unlearn"] = __version__
+    return versions
+
+
+def random_return_record(env_id: str) -> dict:
+    """The record of a uniformly random policy's return on ``env_id``, measured now: what
+    :func:`random_return` caches and ``trl_unlearn/pretrained/random_returns.json`` ships."""
     result = evaluate(
         uniform_policy(env_spec(env_id)),
         env_id,
@@ -513,15 +534,50 @@ def random_return(env_id: str, cache_dir: Path) -> float:
         seed=RANDOM_SEED,
         warn_unvisited=False,
     )
+    record = {
+        "env_id": env_id,
+        "episodes": RANDOM_EPISODES,
+        "seed": RANDOM_SEED,
+        "return_mean": result.return_mean,
+        "versions": env_packages(env_id),
+    }
+    return {**record, "record_hash": record_hash(record)}
+
+
+def _shipped_random_return(env_id: str) -> float | None:
+    """The shipped measurement of ``env_id``, where it was taken under the installed packages' versions."""
+    try:
+        records = json.loads(SHIPPED_RANDOM_RETURNS.read_text())
+    except (OSError, ValueError):
+        return None
+    record = records.get(env_id) if isinstance(records, dict) else None
+    if not isinstance(record, dict) or record.get("versions") != env_packages(env_id):
+        return None
+    try:
+        return _checked_random_return(record, env_id)
+    except (ValueError, KeyError, TypeError) as error:
+        log.warning("the shipped random-policy return of %s is unusable (%s): measuring it", env_id, error)
+        return None
+
+
+def random_return(env_id: str, cache_dir: Path) -> float:
+    """The mean return of a uniformly random policy on ``env_id``: the zero of retain stability.
+
+    Measured once per env (100 seeded episodes) and cached in ``cache_dir/baselines``; the
+    package ships the measurements of its env presets (DoorKey's take 16 s here), used where
+    they were taken under the installed versions of the env's packages (:func:`env_packages`).
+    Where the cache cannot be written it is measured again.
+    """
+    path = cache_dir / "baselines" / f"{env_id}-random-{RANDOM_EPISODES}ep-seed{RANDOM_SEED}.json"
+    cached = _cached_random_return(path, env_id)
+    if cached is None:
+        cached = _shipped_random_return(env_id)
+    if cached is not None:
+        return cached
+    record = random_return_record(env_id)
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        record = {
-            "env_id": env_id,
-            "episodes": RANDOM_EPISODES,
-            "seed": RANDOM_SEED,
-            "return_mean": result.return_mean,
-        }
-        write_json({**record, "record_hash": record_hash(record)}, path)
+        write_json(record, path)
     except OSError as error:
         log.warning("could not cache the random policy's return in %s (%s)", path, error)
-    return result.return_mean
+    return record["return_mean"]
