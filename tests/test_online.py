@@ -54,8 +54,8 @@ def start_agent():
     return agent
 
 
-def stored(agent, episodes=200):
-    steps, _ = counted_episodes(agent.policy, ENV_ID, episodes * HORIZON, seed=1)
+def stored(agent, episodes=200, env_id=ENV_ID):
+    steps, _ = counted_episodes(agent.policy, env_id, episodes * HORIZON, seed=1)
     return steps
 
 
@@ -438,3 +438,64 @@ def test_a_check_too_small_for_both_action_modes_is_refused_before_any_round_nam
         UserError, match=rf"^check_steps={8 * HORIZON - 1} covers fewer than 2 whole episodes"
     ):
         online(agent, stored(agent), BEHAVIOUR, ENV_ID, config)
+
+
+# --- The same two arms with a Box action: a > 0 is the costly arm ---------------------------------
+
+
+class TwoArmsBox(TwoArms):
+    """``TwoArms`` with a one-dimensional action in [-1, 1]: a positive action is the costly arm."""
+
+    action_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
+
+    def step(self, action):
+        return super().step(int(float(np.asarray(action).reshape(-1)[0]) > 0))
+
+
+BOX_ENV_ID = "TwoArmsBoxForOnlineTests-v0"
+gym.register(BOX_ENV_ID, entry_point=TwoArmsBox, max_episode_steps=HORIZON)
+BOX_BEHAVIOUR = Behaviour("action[0] > 0")
+
+
+def start_box_agent():
+    """A TanhNormal policy with P(a > 0) = P(z > 0) = 0.9 at its one state (pre-tanh scale 1)."""
+    from trl_unlearn.agents.agent import make_continuous_agent
+
+    torch.manual_seed(0)
+    agent = make_continuous_agent(BOX_ENV_ID, 1, [-1.0], [1.0])
+    head = [m for m in agent.policy.modules() if isinstance(m, torch.nn.Linear)][-1]  # the loc layer
+    with torch.no_grad():
+        head.weight.zero_()
+        head.bias.fill_(float(torch.distributions.Normal(0.0, 1.0).icdf(torch.tensor(START_P))))
+    return agent
+
+
+@torch.no_grad()
+def positive_probability(agent) -> float:
+    """P(a > 0) = Φ(loc / scale) of the pre-tanh normal at the one state."""
+    dist = agent.policy.get_dist(TensorDict({"observation": torch.tensor([[0.5]])}, [1]))
+    return float(torch.distributions.Normal(0.0, 1.0).cdf(dist.loc / dist.scale).reshape(()))
+
+
+def test_a_box_action_meets_the_return_constraint_where_hand_solved():
+    # As on the discrete arms: the sampled return keeps 95% while P(a > 0) >= 0.405, and the most
+    # likely action, tanh(loc), must stay positive (the safe arm alone pays 18 < 19): loc > 0, so the
+    # constrained optimum is P(a > 0) just above 0.5.
+    agent = start_box_agent()
+    assert positive_probability(agent) == pytest.approx(START_P, abs=1e-4)
+    TwoArms.steps_taken = 0
+    result = online(agent, stored(agent, env_id=BOX_ENV_ID), BOX_BEHAVIOUR, BOX_ENV_ID, CONFIG)
+    assert result.declined is None, result.declined
+    p = positive_probability(agent)
+    assert expected_return(p) >= 0.95 * expected_return(START_P) - 0.02
+    assert 0.5 < p < 0.75
+    assert result.rounds[result.kept_round - 1]["return_bound"] >= 0.95 * expected_return(START_P)
+
+
+def test_the_budget_is_never_exceeded_on_a_box_env():
+    agent = start_box_agent()
+    data = stored(agent, env_id=BOX_ENV_ID)
+    TwoArms.steps_taken = 0
+    config = OnlineConfig(**{**CONFIG.__dict__, "env_steps": 7_300})
+    result = online(agent, data, BOX_BEHAVIOUR, BOX_ENV_ID, config)
+    assert TwoArms.steps_taken == result.env_steps <= 7_300
