@@ -7,6 +7,7 @@ import signal
 import subprocess
 import sys
 import tempfile
+import threading
 from pathlib import Path
 
 import pytest
@@ -54,8 +55,13 @@ class _WarmPython:
 
     def __init__(self) -> None:
         self.server: subprocess.Popen | None = None
+        self.lock = threading.Lock()  # one request at a time on the server's pipes
 
     def run(self, request: dict, timeout: float) -> int:
+        with self.lock:
+            return self._run(request, timeout)
+
+    def _run(self, request: dict, timeout: float) -> int:
         if self.server is None or self.server.poll() is not None:
             self.server = subprocess.Popen(
                 [sys.executable, str(ROOT / "tests" / "warm_python.py")],
