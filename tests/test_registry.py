@@ -283,7 +283,7 @@ def test_a_method_for_discrete_actions_is_refused_on_a_box_env_before_anything_i
 
 
 def run_toy_in_process(tmp_path, toy_module, runner):
-    """``run()`` of the toy method with ``runner`` as its runner, on the shipped agent 42."""
+    """``run()`` of the toy method with ``runner`` as its runner, on the shipped agent 44 (the default)."""
     from trl_unlearn import compose, run
 
     REGISTRY["toy"] = dataclasses.replace(REGISTRY["toy"], run=runner)

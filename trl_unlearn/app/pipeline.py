@@ -361,7 +361,7 @@ def run(
             "path": str(agent_file),
             "seed": base_seed,
             "fingerprint": agent.metadata.get("fingerprint"),
-            "content_hash": agent.content_hash(),
+            "content_hash": start_hash,  # the agent given, checked unchanged after the method
             "label": agent_label(agent.metadata, base_seed),
         },
         "eval": dataclasses.asdict(eval_config),
