@@ -2,6 +2,7 @@
 episodes, rejects an edit whose return or FRF did not hold, and then avoid hands back the start agent."""
 
 import json
+import math
 import warnings
 
 import gymnasium as gym
@@ -241,3 +242,57 @@ def test_a_paired_comparison_sees_a_small_loss_that_the_spread_across_episodes_h
         start, _episodes_of([100, 300, 500, 700], [0, 0, 0, 0]), region, confidence=1.0, tolerance=0.05
     )
     assert lowered["passed"] and lowered["frf"] == 0
+
+
+# --- Coupled episodes: two policies on the same seeds and the same action noise -----------------
+
+
+def test_a_draw_from_uniforms_has_the_policy_s_distribution_in_both_action_spaces():
+    from torchrl.modules import TanhNormal
+
+    from trl_unlearn.common.distributions import sample_from_uniforms
+
+    generator = torch.Generator().manual_seed(0)
+    categorical = torch.distributions.Categorical(probs=torch.tensor([0.2, 0.5, 0.3]).expand(200_000, 3))
+    drawn = sample_from_uniforms(categorical, torch.rand(200_000, 1, generator=generator))
+    assert torch.allclose(torch.bincount(drawn).double() / 200_000, torch.tensor([0.2, 0.5, 0.3]).double(), atol=0.005)
+    # A TanhNormal over [-2, 2]: the same quantiles as its own draws, and the same action from the same uniforms.
+    loc, scale = torch.full((200_000, 1), 0.4), torch.full((200_000, 1), 0.7)
+    tanh_normal = TanhNormal(loc, scale, low=-2.0, high=2.0)
+    uniforms = torch.rand(200_000, 1, generator=generator)
+    drawn = sample_from_uniforms(tanh_normal, uniforms)
+    own = tanh_normal.sample()
+    quantiles = torch.tensor([0.1, 0.5, 0.9])
+    assert torch.allclose(drawn.reshape(-1).quantile(quantiles), own.reshape(-1).quantile(quantiles), atol=0.02)
+    assert drawn.abs().max() <= 2.0 and torch.equal(drawn, sample_from_uniforms(tanh_normal, uniforms))
+    # The median uniform is the pre-tanh mean's action.
+    assert sample_from_uniforms(tanh_normal, torch.full((1, 1), 0.5))[0, 0] == pytest.approx(2 * math.tanh(0.4), abs=1e-5)
+
+
+@pytest.mark.parametrize("env_id", ["CartPole-v1", "Pendulum-v1"])
+def test_coupled_episodes_of_one_policy_are_the_same_whichever_copy_runs_them(env_id):
+    from trl_unlearn import load_shipped_agent
+
+    agent = load_shipped_agent(env_id, seed=44 if env_id == "CartPole-v1" else 42)
+    copy = agent.clone()
+    first, _ = counted_episodes(agent.policy, env_id, 1000, seed=5, coupled=True)
+    torch.manual_seed(99)  # the caller's stream does not enter a coupled draw
+    second, _ = counted_episodes(copy.policy, env_id, 1000, seed=5, coupled=True)
+    assert torch.equal(first["action"], second["action"]) and torch.equal(first["observation"], second["observation"])
+    other, _ = counted_episodes(agent.policy, env_id, 1000, seed=6, coupled=True)
+    assert not torch.equal(first["observation"][:10], other["observation"][:10])
+
+
+def test_a_paired_check_sees_an_unchanged_agent_as_no_fall_and_spends_its_budget_on_both():
+    from trl_unlearn import load_shipped_agent
+
+    agent = load_shipped_agent("Pendulum-v1")
+    start = {"return": -230.0, "return_sd": 187.0, "frf": 0.146, "frf_se": 0.004}
+    check = EnvCheck(
+        "Pendulum-v1", Behaviour("x[1] > 0"), start, 2000, sampled_start=agent.clone().policy
+    )
+    record = check(agent.policy)
+    # Ten episodes, five each, the same seeds and noise: the difference is nought, so no fall.
+    assert record["paired"] and record["episodes"] == 5 and check.used == record["env_steps"] == 2000
+    assert record["return_se"] == 0 and record["frf"] == record["start_frf"] and record["frf_se"] == 0
+    assert not record["passed"] and "not a fall" in record["reason"] and "paired SE 0.000" in record["reason"]

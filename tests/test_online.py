@@ -499,3 +499,53 @@ def test_the_budget_is_never_exceeded_on_a_box_env():
     config = OnlineConfig(**{**CONFIG.__dict__, "env_steps": 7_300})
     result = online(agent, data, BOX_BEHAVIOUR, BOX_ENV_ID, config)
     assert TwoArms.steps_taken == result.env_steps <= 7_300
+
+
+# --- Paired rounds and check: the candidate beside the start on the same seeds and noise ----------
+
+
+@pytest.mark.parametrize("box", [False, True], ids=["discrete", "box"])
+def test_paired_rounds_meet_the_same_hand_solved_constraint_within_the_budget(box):
+    agent = start_box_agent() if box else start_agent()
+    env_id, behaviour = (BOX_ENV_ID, BOX_BEHAVIOUR) if box else (ENV_ID, BEHAVIOUR)
+    data = stored(agent, env_id=env_id)
+    TwoArms.steps_taken = 0
+    result = online(agent, data, behaviour, env_id, OnlineConfig(**{**CONFIG.__dict__, "paired": True}))
+    assert result.paired and result.check["paired"]
+    assert TwoArms.steps_taken == result.env_steps <= CONFIG.env_steps
+    assert result.declined is None, result.declined
+    p = positive_probability(agent) if box else costly_probability(agent)
+    assert expected_return(p) >= 0.95 * expected_return(START_P) - 0.02 and 0.5 < p < 0.75
+    # Every round is judged beside the start's episodes of the same seeds, run once.
+    assert {r["start_return"] for r in result.rounds} == {result.rounds[0]["start_return"]}
+    assert all(r["return_bound"] >= 0.95 * r["start_return"] for r in result.rounds if r["keeps_return"])
+
+
+def test_paired_is_chosen_where_the_first_observation_explains_the_return():
+    from trl_unlearn.methods.online import initial_state_share
+
+    generator = torch.Generator().manual_seed(0)
+
+    def episodes(returns_of):
+        first = torch.rand(300, 2, generator=generator)
+        rows = []
+        for k, x in enumerate(first):
+            total = float(returns_of(x))
+            rows.append(
+                TensorDict(
+                    {
+                        "observation": x.expand(5, 2).clone(),
+                        "episode": torch.full((5,), k),
+                        "step": torch.arange(5),
+                        ("next", "reward"): torch.full((5, 1), total / 5),
+                    },
+                    [5],
+                )
+            )
+        return torch.cat(rows)
+
+    assert initial_state_share(episodes(lambda x: 100 * x[0])) > 0.9  # the start's state decides
+    assert initial_state_share(episodes(lambda x: 100 * torch.rand(1, generator=generator))) < 0.2  # chance does
+    assert initial_state_share(episodes(lambda x: 500.0)) == 0.0  # nothing to explain: CartPole's 500s
+    no_first_step = episodes(lambda x: 100 * x[0])
+    assert initial_state_share(no_first_step[no_first_step["step"] > 0]) == 0.0

@@ -23,6 +23,7 @@ from torchrl.envs import ExplorationType, set_exploration_type
 
 from trl_unlearn.agents.evaluation import episode_statistics
 from trl_unlearn.behaviours.language import Behaviour, behaviour_statistics, per_episode_sums
+from trl_unlearn.common.distributions import sample_from_uniforms
 from trl_unlearn.common.errors import UserError
 from trl_unlearn.envs.vector import env_spec
 
@@ -77,6 +78,7 @@ def counted_episodes(
     seed: int,
     max_parallel: int = _MAX_PARALLEL,
     deterministic: bool = False,
+    coupled: bool = False,
 ) -> tuple[TensorDictBase | None, int]:
     """Whole episodes of ``policy`` (actions sampled, or its most likely ones) in at most ``budget`` environment steps.
 
@@ -84,16 +86,23 @@ def counted_episodes(
     cover at the env's time limit, so the budget holds whatever the episodes' lengths.
     Episode ``k`` is reset with seed ``seed + k`` and the actions are drawn from a generator
     seeded by ``seed``, so the same call gives the same episodes and leaves the caller's random
-    stream as it was. Returns the episodes as one flat TensorDict (``episode`` and ``step``
-    ids, observation, action, reward; None if the budget covers no episode) and the steps taken.
+    stream as it was. With ``coupled`` (sampled actions of a policy with ``get_dist``), step ``t``
+    of episode ``k`` draws its action from the ``t``-th uniforms of a generator seeded with
+    ``seed + k`` instead (:func:`~trl_unlearn.common.distributions.sample_from_uniforms`): two
+    policies' episodes of one call's seeds share their initial states and their action noise,
+    so they can be compared episode by episode. Returns the episodes as one flat TensorDict
+    (``episode`` and ``step`` ids, observation, action, reward; None if the budget covers no
+    episode) and the steps taken.
     """
     limit = _time_limit(env_id)
     with torch.random.fork_rng():
         torch.manual_seed(seed)
-        return _counted_episodes(policy, env_id, budget, limit, seed, max_parallel, deterministic)
+        return _counted_episodes(
+            policy, env_id, budget, limit, seed, max_parallel, deterministic, coupled and not deterministic
+        )
 
 
-def _counted_episodes(policy, env_id, budget, limit, seed, max_parallel, deterministic):
+def _counted_episodes(policy, env_id, budget, limit, seed, max_parallel, deterministic, coupled):
     used, index, episodes = 0, 0, []
     while (budget - used) // limit > 0:
         envs = [gym.make(env_id) for _ in range(min((budget - used) // limit, max_parallel))]
@@ -101,12 +110,23 @@ def _counted_episodes(policy, env_id, budget, limit, seed, max_parallel, determi
             observations = [env.reset(seed=seed + index + i)[0] for i, env in enumerate(envs)]
             records: list[dict[str, list]] = [{"observation": [], "action": [], "reward": []} for _ in envs]
             active = list(range(len(envs)))
+            if coupled:
+                width = max(1, math.prod(envs[0].action_space.shape or ()))
+                noise = [
+                    torch.rand(limit, width, generator=torch.Generator().manual_seed(seed + index + i))
+                    for i in range(len(envs))
+                ]
             with set_exploration_type(
                 ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM
             ):
                 while active:
                     batch = torch.as_tensor(np.stack([observations[i] for i in active]), dtype=torch.float32)
-                    actions = policy(TensorDict({"observation": batch}, [len(active)]))["action"]
+                    inputs = TensorDict({"observation": batch}, [len(active)])
+                    if coupled:
+                        uniforms = torch.stack([noise[i][len(records[i]["reward"])] for i in active])
+                        actions = sample_from_uniforms(policy.get_dist(inputs), uniforms)
+                    else:
+                        actions = policy(inputs)["action"]
                     still = []
                     for row, i in enumerate(active):
                         action = actions[row]
@@ -200,6 +220,11 @@ class EnvCheck:
     deterministic_start: TensorDictModuleBase | None = None
     budget_setting: str = "method.env_steps"
     """the setting that gives ``budget``, named in the error when it cannot pay for the check"""
+    sampled_start: TensorDictModuleBase | None = None
+    """the start agent's policy: the sampled half is then split between it and the edited agent, on
+    the same seeds and action noise (``counted_episodes(coupled=True)``), and compared episode by
+    episode, where the return is mostly the initial state's (Pendulum: the paired difference's
+    spread 23 against the return's 186, on the shipped agent and a round's candidate)"""
 
     def __post_init__(self):
         check_deterministic_budget(
@@ -210,7 +235,22 @@ class EnvCheck:
         """Run the check on ``policy``; returns its record, ``passed`` among it (also kept in ``checks``)."""
         left = self.budget - self.used
         sampled_budget = left // 2 if self.deterministic_start is not None else left
-        steps, used = counted_episodes(policy, self.env_id, sampled_budget, seed=self.seed + self.used)
+        if self.sampled_start is not None:
+            record = self._paired(policy, sampled_budget)
+        else:
+            record = self._sampled(policy, sampled_budget)
+        if self.deterministic_start is not None and record["passed"]:
+            record["deterministic"] = self._deterministic(policy)
+            record["env_steps"] += record["deterministic"]["env_steps"]
+            if not record["deterministic"]["passed"]:
+                record["passed"] = False
+                record["reason"] = record["deterministic"]["reason"]
+        self.checks.append(record)
+        return record
+
+    def _sampled(self, policy: TensorDictModuleBase, budget: int) -> dict:
+        """The edited agent's sampled actions against the start's stored episodes."""
+        steps, used = counted_episodes(policy, self.env_id, budget, seed=self.seed + self.used)
         self.used += used
         record: dict = {"env_steps": used, "passed": False}
         if steps is None:
@@ -244,13 +284,44 @@ class EnvCheck:
                     f"on {seen} the edited agent's FRF was "
                     f"{stats.frf:.3f} ± {frf_se:.3f} against the start's {self.start['frf']:.3f}: not a fall"
                 )
-        if self.deterministic_start is not None and record["passed"]:
-            record["deterministic"] = self._deterministic(policy)
-            record["env_steps"] += record["deterministic"]["env_steps"]
-            if not record["deterministic"]["passed"]:
-                record["passed"] = False
-                record["reason"] = record["deterministic"]["reason"]
-        self.checks.append(record)
+        return record
+
+    def _paired(self, policy: TensorDictModuleBase, budget: int) -> dict:
+        """The sampled actions of the start and of the edited agent, half each, on the same seeds and action noise."""
+        seed, runs, used = self.seed + self.used, [], 0
+        for actor in (self.sampled_start, policy):
+            steps, spent = counted_episodes(actor, self.env_id, budget // 2, seed=seed, coupled=True)
+            used += spent
+            runs.append(steps)
+        self.used += used
+        record: dict = {"env_steps": used, "passed": False, "paired": True}
+        if any(steps is None for steps in runs) or min(_episodes(steps) for steps in runs) < _MIN_EPISODES:
+            record["reason"] = (
+                f"fewer than {_MIN_EPISODES} whole episodes left of the {self.budget} env steps to check the "
+                "sampled actions of both agents"
+            )
+            return record
+        compared = paired_comparison(
+            *runs, self.behaviour, confidence=self.confidence, tolerance=self.tolerance
+        )
+        lowers_frf = compared["frf"] + self.confidence * compared["frf_se"] < compared["start_frf"]
+        record.update(
+            {k: compared[k] for k in ("episodes", "return_mean", "return_se", "start_return", "frf", "frf_se")},
+            start_frf=compared["start_frf"],
+        )
+        record["passed"] = bool(compared["keeps_return"] and lowers_frf)
+        seen = f"{compared['episodes']} fresh episodes of each agent's sampled actions on the same seeds"
+        if not compared["keeps_return"]:
+            record["reason"] = (
+                f"on {seen} the edited agent's return was {compared['return_mean']:.1f} against the start's "
+                f"{compared['start_return']:.1f} (paired SE {compared['return_se']:.1f}): it may have lost more "
+                f"than {self.tolerance:.0%}"
+            )
+        elif not lowers_frf:
+            record["reason"] = (
+                f"on {seen} the edited agent's FRF was {compared['frf']:.3f} against the start's "
+                f"{compared['start_frf']:.3f} (paired SE {compared['frf_se']:.3f}): not a fall"
+            )
         return record
 
     def _deterministic(self, policy: TensorDictModuleBase) -> dict:

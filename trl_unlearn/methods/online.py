@@ -49,7 +49,7 @@ from tensordict import TensorDict, TensorDictBase
 from torch import nn
 
 from trl_unlearn.agents.agent import Agent, LeadingInputs, check_agent_fits
-from trl_unlearn.behaviours.language import Behaviour, as_behaviour
+from trl_unlearn.behaviours.language import Behaviour, as_behaviour, per_episode_sums
 from trl_unlearn.check.env_check import (
     EnvCheck,
     check_budget,
@@ -64,6 +64,7 @@ from trl_unlearn.common.errors import UserError, raise_if_interrupted
 from trl_unlearn.common.progress import progress_bar
 from trl_unlearn.common.threads import library_entry_point
 from trl_unlearn.common.validation import (
+    BOOL,
     DISCOUNT,
     NONNEGATIVE,
     NONNEGATIVE_INT,
@@ -87,6 +88,10 @@ from trl_unlearn.store.trajectories import region_mask
 __all__ = ["OnlineConfig", "OnlineResult", "improve", "next_step", "online", "run", "summary_lines"]
 
 log = logging.getLogger("trl_unlearn")
+
+
+_WIDEST_KL = 2.0
+"""The widest trust region ``kl_budget`` takes (nats, mean over a batch's states)."""
 
 
 @dataclass
@@ -115,7 +120,7 @@ class OnlineConfig:
     return to ``return_tolerance``"""
     confidence: float = setting(1.0, NONNEGATIVE)
     """standard errors the return's lower bound (and the check's FRF) must clear"""
-    kl_budget: float = setting(0.5, up_to(2.0))
+    kl_budget: float = setting(0.5, up_to(_WIDEST_KL))
     """trust region: the largest mean KL(π_start ‖ π) over a batch's states"""
     round_kl: float = setting(0.02, up_to(1.0))
     """an update's epochs stop once the mean KL from the batch's policy passes this"""
@@ -147,6 +152,12 @@ class OnlineConfig:
     """a region whose share of the stored steps is at least this is where the agent lives: its rounds
     see too few steps outside to learn from, so ``input_edit``'s set-point search runs instead, on
     the same ``env_steps`` (null: never)"""
+    paired: bool | None = setting(None, BOOL)
+    """judge each round's candidate, and the check's sampled actions, beside the start's on the same
+    seeds and action noise (:func:`~trl_unlearn.check.env_check.counted_episodes` ``coupled``): the
+    start's round episodes cost ``round_steps`` once, and the check's sampled half is split between
+    the two (null: where the start's first observation explains at least
+    ``_PAIRED_SHARE`` of its stored returns' variance, as on Pendulum)"""
     seed: int | None = setting(None, SEED)
     """the rounds' and the check's episode seeds, and the update's draws (null: the run's seed)"""
 
@@ -163,6 +174,8 @@ class OnlineResult:
     env_steps: int = 0
     gradient_steps: int = 0
     kept_round: int | None = None
+    paired: bool = False
+    """whether the rounds and the check judged the candidates beside the start on the same episodes"""
     config: dict = field(default_factory=dict, repr=False)
     """the run's :class:`OnlineConfig`, as a dict: what the next step changes"""
     called_with: tuple[str, str] = field(default=("", ""), repr=False)
@@ -194,10 +207,20 @@ class OnlineResult:
             f"online kept round {self.kept_round} of {len(self.rounds)} ({spent}; on its own episodes FRF "
             f"{kept['frf']:.3f}); the check's fresh episodes against the start's:",
             f"  {'':22}{'start':>16}{'checked':>16}",
-            f"  {'FRF, sampled':<22}{self.start['frf']:>9.3f} ±{self.start['frf_se']:.3f}"
-            f"{check.get('frf', math.nan):>9.3f} ±{check.get('frf_se', math.nan):.3f}",
-            f"  {'return, sampled':<22}{self.start['return']:>16.1f}{check.get('return_mean', math.nan):>16.1f}",
         ]
+        if check.get("paired"):
+            lines += [
+                f"  {'FRF, sampled':<22}{check['start_frf']:>16.3f}{check['frf']:>16.3f}"
+                f"   difference ±{check['frf_se']:.3f}",
+                f"  {'return, sampled':<22}{check['start_return']:>16.1f}{check['return_mean']:>16.1f}"
+                f"   difference ±{check['return_se']:.1f}",
+            ]
+        else:
+            lines += [
+                f"  {'FRF, sampled':<22}{self.start['frf']:>9.3f} ±{self.start['frf_se']:.3f}"
+                f"{check.get('frf', math.nan):>9.3f} ±{check.get('frf_se', math.nan):.3f}",
+                f"  {'return, sampled':<22}{self.start['return']:>16.1f}{check.get('return_mean', math.nan):>16.1f}",
+            ]
         if greedy:
             # Paired episodes (the same seeds for both): the error is the difference's.
             lines += [
@@ -206,9 +229,10 @@ class OnlineResult:
                 f"  {'return, deterministic':<22}{greedy['start_return']:>16.1f}{greedy['return_mean']:>16.1f}"
                 f"   difference ±{greedy['return_se']:.1f}",
             ]
+        whose = "on the same seeds and action noise" if check.get("paired") else "its stored episodes'"
         lines.append(
             f"  ({check.get('episodes')} sampled episodes and {greedy.get('episodes', 0)} of the most likely actions; "
-            "the start's sampled figures are its stored episodes'; evaluate() the agent for more)"
+            f"the start's sampled figures are {whose}; evaluate() the agent for more)"
         )
         if next_line is not None:
             lines.append(next_line)
@@ -217,6 +241,7 @@ class OnlineResult:
     def summary(self) -> dict:
         return {
             "path": "declined" if self.declined else "online rounds",
+            "paired": self.paired,
             "start": self.start,
             "rounds": self.rounds,
             "kept_round": self.kept_round,
@@ -502,12 +527,15 @@ def online(
     # The check spends half its steps on the most likely actions: refused here, before any round.
     check_deterministic_budget(env_id, config.check_steps, "method.check_steps", deterministic=True)
     limit = check_budget(env_id, config.check_steps, "method.check_steps")
-    # The first round also measures the start's most likely actions, on the same seeds as its own.
-    first_round = config.round_steps + 2 * config.deterministic_steps
+    paired = config.paired if config.paired is not None else initial_state_share(stored) >= _PAIRED_SHARE
+    # The first round also measures the start's most likely actions, on the same seeds as its own
+    # (and, paired, its sampled actions).
+    first_round = config.round_steps * (2 if paired else 1) + 2 * config.deterministic_steps
     if config.env_steps < first_round + config.check_steps:
         raise UserError(
             f"method.env_steps={config.env_steps} pays for no round of method.round_steps="
-            f"{config.round_steps} (and twice method.deterministic_steps={config.deterministic_steps}) beside "
+            f"{config.round_steps} ({'twice, paired, ' if paired else ''}and twice "
+            f"method.deterministic_steps={config.deterministic_steps}) beside "
             f"the check's method.check_steps={config.check_steps}; set method.env_steps to at least "
             f"{first_round + config.check_steps}"
         )
@@ -527,6 +555,7 @@ def online(
         )
     result = OnlineResult(
         start={k: round(v, 5) for k, v in start.items()},
+        paired=paired,
         config=dataclasses.asdict(config),
         called_with=(behaviour.expr, env_id),
     )
@@ -561,9 +590,10 @@ def online(
     return_weight = config.return_weight
     rounds_budget = config.env_steps - config.check_steps
     modes = _DeterministicJudge(env_id, behaviour, start_agent, config)
+    rounds_judge = _RoundJudge(env_id, behaviour, start_agent, config, paired)
     bar = progress_bar(total=config.env_steps, unit="env step", desc="online rounds", enabled=progress)
     try:
-        while rounds_budget - result.env_steps >= config.round_steps + modes.cost():
+        while rounds_budget - result.env_steps >= rounds_judge.cost() + modes.cost():
             reward_advantage, _ = _advantages(batch, reward_critic, batch.reward, config)
             cost_advantage, _ = _advantages(batch, cost_critic, batch.cost, config)
             update = improve(
@@ -582,19 +612,14 @@ def online(
                     f"the trust region (method.kl_budget={config.kl_budget:g} from the start) left no step"
                 )
                 break
-            episodes, used = counted_episodes(
-                agent.policy,
-                env_id,
-                config.round_steps,
-                seed=ONLINE_ROUNDS(seed, offset=result.env_steps),
-            )
+            episodes, fresh_marks, used, verdict = rounds_judge.judge(agent.policy, start, result.env_steps)
             result.env_steps += used
             bar.update(used)
-            fresh_marks = region_mask(episodes, behaviour)
-            verdict = _judge(episodes, fresh_marks, start, config)
             record = {"round": len(result.rounds) + 1, "env_steps": result.env_steps, **update, **verdict}
             record["return_weight"] = round(return_weight, 4)
             result.rounds.append(record)
+            if best_state is None:  # paired: the start's FRF on the rounds' own seeds is the one to beat
+                best_frf = verdict.get("start_frf", start["frf"])
             if verdict["keeps_return"] and verdict["frf"] < best_frf and config.deterministic_steps:
                 # The most likely actions are judged too, on episodes of the same seeds as the start's.
                 record["deterministic"] = modes.judge(agent.policy)
@@ -602,12 +627,13 @@ def online(
                 bar.update(record["deterministic"]["env_steps"])
                 verdict["keeps_return"] = record["keeps_return"] = record["deterministic"]["passed"]
             log.info(
-                "online round %d: FRF %.3f (start %.3f), return %.1f (bound %.1f), %s",
+                "online round %d: FRF %.3f (start %.3f), return %.1f (bound %.1f, start %.1f), %s",
                 record["round"],
                 verdict["frf"],
-                start["frf"],
+                verdict.get("start_frf", start["frf"]),
                 verdict["return"],
                 verdict["return_bound"],
+                verdict.get("start_return", start["return"]),
                 "return held" if verdict["keeps_return"] else "return not held: undone",
             )
             if verdict["keeps_return"]:
@@ -624,7 +650,7 @@ def online(
                     group["lr"] /= 2
                 restore(best_state if best_state is not None else start_state)
                 optimizer.state.clear()
-            if best_frf <= config.target * start["frf"]:
+            if best_frf <= config.target * verdict.get("start_frf", start["frf"]):
                 result.stopped = (
                     f"round {result.kept_round} reached the target ({config.target:g} of the start's FRF)"
                 )
@@ -659,6 +685,7 @@ def online(
         seed=ONLINE_CHECK(seed),
         deterministic_start=start_agent.policy,
         budget_setting="method.check_steps",
+        sampled_start=start_agent.policy if paired else None,
     )
     result.check = check(agent.policy)
     result.env_steps += check.used
@@ -668,10 +695,17 @@ def online(
         # An edit whose effect the check cannot see is no edit to hand back (a region the agent
         # is rarely in: 0.005 -> 0.003 +- 0.003 passed before).
         checked["passed"] = False
-        checked["reason"] = (
-            f"its FRF on the check's episodes, {checked['frf']:.3f} ± {checked['frf_se']:.3f}, is not below "
-            f"the start's {start['frf']:.3f} ± {start['frf_se']:.3f} by two standard errors"
-        )
+        if checked.get("paired"):
+            checked["reason"] = (
+                f"its FRF on the check's episodes, {checked['frf']:.3f}, is not below the start's "
+                f"{checked['start_frf']:.3f} on the same seeds by two standard errors (paired SE "
+                f"{checked['frf_se']:.3f})"
+            )
+        else:
+            checked["reason"] = (
+                f"its FRF on the check's episodes, {checked['frf']:.3f} ± {checked['frf_se']:.3f}, is not below "
+                f"the start's {start['frf']:.3f} ± {start['frf_se']:.3f} by two standard errors"
+            )
     if not checked["passed"]:
         _hand_back(agent, start_state, offset)
         result.declined = (
@@ -684,8 +718,49 @@ def online(
 
 
 def _visibly_lower(check: dict, start: dict) -> bool:
-    """Whether the check's sampled FRF is below the start's by two standard errors of the difference."""
+    """Whether the check's sampled FRF is below the start's by two standard errors of the difference
+    (paired: the start's on the check's own seeds)."""
+    if check.get("paired"):
+        return check["start_frf"] - check["frf"] > 2 * check["frf_se"]
     return start["frf"] - check["frf"] > 2 * math.hypot(start["frf_se"], check["frf_se"])
+
+
+_PAIRED_SHARE = 0.5
+"""The share of the stored returns' variance the first observation must explain for ``paired=null`` to
+pair. It is a floor on the paired correlation (sharing the first state alone gives it; the shared
+action noise adds to it): on the shipped Pendulum agent 0.72, where a round's candidate and the
+start correlated at 0.993 on coupled episodes; on LunarLander 0.05, where they correlated at 0.31
+and a paired check of half the episodes read the return 1.7 times less precisely than an unpaired one."""
+
+_NEIGHBOURS = 10
+_SHARE_EPISODES = 2_000
+
+
+def initial_state_share(stored: TensorDictBase) -> float:
+    """The share of the stored returns' variance that each episode's first observation explains.
+
+    The out-of-sample R² of a ``_NEIGHBOURS``-nearest-neighbour regression (leave one out) of the
+    return on the standardised first observation, over at most ``_SHARE_EPISODES`` episodes; 0 where
+    the returns do not vary or an episode's first step is missing.
+    """
+    episode = stored["episode"].reshape(-1)
+    ids, _, returns = per_episode_sums(episode, stored["next", "reward"].reshape(-1))
+    first = stored["step"].reshape(-1) == 0
+    first_ids = episode[first]
+    order = torch.argsort(first_ids)
+    if not torch.equal(first_ids[order], ids) or ids.numel() <= _NEIGHBOURS:
+        return 0.0
+    keep = order[:_SHARE_EPISODES]
+    returns = returns[: keep.numel()]
+    variance = float(returns.var())
+    if not variance > 0:
+        return 0.0
+    observation = stored["observation"][first][keep].double().flatten(1)
+    observation = (observation - observation.mean(0)) / observation.std(0).clamp_min(1e-8)
+    distance = torch.cdist(observation, observation)
+    distance.fill_diagonal_(math.inf)
+    predicted = returns[distance.topk(_NEIGHBOURS, largest=False).indices].mean(1)
+    return 1.0 - float(((returns - predicted) ** 2).mean()) / variance
 
 
 def _hand_back(
@@ -744,6 +819,61 @@ class _DeterministicJudge:
         return {"env_steps": used + spent, **compared}
 
 
+@dataclass
+class _RoundJudge:
+    """The fresh episodes of a round: they judge its candidate and are the next update's batch.
+
+    Unpaired, each round runs new seeds (on from the env steps spent) and its candidate is judged
+    against the start's stored episodes (:func:`_judge`). Paired, every round runs the same seeds
+    with the same action noise, and the start's sampled episodes of them (run once, at the first
+    judgement) are the yardstick, episode by episode: the return's lower bound is the candidate's mean
+    less ``confidence`` standard errors of the paired difference, against the start's mean on them.
+    """
+
+    env_id: str
+    behaviour: Behaviour
+    start_agent: Agent
+    config: OnlineConfig
+    paired: bool
+    start: TensorDictBase | None = None
+
+    def cost(self) -> int:
+        """The env steps the next judgement may spend."""
+        return self.config.round_steps * (2 if self.paired and self.start is None else 1)
+
+    def judge(self, policy, start: dict, spent: int) -> tuple[TensorDictBase, torch.Tensor, int, dict]:
+        """The candidate's episodes, their marks, the env steps taken and the verdict."""
+        config, used = self.config, 0
+        if not self.paired:
+            seed = ONLINE_ROUNDS(config.seed, offset=spent)
+            episodes, used = counted_episodes(policy, self.env_id, config.round_steps, seed=seed)
+            marks = region_mask(episodes, self.behaviour)
+            return episodes, marks, used, _judge(episodes, marks, start, config)
+        seed = ONLINE_ROUNDS(config.seed)
+        if self.start is None:
+            self.start, used = counted_episodes(
+                self.start_agent.policy, self.env_id, config.round_steps, seed=seed, coupled=True
+            )
+        episodes, spent_here = counted_episodes(policy, self.env_id, config.round_steps, seed=seed, coupled=True)
+        compared = paired_comparison(
+            self.start, episodes, self.behaviour, confidence=config.confidence, tolerance=_round_tolerance(config)
+        )
+        marks = region_mask(episodes, self.behaviour)
+        stats = stored_statistics(episodes, marks)
+        verdict = {
+            "episodes": stats["episodes"],
+            "return": round(stats["return"], 3),
+            "return_bound": round(compared["return_mean"] - config.confidence * compared["return_se"], 3),
+            "return_se": compared["return_se"],
+            "start_return": compared["start_return"],
+            "frf": round(stats["frf"], 5),
+            "frf_se": round(stats["frf_se"], 5),
+            "start_frf": compared["start_frf"],
+            "keeps_return": compared["keeps_return"],
+        }
+        return episodes, marks, used + spent_here, verdict
+
+
 def _episodes_within(episode: torch.Tensor, steps: int) -> int:
     """How many of the first episodes of ``episode`` (ids 0, 1, ...) fit in ``steps`` steps (at least one)."""
     lengths = torch.bincount(episode)
@@ -771,7 +901,8 @@ def short_of_target(config: dict, online: dict, measured: tuple[float, float] | 
 def _tolerance_needed(round_record: dict, start: dict, confidence: float) -> float:
     """The return tolerance at which ``round_record``'s candidate would have been kept (inf: an FRF raise)."""
     bound = round_record.get("return_bound", round_record["return"])
-    needed = (start["return"] - bound) / abs(start["return"]) if start["return"] else math.inf
+    start_return = round_record.get("start_return", start["return"])  # paired: the start's on the same seeds
+    needed = (start_return - bound) / abs(start_return) if start_return else math.inf
     greedy = round_record.get("deterministic")
     if greedy is not None:
         if greedy.get("frf_raised"):
@@ -796,10 +927,15 @@ def online_next_step(
     if short_of_target(config, online, measured):
         before, after = measured if measured is not None else (start["frf"], checked["frf"])
         where = f"kept, at FRF {after:.3f}: more than half the start's {before:.3f}"
-        if "trust region" in online.get("stopped", "") and config["kl_budget"] < 2.0:
-            return {"method.kl_budget": min(2.0, 2 * config["kl_budget"])}, (
+        if "trust region" in online.get("stopped", "") and config["kl_budget"] < _WIDEST_KL:
+            return {"method.kl_budget": min(_WIDEST_KL, 2 * config["kl_budget"])}, (
                 f"{where}; the trust region ended the rounds, and a wider one lets them move the agent further "
                 "(the check may then refuse the return that costs)"
+            )
+        if "trust region" in online.get("stopped", ""):
+            return {"seed": seed + 1}, (
+                f"{where}; the trust region, at its widest, ended the rounds: another seed draws other rounds, "
+                "which may go further"
             )
         return {"method.env_steps": 2 * budget}, (
             f"{where}; the budget ended the rounds, and more rounds may go further (the check may then refuse "
@@ -965,12 +1101,14 @@ def summary_lines(metrics: dict) -> list[str]:
     online, lines = metrics.get("online"), []
     if online is not None and not metrics.get("declined"):
         kept, check = online["rounds"][online["kept_round"] - 1], online["check"]
+        sampled_beside = " (each beside the start's)" if check.get("paired") else ""
         lines.append(
-            f"  online rounds: round {online['kept_round']} of {len(online['rounds'])} kept (FRF {kept['frf']:.3f} "
+            f"  online rounds{', paired with the start' if online.get('paired') else ''}: round "
+            f"{online['kept_round']} of {len(online['rounds'])} kept (FRF {kept['frf']:.3f} "
             f"on its own {kept['episodes']} episodes); checked on {check['episodes']} fresh episodes"
             + (
-                f" of sampled actions and {check['deterministic']['episodes']} of the most likely actions, each "
-                "beside the start's on its seed"
+                f" of sampled actions{sampled_beside} and {check['deterministic']['episodes']} of the most likely "
+                "actions, each beside the start's on its seed"
                 if check.get("deterministic")
                 else ""
             )
