@@ -9,7 +9,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT=${OUT:-benchmarks/results/pendulum_ours}
 python -m trl_unlearn -m method=finetune,ppo_lagrangian env=pendulum base_seed=42,46,47 seed=42 \
-  method.env_steps=200000 method.eval_every_frames=50000 eval.episodes=200 progress=false \
+  method.env_steps=200000 ++method.eval_every_frames=50000 eval.episodes=200 progress=false \
   hydra.sweep.dir=$OUT/runs/field &
 python -m trl_unlearn -m method=retrain env=pendulum seed=42 method.eval_every_frames=100000 eval.episodes=200 \
   progress=false hydra.sweep.dir=$OUT/runs/frontier &

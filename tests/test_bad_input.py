@@ -186,3 +186,16 @@ def test_an_episode_count_no_run_can_finish_is_refused(override, message):
 
     with pytest.raises(UserError, match=message):
         check_config(OmegaConf.to_container(compose([override]), resolve=True))
+
+
+def test_a_setting_of_some_swept_methods_names_the_plus_plus_that_sweeps_it(cache_dir, tmp_path):
+    # Hydra composes a sweep's first config with the default method before it sweeps (hydra#2888).
+    result = run_cli(
+        "-m", "method=finetune,ppo_lagrangian", "method.eval_every_frames=5000", cache=cache_dir, cwd=tmp_path, check=False
+    )
+    line = result.stderr.strip().splitlines()[-1]
+    assert result.returncode == 2 and "method.eval_every_frames is not a setting" in line
+    assert "write ++method.eval_every_frames=5000" in line and not (tmp_path / "multirun").exists()
+    # Not a sweep over methods: the plain line.
+    plain = run_cli("method.eval_every_frames=5000", cache=cache_dir, cwd=tmp_path, check=False)
+    assert plain.returncode == 2 and "++" not in plain.stderr

@@ -50,6 +50,25 @@ INTERRUPTED = (
 )
 
 
+
+def _sweep_hint(error: Exception, args: list[str], multirun: bool) -> str:
+    """A setting refused in a sweep over a group (``-m method=finetune,ppo_lagrangian method.x=1``): Hydra
+    composes the sweep's first config with the group's default before it sweeps (hydra#2888), so the
+    setting was looked for in the default's schema. The fix is ``++``, which the swept configs then check."""
+    text = str(error)
+    match = re.match(r"(\w+)\.([\w.]+) is not a setting", text)
+    if not (multirun and match):
+        return text
+    group = match.group(1)
+    swept = any(re.fullmatch(rf"{group}=[^=]*,.*", arg) for arg in args)
+    if not swept:
+        return text
+    override = next((a for a in args if a.startswith(f"{group}.{match.group(2)}=")), f"{group}.{match.group(2)}=...")
+    return (
+        f"{text}; in a sweep over {group}=, Hydra checks the other overrides against the default {group} first: "
+        f"write ++{override} (the swept ones that have the setting read it), or one sweep per {group}"
+    )
+
 def _no_space(error: BaseException) -> str | None:
     """What ran out (the disk, a quota, a file-size limit) if ``error`` or one it arose from is that, else None.
 
@@ -257,7 +276,7 @@ def cli() -> None:
     except (HydraException, OmegaConfBaseException) as error:
         if asked_for_traceback:
             raise
-        print(f"error: {composition_error(error)}", file=sys.stderr)
+        print(f"error: {_sweep_hint(composition_error(error), sys.argv[1:], multirun)}", file=sys.stderr)
         status = 2
     except BrokenPipeError:
         # `--help | head`: the reader has what it wanted; nothing more can be written to it.
