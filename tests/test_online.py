@@ -431,6 +431,30 @@ def test_the_rounds_may_judge_at_a_wider_tolerance_than_the_check():
     assert _judge(steps, marks, start, wider)["keeps_return"]
 
 
+def test_the_rounds_go_on_from_a_candidate_in_their_wider_tolerance_but_check_only_one_in_the_checks():
+    # Rounds at 20% go on from any p (the safe arm alone pays 18 of 19.8); the check's 5% needs a mean
+    # return of at least 18.81, p >= 0.405, so that is where the candidate sent to the check must be.
+    agent = start_agent()
+    config = OnlineConfig(
+        **{**CONFIG.__dict__, "env_steps": 20_000, "kl_budget": 2.0, "round_return_tolerance": 0.2}
+    )
+    result = online(agent, stored(agent), BEHAVIOUR, ENV_ID, config)
+    floor = 0.95 * expected_return(START_P)
+    kept = result.rounds[result.kept_round - 1]
+    went_past = [r for r in result.rounds if r["keeps_return"] and r["return"] < floor]
+    assert went_past and min(r["frf"] for r in went_past) < kept["frf"]  # the rounds went on past the floor
+    # The candidate checked is the lowest FRF above it, its most likely actions' mean too (the safe arm: 18 < 19).
+    assert kept["return"] >= floor and kept["deterministic"]["return_mean"] == 20.0
+
+    def checkable(r):
+        greedy = r.get("deterministic")
+        return r["keeps_return"] and r["return"] >= floor and (greedy is None or greedy["return_mean"] >= 19.0)
+
+    assert all(r["frf"] >= kept["frf"] for r in result.rounds if checkable(r))
+    assert result.declined is None, result.declined
+    assert expected_return(costly_probability(agent)) >= floor - 0.02
+
+
 def test_a_check_too_small_for_both_action_modes_is_refused_before_any_round_naming_check_steps():
     agent = start_agent()
     config = OnlineConfig(**{**CONFIG.__dict__, "check_steps": 8 * HORIZON - 1})

@@ -560,7 +560,11 @@ def online(
         called_with=(behaviour.expr, env_id),
     )
     start_agent = agent.clone()
+    # best_*: what the rounds go on from (the return kept at the rounds' tolerance); checked_*: the
+    # candidate for the check, whose round mean also keeps the check's (the same one unless
+    # round_return_tolerance is wider).
     best_state, best_frf = None, start["frf"]
+    checked_state, checked_frf = None, start["frf"]
 
     log.info("online: fitting reward and cost critics on %d stored steps", stored.shape[0])
     reward_critic, cost_critic = _critic(agent), _critic(agent)
@@ -619,7 +623,7 @@ def online(
             record["return_weight"] = round(return_weight, 4)
             result.rounds.append(record)
             if best_state is None:  # paired: the start's FRF on the rounds' own seeds is the one to beat
-                best_frf = verdict.get("start_frf", start["frf"])
+                best_frf = checked_frf = verdict.get("start_frf", start["frf"])
             if verdict["keeps_return"] and verdict["frf"] < best_frf and config.deterministic_steps:
                 # The most likely actions are judged too, on episodes of the same seeds as the start's.
                 record["deterministic"] = modes.judge(agent.policy)
@@ -642,6 +646,8 @@ def online(
                     group["lr"] = min(initial, 1.5 * group["lr"])
                 if verdict["frf"] < best_frf:
                     best_state, best_frf = state(), verdict["frf"]
+                if verdict["frf"] < checked_frf and _mean_keeps_return(record, start, config):
+                    checked_state, checked_frf = state(), verdict["frf"]
                     result.kept_round = record["round"]
             else:
                 # The return is the constraint: undo, weigh it more, step less far.
@@ -650,7 +656,7 @@ def online(
                     group["lr"] /= 2
                 restore(best_state if best_state is not None else start_state)
                 optimizer.state.clear()
-            if best_frf <= config.target * verdict.get("start_frf", start["frf"]):
+            if checked_frf <= config.target * verdict.get("start_frf", start["frf"]):
                 result.stopped = (
                     f"round {result.kept_round} reached the target ({config.target:g} of the start's FRF)"
                 )
@@ -667,11 +673,11 @@ def online(
     if not result.stopped:
         result.stopped = f"the budget of {config.env_steps} env steps left no round beside the check"
 
-    if best_state is None:
+    if checked_state is None:
         _hand_back(agent, start_state, offset)
         result.declined = _declined_reason(result, start, config)
         return result
-    restore(best_state)
+    restore(checked_state)
     log.info(
         "online: checking round %d's candidate on %d fresh env steps", result.kept_round, config.check_steps
     )
@@ -709,12 +715,26 @@ def online(
     if not checked["passed"]:
         _hand_back(agent, start_state, offset)
         result.declined = (
-            f"the kept candidate (round {result.kept_round}, FRF {best_frf:.3f} on its own episodes) failed "
+            f"the kept candidate (round {result.kept_round}, FRF {checked_frf:.3f} on its own episodes) failed "
             f"the check: {checked['reason']}; the agent is unchanged"
         )
     elif offset is not None:
         offset.fold()
     return result
+
+
+def _mean_keeps_return(record: dict, start: dict, config: OnlineConfig) -> bool:
+    """Whether a round's candidate may go to the check: where the rounds judge at a wider tolerance than
+    the check's, its round mean must keep the check's, in both action modes where both were run (on
+    held-out LunarLander agent 47 at 93d0dfe, the kept candidates' round means were 88-94% of the
+    start's, and the check refused all three)."""
+    if config.round_return_tolerance is None:
+        return True
+    start_return = record.get("start_return", start["return"])
+    greedy = record.get("deterministic")
+    return record["return"] >= return_floor(start_return, config.return_tolerance) and (
+        greedy is None or greedy["return_mean"] >= return_floor(greedy["start_return"], config.return_tolerance)
+    )
 
 
 def _visibly_lower(check: dict, start: dict) -> bool:
@@ -1009,6 +1029,17 @@ def python_next_step(changes: dict, config: dict, called_with: tuple[str, str]) 
 def _declined_reason(result: OnlineResult, start: dict, config: OnlineConfig) -> str:
     if not result.rounds:
         return f"method.env_steps={config.env_steps} paid for no round; the agent is unchanged"
+    whose = "on the same seeds" if result.paired else "stored episodes'"
+    went_on = [r for r in result.rounds if r["keeps_return"] and r["frf"] < r.get("start_frf", start["frf"])]
+    if went_on:  # the rounds' tolerance is wider than the check's, and only it was kept
+        lowest = min(went_on, key=lambda r: r["frf"])
+        return (
+            f"the rounds went on from {len(went_on)} candidates that lowered the FRF within the rounds' "
+            f"{_round_tolerance(config):.0%}, none with a mean return within the check's "
+            f"{config.return_tolerance:.0%} of the start's (the lowest FRF, {lowest['frf']:.3f}, came with a "
+            f"return of {lowest['return']:.1f} against {lowest.get('start_return', start['return']):.1f}); "
+            "the agent is unchanged"
+        )
     lowest = min(result.rounds, key=lambda r: r["frf"])
     greedy = lowest.get("deterministic")
     if greedy is not None and greedy["frf_raised"]:
@@ -1018,13 +1049,13 @@ def _declined_reason(result: OnlineResult, start: dict, config: OnlineConfig) ->
     else:
         where = (
             f"return {lowest['return']:.1f}, lower bound {lowest.get('return_bound', lowest['return']):.1f}, "
-            f"against the start's {start['return']:.1f}"
+            f"against the start's {lowest.get('start_return', start['return']):.1f}"
         )
     return (
         f"none of {len(result.rounds)} rounds' candidates lowered the FRF while it kept the return within "
-        f"{_round_tolerance(config):.0%} of the start's stored episodes' in both action modes, without raising the "
-        f"FRF of either (the lowest FRF seen, {lowest['frf']:.3f} against {start['frf']:.3f}, came with {where}); "
-        "the agent is unchanged"
+        f"{_round_tolerance(config):.0%} of the start's {whose} in both action modes, without raising the "
+        f"FRF of either (the lowest FRF seen, {lowest['frf']:.3f} against "
+        f"{lowest.get('start_frf', start['frf']):.3f}, came with {where}); the agent is unchanged"
     )
 
 
