@@ -156,8 +156,8 @@ class OnlineConfig:
     """judge each round's candidate, and the check's sampled actions, beside the start's on the same
     seeds and action noise (:func:`~trl_unlearn.check.env_check.counted_episodes` ``coupled``): the
     start's round episodes cost ``round_steps`` once, and the check's sampled half is split between
-    the two (null: where the start's first observation explains at least
-    ``_PAIRED_SHARE`` of its stored returns' variance, as on Pendulum)"""
+    the two (null: where the start's first observation explains at least half its stored returns'
+    variance, as on Pendulum: :func:`initial_state_share`)"""
     seed: int | None = setting(None, SEED)
     """the rounds' and the check's episode seeds, and the update's draws (null: the run's seed)"""
 
