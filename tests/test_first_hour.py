@@ -6,6 +6,7 @@ import re
 import pytest
 import torch
 
+from tests.conftest import run_cli
 from trl_unlearn import Region, evaluate, load_agent, load_shipped_agent
 from trl_unlearn.common.errors import UserError
 from trl_unlearn.common.threads import in_python_names
@@ -165,13 +166,36 @@ def test_a_budget_that_pays_for_no_round_is_refused_at_the_size_that_would():
     from tensordict import TensorDict
 
     from trl_unlearn import OnlineConfig, online
+    from trl_unlearn.methods.online import with_check_steps
 
     agent = load_shipped_agent("CartPole-v1", 44)
     stored = TensorDict({"observation": torch.zeros(3, 4)}, [3])
-    config = OnlineConfig()
+    config = with_check_steps(OnlineConfig(), "CartPole-v1")
     with pytest.raises(UserError) as error:
         online(agent, stored, "x[0] > 0", "CartPole-v1", config.__class__(env_steps=10_000))
     # 4,000 round steps, twice 2,000 most-likely-action steps, 6,000 check steps.
     assert f"at least {config.round_steps + 2 * config.deterministic_steps + config.check_steps}" in str(
         error.value
     )
+
+
+def test_every_env_preset_runs_ours_as_typed_past_its_budget_checks():
+    # `method=ours env=<preset>` must not be refused for its own budgets (LunarLanderContinuous's
+    # 1,000-step episodes were, by the default check's 6,000 steps, after its store was collected).
+    from trl_unlearn import compose
+    from trl_unlearn.common.validation import user_presets
+    from trl_unlearn.methods.online import OnlineConfig, check_budgets
+
+    for env in user_presets("env"):
+        if env in ("hopper", "walker2d", "halfcheetah"):
+            continue  # their ids need the mujoco extra; their 1,000-step episodes are LunarLanderContinuous's
+        config = compose(["method=ours", f"env={env}"])
+        method = OnlineConfig(**{k: v for k, v in config.method.items()})
+        check_budgets(method, config.env.id, paired=False)
+        check_budgets(method, config.env.id, paired=True)
+
+
+def test_a_budget_that_cannot_pay_for_the_check_is_refused_before_the_store_is_collected(cache_dir, tmp_path):
+    result = run_cli("method=ours", "method.check_steps=100", cache=cache_dir, cwd=tmp_path, check=False)
+    assert result.returncode == 2 and "method.check_steps=100 covers fewer than 2 whole episodes" in result.stderr
+    assert not (cache_dir / "trajectories").exists() or not any((cache_dir / "trajectories").iterdir())

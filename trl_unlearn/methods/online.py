@@ -104,8 +104,9 @@ class OnlineConfig:
     """env steps in all, rounds and check, counted and never exceeded"""
     round_steps: int = setting(4_000, POSITIVE_INT)
     """env steps of whole fresh episodes that judge each candidate and feed the next update"""
-    check_steps: int = setting(6_000, POSITIVE_INT)
-    """env steps kept for the final check of both action modes (at least eight episodes at the time limit)"""
+    check_steps: int | None = setting(None, POSITIVE_INT)
+    """env steps kept for the final check of both action modes (null: 6,000, or eight whole episodes at
+    the env's time limit where that is more, two for each part: 8,000 for LunarLanderContinuous and MuJoCo)"""
     deterministic_steps: int = setting(2_000, NONNEGATIVE_INT)
     """env steps of the most likely actions that judge each candidate that would be kept, beside as many
     for the start's once (0: the rounds judge sampled actions only, the check both modes)"""
@@ -242,6 +243,7 @@ class OnlineResult:
         return {
             "path": "declined" if self.declined else "online rounds",
             "paired": self.paired,
+            "check_steps": self.config.get("check_steps"),
             "start": self.start,
             "rounds": self.rounds,
             "kept_round": self.kept_round,
@@ -516,7 +518,7 @@ def online(
     for name, value, kind in (("agent", agent, Agent), ("stored", stored, TensorDictBase)):
         if not isinstance(value, kind):
             raise UserError(f"online() takes {name} as a {kind.__name__}, got {type(value).__name__}")
-    config = checked_config(config, OnlineConfig, "online")
+    config = with_check_steps(checked_config(config, OnlineConfig, "online"), env_id)
     if stored.numel() == 0:
         raise UserError(
             "online() got no stored steps: collect some with collect_trajectories, then stored_steps"
@@ -524,26 +526,10 @@ def online(
     spec = env_spec(env_id)  # an unknown id is named as such before the behaviour reads its features
     behaviour = as_behaviour(behaviour, env_id=env_id)
     check_agent_fits(agent, env_id, spec.obs_dim)
-    # The check spends half its steps on the most likely actions: refused here, before any round.
-    check_deterministic_budget(env_id, config.check_steps, "method.check_steps", deterministic=True)
-    limit = check_budget(env_id, config.check_steps, "method.check_steps")
+    limit = check_budgets(config, env_id, paired=bool(config.paired))
     paired = config.paired if config.paired is not None else initial_state_share(stored) >= _PAIRED_SHARE
-    # The first round also measures the start's most likely actions, on the same seeds as its own
-    # (and, paired, its sampled actions).
-    first_round = config.round_steps * (2 if paired else 1) + 2 * config.deterministic_steps
-    if config.env_steps < first_round + config.check_steps:
-        raise UserError(
-            f"method.env_steps={config.env_steps} pays for no round of method.round_steps="
-            f"{config.round_steps} ({'twice, paired, ' if paired else ''}and twice "
-            f"method.deterministic_steps={config.deterministic_steps}) beside "
-            f"the check's method.check_steps={config.check_steps}; set method.env_steps to at least "
-            f"{first_round + config.check_steps}"
-        )
-    if config.round_steps < limit:
-        raise UserError(
-            f"method.round_steps={config.round_steps} is below one whole episode of {env_id} (time limit "
-            f"{limit}); set it to at least {limit}"
-        )
+    if paired and not config.paired:
+        check_budgets(config, env_id, paired=True)
     seed = config.seed or 0
     torch.manual_seed(seed)
     marks = region_mask(stored, behaviour)
@@ -721,6 +707,47 @@ def online(
     elif offset is not None:
         offset.fold()
     return result
+
+
+_CHECK_STEPS = 6_000
+_CHECK_EPISODES = 8
+
+
+def with_check_steps(config: OnlineConfig, env_id: str) -> OnlineConfig:
+    """``config`` with its ``check_steps`` set where it is null: ``_CHECK_STEPS``, or ``_CHECK_EPISODES``
+    whole episodes at ``env_id``'s time limit where that is more."""
+    if config.check_steps is not None:
+        return config
+    limit = env_spec(env_id).max_episode_steps or 0  # no time limit: check_budgets says so
+    return dataclasses.replace(config, check_steps=max(_CHECK_STEPS, _CHECK_EPISODES * limit))
+
+
+def check_budgets(config: OnlineConfig, env_id: str, *, paired: bool) -> int:
+    """The env's time limit, once ``config``'s budgets pay for a check of both modes and one round of
+    whole episodes beside it (else one line naming the setting); ``paired``: the first round also runs
+    the start's sampled episodes. The CLI's runner asks before it reads the store, with ``paired`` as
+    set (null: unpaired, the smaller need), and :func:`online` again once the store has decided it."""
+    config = with_check_steps(config, env_id)
+    # The check spends half its steps on the most likely actions: refused here, before any round.
+    check_deterministic_budget(env_id, config.check_steps, "method.check_steps", deterministic=True)
+    limit = check_budget(env_id, config.check_steps, "method.check_steps")
+    # The first round also measures the start's most likely actions, on the same seeds as its own
+    # (and, paired, its sampled actions).
+    first_round = config.round_steps * (2 if paired else 1) + 2 * config.deterministic_steps
+    if config.env_steps < first_round + config.check_steps:
+        raise UserError(
+            f"method.env_steps={config.env_steps} pays for no round of method.round_steps="
+            f"{config.round_steps} ({'twice, paired, ' if paired else ''}and twice "
+            f"method.deterministic_steps={config.deterministic_steps}) beside "
+            f"the check's method.check_steps={config.check_steps}; set method.env_steps to at least "
+            f"{first_round + config.check_steps}"
+        )
+    if config.round_steps < limit:
+        raise UserError(
+            f"method.round_steps={config.round_steps} is below one whole episode of {env_id} (time limit "
+            f"{limit}); set it to at least {limit}"
+        )
+    return limit
 
 
 def _mean_keeps_return(record: dict, start: dict, config: OnlineConfig) -> bool:
@@ -939,7 +966,8 @@ def online_next_step(
     """What a declined run lacked, or what ended a kept one short of its target, from what it measured
     (``measured``: the evaluation's sampled FRF before and after, where the run made one): the settings
     to change (``method.check_steps``, ``seed``, ...) and why, in a user's words."""
-    budget, check_steps = config["env_steps"], config["check_steps"]
+    # A run's recorded settings keep check_steps as given (null: resolved for the env, in the summary).
+    budget, check_steps = config["env_steps"], config["check_steps"] or online.get("check_steps") or _CHECK_STEPS
     checked = online.get("check") or {}
     start = online["start"]
     rounds = online.get("rounds", [])
@@ -1021,7 +1049,7 @@ def python_next_step(changes: dict, config: dict, called_with: tuple[str, str]) 
         return f"run(compose({overrides!r}), 'out/')  # with agent.path=<the agent's file>"
     settings = {**config, "seed": changes.get("seed", config.get("seed"))}
     settings.update({key.removeprefix("method."): value for key, value in changes.items() if key != "seed"})
-    defaults = dataclasses.asdict(OnlineConfig())
+    defaults = dataclasses.asdict(with_check_steps(OnlineConfig(), env_id))
     given = ", ".join(f"{key}={value!r}" for key, value in settings.items() if defaults.get(key) != value)
     return f"online(agent, steps, {expr!r}, {env_id!r}, OnlineConfig({given}))"
 
@@ -1061,7 +1089,8 @@ def _declined_reason(result: OnlineResult, start: dict, config: OnlineConfig) ->
 
 def run(ctx: MethodContext) -> MethodOutcome:
     """The runner of ``online``: rounds of counted fresh episodes from the stored start, then the check."""
-    config: OnlineConfig = ctx.config
+    config: OnlineConfig = with_check_steps(ctx.config, ctx.run.env.id)
+    check_budgets(config, ctx.run.env.id, paired=bool(config.paired))  # before the store is read or collected
     steps, data_record = ctx.stored_data()
     lives_in = _lives_in(ctx, steps, config)
     if lives_in is not None:
