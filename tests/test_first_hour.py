@@ -195,7 +195,8 @@ def test_every_env_preset_runs_ours_as_typed_past_its_budget_checks():
         check_budgets(method, config.env.id, paired=True)
 
 
-def test_a_budget_that_cannot_pay_for_the_check_is_refused_before_the_store_is_collected(cache_dir, tmp_path):
-    result = run_cli("method=ours", "method.check_steps=100", cache=cache_dir, cwd=tmp_path, check=False)
+def test_a_budget_that_cannot_pay_for_the_check_is_refused_before_the_store_is_collected(tmp_path):
+    empty = tmp_path / "cache"  # no store of the shipped agent's yet: one collected would be seen here
+    result = run_cli("method=ours", "method.check_steps=100", cache=empty, cwd=tmp_path, check=False)
     assert result.returncode == 2 and "method.check_steps=100 covers fewer than 2 whole episodes" in result.stderr
-    assert not (cache_dir / "trajectories").exists() or not any((cache_dir / "trajectories").iterdir())
+    assert not (empty / "trajectories").exists() or not any((empty / "trajectories").iterdir())
