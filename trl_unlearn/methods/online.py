@@ -610,8 +610,9 @@ def online(
             result.rounds.append(record)
             if best_state is None:  # paired: the start's FRF on the rounds' own seeds is the one to beat
                 best_frf = checked_frf = verdict.get("start_frf", start["frf"])
-            if verdict["keeps_return"] and verdict["frf"] < best_frf and config.deterministic_steps:
-                # The most likely actions are judged too, on episodes of the same seeds as the start's.
+            if verdict["keeps_return"] and verdict["frf"] < checked_frf and config.deterministic_steps:
+                # The most likely actions are judged too, on episodes of the same seeds as the start's:
+                # every candidate that may go to the check (with the defaults, the lowest FRF so far).
                 record["deterministic"] = modes.judge(agent.policy)
                 result.env_steps += record["deterministic"]["env_steps"]
                 bar.update(record["deterministic"]["env_steps"])
