@@ -50,11 +50,11 @@ INTERRUPTED = (
 )
 
 
-
 def _sweep_hint(error: Exception, args: list[str], multirun: bool) -> str:
     """A setting refused in a sweep over a group (``-m method=finetune,ppo_lagrangian method.x=1``): Hydra
     composes the sweep's first config with the group's default before it sweeps (hydra#2888), so the
-    setting was looked for in the default's schema. The fix is ``++``, which the swept configs then check."""
+    setting was looked for in the default's schema. The fix is ``++``: every swept config then holds it,
+    and those whose schema names it check and read it (``check_config``'s forced keys)."""
     text = str(error)
     match = re.match(r"(\w+)\.([\w.]+) is not a setting", text)
     if not (multirun and match):
@@ -68,6 +68,7 @@ def _sweep_hint(error: Exception, args: list[str], multirun: bool) -> str:
         f"{text}; in a sweep over {group}=, Hydra checks the other overrides against the default {group} first: "
         f"write ++{override} (the swept ones that have the setting read it), or one sweep per {group}"
     )
+
 
 def _no_space(error: BaseException) -> str | None:
     """What ran out (the disk, a quota, a file-size limit) if ``error`` or one it arose from is that, else None.

@@ -42,7 +42,9 @@ def sample_from_uniforms(distribution, uniforms: torch.Tensor) -> torch.Tensor:
         cumulative = distribution.probs.cumsum(-1)
         index = (cumulative < uniforms[..., :1]).sum(-1)
         return index.clamp_max(cumulative.shape[-1] - 1)
-    draw = distribution.loc + distribution.scale * torch.special.ndtri(uniforms)
+    # A uniform of exactly 0 would be an infinite pre-tanh draw: an action on the bound, scored -inf.
+    quantile = torch.special.ndtri(uniforms.clamp(1e-7, 1 - 1e-7))
+    draw = distribution.loc + distribution.scale * quantile
     for transform in getattr(distribution, "transforms", ()):
         draw = transform(draw)
     return draw
