@@ -990,7 +990,8 @@ def online_next_step(
             f"{where}; the budget ended the rounds, and more rounds may go further (the check may then refuse "
             "the return that costs)"
         )
-    floor = return_floor(start["return"], config["return_tolerance"])
+    # A paired check's floor is the start's return on the check's own seeds.
+    floor = return_floor(checked.get("start_return", start["return"]), config["return_tolerance"])
     greedy = checked.get("deterministic") or {}
     if greedy and not greedy.get("keeps_return", True):
         # The check's most likely actions: their mean against the start's on the same seeds.
