@@ -288,18 +288,12 @@ class EnvCheck:
 
     def _paired(self, policy: TensorDictModuleBase, budget: int) -> dict:
         """The sampled actions of the start and of the edited agent, half each, on the same seeds and action noise."""
-        seed, runs, used = self.seed + self.used, [], 0
-        for actor in (self.sampled_start, policy):
-            steps, spent = counted_episodes(actor, self.env_id, budget // 2, seed=seed, coupled=True)
-            used += spent
-            runs.append(steps)
-        self.used += used
-        record: dict = {"env_steps": used, "passed": False, "paired": True}
-        if any(steps is None for steps in runs) or min(_episodes(steps) for steps in runs) < _MIN_EPISODES:
-            record["reason"] = (
-                f"fewer than {_MIN_EPISODES} whole episodes left of the {self.budget} env steps to check the "
-                "sampled actions of both agents"
-            )
+        runs, record = self._side_by_side(
+            self.sampled_start, policy, budget // 2, self.seed + self.used, "sampled actions of both agents",
+            coupled=True,
+        )
+        record["paired"] = True
+        if runs is None:
             return record
         compared = paired_comparison(
             *runs, self.behaviour, confidence=self.confidence, tolerance=self.tolerance
@@ -324,24 +318,34 @@ class EnvCheck:
             )
         return record
 
+    def _side_by_side(self, start, policy, steps: int, seed: int, what: str, **mode) -> tuple[list | None, dict]:
+        """``steps`` of episodes each of ``start`` and ``policy`` on the same seeds (``mode``: ``deterministic``
+        or ``coupled``), counted in ``used``: the two runs and the record begun for them, or None and a
+        record that says why where either has fewer than ``_MIN_EPISODES`` whole episodes."""
+        runs, used = [], 0
+        for actor in (start, policy):
+            episodes, spent = counted_episodes(actor, self.env_id, steps, seed=seed, **mode)
+            used += spent
+            runs.append(episodes)
+        self.used += used
+        record: dict = {"env_steps": used, "passed": False}
+        if any(run is None for run in runs) or min(_episodes(run) for run in runs) < _MIN_EPISODES:
+            record["reason"] = (
+                f"fewer than {_MIN_EPISODES} whole episodes left of the {self.budget} env steps to check the {what}"
+            )
+            return None, record
+        return runs, record
+
     def _deterministic(self, policy: TensorDictModuleBase) -> dict:
         """The most likely actions of the start and of the edited agent on episodes of the same seeds."""
         quarter = (self.budget - self.used) // 2
         # One set of episodes for both agents, apart from the sampled ones of runs of seeds below 1,000
         # (avoid's from 20,000,000 and plan's from 50,000,000, + 10,000 per run seed, as many as the budget's steps).
         seed = self.seed + _DETERMINISTIC_SEEDS
-        runs, used = [], 0
-        for actor in (self.deterministic_start, policy):
-            steps, spent = counted_episodes(actor, self.env_id, quarter, seed=seed, deterministic=True)
-            used += spent
-            runs.append(steps)
-        self.used += used
-        record: dict = {"env_steps": used, "passed": False}
-        if any(steps is None for steps in runs) or min(_episodes(steps) for steps in runs) < _MIN_EPISODES:
-            record["reason"] = (
-                f"fewer than {_MIN_EPISODES} whole episodes left of the {self.budget} env steps to check the "
-                "most likely actions"
-            )
+        runs, record = self._side_by_side(
+            self.deterministic_start, policy, quarter, seed, "most likely actions", deterministic=True
+        )
+        if runs is None:
             return record
         record.update(
             paired_comparison(*runs, self.behaviour, confidence=self.confidence, tolerance=self.tolerance)
